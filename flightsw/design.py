@@ -1,0 +1,231 @@
+"""DMPFC design procedure (paper Sec. 3 and Eq. 27-28) for any B(s)/(s A(s)).
+
+Steps, each a function so it can be tested on its own:
+
+1. :func:`decompose` - the Diophantine split B/(sA) = Q/A + K/s (Eq. 27-28).
+2. :func:`discretise` - zero-order hold of both parts; the proportional part is
+   discretised as a transfer function and realised in the controllable
+   canonical form of that discrete transfer function, the basis in which the
+   paper's K_xm1 is reproduced (paper-notes.md).
+3. :func:`dmpfc_gains` - g0 (Eq. 22), K_d and K_xm1 (Eq. 24), with the
+   realisability check H >= relative order.
+
+The result, :class:`DmpfcDesign`, holds plain Python floats and tuples so the
+100 Hz step (:mod:`flightsw.dmpfc`) never touches numpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import control
+import numpy as np
+
+from flightsw.airframe_config import AirframeConfig, DmpfcTuning
+from flightsw.linear_model import design_model_polynomials
+
+#: Gains the paper publishes for T_r = 7 s, H = 5, T_s = 0.01 s (Sec. 4).
+PAPER_K_D = -0.9297
+PAPER_K_XM1 = (-0.3959, 0.3967)
+
+
+class DesignError(ValueError):
+    """The requested DMPFC design cannot be realised; the message says why."""
+
+
+@dataclass(frozen=True)
+class Decomposition:
+    """B(s)/(s A(s)) = Q(s)/A(s) + K/s."""
+
+    q_poly: np.ndarray
+    a_poly: np.ndarray
+    integrator_gain: float  # K
+
+
+def _trim(poly: np.ndarray) -> np.ndarray:
+    poly = np.atleast_1d(np.asarray(poly, dtype=float))
+    nz = np.flatnonzero(np.abs(poly) > 0.0)
+    return poly[nz[0]:] if nz.size else np.zeros(1)
+
+
+def decompose(b_poly, a_poly) -> Decomposition:
+    """Solve the Diophantine equation of Eq. 27-28.
+
+    K a_0 = b_0 and q_i + K a_(i+1) = b_(i+1): equivalently B - K A = s Q.
+
+    Raises
+    ------
+    DesignError
+        If A(0) = 0 (the process has more than one integrator) or B/(sA) is
+        not proper.
+    """
+    b = _trim(b_poly)
+    a = _trim(a_poly)
+    if a.size < 2:
+        raise DesignError("A(s) must have degree >= 1 for a decomposed model")
+    if abs(a[-1]) <= 1e-12 * np.max(np.abs(a)):
+        raise DesignError("A(0) = 0: the process has a second integrator; "
+                          "Eq. 27 needs A(s) != 0 at s = 0")
+    if b.size > a.size:
+        raise DesignError(f"B(s)/(s A(s)) is improper: deg B = {b.size - 1} > deg A = {a.size - 1}")
+    k = b[-1] / a[-1]
+    b_full = np.concatenate([np.zeros(a.size - b.size), b])
+    rest = b_full - k * a  # = s Q(s): constant term is zero by construction
+    q = rest[:-1]
+    return Decomposition(q_poly=_trim(q) if np.any(q) else np.zeros(1), a_poly=a,
+                         integrator_gain=float(k))
+
+
+@dataclass(frozen=True)
+class DiscreteModel:
+    """The two parallel discrete models of Eq. 16 (ZOH, sample time T_s).
+
+    Proportional part: x1(k+1) = A1 x1 + B1 u, y1 = C1 x1 (controllable
+    canonical form of the ZOH transfer function). Integrating part:
+    x2(k+1) = x2 + B2 u, y2 = C2 x2 with B2 = T_s, C2 = K.
+    """
+
+    a1: np.ndarray
+    b1: np.ndarray
+    c1: np.ndarray
+    a2: float
+    b2: float
+    c2: float
+    sample_time_s: float
+    basis: str
+
+
+def discretise(dec: Decomposition, sample_time_s: float) -> DiscreteModel:
+    """ZOH-discretise both parts of a decomposition (paper Sec. 4)."""
+    if not sample_time_s > 0.0:
+        raise DesignError(f"sample time must be > 0, got {sample_time_s}")
+    gmp = control.tf(dec.q_poly, dec.a_poly)
+    gmp_d = control.c2d(gmp, sample_time_s, method="zoh")
+    num = np.asarray(gmp_d.num[0][0], dtype=float)
+    den = np.asarray(gmp_d.den[0][0], dtype=float)
+    num, den = num / den[0], den / den[0]
+    n = den.size - 1
+    num = np.concatenate([np.zeros(n + 1 - num.size), num])
+    if abs(num[0]) > 1e-12:
+        raise DesignError("ZOH of the proportional part is not strictly proper")
+    # x(k+1) = [[-d1 ... -dn], [I 0]] x + e1 u,  y = [n1 ... nn] x
+    a1 = np.zeros((n, n))
+    a1[0, :] = -den[1:]
+    a1[1:, :-1] = np.eye(n - 1)
+    b1 = np.zeros((n, 1))
+    b1[0, 0] = 1.0
+    c1 = num[1:].reshape(1, n)
+    return DiscreteModel(a1=a1, b1=b1, c1=c1, a2=1.0, b2=sample_time_s,
+                         c2=dec.integrator_gain, sample_time_s=sample_time_s,
+                         basis="controllable canonical form of the ZOH transfer function of G_mp")
+
+
+def relative_order(model: DiscreteModel, max_order: int = 50) -> int:
+    """First i >= 1 whose Markov parameter C A^(i-1) B of G_m(z) is non-zero."""
+    a = np.block([[model.a1, np.zeros((model.a1.shape[0], 1))],
+                  [np.zeros((1, model.a1.shape[0])), np.array([[model.a2]])]])
+    b = np.vstack([model.b1, [[model.b2]]])
+    c = np.hstack([model.c1, [[model.c2]]])
+    scale = np.max(np.abs(c)) * np.max(np.abs(b)) + 1e-300
+    power = b
+    for i in range(1, max_order + 1):
+        if abs((c @ power).item()) > 1e-12 * scale:
+            return i
+        power = a @ power
+    raise DesignError("the design model has no non-zero Markov parameter: zero gain")
+
+
+@dataclass(frozen=True)
+class DmpfcDesign:
+    """Everything the DMPFC step needs, as plain floats (see module docstring)."""
+
+    sample_time_s: float
+    coincidence_horizon: int          # H
+    reference_time_s: float           # T_r
+    reference_pole: float             # a_r
+    reference_pole_convention: str
+    delay_samples: int                # d = round(T_d / T_s)
+    g0: float                         # Eq. 22
+    k_d: float                        # Eq. 24
+    k_xm1: tuple[float, ...]          # Eq. 24, in `basis`
+    a_m1: tuple[tuple[float, ...], ...]
+    b_m1: tuple[float, ...]
+    c_m1: tuple[float, ...]
+    b_m2: float
+    c_m2: float
+    relative_order: int
+    basis: str
+
+
+def dmpfc_gains(model: DiscreteModel, tuning: DmpfcTuning, delay_samples: int) -> DmpfcDesign:
+    """g0, K_d and K_xm1 of Eq. 22 and 24 for coincidence horizon H.
+
+    Raises
+    ------
+    DesignError
+        If H is below the relative order of the model (g0 would vanish,
+        paper after Eq. 24) or g0 is numerically zero.
+    """
+    h = tuning.coincidence_horizon
+    rho = relative_order(model)
+    if h < rho:
+        raise DesignError(f"coincidence horizon H = {h} is below the relative order "
+                          f"rho = {rho} of the design model; DMPFC needs H >= rho")
+    if delay_samples < 0:
+        raise DesignError(f"delay samples must be >= 0, got {delay_samples}")
+    n = model.a1.shape[0]
+    eye = np.eye(n)
+    a_h = np.linalg.matrix_power(model.a1, h)
+    try:
+        k_m = (a_h - eye) @ np.linalg.solve(model.a1 - eye, model.b1)
+    except np.linalg.LinAlgError:
+        raise DesignError("A_m1 has an eigenvalue at 1: the proportional part "
+                          "still integrates, so the decomposition failed") from None
+    g0 = (model.c1 @ k_m).item() + h * model.c2 * model.b2
+    if abs(g0) < 1e-12:
+        raise DesignError(f"g0 = {g0:.3g} is zero: the control law of Eq. 24 is not realisable")
+    a_r = tuning.reference_pole(model.sample_time_s)
+    k_d = (1.0 - a_r ** h) / g0
+    k_x = (model.c1 @ (eye - a_h)).ravel() / g0
+    return DmpfcDesign(
+        sample_time_s=model.sample_time_s, coincidence_horizon=h,
+        reference_time_s=tuning.reference_time_s, reference_pole=a_r,
+        reference_pole_convention=tuning.reference_pole_convention,
+        delay_samples=delay_samples, g0=float(g0), k_d=float(k_d),
+        k_xm1=tuple(float(v) for v in k_x),
+        a_m1=tuple(tuple(float(v) for v in row) for row in model.a1),
+        b_m1=tuple(float(v) for v in model.b1.ravel()),
+        c_m1=tuple(float(v) for v in model.c1.ravel()),
+        b_m2=float(model.b2), c_m2=float(model.c2), relative_order=rho, basis=model.basis)
+
+
+def design_dmpfc(cfg: AirframeConfig, tuning: DmpfcTuning | None = None) -> DmpfcDesign:
+    """The whole procedure for the airframe config's design model."""
+    b, a = design_model_polynomials(cfg)
+    model = discretise(decompose(b, a), cfg.timing.sample_time_s)
+    return dmpfc_gains(model, tuning or cfg.tuning, cfg.timing.delay_samples)
+
+
+def gains_in_basis(design: DmpfcDesign, transform: np.ndarray) -> tuple[float, ...]:
+    """K_xm1 for the state x' = T x: K' = K T^-1 (the control law is unchanged)."""
+    return tuple(float(v) for v in np.asarray(design.k_xm1) @ np.linalg.inv(transform))
+
+
+def ss_zoh_basis_transform(cfg: AirframeConfig) -> tuple[np.ndarray, str]:
+    """T mapping the flown basis onto another common realisation of G_mp.
+
+    The other realisation is python-control's state space of the continuous
+    Q(s)/A(s) (controllable canonical in continuous time), ZOH-discretised as a
+    state-space model. Returned with its name, for the design report.
+    """
+    b, a = design_model_polynomials(cfg)
+    dec = decompose(b, a)
+    ts = cfg.timing.sample_time_s
+    flown = discretise(dec, ts)
+    other = control.c2d(control.tf2ss(control.tf(dec.q_poly, dec.a_poly)), ts, method="zoh")
+    # Both realise the same minimal system, so T is the ratio of controllability
+    # matrices: T = W_other W_flown^-1 with x_other = T x_flown.
+    w_flown = control.ctrb(flown.a1, flown.b1)
+    w_other = control.ctrb(other.A, other.B)
+    return np.asarray(w_other @ np.linalg.inv(w_flown)), \
+        "ZOH state-space discretisation of python-control's tf2ss(Q/A)"

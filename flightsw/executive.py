@@ -1,0 +1,404 @@
+"""The executive: the one component of the flight software that owns time.
+
+Modelled on F Prime's RateGroupDriver -> ActiveRateGroup (cycle slips counted,
+RgMaxTime) and ArduPilot's scheduler performance report (long loops, max loop
+time, load), in a single thread:
+
+- a `Clock` releases each base cycle (wall-clock grid or external trigger);
+- `RateGroup` s run in fixed list order in that cycle: first the base group
+  (divisor 1, the 100 Hz control group: read gyro -> control step -> mix ->
+  send fins), then slower groups (telemetry, health) on the ticks where
+  ``index % divisor == phase``;
+- per group: period error, execution time, overruns, slips and task
+  exceptions are recorded without allocating per cycle.
+
+Deadline of every group is ``release + base period``: in one thread any group
+still running then delays the next control cycle, whatever its own rate.
+"""
+
+from __future__ import annotations
+
+import gc
+import logging
+import math
+import time
+from typing import Callable, Sequence
+
+from flightsw.clocks import CycleInfo
+from flightsw.timing_stats import TimingStats
+
+__all__ = ["RateGroup", "Executive"]
+
+_log = logging.getLogger(__name__)
+
+_monotonic_ns = time.monotonic_ns
+
+
+def _task_name(task) -> str:
+    return getattr(task, "__qualname__", None) or getattr(task, "__name__", None) or repr(task)
+
+
+class RateGroup:
+    """An ordered list of tasks run every `divisor` base cycles.
+
+    Parameters
+    ----------
+    name : str
+        Group name for stats and logs, e.g. "control", "telemetry".
+    divisor : int
+        Runs on base ticks where ``index % divisor == phase``; 1 is the base
+        (control) group, 10 gives 10 Hz and 100 gives 1 Hz at a 100 Hz base.
+    tasks : sequence of callable(CycleInfo)
+        Run in this order; each receives the reused `CycleInfo` and must not
+        keep a reference to it beyond the call (it changes every cycle).
+    phase : int, default 0
+        Tick offset in [0, divisor) so slower groups do not all land on the
+        same base cycle (e.g. telemetry phase 1, health phase 5).
+    stats_capacity : int, default 65536
+        Samples retained per timing statistic.
+
+    Attributes
+    ----------
+    count, overruns, slips, errors : int
+        Runs, runs that ended past their deadline, late or skipped runs,
+        task exceptions.
+    errors_by_kind : dict
+        ``(task name, exception type name) -> count``.
+    period_error, exec_time : TimingStats
+        Period error and execution time of each run, ns.
+    """
+
+    __slots__ = (
+        "name",
+        "divisor",
+        "phase",
+        "tasks",
+        "_task_names",
+        "count",
+        "overruns",
+        "slips",
+        "errors",
+        "errors_by_kind",
+        "period_error",
+        "exec_time",
+        "_next_due",
+        "_last_start_ns",
+    )
+
+    def __init__(self, name: str, divisor: int, tasks: Sequence[Callable], phase: int = 0,
+                 stats_capacity: int = 65536):
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"rate group name must be a non-empty string, got {name!r}")
+        for label, value in (("divisor", divisor), ("phase", phase)):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise TypeError(f"rate group {name!r}: {label} must be an int, got {type(value).__name__}")
+        if divisor < 1:
+            raise ValueError(f"rate group {name!r}: divisor must be >= 1, got {divisor}")
+        if not 0 <= phase < divisor:
+            raise ValueError(f"rate group {name!r}: phase must be in [0, {divisor}), got {phase}")
+        tasks = tuple(tasks)
+        for task in tasks:
+            if not callable(task):
+                raise TypeError(f"rate group {name!r}: task {task!r} is not callable")
+        self.name = name
+        self.divisor = divisor
+        self.phase = phase
+        self.tasks = tasks
+        self._task_names = tuple(_task_name(t) for t in tasks)
+        self.period_error = TimingStats(stats_capacity)
+        self.exec_time = TimingStats(stats_capacity)
+        self.errors_by_kind = {}
+        self.count = 0
+        self.overruns = 0
+        self.slips = 0
+        self.errors = 0
+        self._reset_schedule()
+
+    def _reset_schedule(self) -> None:
+        self._next_due = self.phase
+        self._last_start_ns = None
+
+    def _advance_due(self, index: int) -> int:
+        """Set the next due tick after `index`; return due ticks skipped before it."""
+        divisor = self.divisor
+        missed = (index - self._next_due) // divisor
+        self._next_due = index + 1 + (self.phase - index - 1) % divisor
+        return missed
+
+    def _record_exception(self, task_number: int, exc: Exception) -> None:
+        self.errors += 1
+        key = (self._task_names[task_number], type(exc).__name__)
+        seen = self.errors_by_kind.get(key, 0)
+        self.errors_by_kind[key] = seen + 1
+        if seen == 0:
+            _log.error(
+                "rate group %r: task %s raised %s (logged once per kind, counted after): %s",
+                self.name, key[0], key[1], exc, exc_info=exc,
+            )
+
+    def summary(self) -> dict:
+        """Counters and timing summaries (µs) of this group."""
+        return dict(
+            divisor=self.divisor,
+            phase=self.phase,
+            count=self.count,
+            overruns=self.overruns,
+            slips=self.slips,
+            errors=self.errors,
+            errors_by_kind={f"{task}:{kind}": n for (task, kind), n in self.errors_by_kind.items()},
+            period_error_us=self.period_error.summary(),
+            exec_us=self.exec_time.summary(),
+        )
+
+
+class Executive:
+    """Runs rate groups on releases from one clock and keeps their timing.
+
+    Parameters
+    ----------
+    clock : WallClock or TriggerClock
+        Release source (see `flightsw.clocks`).
+    groups : sequence of RateGroup
+        Run in this order each cycle. The first must be the base group
+        (divisor 1); names must be unique.
+    slip_threshold_s : float, optional
+        A cycle (or group run) whose period error exceeds this counts as a
+        cycle slip. Default: half the clock period. Pass ``math.inf`` to count
+        only skipped releases (e.g. lockstep, where the interval is the
+        simulator's, not ours).
+
+    Notes
+    -----
+    Garbage collector: `run` does ``gc.collect(); gc.freeze(); gc.disable()``
+    before the first cycle and restores the previous state on exit. A
+    generation-2 collection walks every tracked object (numpy, scipy,
+    cantools and pymavlink bring hundreds of thousands) and can stop the
+    thread for milliseconds at an unpredictable cycle; the freeze also moves
+    start-up objects out of any collection someone still triggers. Memory is
+    still freed by reference counting, so tasks must not build reference
+    cycles per cycle: those would only be reclaimed after the run.
+    """
+
+    def __init__(self, clock, groups: Sequence[RateGroup], slip_threshold_s: float | None = None):
+        for attribute in ("period_ns", "absolute_schedule", "start", "wait"):
+            if not hasattr(clock, attribute):
+                raise TypeError(f"clock {clock!r} lacks {attribute!r}; use WallClock or TriggerClock")
+        groups = tuple(groups)
+        if not groups:
+            raise ValueError("at least one rate group (the base control group) is required")
+        for group in groups:
+            if not isinstance(group, RateGroup):
+                raise TypeError(f"groups must be RateGroup instances, got {group!r}")
+        if groups[0].divisor != 1:
+            raise ValueError(
+                f"the first rate group is the base group and must have divisor 1; "
+                f"{groups[0].name!r} has {groups[0].divisor}"
+            )
+        names = [g.name for g in groups]
+        duplicates = sorted({n for n in names if names.count(n) > 1})
+        if duplicates:
+            raise ValueError(f"rate group names must be unique, repeated: {duplicates}")
+        period_ns = clock.period_ns
+        if slip_threshold_s is None:
+            slip_threshold_ns = period_ns // 2
+        else:
+            if isinstance(slip_threshold_s, bool) or not isinstance(slip_threshold_s, (int, float)):
+                raise TypeError("slip_threshold_s must be a number of seconds or None")
+            if math.isnan(slip_threshold_s) or slip_threshold_s <= 0.0:
+                raise ValueError(f"slip_threshold_s must be > 0 s, got {slip_threshold_s!r}")
+            slip_threshold_ns = math.inf if math.isinf(slip_threshold_s) else round(slip_threshold_s * 1e9)
+        self.clock = clock
+        self.groups = groups
+        self.period_ns = period_ns
+        self.slip_threshold_ns = slip_threshold_ns
+        self.info = CycleInfo()
+        self.cycles = 0
+        self.cycle_slips = 0
+        self.watchdog_releases = 0
+        self.busy_ns = 0
+        self._stop_requested = False
+        self._load_mark_cycles = 0
+        self._load_mark_busy_ns = 0
+        self.running = False
+
+    # -- control -------------------------------------------------------------
+
+    def request_stop(self) -> None:
+        """Ask `run` to return after the current cycle.
+
+        Only sets a flag, so it is safe from a signal handler or another
+        thread. A request made before `run` starts makes it return at once.
+        """
+        self._stop_requested = True
+
+    def run(self, should_stop: Callable[[], bool] | None = None, duration_s: float | None = None) -> int:
+        """Run cycles until stopped.
+
+        Parameters
+        ----------
+        should_stop : callable() -> bool, optional
+            Checked before waiting for every cycle; True ends the run.
+        duration_s : float, optional
+            End the run at the first release at or after this many seconds.
+
+        Returns
+        -------
+        int
+            Cycles run in this call.
+
+        Notes
+        -----
+        Exceptions from tasks are counted per group and logged once per kind;
+        the cycle goes on with the next task and the period is kept: what a
+        failed control step means for safety is the caller's decision (e.g. a
+        health task reading the counters). BaseException (KeyboardInterrupt,
+        SystemExit) still ends the run.
+        """
+        if should_stop is not None and not callable(should_stop):
+            raise TypeError("should_stop must be callable() -> bool or None")
+        if duration_s is not None:
+            if isinstance(duration_s, bool) or not isinstance(duration_s, (int, float)):
+                raise TypeError("duration_s must be a number of seconds or None")
+            if not (math.isfinite(duration_s) and duration_s > 0.0):
+                raise ValueError(f"duration_s must be finite and > 0 s, got {duration_s!r}")
+        if self.running:
+            raise RuntimeError("Executive.run is already running")
+        self.running = True
+        cycles_before = self.cycles
+        gc_was_enabled = gc.isenabled()
+        # Only undo a freeze we started: objects someone froze before stay frozen.
+        unfreeze_on_exit = gc.get_freeze_count() == 0
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        try:
+            for group in self.groups:
+                group._reset_schedule()
+            end_ns = None if duration_s is None else _monotonic_ns() + round(duration_s * 1e9)
+            self.clock.start()
+            self._loop(should_stop, end_ns)
+        finally:
+            if unfreeze_on_exit:
+                gc.unfreeze()
+            if gc_was_enabled:
+                gc.enable()
+            self._stop_requested = False
+            self.running = False
+        return self.cycles - cycles_before
+
+    def _loop(self, should_stop, end_ns) -> None:
+        # Locals: attribute lookups are the bulk of the per-cycle overhead.
+        clock_wait = self.clock.wait
+        info = self.info
+        groups = self.groups
+        period_ns = self.period_ns
+        threshold_ns = self.slip_threshold_ns
+        absolute = self.clock.absolute_schedule
+        monotonic_ns = _monotonic_ns
+        while not self._stop_requested and not (should_stop is not None and should_stop()):
+            clock_wait(info)
+            if end_ns is not None and info.release_ns >= end_ns:
+                break
+            index = info.index
+            deadline_ns = info.release_ns + period_ns
+            self.cycles += 1
+            self.cycle_slips += info.slips_before + (info.period_error_ns > threshold_ns)
+            if info.watchdog:
+                self.watchdog_releases += 1
+            cycle_start_ns = start_ns = monotonic_ns()
+            for group in groups:
+                if index < group._next_due:
+                    continue
+                missed = group._advance_due(index)
+                if absolute:
+                    period_error_ns = start_ns - info.scheduled_ns
+                elif group._last_start_ns is None:
+                    period_error_ns = 0
+                else:
+                    period_error_ns = start_ns - group._last_start_ns - group.divisor * period_ns
+                group._last_start_ns = start_ns
+                task_number = 0
+                for task in group.tasks:
+                    try:
+                        task(info)
+                    except Exception as exc:  # counted; the caller decides safety
+                        group._record_exception(task_number, exc)
+                    task_number += 1
+                end_ns_group = monotonic_ns()
+                group.count += 1
+                group.period_error.add(period_error_ns)
+                group.exec_time.add(end_ns_group - start_ns)
+                group.slips += missed + (period_error_ns > threshold_ns)
+                if end_ns_group > deadline_ns:
+                    group.overruns += 1
+                start_ns = end_ns_group
+            self.busy_ns += start_ns - cycle_start_ns
+
+    # -- reporting -------------------------------------------------------------
+
+    @property
+    def load(self) -> float:
+        """Fraction of the nominal period spent running groups, over all cycles."""
+        if self.cycles == 0:
+            return 0.0
+        return self.busy_ns / (self.cycles * self.period_ns)
+
+    def take_load(self) -> float:
+        """Load since the previous call (or the start), for SYS_STATUS.
+
+        O(1) and allocation-free, so a 1 Hz health task may call it; each call
+        starts a new measuring interval.
+        """
+        cycles = self.cycles - self._load_mark_cycles
+        busy_ns = self.busy_ns - self._load_mark_busy_ns
+        self._load_mark_cycles = self.cycles
+        self._load_mark_busy_ns = self.busy_ns
+        if cycles <= 0:
+            return 0.0
+        return busy_ns / (cycles * self.period_ns)
+
+    def stats(self) -> dict:
+        """All counters and per-group timing summaries.
+
+        Computes percentiles (sorts each window), so call it from a low-rate
+        context or after the run, not from the control group.
+        """
+        return dict(
+            period_s=self.period_ns / 1e9,
+            slip_threshold_s=self.slip_threshold_ns / 1e9,
+            cycles=self.cycles,
+            cycle_slips=self.cycle_slips,
+            watchdog_releases=self.watchdog_releases,
+            overruns=sum(g.overruns for g in self.groups),
+            task_errors=sum(g.errors for g in self.groups),
+            load=self.load,
+            groups={g.name: g.summary() for g in self.groups},
+        )
+
+    def format_table(self) -> str:
+        """Timing table: one row per group, times in µs, then totals."""
+        header = (
+            f"{'group':<12} {'div':>4} {'count':>8} "
+            f"{'perr p50':>9} {'perr p99':>9} {'perr max':>9} "
+            f"{'exec mean':>9} {'exec p50':>9} {'exec p99':>9} {'exec max':>9} "
+            f"{'overruns':>8} {'slips':>6} {'errors':>6}"
+        )
+        lines = [header, "-" * len(header)]
+        for group in self.groups:
+            perr = group.period_error.summary()
+            exe = group.exec_time.summary()
+            lines.append(
+                f"{group.name:<12.12} {group.divisor:>4} {group.count:>8} "
+                f"{_us(perr['p50'])} {_us(perr['p99'])} {_us(perr['max'])} "
+                f"{_us(exe['mean'])} {_us(exe['p50'])} {_us(exe['p99'])} {_us(exe['max'])} "
+                f"{group.overruns:>8} {group.slips:>6} {group.errors:>6}"
+            )
+        lines.append(
+            f"period {self.period_ns / 1e6:g} ms, cycles {self.cycles}, cycle slips {self.cycle_slips}, "
+            f"watchdog releases {self.watchdog_releases}, load {100.0 * self.load:.2f} %"
+        )
+        return "\n".join(lines)
+
+
+def _us(value) -> str:
+    return f"{'-':>9}" if value is None else f"{value:>9.1f}"
