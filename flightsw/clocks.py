@@ -111,10 +111,12 @@ class WallClock:
     """Drift-free periodic releases on absolute CLOCK_MONOTONIC deadlines.
 
     Release k is due at ``t0 + k * period_ns``, t0 being the first release
-    after `start`, so errors never accumulate. `wait` sleeps (``time.sleep``, which uses
-    clock_nanosleep on Linux) until ``deadline - spin_s`` and busy-spins the
-    rest, because a sleeping thread wakes with tens to hundreds of µs of
-    latency (timer slack, scheduler) while the spin is exact to a clock read.
+    after `start`, so errors never accumulate. `wait` sleeps (``time.sleep``,
+    clock_nanosleep on CLOCK_MONOTONIC on Linux) until ``deadline - spin_s``
+    and busy-spins the rest, because a sleeping thread wakes with tens to
+    hundreds of µs of latency (timer slack, scheduler) while the spin is
+    exact to a clock read. The sleep length is recomputed from the absolute
+    deadline every cycle; nothing ever sleeps a whole period.
 
     If the executive comes back after one or more release points already
     passed (an overrun), those release points are skipped, not run back to

@@ -65,7 +65,16 @@ class RateGroup:
     errors_by_kind : dict
         ``(task name, exception type name) -> count``.
     period_error, exec_time : TimingStats
-        Period error and execution time of each run, ns.
+        Period error and execution time of each run, ns. Period error is
+        ``group start - scheduled release`` of the cycle it runs in for the
+        wall clock (so it includes the groups before it), and ``interval
+        between its starts - divisor * period`` for the trigger clock.
+
+    Notes
+    -----
+    If the wall clock skips this group's due tick (an overrun), the group runs
+    once on the next released tick instead, counts each skipped due tick as a
+    slip, and then returns to its phase.
     """
 
     __slots__ = (
@@ -119,9 +128,13 @@ class RateGroup:
         self._last_start_ns = None
 
     def _advance_due(self, index: int) -> int:
-        """Set the next due tick after `index`; return due ticks skipped before it."""
+        """Set the next due tick after `index` (>= the current due tick).
+
+        Returns the due ticks in [current due, index) that the clock skipped:
+        the group runs once now, late, and keeps its phase afterwards.
+        """
         divisor = self.divisor
-        missed = (index - self._next_due) // divisor
+        missed = (index - self._next_due + divisor - 1) // divisor
         self._next_due = index + 1 + (self.phase - index - 1) % divisor
         return missed
 
@@ -324,14 +337,14 @@ class Executive:
                     except Exception as exc:  # counted; the caller decides safety
                         group._record_exception(task_number, exc)
                     task_number += 1
-                end_ns_group = monotonic_ns()
+                group_end_ns = monotonic_ns()
                 group.count += 1
                 group.period_error.add(period_error_ns)
-                group.exec_time.add(end_ns_group - start_ns)
+                group.exec_time.add(group_end_ns - start_ns)
                 group.slips += missed + (period_error_ns > threshold_ns)
-                if end_ns_group > deadline_ns:
+                if group_end_ns > deadline_ns:
                     group.overruns += 1
-                start_ns = end_ns_group
+                start_ns = group_end_ns
             self.busy_ns += start_ns - cycle_start_ns
 
     # -- reporting -------------------------------------------------------------

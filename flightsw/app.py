@@ -1,0 +1,118 @@
+"""``flightsw run``: start, fly, stop cleanly.
+
+Start-up: load and validate the config (errors name the key and exit 2),
+design the controller, open the bus, apply real-time settings where
+permitted, build the topology. Run: the executive until SIGINT/SIGTERM or
+``--duration``. Shutdown: neutral fins, flight log flushed, the timing table
+and the rejection counters printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import tomllib
+from typing import Any
+
+from flightsw.config_schema import ConfigError
+
+_log = logging.getLogger("flightsw")
+
+
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="F", help="flight config (default: configs/flight.toml)")
+    p.add_argument("--can-interface", metavar="NAME",
+                   help="python-can interface: socketcan, udp_multicast, slcan, virtual, ...")
+    p.add_argument("--can-channel", metavar="CH", help="bus channel: can0, vcan0, 239.74.163.2, ...")
+    p.add_argument("--clock", choices=("wall", "gyro"),
+                   help="wall: 100 Hz CLOCK_MONOTONIC deadlines; gyro: each gyro sample releases the cycle")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="stop cleanly after S seconds (default: until SIGINT/SIGTERM)")
+    p.add_argument("--log", metavar="PATH", help="flight log path (overrides [log].path; '' = none)")
+    p.add_argument("--mavlink", metavar="URL",
+                   help="ground link: udpout:127.0.0.1:14550, /dev/ttyUSB0, ... ('' = none)")
+    p.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                   help="override one config value, TOML syntax (e.g. modes.auto_arm=false); repeatable")
+    p.add_argument("--summary-json", metavar="PATH", help="write the end-of-run summary as JSON here")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+
+
+def parse_sets(items: list[str]) -> dict[str, Any]:
+    """``["a.b=1", "c.d='x'"]`` -> ``{"a": {"b": 1}, "c": {"d": "x"}}`` (values in TOML syntax)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or "." not in key:
+            raise ConfigError(f"--set {item!r}: expected TABLE.KEY=VALUE")
+        try:
+            parsed = tomllib.loads(f"v = {value}")["v"]
+        except tomllib.TOMLDecodeError:
+            parsed = value  # a bare word is a string
+        node = out
+        *tables, leaf = key.split(".")
+        for t in tables:
+            node = node.setdefault(t, {})
+        node[leaf] = parsed
+    return out
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+    ov = parse_sets(args.set)
+    if args.can_interface:
+        ov.setdefault("bus", {})["interface"] = args.can_interface
+    if args.can_channel:
+        ov.setdefault("bus", {})["channel"] = args.can_channel
+    if args.clock:
+        ov.setdefault("clock", {})["source"] = args.clock
+    airframe = ov.pop("airframe_overrides", None)
+    return ov, airframe
+
+
+def run_from_args(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s flightsw %(levelname)s %(message)s", stream=sys.stderr)
+    from flightsw.can_bus import BusUnavailableError
+    from flightsw.design import DesignError
+    from flightsw.flight_config import load_flight
+    from flightsw.realtime import apply_realtime
+    from flightsw.topology import build_flight_software, describe
+
+    try:
+        overrides, airframe_overrides = _overrides(args)
+        cfg = load_flight(args.config, overrides, airframe_overrides)
+        if args.duration is not None and not args.duration > 0:
+            raise ConfigError(f"--duration must be > 0 s, got {args.duration}")
+        fs = build_flight_software(cfg, log_path=args.log, ground_url=args.mavlink)
+    except (ConfigError, DesignError) as exc:
+        print(f"flightsw run: config error: {exc}", file=sys.stderr)
+        return 2
+    except (BusUnavailableError, ValueError, OSError) as exc:
+        print(f"flightsw run: cannot start: {exc}", file=sys.stderr)
+        return 3
+
+    rt = cfg.realtime
+    fs.realtime_report = apply_realtime(rt.sched_fifo_priority or None,
+                                        list(rt.cpu_affinity) or None, rt.lock_memory)
+    _log.info("started: %s", describe(fs))
+
+    def on_signal(signum, frame):  # only sets a flag: safe in a handler
+        fs.executive.request_stop()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        fs.executive.run(duration_s=args.duration)
+    finally:
+        fs.close()
+    summary = fs.summary()
+    print(fs.executive.format_table(), file=sys.stderr)
+    print("CAN rx/tx counters: " + json.dumps(summary["can"]), file=sys.stderr)
+    print(f"cycles {summary['cycles']}, final mode {summary['mode']}, "
+          f"log records {summary['log_records']}", file=sys.stderr)
+    if args.summary_json:
+        with open(args.summary_json, "w") as fh:
+            json.dump(summary, fh, indent=1, default=str)
+    return 0

@@ -1,0 +1,130 @@
+"""The flight log: one fixed-size binary record per control cycle.
+
+File layout::
+
+    b"DMPFCLOG 1\\n"
+    one JSON line: {"fields": [...], "struct": "<...", "record_size": N, "meta": {...}}
+    N-byte little-endian records, back to back
+
+Each record is packed into a preallocated buffer and handed to the kernel with
+one ``os.write`` per cycle (no user-space buffering), so a SIGKILL loses at
+most the record being written: what the kernel has, the file has. The reader
+drops a trailing partial record. Power loss is another matter (no fsync per
+cycle: it would cost milliseconds on an SD card).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+from pathlib import Path
+from typing import Any, Mapping
+
+MAGIC = b"DMPFCLOG 1\n"
+
+#: (name, struct code, unit/meaning) - the per-cycle record.
+FIELDS: tuple[tuple[str, str, str], ...] = (
+    ("cycle", "q", "executive release index"),
+    ("flight_time_s", "d", "s since the first gyro sample (wall clock: since start)"),
+    ("release_ns", "q", "CLOCK_MONOTONIC ns of the cycle release"),
+    ("period_error_ns", "q", "release minus schedule (wall) or interval minus period (gyro)"),
+    ("gyro_rate_rad_s", "d", "pitch rate of the sample used (NaN if none)"),
+    ("gyro_seq", "h", "seq of that sample, -1 if none"),
+    ("sample_fresh", "B", "1 if a new good sample arrived for this cycle"),
+    ("watchdog", "B", "1 if the watchdog released the cycle (gyro clock)"),
+    ("mode", "B", "flightsw.modes.Mode"),
+    ("reference_rad", "d", "pitch reference w(k)"),
+    ("pitch_rad", "d", "Theta_s, integrated gyro"),
+    ("estimated_pitch_rad", "d", "y^_p(k) of Eq. 23 (DMPFC) or Theta_s"),
+    ("state0", "d", "controller state 0 (DMPFC x_m1[0]; compensator filter)"),
+    ("state1", "d", "controller state 1"),
+    ("state2", "d", "controller state 2 (DMPFC x_m2)"),
+    ("command_rad", "d", "u(k) before the constraint (NaN when not active)"),
+    ("limited_command_rad", "d", "pitch command after the fin limit"),
+    ("fin1_rad", "d", "FIN_CMD fin 1 as sent (quantised)"),
+    ("fin2_rad", "d", "FIN_CMD fin 2"),
+    ("fin3_rad", "d", "FIN_CMD fin 3"),
+    ("fin4_rad", "d", "FIN_CMD fin 4"),
+    ("latency_ns", "q", "gyro frame received -> FIN_CMD sent, -1 if no fresh sample"),
+    ("prev_exec_ns", "q", "execution time of the previous control cycle"),
+)
+
+FIELD_NAMES = tuple(f[0] for f in FIELDS)
+STRUCT_FORMAT = "<" + "".join(f[1] for f in FIELDS)
+RECORD = struct.Struct(STRUCT_FORMAT)
+
+#: The columns that depend only on the inputs, not on timing: two lockstep
+#: runs of one scenario must agree on these bit for bit.
+DETERMINISTIC_FIELDS = tuple(n for n in FIELD_NAMES
+                             if n not in ("cycle", "release_ns", "period_error_ns", "latency_ns",
+                                          "prev_exec_ns", "watchdog"))
+
+
+class FlightLogWriter:
+    """Append records to a new flight log; one write() per record."""
+
+    def __init__(self, path: str | Path, meta: Mapping[str, Any] | None = None) -> None:
+        self.path = Path(path)
+        self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        header = {"fields": list(FIELD_NAMES), "struct": STRUCT_FORMAT,
+                  "record_size": RECORD.size,
+                  "units": {n: u for n, _, u in FIELDS}, "meta": dict(meta or {})}
+        os.write(self._fd, MAGIC + json.dumps(header).encode() + b"\n")
+        self._buf = bytearray(RECORD.size)
+        self._pack_into = RECORD.pack_into
+        self._write = os.write
+        self.records = 0
+
+    def write(self, *values) -> None:
+        self._pack_into(self._buf, 0, *values)
+        self._write(self._fd, self._buf)
+        self.records += 1
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            os.fsync(self._fd)
+            os.close(self._fd)
+            self._fd = -1
+
+
+def read_flight_log(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Read a flight log: (header, columns as numpy arrays). A torn last record is dropped."""
+    import numpy as np
+
+    data = Path(path).read_bytes()
+    if not data.startswith(MAGIC):
+        raise ValueError(f"{path}: not a flight log (bad magic)")
+    end = data.index(b"\n", len(MAGIC))
+    header = json.loads(data[len(MAGIC):end])
+    body = data[end + 1:]
+    size = header["record_size"]
+    n = len(body) // size
+    header["torn_bytes"] = len(body) - n * size
+    dtype = np.dtype([(name, "<" + code) for name, code in
+                      zip(header["fields"], _codes(header["struct"]))])
+    assert dtype.itemsize == size, "struct format and record size disagree"
+    records = np.frombuffer(body[:n * size], dtype=dtype)
+    return header, {name: records[name] for name in header["fields"]}
+
+
+def _codes(fmt: str) -> list[str]:
+    mapping = {"q": "i8", "d": "f8", "h": "i2", "B": "u1", "i": "i4", "I": "u4"}
+    return [mapping[c] for c in fmt.lstrip("<")]
+
+
+def deterministic_digest(path: str | Path) -> str:
+    """SHA-256 of the deterministic columns from the first gyro sample on."""
+    import hashlib
+
+    import numpy as np
+
+    _, cols = read_flight_log(path)
+    seq = cols["gyro_seq"]
+    started = np.flatnonzero(seq >= 0)
+    start = int(started[0]) if started.size else len(seq)
+    h = hashlib.sha256()
+    for name in DETERMINISTIC_FIELDS:
+        h.update(name.encode())
+        h.update(np.ascontiguousarray(cols[name][start:]).tobytes())
+    return h.hexdigest()

@@ -1,0 +1,173 @@
+"""The 100 Hz control cycle: newest good gyro sample -> mode -> control step -> mix -> FIN_CMD.
+
+This is the only component with mutable flight state (controller state, mode,
+last command). The control law and the mode logic it calls are pure; the
+device link and the log are handed in by the topology.
+
+Per cycle, in this order:
+ 1. take the newest good gyro sample (wall clock: drain the bus first);
+ 2. advance flight time and the mode machine (:mod:`flightsw.modes`);
+ 3. active: control step and mix; a cycle without a sample repeats the last
+    command. Otherwise: neutral fins, the internal model fed the neutral
+    command it really gets (Eq. 25);
+ 4. send FIN_CMD carrying the seq of the sample it was computed from;
+ 5. write the flight-log record.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import deque
+from typing import Callable
+
+from flightsw.control_law import ControllerState, PitchController
+from flightsw.flight_config import reference_at
+from flightsw.mixer import NEUTRAL_FINS, mix
+from flightsw.modes import Mode, ModeRules, initial_mode_state, mode_step
+
+_log = logging.getLogger("flightsw.pitch_loop")
+_NAN = math.nan
+
+
+class PitchLoop:
+    """The control group's task; see the module docstring."""
+
+    def __init__(self, controller: PitchController, link, *, fin_limit_rad: float,
+                 schedule: tuple[tuple[float, float], ...], rules: ModeRules, auto_arm: bool,
+                 poll_bus: bool, flight_log=None,
+                 clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
+        self.controller = controller
+        self.link = link
+        self.fin_limit_rad = fin_limit_rad
+        self.schedule = schedule
+        self.rules = rules
+        self.poll_bus = poll_bus
+        self.flight_log = flight_log
+        self._clock_ns = clock_ns
+        self.sample_time_s = controller.sample_time_s
+        self.mode_state = initial_mode_state(auto_arm)
+        self.ctrl_state: ControllerState = controller.initial_state()
+        self.reference_override: float | None = None  # set by the ground station
+        self.pending_arm: bool | None = None           # set by a ground command
+        self.pending_controller: PitchController | None = None  # new gains, applied when safe
+        self.fins = NEUTRAL_FINS
+        self.last_pitch_command_rad = 0.0
+        self.last_seq = 0
+        self.flight_time_s = 0.0
+        self._started = False          # a first sample arrived
+        self._prev_exec_ns = 0
+        self.events: deque[tuple[int, str]] = deque(maxlen=64)  # (severity, text) for STATUSTEXT
+        self.reference_rad = 0.0
+        self.last_output = None
+        self.latency_ns = -1
+        self.cycles = 0
+
+    # ---------------------------------------------------------------- helpers
+    def report(self, severity: int, text: str) -> None:
+        """Log and queue for the ground link (MAV_SEVERITY numbering: 2 critical .. 6 info)."""
+        self.events.append((severity, text))
+        _log.log(logging.WARNING if severity <= 4 else logging.INFO, text)
+
+    def _advance_time(self, sample) -> None:
+        # Flight time follows the gyro's sample counter once samples flow, so
+        # it is simulation time in lockstep and needs no wall clock.
+        if sample is not None:
+            if self._started:
+                gap = (sample.seq - self.last_seq) & 0xFF
+                self.flight_time_s += self.sample_time_s * (gap if gap else 1)
+            self._started = True
+        elif self._started:
+            self.flight_time_s += self.sample_time_s
+
+    # ------------------------------------------------------------- the cycle
+    def __call__(self, info) -> None:
+        t0 = self._clock_ns()
+        link = self.link
+        if self.poll_bus:
+            link.poll()
+        sample, rx_ns = link.take_sample()
+        good = (sample is not None and sample.valid and not sample.sensor_fault
+                and not sample.over_range)
+        fault = sample is not None and sample.sensor_fault
+        self._advance_time(sample)
+        if sample is not None:
+            self.last_seq = sample.seq
+
+        arm, self.pending_arm = self.pending_arm, None
+        previous_mode = self.mode_state.mode
+        self.mode_state, reason = mode_step(self.rules, self.mode_state, good, fault, arm)
+        mode = self.mode_state.mode
+        if reason is not None:
+            self.report(2 if mode == Mode.FAILSAFE else 6, reason)
+
+        reference = self.reference_override
+        if reference is None:
+            reference = reference_at(self.schedule, self.flight_time_s)
+        self.reference_rad = reference
+
+        if mode != Mode.ACTIVE and self.pending_controller is not None:
+            # gains and laws change only outside closed loop (safe point)
+            self.controller = self.pending_controller
+            self.pending_controller = None
+            self.ctrl_state = self.controller.initial_state(self.ctrl_state.pitch_rad)
+            self.report(6, f"controller updated: {self.controller.law}")
+
+        rate = sample.pitch_rate_rad_s if good else None
+        command = _NAN
+        out = None
+        if mode == Mode.ACTIVE:
+            if previous_mode != Mode.ACTIVE:  # bumpless: model at rest, pitch kept
+                self.ctrl_state = self.controller.initial_state(self.ctrl_state.pitch_rad)
+            if rate is not None:
+                self.ctrl_state, out = self.controller.step(self.ctrl_state, reference, rate,
+                                                            self.fin_limit_rad)
+                command = out.command_rad
+                self.fins, pitch_cmd = mix(out.limited_command_rad, self.fin_limit_rad)
+                self.last_pitch_command_rad = pitch_cmd
+            else:  # sample missing: hold the last command, model fed what is applied
+                self.ctrl_state = self.controller.hold(self.ctrl_state, None,
+                                                       self.last_pitch_command_rad)
+        else:
+            self.fins = NEUTRAL_FINS
+            self.last_pitch_command_rad = 0.0
+            self.ctrl_state = self.controller.hold(self.ctrl_state, rate, 0.0)
+        self.last_output = out
+
+        link.send_fin_cmd(self.fins, self.last_seq)
+        t_sent = self._clock_ns()
+        self.latency_ns = t_sent - rx_ns if sample is not None else -1
+        self.cycles += 1
+
+        log = self.flight_log
+        if log is not None:
+            cs = self.ctrl_state
+            states = _flat_states(cs)
+            f1, f2, f3, f4 = self.fins
+            q = 1e-4  # FIN_CMD quantum (ICD): log what was sent
+            log.write(info.index, self.flight_time_s, info.release_ns, info.period_error_ns,
+                      rate if rate is not None else (sample.pitch_rate_rad_s if sample else _NAN),
+                      sample.seq if sample is not None else -1, 1 if good else 0,
+                      1 if info.watchdog else 0, int(mode), reference, cs.pitch_rad,
+                      out.estimated_pitch_rad if out is not None else cs.pitch_rad,
+                      states[0], states[1], states[2], command,
+                      self.last_pitch_command_rad,
+                      round(f1 / q) * q, round(f2 / q) * q, round(f3 / q) * q, round(f4 / q) * q,
+                      self.latency_ns, self._prev_exec_ns)
+        self._prev_exec_ns = self._clock_ns() - t0
+
+    def send_neutral(self, repeats: int = 3) -> None:
+        """Shutdown: command neutral fins (a few times: one frame may be lost)."""
+        self.fins = NEUTRAL_FINS
+        for _ in range(repeats):
+            self.link.send_fin_cmd(NEUTRAL_FINS, self.last_seq)
+
+
+def _flat_states(cs: ControllerState) -> tuple[float, float, float]:
+    law = cs.law_state
+    if hasattr(law, "x_m1"):
+        x = law.x_m1
+        return (x[0] if len(x) > 0 else _NAN, x[1] if len(x) > 1 else _NAN, law.x_m2)
+    f = law.filter_state
+    return (f[0], f[1], _NAN)

@@ -1,0 +1,161 @@
+"""The one place that wires the flight software together.
+
+Reading :func:`build_flight_software` top to bottom gives the data flow of a
+cycle::
+
+    bus --frames--> CanDeviceLink --GyroSample--> PitchLoop --fins--> CanDeviceLink --FIN_CMD--> bus
+                                                    |  (control law, modes, mixer)
+                                                    +--record--> FlightLogWriter
+    clock: WallClock (poll the link each cycle) or TriggerClock(link.wait_for_sample)
+    rate groups: control 100 Hz | telemetry (ground link) | health 1 Hz (NODE_STATUS, monitors)
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from flightsw.can_bus import open_bus
+from flightsw.can_frames import NodeId, NodeState
+from flightsw.can_link import CanDeviceLink
+from flightsw.clocks import TriggerClock, WallClock
+from flightsw.control_law import build_controller
+from flightsw.executive import Executive, RateGroup
+from flightsw.flight_config import FlightConfig
+from flightsw.flight_log import FlightLogWriter
+from flightsw.modes import Mode, ModeRules
+from flightsw.pitch_loop import PitchLoop
+
+_log = logging.getLogger("flightsw")
+
+#: A device whose NODE_STATUS is older than this is reported missing (ICD: 1 Hz).
+NODE_STATUS_TIMEOUT_S = 3.0
+
+
+class HealthMonitor:
+    """1 Hz: the FCC's own NODE_STATUS, device NODE_STATUS/FIN_POS freshness, counters."""
+
+    def __init__(self, loop: PitchLoop, link: CanDeviceLink, started_ns: int) -> None:
+        self.loop = loop
+        self.link = link
+        self.started_ns = started_ns
+        self._missing: set[str] = set()
+        self._last_counters: dict[str, int] = {}
+
+    def fcc_state(self) -> NodeState:
+        """FAILSAFE flies nothing: degraded. Boot: boot. Otherwise operational."""
+        mode = self.loop.mode_state.mode
+        if mode == Mode.FAILSAFE:
+            return NodeState.DEGRADED
+        if mode == Mode.BOOT:
+            return NodeState.BOOT
+        return NodeState.OPERATIONAL
+
+    def __call__(self, info) -> None:
+        now = time.monotonic_ns()
+        self.link.send_fcc_status(int((now - self.started_ns) // 1_000_000_000), int(self.fcc_state()))
+        for node, name in ((NodeId.GYRO, "gyro"), (NodeId.FIN_SERVOS, "fin servos")):
+            entry = self.link.node_status.get(int(node))
+            seen_ns = entry[1] if entry is not None else self.started_ns  # grace after start
+            stale = (now - seen_ns) > NODE_STATUS_TIMEOUT_S * 1e9
+            if stale and name not in self._missing:
+                self._missing.add(name)
+                self.loop.report(4, f"{name}: no NODE_STATUS for {NODE_STATUS_TIMEOUT_S:.0f} s")
+            elif not stale and name in self._missing:
+                self._missing.discard(name)
+                self.loop.report(6, f"{name}: NODE_STATUS back (state {entry[0].state})")
+        counters = self.link.counters()
+        for kind, count in counters.items():
+            if kind in ("accepted",):
+                continue
+            before = self._last_counters.get(kind, 0)
+            if count > before:
+                self.loop.report(4, f"CAN rx: {count - before} frame(s) {kind} (total {count})")
+        self._last_counters = counters
+
+
+@dataclass
+class FlightSoftware:
+    """The assembled program; ``run`` flies until stopped."""
+
+    config: FlightConfig
+    link: CanDeviceLink
+    loop: PitchLoop
+    executive: Executive
+    flight_log: FlightLogWriter | None
+    ground_link: Any = None
+    realtime_report: list[str] = field(default_factory=list)
+
+    def close(self) -> None:
+        try:
+            self.loop.send_neutral()
+        finally:
+            if self.flight_log is not None:
+                self.flight_log.close()
+            if self.ground_link is not None:
+                self.ground_link.close()
+            self.link.close()
+
+    def summary(self) -> dict[str, Any]:
+        return {"cycles": self.loop.cycles, "mode": self.loop.mode_state.mode.name,
+                "can": self.link.counters(), "executive": self.executive.stats(),
+                "log_records": self.flight_log.records if self.flight_log else 0}
+
+
+def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
+                          ground_url: str | None = None) -> FlightSoftware:
+    """Wire the components for ``cfg``; nothing runs until ``executive.run``."""
+    af = cfg.airframe
+    controller = build_controller(af, cfg.control.law)
+    bus = open_bus(cfg.bus.interface, cfg.bus.channel)
+    link = CanDeviceLink(bus, max_pitch_rate_rad_s=cfg.bus.max_pitch_rate_rad_s)
+
+    path = cfg.log.path if log_path is None else log_path
+    flight_log = None
+    if path:
+        flight_log = FlightLogWriter(path, meta={
+            "config": cfg.source, "law": cfg.control.law, "clock": cfg.clock.source,
+            "bus": f"{cfg.bus.interface}:{cfg.bus.channel}", "sample_time_s": af.timing.sample_time_s,
+            "fin_limit_rad": cfg.control.fin_limit_rad, "tuning": af.tuning_name,
+            "started_unix_s": time.time()})
+
+    period_s = af.timing.sample_time_s
+    if cfg.clock.source == "gyro":
+        clock = TriggerClock(link.wait_for_sample, period_s, max(cfg.clock.watchdog_s, period_s))
+    else:
+        clock = WallClock(period_s, cfg.clock.spin_s)
+
+    loop = PitchLoop(controller, link, fin_limit_rad=cfg.control.fin_limit_rad,
+                     schedule=cfg.reference.schedule,
+                     rules=ModeRules(cfg.modes.good_samples_to_activate,
+                                     cfg.modes.missed_cycles_to_failsafe),
+                     auto_arm=cfg.modes.auto_arm, poll_bus=cfg.clock.source == "wall",
+                     flight_log=flight_log)
+    health = HealthMonitor(loop, link, time.monotonic_ns())
+    base_hz = round(1.0 / period_s)
+
+    ground = None
+    url = cfg.mavlink.ground_url if ground_url is None else ground_url
+    groups = [RateGroup("control", 1, [loop])]
+    if url:
+        from flightsw.ground_link import GroundLink  # pymavlink only when a ground link is asked for
+        ground = GroundLink(url, cfg, loop, baud=cfg.mavlink.baud)
+        groups.append(RateGroup("telemetry", max(1, base_hz // ground.rate_hz), [ground], phase=1))
+    groups.append(RateGroup("health", base_hz, [health], phase=base_hz // 2))
+    # Lockstep intervals are the simulator's, not ours: count only real slips there.
+    slip = float("inf") if cfg.clock.source == "gyro" else None
+    executive = Executive(clock, groups, slip_threshold_s=slip)
+    if ground is not None:
+        ground.executive = executive
+    return FlightSoftware(cfg, link, loop, executive, flight_log, ground)
+
+
+def describe(fs: FlightSoftware) -> str:
+    cfg = fs.config
+    return json.dumps({"bus": f"{cfg.bus.interface}:{cfg.bus.channel}", "clock": cfg.clock.source,
+                       "law": cfg.control.law, "tuning": cfg.airframe.tuning_name,
+                       "fin_limit_rad": cfg.control.fin_limit_rad,
+                       "groups": [(g.name, g.divisor) for g in fs.executive.groups]})

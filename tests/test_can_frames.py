@@ -1,0 +1,428 @@
+"""The CAN codec against the ICD, the DBC and cantools (no bus needed)."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import cantools
+import pytest
+
+from flightsw import can_frames as cf
+
+N_RANDOM = 3000
+
+
+def reference_crc8_sae_j1850(data: bytes) -> int:
+    """Bit-by-bit CRC-8/SAE-J1850, independent of the module's table."""
+    crc = 0xFF
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+    return crc ^ 0xFF
+
+
+def reference_frame_crc(frame_id: int, data: bytes) -> int:
+    return reference_crc8_sae_j1850(frame_id.to_bytes(2, "little") + bytes(data[:7]))
+
+
+@pytest.fixture(scope="module")
+def db():
+    return cantools.database.load_file(str(cf.DBC_PATH))
+
+
+@pytest.fixture
+def rng():
+    return random.Random(20060101)
+
+
+# --- CRC ----------------------------------------------------------------------
+def test_crc_check_value():
+    # icd.md and the reveng catalogue: check("123456789") = 0x4B.
+    assert cf.crc8_sae_j1850(b"123456789") == 0x4B
+
+
+@pytest.mark.parametrize(
+    "data_hex, crc",
+    [
+        # AUTOSAR SWS CRC Library, Crc_CalculateCRC8 (SAE J1850) examples.
+        ("00000000", 0x59),
+        ("F20183", 0x37),
+        ("0FAA0055", 0x79),
+        ("00FF5511", 0xB8),
+        ("332255AABBCCDDEEFF", 0xCB),
+        ("926B55", 0x8C),
+        ("FFFFFFFF", 0x74),
+    ],
+)
+def test_crc_known_vectors(data_hex, crc):
+    assert cf.crc8_sae_j1850(bytes.fromhex(data_hex)) == crc
+
+
+def test_crc_table_matches_bitwise_reference(rng):
+    for _ in range(500):
+        data = bytes(rng.randrange(256) for _ in range(rng.randrange(0, 12)))
+        assert cf.crc8_sae_j1850(data) == reference_crc8_sae_j1850(data)
+
+
+def test_frame_crc_covers_identifier_little_endian_then_bytes_0_to_6(rng):
+    data = bytes(rng.randrange(256) for _ in range(8))
+    for frame_id in (cf.GYRO_PITCH_RATE_ID, cf.FIN_CMD_ID, 0x701, 0x7FF, 0x001):
+        assert cf.frame_crc(frame_id, data) == reference_frame_crc(frame_id, data)
+    # Byte 7 is not covered; the identifier is.
+    assert cf.frame_crc(0x100, data[:7] + b"\x00") == cf.frame_crc(0x100, data[:7] + b"\xff")
+    # Ids 0x100 and 0x101 differ in one bit, which a CRC always detects.
+    assert cf.frame_crc(0x100, data) != cf.frame_crc(0x101, data)
+
+
+def test_frame_crc_refuses_bad_input():
+    with pytest.raises(ValueError, match="11-bit"):
+        cf.frame_crc(0x800, bytes(8))
+    with pytest.raises(ValueError, match="bytes 0..6"):
+        cf.frame_crc(0x100, bytes(6))
+
+
+# --- DBC --------------------------------------------------------------------------
+def test_dbc_matches_icd(db):
+    assert {node.name for node in db.nodes} == {"FCC", "GYRO", "FIN_SERVOS"}
+    ids = {m.frame_id: m for m in db.messages}
+    assert set(ids) == {0x100, 0x101, 0x102, 0x701, 0x702, 0x703}
+    gyro = ids[0x100]
+    rate = gyro.get_signal_by_name("pitch_rate")
+    assert (rate.start, rate.length, rate.is_signed, rate.scale, rate.unit) == (0, 32, True, 1e-6, "rad/s")
+    for name, start in (("status_valid", 40), ("status_sensor_fault", 41), ("status_over_range", 42)):
+        bit = gyro.get_signal_by_name(name)
+        assert (bit.start, bit.length) == (start, 1) and bit.choices
+    for frame_id in (0x101, 0x102):
+        for i in range(4):
+            fin = ids[frame_id].get_signal_by_name(f"fin{i + 1}")
+            assert (fin.start, fin.length, fin.is_signed, fin.scale, fin.unit) == (12 * i, 12, True, 1e-4, "rad")
+            assert (fin.minimum, fin.maximum) == (-0.2047, 0.2047)
+        assert ids[frame_id].get_signal_by_name("seq").start == 48
+    for node in (1, 2, 3):
+        status = ids[0x700 + node]
+        state = status.get_signal_by_name("state")
+        assert (state.start, state.length) == (32, 8)
+        assert {int(k): str(v) for k, v in state.choices.items()} == {
+            0: "boot",
+            1: "operational",
+            2: "degraded",
+            3: "fault",
+        }
+        assert status.get_signal_by_name("uptime").unit == "s"
+    for message in db.messages:
+        assert message.length == 8
+        assert all(s.byte_order == "little_endian" for s in message.signals)
+        crc = message.get_signal_by_name("crc")
+        assert (crc.start, crc.length) == (56, 8)
+
+
+def test_dbc_comment_defines_fin_numbering_and_sign(db):
+    comment = db.get_message_by_name("FIN_CMD").comment
+    for phrase in (
+        "fin1 is upper-right",
+        "fin2 lower-right",
+        "fin3 lower-left",
+        "fin4 upper-left",
+        "looking forward from behind",
+        "right-hand rule",
+        "(+d, +d, -d, -d)",
+    ):
+        assert phrase in comment
+
+
+def test_codec_constants_come_from_dbc():
+    assert cf.FIN_ENCODING_LIMIT_RAD == 0.2047
+    assert cf.FIN_QUANTUM_RAD == 1e-4
+    assert [cf.node_status_id(n) for n in cf.NodeId] == [0x701, 0x702, 0x703]
+    with pytest.raises(ValueError, match="not an ICD node"):
+        cf.node_status_id(4)
+
+
+# --- round trips ------------------------------------------------------------------
+def test_gyro_round_trip(rng):
+    for _ in range(N_RANDOM):
+        rate = rng.uniform(-30.0, 30.0)
+        seq = rng.randrange(256)
+        flags = [rng.random() < 0.5 for _ in range(3)]
+        data = cf.encode_gyro_pitch_rate(rate, seq, valid=flags[0], sensor_fault=flags[1], over_range=flags[2])
+        assert len(data) == 8 and data[7] == reference_frame_crc(0x100, data)
+        sample = cf.decode_gyro_pitch_rate(data)
+        assert abs(sample.pitch_rate_rad_s - rate) <= 0.5e-6 + 1e-12
+        assert (sample.seq, sample.valid, sample.sensor_fault, sample.over_range) == (seq, *flags)
+
+
+@pytest.mark.parametrize("encode, frame_id", [(cf.encode_fin_cmd, 0x101), (cf.encode_fin_pos, 0x102)])
+def test_fin_round_trip_rounds_to_quantum(rng, encode, frame_id):
+    for _ in range(N_RANDOM):
+        fins = tuple(rng.uniform(-0.2047, 0.2047) for _ in range(4))
+        seq = rng.randrange(256)
+        data = encode(fins, seq)
+        assert data[7] == reference_frame_crc(frame_id, data)
+        frame = cf.decode_fin_frame(data)
+        assert frame.seq == seq
+        for sent, got in zip(fins, frame.fins_rad):
+            assert got == round(sent / 1e-4) * 1e-4
+            assert abs(got - sent) <= 0.5e-4 + 1e-12
+
+
+def test_fin_pure_pitch_pattern_survives():
+    d = 0.0371
+    frame = cf.decode_fin_frame(cf.encode_fin_cmd((d, d, -d, -d), 7))
+    assert frame.fins_rad == (d, d, -d, -d)
+
+
+def test_node_status_round_trip(rng):
+    for _ in range(500):
+        node = rng.choice(list(cf.NodeId))
+        uptime = rng.randrange(2**32)
+        state = rng.choice(list(cf.NodeState))
+        seq = rng.randrange(256)
+        data = cf.encode_node_status(node, uptime, state, seq)
+        frame_id = cf.node_status_id(node)
+        assert data[7] == reference_frame_crc(frame_id, data)
+        assert cf.decode_node_status(frame_id, data) == cf.NodeStatus(node, uptime, state, seq)
+
+
+def test_decoders_refuse_wrong_length_and_id():
+    with pytest.raises(ValueError, match="8 bytes"):
+        cf.decode_gyro_pitch_rate(bytes(7))
+    with pytest.raises(ValueError, match="8 bytes"):
+        cf.decode_fin_frame(bytes(9))
+    with pytest.raises(ValueError, match="not a NODE_STATUS"):
+        cf.decode_node_status(0x100, bytes(8))
+
+
+# --- the compiled fast path equals cantools ------------------------------------------
+def _with_reference_crc(frame_id: int, data: bytes) -> bytes:
+    return bytes(data[:7]) + bytes((reference_frame_crc(frame_id, data),))
+
+
+def test_fast_encode_equals_cantools(db, rng):
+    for _ in range(N_RANDOM):
+        rate = rng.uniform(-2147.0, 2147.0)
+        seq = rng.randrange(256)
+        flags = [rng.randrange(2) for _ in range(3)]
+        expected = db.encode_message(
+            0x100,
+            {
+                "pitch_rate": rate,
+                "seq": seq,
+                "status_valid": flags[0],
+                "status_sensor_fault": flags[1],
+                "status_over_range": flags[2],
+                "crc": 0,
+            },
+        )
+        got = cf.encode_gyro_pitch_rate(rate, seq, valid=flags[0], sensor_fault=flags[1], over_range=flags[2])
+        assert got == _with_reference_crc(0x100, expected)
+
+        fins = [rng.uniform(-0.2047, 0.2047) for _ in range(4)]
+        signals = {f"fin{i + 1}": v for i, v in enumerate(fins)} | {"seq": seq, "crc": 0}
+        for frame_id, encode in ((0x101, cf.encode_fin_cmd), (0x102, cf.encode_fin_pos)):
+            expected = db.encode_message(frame_id, signals)
+            assert encode(fins, seq) == _with_reference_crc(frame_id, expected)
+
+        node = rng.choice(list(cf.NodeId))
+        uptime, state = rng.randrange(2**32), rng.randrange(4)
+        frame_id = 0x700 + node
+        expected = db.encode_message(frame_id, {"uptime": uptime, "state": state, "seq": seq, "crc": 0})
+        assert cf.encode_node_status(node, uptime, state, seq) == _with_reference_crc(frame_id, expected)
+
+
+def test_fast_decode_equals_cantools(db, rng):
+    for _ in range(N_RANDOM):
+        data = bytes(rng.randrange(256) for _ in range(8))
+        ref = db.decode_message(0x100, data, decode_choices=False)
+        sample = cf.decode_gyro_pitch_rate(data)
+        assert sample.pitch_rate_rad_s == ref["pitch_rate"]
+        assert sample.seq == ref["seq"]
+        assert (sample.valid, sample.sensor_fault, sample.over_range) == (
+            bool(ref["status_valid"]),
+            bool(ref["status_sensor_fault"]),
+            bool(ref["status_over_range"]),
+        )
+        for frame_id in (0x101, 0x102):
+            ref = db.decode_message(frame_id, data, decode_choices=False)
+            frame = cf.decode_fin_frame(data)
+            assert frame.fins_rad == tuple(ref[f"fin{i + 1}"] for i in range(4))
+            assert frame.seq == ref["seq"]
+        node_data = data[:4] + bytes((rng.randrange(4),)) + data[5:]
+        for frame_id in (0x701, 0x702, 0x703):
+            ref = db.decode_message(frame_id, node_data, decode_choices=False)
+            status = cf.decode_node_status(frame_id, node_data)
+            assert (status.uptime_s, int(status.state), status.seq) == (ref["uptime"], ref["state"], ref["seq"])
+
+
+def test_fast_path_follows_the_dbc(tmp_path, rng):
+    # The codec is compiled from the DBC, not hard-wired: double the fin scale in a copy.
+    text = cf.DBC_PATH.read_text().replace("(0.0001,0) [-0.2047|0.2047]", "(0.0002,0) [-0.4094|0.4094]")
+    path = tmp_path / "coarse_fins.dbc"
+    path.write_text(text)
+    codec = cf.load_codec(path)
+    assert codec.fin_encoding_limit_rad == 0.4094 and codec.fin_quantum_rad == 2e-4
+    for _ in range(200):
+        fins = [rng.uniform(-0.4094, 0.4094) for _ in range(4)]
+        signals = {f"fin{i + 1}": v for i, v in enumerate(fins)} | {"seq": 3, "crc": 0}
+        expected = codec.database.encode_message(0x101, signals)
+        data = codec.encode_fin_cmd(fins, 3)
+        assert data == _with_reference_crc(0x101, expected)
+        assert codec.decode_fin_frame(data).fins_rad == tuple(
+            codec.database.decode_message(0x101, data)[f"fin{i + 1}"] for i in range(4)
+        )
+
+
+def test_codec_refuses_a_dbc_it_cannot_compile(tmp_path):
+    # Only fin2 of FIN_CMD changed: the four fins no longer share one layout.
+    text = cf.DBC_PATH.read_text().replace(
+        'SG_ fin2 : 12|12@1- (0.0001,0) [-0.2047|0.2047] "rad" FIN_SERVOS',
+        'SG_ fin2 : 12|12@1- (0.0002,0) [-0.4094|0.4094] "rad" FIN_SERVOS',
+    )
+    path = tmp_path / "changed.dbc"
+    path.write_text(text)
+    with pytest.raises(ValueError, match="FIN_POS must have the same layout|share one length"):
+        cf.load_codec(path)
+    with pytest.raises(FileNotFoundError, match="DBC file"):
+        cf.load_codec(tmp_path / "missing.dbc")
+
+
+# --- encode refuses what it cannot represent -----------------------------------------
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, 0.2048, -0.2048, 1.0])
+@pytest.mark.parametrize("position", range(4))
+def test_fin_encode_refuses_nan_inf_out_of_range(bad, position):
+    fins = [0.01, -0.01, 0.02, -0.02]
+    fins[position] = bad
+    with pytest.raises(ValueError, match=f"fin{position + 1}"):
+        cf.encode_fin_cmd(fins, 0)
+    with pytest.raises(ValueError, match=f"fin{position + 1}"):
+        cf.encode_fin_pos(fins, 0)
+
+
+def test_fin_encode_configured_limit_refuses_without_clamping():
+    assert cf.decode_fin_frame(cf.encode_fin_cmd((0.05, -0.05, 0.05, -0.05), 1, fin_limit_rad=0.05)).fins_rad == (
+        0.05,
+        -0.05,
+        0.05,
+        -0.05,
+    )
+    with pytest.raises(ValueError, match="send neutral"):
+        cf.encode_fin_cmd((0.0, 0.0500001, 0.0, 0.0), 1, fin_limit_rad=0.05)
+    with pytest.raises(ValueError, match="fin_limit_rad"):
+        cf.encode_fin_cmd((0.0, 0.0, 0.0, 0.0), 1, fin_limit_rad=0.3)
+
+
+@pytest.mark.parametrize(
+    "call, exc, match",
+    [
+        (lambda: cf.encode_fin_cmd((0.0, 0.0, 0.0), 0), ValueError, "4 fin values"),
+        (lambda: cf.encode_fin_cmd((0.0,) * 4, 256), ValueError, "uint8"),
+        (lambda: cf.encode_fin_cmd((0.0,) * 4, -1), ValueError, "uint8"),
+        (lambda: cf.encode_fin_cmd((0.0,) * 4, 1.0), TypeError, None),
+        (lambda: cf.encode_gyro_pitch_rate(math.nan, 0), ValueError, "pitch_rate_rad_s"),
+        (lambda: cf.encode_gyro_pitch_rate(math.inf, 0), ValueError, "pitch_rate_rad_s"),
+        (lambda: cf.encode_gyro_pitch_rate(2148.0, 0), ValueError, "pitch_rate_rad_s"),
+        (lambda: cf.encode_node_status(1, 10, 4, 0), ValueError, "NodeState"),
+        (lambda: cf.encode_node_status(5, 10, 1, 0), ValueError, "not an ICD node"),
+        (lambda: cf.encode_node_status(1, -1, 1, 0), ValueError, "uptime_s"),
+        (lambda: cf.encode_node_status(1, 2**32, 1, 0), ValueError, "uptime_s"),
+        (lambda: cf.encode_node_status(1, 1.5, 1, 0), TypeError, None),
+    ],
+)
+def test_encode_refuses_bad_input(call, exc, match):
+    with pytest.raises(exc, match=match):
+        call()
+
+
+# --- FrameReceiver ---------------------------------------------------------------
+def _with_valid_crc(frame_id: int, data: bytes) -> bytes:
+    return bytes(data[:7]) + bytes((cf.frame_crc(frame_id, data),))
+
+
+def _expect(counters: dict[str, int], **nonzero: int) -> None:
+    expected = dict.fromkeys(counters, 0) | nonzero
+    assert counters == expected
+
+
+def test_receiver_accepts_and_counts_each_rejection_kind():
+    rx = cf.FrameReceiver([cf.GYRO_PITCH_RATE_ID, cf.FIN_POS_ID, 0x702])
+    good = cf.encode_gyro_pitch_rate(0.5, 10)
+    assert rx.accept(0x100, good) == cf.GyroSample(0.5, 10, True, False, False)
+
+    assert rx.accept(0x123, good) is None  # unknown id
+    assert rx.accept(0x101, cf.encode_fin_cmd((0.0,) * 4, 0)) is None  # ICD id, not handled here
+    assert rx.accept(0x100, good, is_extended_id=True) is None  # 29-bit frame
+    assert rx.accept(0x100, good[:7]) is None  # dlc 7
+    assert rx.accept(0x100, good + b"\x00") is None  # dlc 9
+    corrupted = bytearray(cf.encode_gyro_pitch_rate(0.5, 11))
+    corrupted[2] ^= 0x10
+    assert rx.accept(0x100, corrupted) is None  # crc
+    assert rx.accept(0x100, cf.encode_gyro_pitch_rate(0.7, 10)) is None  # counter did not advance
+    assert rx.accept(0x100, cf.encode_gyro_pitch_rate(25.0, 11)) is None  # |rate| > 20 rad/s
+    _expect(rx.counters(), accepted=1, unknown_id=3, length=2, crc=1, stale_counter=1, range=1)
+
+    # Only accepted frames advance the counter: seq 11 was dropped, 12 is a gap of one.
+    assert rx.accept(0x100, cf.encode_gyro_pitch_rate(-0.5, 12)).seq == 12
+    _expect(rx.counters(), accepted=2, unknown_id=3, length=2, crc=1, stale_counter=1, range=1, seq_gap=1, frames_lost=1)
+
+
+def test_receiver_range_checks_fins_and_node_state():
+    rx = cf.FrameReceiver([cf.FIN_POS_ID, 0x702], fin_limit_rad=0.06)
+    assert rx.accept(0x102, cf.encode_fin_pos((0.06, -0.06, 0.0, 0.0), 1)) is not None
+    assert rx.accept(0x102, cf.encode_fin_pos((0.0, 0.0, 0.0601, 0.0), 2)) is None
+    # The gyro limit is inclusive in the same way.
+    rx_gyro = cf.FrameReceiver([cf.GYRO_PITCH_RATE_ID], max_pitch_rate_rad_s=3.0)
+    assert rx_gyro.accept(0x100, cf.encode_gyro_pitch_rate(-3.0, 1)) is not None
+    assert rx_gyro.accept(0x100, cf.encode_gyro_pitch_rate(3.000001, 2)) is None
+    # raw -2048 (-0.2048 rad) is the one value the 12-bit field holds beyond the DBC range.
+    rx_default = cf.FrameReceiver([cf.FIN_POS_ID])
+    raw_min = _with_valid_crc(0x102, (0x800).to_bytes(7, "little") + b"\x00")
+    assert cf.decode_fin_frame(raw_min).fins_rad[0] == -0.2048
+    assert rx_default.accept(0x102, raw_min) is None
+    _expect(rx_default.counters(), range=1)
+    bad_state = _with_valid_crc(0x702, (100).to_bytes(4, "little") + bytes((7, 1, 0, 0)))
+    assert rx.accept(0x702, bad_state) is None
+    good_state = cf.encode_node_status(cf.NodeId.GYRO, 100, cf.NodeState.DEGRADED, 1)
+    assert rx.accept(0x702, good_state) == cf.NodeStatus(cf.NodeId.GYRO, 100, cf.NodeState.DEGRADED, 1)
+    _expect(rx.counters(), accepted=2, range=2)
+
+
+def test_receiver_counters_are_per_id_and_wrap():
+    rx = cf.FrameReceiver([cf.GYRO_PITCH_RATE_ID, cf.FIN_CMD_ID])
+    for seq in (254, 255, 0, 1):
+        assert rx.accept(0x100, cf.encode_gyro_pitch_rate(0.0, seq)) is not None
+    # Same seq on another id is not stale.
+    assert rx.accept(0x101, cf.encode_fin_cmd((0.0,) * 4, 1)) is not None
+    assert rx.last_seq(0x100) == 1 and rx.last_seq(0x101) == 1
+    # 1 -> 200 loses 198 samples; 200 -> 3 across the wrap loses 58.
+    assert rx.accept(0x100, cf.encode_gyro_pitch_rate(0.0, 200)) is not None
+    assert rx.accept(0x100, cf.encode_gyro_pitch_rate(0.0, 3)) is not None
+    _expect(rx.counters(), accepted=7, seq_gap=2, frames_lost=198 + 58)
+
+
+def test_receiver_counters_dict_is_a_copy():
+    rx = cf.FrameReceiver([cf.GYRO_PITCH_RATE_ID])
+    snapshot = rx.counters()
+    snapshot["crc"] = 99
+    assert rx.counters()["crc"] == 0
+    assert set(snapshot) == {"accepted", *cf.REJECTION_KINDS, "seq_gap", "frames_lost"}
+
+
+def test_receiver_refuses_bad_configuration():
+    with pytest.raises(ValueError, match="not in the ICD"):
+        cf.FrameReceiver([0x555])
+    with pytest.raises(ValueError, match="max_pitch_rate_rad_s"):
+        cf.FrameReceiver([0x100], max_pitch_rate_rad_s=math.nan)
+    with pytest.raises(ValueError, match="fin_limit_rad"):
+        cf.FrameReceiver([0x101], fin_limit_rad=-1.0)
+
+
+def test_receiver_rejects_every_single_bit_flip():
+    # CRC-8 detects all single-bit errors in the 7 covered bytes and in the CRC byte.
+    rx = cf.FrameReceiver([cf.FIN_CMD_ID])
+    good = cf.encode_fin_cmd((0.01, 0.01, -0.01, -0.01), 5)
+    for bit in range(64):
+        flipped = bytearray(good)
+        flipped[bit // 8] ^= 1 << (bit % 8)
+        assert rx.accept(0x101, flipped) is None
+    _expect(rx.counters(), crc=64)

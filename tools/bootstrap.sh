@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Set everything up from a fresh clone: a virtual environment in .venv with the
+# project (editable) and its test dependencies. Idempotent; quick when done.
+# Needs python3 (>= 3.11) with venv, and for the bus tests unshare + ip
+# (util-linux, iproute2), which Debian and Ubuntu ship by default.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+if ! "$PY" -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null; then
+    echo "bootstrap: need Python >= 3.11 as '$PY' (set PYTHON=...)" >&2
+    exit 1
+fi
+if [ ! -x .venv/bin/python ]; then
+    echo "bootstrap: creating .venv" >&2
+    "$PY" -m venv .venv
+fi
+stamp=.venv/.installed-$(sha1sum pyproject.toml | cut -c1-12)
+if [ ! -f "$stamp" ]; then
+    echo "bootstrap: installing the project and its dependencies into .venv" >&2
+    .venv/bin/python -m pip install --quiet --disable-pip-version-check -e '.[test]'
+    rm -f .venv/.installed-*
+    touch "$stamp"
+fi
