@@ -95,6 +95,20 @@ class Dispersion:
 
 
 @dataclass(frozen=True)
+class Simulation:
+    """[simulation]: plant options for sim/ and hil/; validated here, unused in flight."""
+
+    physics_step_s: float = spec(gt=0.0, le=0.01, default=0.001)
+    gravity: bool = spec(default=True)
+    trim_forces: bool = spec(default=True)
+    airspeed_hold: bool = spec(default=True)
+
+    def plant_options(self) -> dict:
+        return {"physics_step_s": self.physics_step_s, "gravity": self.gravity,
+                "trim_forces": self.trim_forces, "airspeed_hold": self.airspeed_hold}
+
+
+@dataclass(frozen=True)
 class AirframeConfig:
     """The whole airframe config; ``source`` is the file it came from."""
 
@@ -107,6 +121,7 @@ class AirframeConfig:
     tunings: Mapping[str, DmpfcTuning]
     compensator: Compensator
     dispersion: Dispersion
+    simulation: Simulation
     raw: Mapping[str, Any] = field(repr=False)
     source: str = "<memory>"
 
@@ -127,7 +142,7 @@ def _replace(cfg: AirframeConfig, **changes) -> AirframeConfig:
 
 _SECTIONS = {"environment": Environment, "airframe": Airframe, "actuator": Actuator,
              "gyro": Gyro, "timing": Timing, "compensator": Compensator,
-             "dispersion": Dispersion}
+             "dispersion": Dispersion, "simulation": Simulation}
 
 
 def airframe_from_dict(raw: Mapping[str, Any], source: str = "<memory>") -> AirframeConfig:
@@ -139,9 +154,9 @@ def airframe_from_dict(raw: Mapping[str, Any], source: str = "<memory>") -> Airf
         raise ConfigError(f"{source}: unknown table(s) {', '.join(unknown)}")
     sections = {}
     for name, cls in _SECTIONS.items():
-        if name not in raw:
+        if name not in raw and name != "simulation":
             raise ConfigError(f"{source}: [{name}] missing")
-        sections[name] = build_section(cls, raw[name], f"{source}: [{name}]")
+        sections[name] = build_section(cls, raw.get(name, {}), f"{source}: [{name}]")
     dmpfc = raw.get("dmpfc")
     if not isinstance(dmpfc, Mapping):
         raise ConfigError(f"{source}: [dmpfc] missing")

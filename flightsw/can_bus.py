@@ -21,9 +21,9 @@ still shows the parent namespace until it is remounted.
 from __future__ import annotations
 
 import ipaddress
-import logging
 import socket
 import struct
+import time
 from typing import Any
 
 import can
@@ -44,7 +44,6 @@ __all__ = [
     "open_bus",
 ]
 
-_log = logging.getLogger(__name__)
 
 #: python-can's IPv4 default group, administratively scoped (RFC 2365). IPv6
 #: groups would need extra routes in the namespace, so IPv4 is the default.
@@ -188,13 +187,19 @@ class _NoEchoUdpMulticastBus(UdpMulticastBus):
             raise can.CanOperationError("udp_multicast send was truncated")
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        result = self._rx.recv(timeout)
-        if not result:
-            return None, False
-        data, sender, timestamp = result
-        if sender[1] == self._tx_port and not self._receive_own:
-            # Our own datagram looped back; BusABC.recv waits on for the rest of the timeout.
-            return None, False
+        deadline = None if timeout is None else time.monotonic() + timeout
+        remaining = timeout
+        while True:
+            result = self._rx.recv(remaining)
+            if not result:
+                return None, False
+            data, sender, timestamp = result
+            if sender[1] != self._tx_port or self._receive_own:
+                break
+            # Our own datagram looped back. Skip it here rather than return None:
+            # with timeout 0 (a draining poll) None would hide frames queued behind it.
+            if deadline is not None:
+                remaining = max(0.0, deadline - time.monotonic())
         try:
             msg = unpack_message(data, replace={"timestamp": timestamp}, check=True)
         except Exception as error:

@@ -6,6 +6,8 @@ The DBC file ``configs/pitch_axis.dbc`` is the definition of every frame
 compiled into shift/mask tuples so that the per-cycle path is plain integer
 and float arithmetic with no dictionaries. The tests check this fast path
 against cantools' own ``encode_message``/``decode_message`` on random frames.
+(tools/bench_can.py: encode + CRC about 1-2 us against 7 us through cantools,
+which also builds a dict per frame; the margin is for slower flight computers.)
 
 Every frame ends with a CRC-8/SAE-J1850 in byte 7 over the 11-bit identifier
 as two bytes little-endian followed by data bytes 0..6.
@@ -228,6 +230,9 @@ def _compile_field(message, name: str) -> _Field:
             f"DBC signal {message.name}.{name} must be a little-endian integer "
             "signal for the compiled codec"
         )
+    if signal.offset != 0:
+        # The ICD has no offsets; range limits are compared in raw units.
+        raise ValueError(f"DBC signal {message.name}.{name} has an offset; the ICD signals have none")
     length = signal.length
     minimum = signal.minimum
     maximum = signal.maximum
@@ -282,17 +287,6 @@ def _raw(field: _Field, value: float, what: str) -> int:
 
 def _unsigned(u: int, field: _Field) -> int:
     return (u >> field.start_bit) & field.mask
-
-
-def _signed_raw(u: int, field: _Field) -> int:
-    raw = (u >> field.start_bit) & field.mask
-    if raw & field.sign_bit:
-        raw -= field.mask + 1
-    return raw
-
-
-def _signed_scaled(u: int, field: _Field) -> float:
-    return _signed_raw(u, field) * field.scale + field.offset
 
 
 def _raw_limit(limit: float, field: _Field) -> int:
@@ -358,6 +352,13 @@ class FrameCodec:
             for fld in self._fins
         ):
             raise ValueError("DBC fin1..fin4 must share one length, scale and symmetric range")
+        # The four fins share one layout, so decoding needs only their shifts.
+        self._fin_shifts = tuple(fld.start_bit for fld in self._fins)
+        self._fin_mask = fin1.mask
+        self._fin_sign = fin1.sign_bit
+        self._fin_wrap = fin1.mask + 1
+        self._fin_scale = fin1.scale
+        self._fin_offset = fin1.offset
         #: Largest |fin| the frame can carry, from the DBC range (0.2047 rad).
         self.fin_encoding_limit_rad = self._fins[0].maximum
         #: Resolution of a fin value, the DBC scale (1e-4 rad).
@@ -426,9 +427,16 @@ class FrameCodec:
         )
         return self._finish(self._gyro.crc_seed, u)
 
-    def _decode_gyro_u(self, u: int) -> GyroSample:
+    def _decode_gyro_u(self, u: int, raw_limit: int) -> GyroSample | None:
+        """Sample from the frame as an int; None when |raw rate| > raw_limit."""
+        rate = self._g_rate
+        raw = (u >> rate.start_bit) & rate.mask
+        if raw & rate.sign_bit:
+            raw -= rate.mask + 1
+        if raw > raw_limit or raw < -raw_limit:
+            return None
         return GyroSample(
-            _signed_scaled(u, self._g_rate),
+            raw * rate.scale + rate.offset,
             (u >> self._g_seq) & 0xFF,
             bool((u >> self._g_valid) & 1),
             bool((u >> self._g_fault) & 1),
@@ -438,7 +446,7 @@ class FrameCodec:
     def decode_gyro_pitch_rate(self, data: bytes | bytearray) -> GyroSample:
         """Unpack GYRO_PITCH_RATE without integrity checks (see `FrameReceiver`)."""
         self._check_length(data, "GYRO_PITCH_RATE")
-        return self._decode_gyro_u(int.from_bytes(data, "little"))
+        return self._decode_gyro_u(int.from_bytes(data, "little"), self._g_rate.mask)
 
     # -- FIN_CMD / FIN_POS ---------------------------------------------------
     def _encode_fins(self, layout: _Layout, fins_rad: Sequence[float], seq: int, fin_limit_rad: float | None) -> bytes:
@@ -492,17 +500,27 @@ class FrameCodec:
         """
         return self._encode_fins(self._fin_pos, fins_rad, seq, fin_limit_rad)
 
-    def _decode_fins_u(self, u: int) -> FinFrame:
-        f1, f2, f3, f4 = self._fins
-        return FinFrame(
-            (_signed_scaled(u, f1), _signed_scaled(u, f2), _signed_scaled(u, f3), _signed_scaled(u, f4)),
-            (u >> self._fin_seq) & 0xFF,
-        )
+    def _decode_fins_u(self, u: int, raw_limit: int) -> FinFrame | None:
+        """Fins from the frame as an int; None when any |raw fin| > raw_limit."""
+        mask = self._fin_mask
+        sign = self._fin_sign
+        wrap = self._fin_wrap
+        scale = self._fin_scale
+        offset = self._fin_offset
+        fins = []
+        for shift in self._fin_shifts:
+            raw = (u >> shift) & mask
+            if raw & sign:
+                raw -= wrap
+            if raw > raw_limit or raw < -raw_limit:
+                return None
+            fins.append(raw * scale + offset)
+        return FinFrame(tuple(fins), (u >> self._fin_seq) & 0xFF)
 
     def decode_fin_frame(self, data: bytes | bytearray) -> FinFrame:
         """Unpack FIN_CMD or FIN_POS without integrity checks (see `FrameReceiver`)."""
         self._check_length(data, "FIN_CMD/FIN_POS")
-        return self._decode_fins_u(int.from_bytes(data, "little"))
+        return self._decode_fins_u(int.from_bytes(data, "little"), self._fin_mask)
 
     # -- NODE_STATUS -----------------------------------------------------------
     def encode_node_status(self, node: int, uptime_s: int, state: int, seq: int) -> bytes:
@@ -593,6 +611,8 @@ class FrameReceiver:
     frame whose seq is not last + 1 (mod 256) also counts a ``seq_gap`` and
     adds the number of frames skipped to ``frames_lost``. Only accepted frames
     update the last seq, so a dropped frame shows up as a gap afterwards.
+    Limits are inclusive and compared on the raw integers, so a frame carrying
+    exactly the limit passes.
 
     Parameters
     ----------
@@ -646,16 +666,10 @@ class FrameReceiver:
         self._counts = dict.fromkeys(("accepted", *REJECTION_KINDS, "seq_gap", "frames_lost"), 0)
 
     def _checked_gyro(self, frame_id: int, u: int) -> GyroSample | None:
-        if abs(_signed_raw(u, self._codec._g_rate)) > self._rate_raw_limit:
-            return None
-        return self._codec._decode_gyro_u(u)
+        return self._codec._decode_gyro_u(u, self._rate_raw_limit)
 
     def _checked_fins(self, frame_id: int, u: int) -> FinFrame | None:
-        limit = self._fin_raw_limit
-        for field in self._codec._fins:
-            if abs(_signed_raw(u, field)) > limit:
-                return None
-        return self._codec._decode_fins_u(u)
+        return self._codec._decode_fins_u(u, self._fin_raw_limit)
 
     def _checked_node(self, frame_id: int, u: int) -> NodeStatus | None:
         return self._codec._decode_node_u(frame_id, u)

@@ -124,7 +124,8 @@ NO_TRIM = TrimLoads()
 
 
 def make_derivatives(
-    params: AirframeParams, *, trim: TrimLoads = NO_TRIM, gravity: bool = True
+    params: AirframeParams, *, trim: TrimLoads = NO_TRIM, gravity: bool = True,
+    airspeed_hold: bool = False,
 ) -> FastDerivatives:
     """Build the fast right-hand side f(v_x, v_z, theta, omega, delta_a).
 
@@ -139,6 +140,12 @@ def make_derivatives(
         Constant body-frame loads added to Eq. 8.
     gravity : bool
         Include the m g terms of Eq. 1.
+    airspeed_hold : bool
+        Hold the airspeed constant, as the paper's Sec. 4 assumes for the
+        glide stage ("the velocity ... is assumed to be constant"): an axial
+        force (thrust/brake) makes d|v|/dt = 0, so dv_x/dt = -v_z dv_z/dt / v_x.
+        Without it, pitching up trades speed for height (phugoid) over tens of
+        seconds, which no pitch-attitude study of the paper includes.
     """
     atan2 = math.atan2
     sqrt = math.sqrt
@@ -158,6 +165,7 @@ def make_derivatives(
     trim_x = trim.force_x_n
     trim_z = trim.force_z_n
     trim_m = trim.moment_n_m
+    hold = bool(airspeed_hold)
 
     def derivatives(v_x: float, v_z: float, theta: float, omega: float, delta_a: float):
         flow_z = v_z + omega * pressure_arm
@@ -177,11 +185,12 @@ def make_derivatives(
         force_x = (lift + control) * sin_a - drag * cos_a + trim_x
         force_z = (control - lift) * cos_a - drag * sin_a + trim_z
         moment = q_s * body_moment_slope * alpha + control * cos_a * control_arm + trim_m
-        return (
-            force_x * inv_mass - g * sin(theta) - omega * v_z,
-            force_z * inv_mass + g * cos(theta) + omega * v_x,
-            moment * inv_inertia,
-        )
+        dv_z = force_z * inv_mass + g * cos(theta) + omega * v_x
+        if hold:
+            dv_x = -v_z * dv_z / v_x
+        else:
+            dv_x = force_x * inv_mass - g * sin(theta) - omega * v_z
+        return (dv_x, dv_z, moment * inv_inertia)
 
     return derivatives
 
@@ -274,19 +283,22 @@ class Airframe:
         Include gravity (Eq. 1).
     """
 
-    def __init__(self, params: AirframeParams, *, trim_forces: bool = True, gravity: bool = True) -> None:
+    def __init__(self, params: AirframeParams, *, trim_forces: bool = True, gravity: bool = True,
+                 airspeed_hold: bool = False) -> None:
         if not isinstance(params, AirframeParams):
             raise TypeError(f"params must be AirframeParams, got {type(params).__name__}")
         self.params = params
         self.trim_forces = bool(trim_forces)
         self.gravity = bool(gravity)
+        self.airspeed_hold = bool(airspeed_hold)
         self.reset(params.linearisation_state())
 
     def reset(self, state: State) -> TrimLoads:
         """Recompute the trim loads for ``state`` (zero loads if trim_forces is off)."""
         state = _checked_state(state)
         self.trim = trim_loads(self.params, state, gravity=self.gravity) if self.trim_forces else NO_TRIM
-        self._fast = make_derivatives(self.params, trim=self.trim, gravity=self.gravity)
+        self._fast = make_derivatives(self.params, trim=self.trim, gravity=self.gravity,
+                                      airspeed_hold=self.airspeed_hold)
         self.step_rk4 = make_rk4_step(self._fast)
         return self.trim
 

@@ -51,6 +51,8 @@ class Plant:
     trim_forces : bool, default True
         Make each reset state an equilibrium (see ``sim.airframe.trim_loads``).
     gravity : bool, default True
+    airspeed_hold : bool, default False
+        Hold |v| constant (paper Sec. 4); see ``sim.airframe.make_derivatives``.
     track_position : bool, default False
         Also integrate the ground track x and altitude h (trapezoid rule) for plots.
     initial_state : tuple, optional
@@ -69,6 +71,7 @@ class Plant:
         rng: np.random.Generator | None = None,
         trim_forces: bool = True,
         gravity: bool = True,
+        airspeed_hold: bool = False,
         track_position: bool = False,
         initial_state: State | None = None,
     ) -> None:
@@ -76,7 +79,8 @@ class Plant:
         if not (math.isfinite(physics_step_s) and physics_step_s > 0.0):
             raise ValueError(f"physics step must be finite and > 0 s, got {physics_step_s!r}")
         self.physics_step_s = physics_step_s
-        self.airframe = Airframe(airframe, trim_forces=trim_forces, gravity=gravity)
+        self.airframe = Airframe(airframe, trim_forces=trim_forces, gravity=gravity,
+                                 airspeed_hold=airspeed_hold)
         self.actuators = FinActuators(actuator, physics_step_s)
         self.gyro = Gyro(gyro, physics_step_s, gyro_sample_interval_s, rng)
         self.delay = TransportDelay(command_delay_s, physics_step_s, _ZERO_FINS)

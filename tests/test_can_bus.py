@@ -119,6 +119,21 @@ def test_udp_multicast_does_not_hear_itself(udp_endpoint):
         assert b.recv(timeout=0.1) is None
 
 
+def test_udp_multicast_own_echoes_do_not_hide_queued_frames(udp_endpoint):
+    # A draining poll, recv(0.0), must reach a peer's frame queued behind our own echoes.
+    group, port = udp_endpoint
+    with can_bus.open_bus("udp_multicast", group, port=port) as fcc, can_bus.open_bus(
+        "udp_multicast", group, port=port
+    ) as gyro:
+        for seq in range(3):
+            fcc.send(can.Message(arbitration_id=0x101, data=cf.encode_fin_cmd((0.0,) * 4, seq), is_extended_id=False))
+        gyro.send(can.Message(arbitration_id=0x100, data=cf.encode_gyro_pitch_rate(0.2, 7), is_extended_id=False))
+        time.sleep(0.05)  # all four datagrams queued at the FCC
+        got = fcc.recv(timeout=0.0)
+        assert got is not None and got.arbitration_id == 0x100
+        assert fcc.recv(timeout=0.0) is None
+
+
 def test_udp_multicast_receive_own_messages_on_request(udp_endpoint):
     group, port = udp_endpoint
     with can_bus.open_bus("udp_multicast", group, port=port, receive_own_messages=True) as bus:

@@ -111,6 +111,10 @@ def test_dbc_matches_icd(db):
             3: "fault",
         }
         assert status.get_signal_by_name("uptime").unit == "s"
+    # icd.md rates: gyro 100 Hz, FIN_CMD per 10 ms cycle, FIN_POS 100 Hz, NODE_STATUS 1 Hz.
+    assert {m.frame_id: m.cycle_time for m in db.messages} == {
+        0x100: 10, 0x101: 10, 0x102: 10, 0x701: 1000, 0x702: 1000, 0x703: 1000
+    }
     for message in db.messages:
         assert message.length == 8
         assert all(s.byte_order == "little_endian" for s in message.signals)

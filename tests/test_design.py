@@ -134,7 +134,7 @@ def _write_bad(tmp_path, old, new):
     ("b1_coefficient = \"control\"", "b1_coefficient = \"lift\"", "b1_coefficient"),
     ("coincidence_horizon = 5\nreference_pole_convention = \"time_constant\"",
      "coincidence_horizon = 0\nreference_pole_convention = \"time_constant\"", "coincidence_horizon"),
-    ("tuning = \"matched\"", "tuning = \"fast\"", "tuning"),
+    ("tuning = \"paper\"", "tuning = \"slow\"", "tuning"),
     ("air_density_kg_m3 = 1.225", "air_density_kg_m3 = nan", "air_density_kg_m3"),
 ])
 def test_config_errors_name_the_key(tmp_path, old, new, key):

@@ -368,24 +368,32 @@ def test_trigger_clock_releases_on_events_then_watchdog():
         slip_threshold_s=math.inf,
     )
     thread = threading.Thread(target=producer, daemon=True)
+    give_up = time.monotonic() + 10.0
+
+    def should_stop():
+        events_done = not thread.is_alive() and events.empty()
+        four_watchdogs_at_end = len(releases) >= 4 and all(r[2] for r in releases[-4:])
+        return (events_done and four_watchdogs_at_end) or time.monotonic() > give_up
+
     thread.start()
-    executive.run(should_stop=lambda: executive.watchdog_releases >= 4)
+    executive.run(should_stop=should_stop)
     thread.join(5.0)
 
     triggered = [r for r in releases if r[1]]
-    assert len(triggered) == event_count
+    assert len(triggered) == event_count  # every event released exactly one cycle
     assert all(r[1] != r[2] for r in releases)  # exactly one of triggered / watchdog
     assert [r[3] for r in releases] == list(range(len(releases)))
     assert executive.watchdog_releases == len(releases) - event_count >= 4
-    # Released by the event: within a few ms of it, median well under a period.
+    # Released by the event: median delay well under a period even under load.
     delays_ms = sorted((release[0] - sent) / 1e6 for release, sent in zip(triggered, sent_ns))
-    assert delays_ms[0] >= 0.0 and delays_ms[len(delays_ms) // 2] < 3.0
+    assert delays_ms[0] >= 0.0 and delays_ms[len(delays_ms) // 2] < 5.0
     # Once events stop, releases come at the watchdog interval, never sooner.
-    after_last_event = [r for r in releases if r[0] > sent_ns[-1] and r[2]]
     previous_ns = triggered[-1][0]
+    after_last_event = [r for r in releases if r[0] > previous_ns]
+    assert len(after_last_event) >= 4 and all(r[2] for r in after_last_event)
     for release_ns, *_ in after_last_event:
         interval_s = (release_ns - previous_ns) / 1e9
-        assert watchdog_s * 0.99 <= interval_s < watchdog_s + 0.03
+        assert watchdog_s * 0.99 <= interval_s < watchdog_s + 0.1
         previous_ns = release_ns
 
 

@@ -1,0 +1,47 @@
+"""``hil``: the simulator side. Subcommands:
+
+* ``study``  the paper's simulation study, offline, in-process (no bus);
+* ``sim``    the simulator process: gyro and fin-servo nodes on a CAN bus;
+* ``run``    a scenario end to end: ``hil sim`` and ``flightsw run`` as two
+  processes on one bus, recorded, scored and plotted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+#: (subcommand, module, help). Each module has add_arguments(parser) and main(args) -> int.
+SUBCOMMANDS = (
+    ("study", "hil.study", "the paper's simulation study offline (Fig. 3-7, the +-40 % grid)"),
+    ("sim", "hil.sim_node", "the simulator process: gyro and fin servos on the bus"),
+    ("run", "hil.orchestrator", "run a scenario: simulator + flight software over the bus"),
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="hil", description="Simulation and hardware-in-the-loop tools for the DMPFC pitch loop.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, module_name, help_text in SUBCOMMANDS:
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name != module_name:
+                raise
+            continue
+        p = sub.add_parser(name, help=help_text, description=(module.__doc__ or help_text).strip(),
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        module.add_arguments(p)
+        p.set_defaults(func=module.main)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

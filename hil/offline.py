@@ -1,0 +1,129 @@
+"""In-process closed loop: the flight software's control step on the ``sim`` plant, no bus.
+
+The timing is the lockstep timing of the ICD, so a bus run can be compared
+with it sample for sample: at t_k = k T_s the gyro is sampled, the controller
+computes the command from it, the command reaches the servos T_d later (the
+plant's transport delay), and the plant advances T_s at the physics step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from flightsw.airframe_config import AirframeConfig
+from flightsw.control_law import build_controller
+from flightsw.mixer import mix
+from sim.plant import Plant
+
+
+@dataclass
+class StepScenario:
+    """A pitch-reference step: ``size_rad`` at ``step_time_s``, recorded until ``duration_s``."""
+
+    size_rad: float = 0.02
+    step_time_s: float = 1.0
+    duration_s: float = 16.0
+
+
+@dataclass
+class Trace:
+    """1 kHz physics record plus 100 Hz controller record of one run."""
+
+    t: np.ndarray              # physics time, s
+    theta: np.ndarray          # body pitch, rad
+    omega: np.ndarray          # body pitch rate, rad/s
+    fins: np.ndarray           # (n, 4) fin positions, rad
+    t_ctrl: np.ndarray         # sample times, s
+    reference: np.ndarray
+    gyro: np.ndarray           # measured pitch rate, rad/s
+    pitch_estimate: np.ndarray # Theta_s (integrated gyro)
+    command: np.ndarray        # limited pitch command, rad
+    command_raw: np.ndarray    # before the limit
+
+
+def fin_quantised(fins, quantum: float):
+    return tuple(round(f / quantum) * quantum for f in fins)
+
+
+def run_closed_loop(cfg: AirframeConfig, law: str, case: str, scenario: StepScenario, *,
+                    fin_limit_rad: float | None = None, quantum_rad: float | None = None,
+                    gyro_quantum_rad_s: float | None = None, plant_options: dict | None = None,
+                    record_physics: bool = True) -> Trace:
+    """Run one controller on one dispersion case of the nonlinear plant.
+
+    ``quantum_rad`` / ``gyro_quantum_rad_s`` quantise fins and gyro as the CAN
+    frames do (1e-4 rad, 1e-6 rad/s), for comparison with a bus run.
+    """
+    ts = cfg.timing.sample_time_s
+    n_sub = round(ts / cfg.simulation.physics_step_s)
+    limit = cfg.actuator.fin_limit_rad if fin_limit_rad is None else fin_limit_rad
+    options = cfg.simulation.plant_options()
+    options.update(plant_options or {})
+    plant = Plant.from_config(cfg.raw, dispersion_case=case, with_delay=True, **options)
+    ctrl = build_controller(cfg, law)
+    state = ctrl.initial_state()
+    n_ctrl = int(round(scenario.duration_s / ts))
+    n_phys = n_ctrl * n_sub
+    t = np.empty(n_phys) if record_physics else np.empty(0)
+    theta = np.empty(n_phys) if record_physics else np.empty(0)
+    omega = np.empty(n_phys) if record_physics else np.empty(0)
+    fins_rec = np.empty((n_phys, 4)) if record_physics else np.empty((0, 4))
+    t_ctrl = np.arange(n_ctrl) * ts
+    ref_rec = np.empty(n_ctrl)
+    gyro_rec = np.empty(n_ctrl)
+    est_rec = np.empty(n_ctrl)
+    cmd_rec = np.empty(n_ctrl)
+    raw_rec = np.empty(n_ctrl)
+    step_k = int(round(scenario.step_time_s / ts))
+    i = 0
+    for k in range(n_ctrl):
+        rate = plant.sample_gyro().rate_rad_s
+        if gyro_quantum_rad_s:
+            rate = round(rate / gyro_quantum_rad_s) * gyro_quantum_rad_s
+        ref = scenario.size_rad if k >= step_k else 0.0
+        state, out = ctrl.step(state, ref, rate, limit)
+        fins, _ = mix(out.limited_command_rad, limit)
+        if quantum_rad:
+            fins = fin_quantised(fins, quantum_rad)
+        plant.set_fin_commands(*fins)
+        ref_rec[k], gyro_rec[k], est_rec[k] = ref, rate, out.pitch_rad
+        cmd_rec[k], raw_rec[k] = out.limited_command_rad, out.command_rad
+        if record_physics:
+            for _ in range(n_sub):
+                plant.step(1)
+                t[i] = plant.time_s
+                theta[i] = plant.theta_rad
+                omega[i] = plant.omega_rad_s
+                fins_rec[i] = plant.fin_positions_rad
+                i += 1
+        else:
+            plant.step(n_sub)
+    return Trace(t, theta, omega, fins_rec, t_ctrl, ref_rec, gyro_rec, est_rec, cmd_rec, raw_rec)
+
+
+def open_loop_step(cfg: AirframeConfig, fin_pitch_rad: float, duration_s: float,
+                   step_time_s: float = 0.5) -> Trace:
+    """Fig. 4: a pitch fin step on the nonlinear plant, no controller."""
+    ts = cfg.timing.sample_time_s
+    n_sub = round(ts / cfg.simulation.physics_step_s)
+    plant = Plant.from_config(cfg.raw, with_delay=True, **cfg.simulation.plant_options())
+    n_ctrl = int(round(duration_s / ts))
+    rec = {k: [] for k in ("t", "theta", "omega", "fins")}
+    gyro = np.empty(n_ctrl)
+    cmd = np.empty(n_ctrl)
+    for k in range(n_ctrl):
+        gyro[k] = plant.sample_gyro().rate_rad_s
+        d = fin_pitch_rad if k * ts >= step_time_s else 0.0
+        cmd[k] = d
+        plant.set_fin_commands(*mix(d, 1.0)[0])
+        for _ in range(n_sub):
+            plant.step(1)
+            rec["t"].append(plant.time_s)
+            rec["theta"].append(plant.theta_rad)
+            rec["omega"].append(plant.omega_rad_s)
+            rec["fins"].append(plant.fin_positions_rad)
+    t_ctrl = np.arange(n_ctrl) * ts
+    return Trace(np.array(rec["t"]), np.array(rec["theta"]), np.array(rec["omega"]),
+                 np.array(rec["fins"]), t_ctrl, cmd, gyro, np.cumsum(gyro) * ts, cmd, cmd)
