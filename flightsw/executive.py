@@ -176,9 +176,11 @@ class Executive:
         (divisor 1); names must be unique.
     slip_threshold_s : float, optional
         A cycle (or group run) whose period error exceeds this counts as a
-        cycle slip. Default: half the clock period. Pass ``math.inf`` to count
-        only skipped releases (e.g. lockstep, where the interval is the
-        simulator's, not ours).
+        cycle slip, as does each release point the wall clock skipped.
+        Default: half the clock period. With the trigger clock a late event
+        and a watchdog release (interval >= watchdog_s) count too. Pass
+        ``math.inf`` to count only skipped releases (e.g. lockstep, where the
+        interval is the simulator's pace, not a fault of ours).
 
     Notes
     -----
@@ -370,11 +372,31 @@ class Executive:
             return 0.0
         return busy_ns / (cycles * self.period_ns)
 
+    def counters(self) -> dict:
+        """O(1) telemetry: cycles, slips, watchdog releases, load, per-group maxima.
+
+        Cheap enough for a 1 Hz health/telemetry task (F Prime's RgMaxTime and
+        RgCycleSlips, SYS_STATUS load), unlike `stats`. ``load`` here is over
+        the whole run; use `take_load` for the load of the last interval.
+        """
+        return dict(
+            cycles=self.cycles,
+            cycle_slips=self.cycle_slips,
+            watchdog_releases=self.watchdog_releases,
+            load=self.load,
+            groups={
+                g.name: dict(count=g.count, overruns=g.overruns, slips=g.slips, errors=g.errors,
+                             exec_max_us=None if g.exec_time.max_ns is None else g.exec_time.max_ns / 1e3)
+                for g in self.groups
+            },
+        )
+
     def stats(self) -> dict:
         """All counters and per-group timing summaries.
 
-        Computes percentiles (sorts each window), so call it from a low-rate
-        context or after the run, not from the control group.
+        Computes percentiles by sorting each window (about 9 ms per full
+        65536-sample window), so call it after the run or from outside the
+        executive thread, never from a task; tasks use `counters`.
         """
         return dict(
             period_s=self.period_ns / 1e9,
@@ -389,7 +411,10 @@ class Executive:
         )
 
     def format_table(self) -> str:
-        """Timing table: one row per group, times in µs, then totals."""
+        """Timing table: one row per group, times in µs, then totals.
+
+        Sorts the windows like `stats`: for after the run or another thread.
+        """
         header = (
             f"{'group':<12} {'div':>4} {'count':>8} "
             f"{'perr p50':>9} {'perr p99':>9} {'perr max':>9} "

@@ -18,6 +18,16 @@ class BusSection:
     interface: str = spec()
     channel: str = spec()
     max_pitch_rate_rad_s: float = spec(gt=0.0, le=2147.0, default=20.0)
+    udp_port: int = spec(ge=0, le=65535, default=0)   # udp_multicast only; 0 = python-can's 43113
+    bitrate: int = spec(ge=0, le=8_000_000, default=0)  # slcan/pcan/...; 0 = interface default
+
+    def bus_options(self) -> dict:
+        opts = {}
+        if self.interface == "udp_multicast" and self.udp_port:
+            opts["port"] = self.udp_port
+        if self.bitrate:
+            opts["bitrate"] = self.bitrate
+        return opts
 
 
 @dataclass(frozen=True)

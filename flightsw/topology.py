@@ -110,7 +110,7 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
     """Wire the components for ``cfg``; nothing runs until ``executive.run``."""
     af = cfg.airframe
     controller = build_controller(af, cfg.control.law)
-    bus = open_bus(cfg.bus.interface, cfg.bus.channel)
+    bus = open_bus(cfg.bus.interface, cfg.bus.channel, **cfg.bus.bus_options())
     link = CanDeviceLink(bus, max_pitch_rate_rad_s=cfg.bus.max_pitch_rate_rad_s)
 
     path = cfg.log.path if log_path is None else log_path

@@ -10,6 +10,7 @@ from flightsw.control_law import build_controller
 from flightsw.design import design_dmpfc
 from flightsw.dmpfc import dmpfc_initial_state, dmpfc_step
 from flightsw.linear_model import design_model_polynomials
+from hil.linear_analysis import dmpfc_as_lti
 
 rng = np.random.default_rng(7)
 
@@ -19,42 +20,13 @@ def cfg():
     return load_airframe()
 
 
-def _dmpfc_as_lti(design):
-    """The unconstrained DMPFC as a discrete state space, inputs (w, y_p), output u."""
-    n, d = len(design.b_m1), design.delay_samples
-    nz = n + 1 + d
-    cm = np.zeros(nz)
-    cm[:n] = design.c_m1
-    cm[n] = design.c_m2
-    ku = np.zeros(nz)  # u = k_w w + k_y y_p + ku . z
-    ku[:n] += design.k_xm1
-    ku -= design.k_d * cm
-    if d:
-        ku[n + 1] += design.k_d
-    a = np.zeros((nz, nz))
-    b = np.zeros((nz, 2))
-    a[:n, :n] = design.a_m1
-    bm = np.zeros(nz)
-    bm[:n] = design.b_m1
-    bm[n] = design.b_m2
-    a[n, n] = 1.0
-    for i in range(d - 1):
-        a[n + 1 + i, n + 2 + i] = 1.0
-    if d:
-        a[n + d, :] = cm
-    a += np.outer(bm, ku)
-    b[:, 0] = bm * design.k_d
-    b[:, 1] = -bm * design.k_d
-    return control.ss(a, b, ku.reshape(1, -1), [[design.k_d, -design.k_d]], design.sample_time_s)
-
-
 def test_dmpfc_closed_loop_matches_python_control(cfg):
     design = design_dmpfc(cfg)
     ts, d = design.sample_time_s, design.delay_samples
     b, a = design_model_polynomials(cfg)
     plant = control.c2d(control.tf(b, np.polymul(a, [1.0, 0.0])), ts, "zoh") \
         * control.tf([1.0], [1.0] + [0.0] * d, ts)
-    ctrl = _dmpfc_as_lti(design)
+    ctrl = dmpfc_as_lti(design)
     plant_ss = control.ss(plant)
     plant_ss = control.ss(plant_ss.A, plant_ss.B, plant_ss.C, plant_ss.D, ts,
                           inputs="u", outputs="y", name="P")

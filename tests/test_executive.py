@@ -333,6 +333,9 @@ def test_stats_and_table_report_every_group():
     control = stats["groups"]["control"]
     assert control["count"] == 12
     assert control["exec_us"]["max"] >= control["exec_us"]["p50"] >= control["exec_us"]["min"] >= 0
+    counters = executive.counters()
+    assert counters["cycles"] == 12 and counters["groups"]["telemetry"]["count"] == 2
+    assert counters["groups"]["control"]["exec_max_us"] == pytest.approx(control["exec_us"]["max"])
     table = executive.format_table()
     for word in ("control", "telemetry", "perr p99", "exec max", "overruns", "slips", "load"):
         assert word in table

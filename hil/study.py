@@ -1,0 +1,181 @@
+"""The paper's simulation study (Sec. 4), offline: the flight software's control step on the
+nonlinear ``sim`` plant, in one process, no bus.
+
+Figures: Fig. 3 (frequency response of the whole process), Fig. 4 (open-loop
+step), Fig. 5 (DMPFC vs compensator at nominal), Fig. 6 and 7 (each at nominal,
++40 % and -40 %), and beyond the paper the 3 x 3 grid of C_L_alpha x C_L_delta
+in {-40 %, 0, +40 %}. Every case uses the same physics step
+([simulation].physics_step_s) and the same reference step.
+
+    hil study                      table of every case
+    hil study --plots out/study    and PNG figures
+    hil study --json               one JSON object: {"cases": [...], "checks": {...}, ...}
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+from flightsw.airframe_config import AirframeConfig, load_airframe
+from flightsw.config_schema import ConfigError
+from hil.metrics import VIBRATION_CUTOFF_HZ, VIBRATION_WINDOW_S, json_safe, step_metrics
+from hil.offline import StepScenario, Trace, open_loop_step, run_closed_loop
+from hil.linear_analysis import case_stability
+from sim.dispersion import case_fractions, grid_case_name
+
+LAWS = ("dmpfc", "compensator")
+PAPER_CASES = ("nominal", "plus40", "minus40")
+
+
+def grid_cases() -> list[str]:
+    return [grid_case_name(a, d) for a in (-40, 0, 40) for d in (-40, 0, 40)]
+
+
+def run_study(cfg: AirframeConfig, scenario: StepScenario, progress=None) -> dict[str, Any]:
+    """Every (law, case) run; returns the JSON-ready result and the traces."""
+    cases = list(PAPER_CASES) + [c for c in grid_cases()]
+    results, traces = [], {}
+    total = len(LAWS) * len(cases)
+    done = 0
+    for law in LAWS:
+        for case in cases:
+            t0 = time.perf_counter()
+            tr = run_closed_loop(cfg, law, case, scenario)
+            wall = time.perf_counter() - t0
+            m = step_metrics(tr.t, tr.theta, tr.omega, tr.fins, scenario.step_time_s, 0.0,
+                             scenario.size_rad, cfg.actuator.fin_limit_rad)
+            m.update({"controller": law, "case": case, "real_time_factor": scenario.duration_s / wall,
+                      "max_abs_command_rad": float(np.max(np.abs(tr.command)))})
+            # Stability is a property of the loop, not of one finite run: the
+            # linearised closed loop must be asymptotically stable and the
+            # nonlinear run bounded. "converged_in_run" says whether the run
+            # also ended within 10 % of the step.
+            m.update(case_stability(cfg, law, *case_fractions(case)))
+            bounded = bool(np.all(np.isfinite(tr.theta))
+                           and np.max(np.abs(tr.theta - scenario.size_rad)) <= 5 * abs(scenario.size_rad))
+            m["converged_in_run"] = m["stable"]
+            m["stable"] = m["linear_stable"] and bounded
+            results.append(m)
+            traces[(law, case)] = tr
+            done += 1
+            if progress:
+                progress(done, total, law, case)
+    return {"cases": results}, traces
+
+
+def acceptance_checks(cases: list[dict[str, Any]]) -> dict[str, Any]:
+    """The issue's claims, evaluated on the results (each with its numbers)."""
+    by = {(c["controller"], c["case"]): c for c in cases}
+    d, c = by[("dmpfc", "nominal")], by[("compensator", "nominal")]
+    grid = grid_cases()
+    settle_ratio = d["settling_time_s"] / c["settling_time_s"] if c["settling_time_s"] else math.inf
+    dm_grid = [by[("dmpfc", g)] for g in grid]
+    cp_grid = [by[("compensator", g)] for g in grid]
+    dm_worst = max(x["vibration_index"] for x in dm_grid)
+    cp_worst = max(x["vibration_index"] for x in cp_grid)
+    cp_unstable = [x["case"] for x in cp_grid if not x["stable"]]
+    return {
+        "nominal_settling_within_20pct": {"pass": abs(settle_ratio - 1.0) <= 0.2,
+                                          "dmpfc_s": d["settling_time_s"],
+                                          "compensator_s": c["settling_time_s"],
+                                          "ratio": settle_ratio},
+        "nominal_vibration_at_most_half": {"pass": d["vibration_index"] <= 0.5 * c["vibration_index"],
+                                           "dmpfc": d["vibration_index"],
+                                           "compensator": c["vibration_index"],
+                                           "ratio": d["vibration_index"] / c["vibration_index"]},
+        "dmpfc_stable_over_grid": {"pass": all(x["stable"] for x in dm_grid),
+                                   "unstable": [x["case"] for x in dm_grid if not x["stable"]]},
+        "dmpfc_worst_vibration_below_compensator_worst": {
+            "pass": dm_worst < cp_worst or bool(cp_unstable),
+            "dmpfc_worst": dm_worst, "compensator_worst": cp_worst,
+            "compensator_unstable_cases": cp_unstable},
+    }
+
+
+def format_table(cases: list[dict[str, Any]]) -> str:
+    head = (f"{'controller':12s}{'case':16s}{'stable':>7s}{'radius':>10s}{'decay s':>9s}{'settle s':>10s}"
+            f"{'overshoot %':>12s}{'rise s':>8s}{'vibration':>11s}{'fin rate':>10s}{'x real time':>12s}")
+    lines = [head, "-" * len(head)]
+    for c in cases:
+        f = lambda v, fmt: ("inf" if v is None or not math.isfinite(v) else format(v, fmt))  # noqa: E731
+        lines.append(f"{c['controller']:12s}{c['case']:16s}{'yes' if c['stable'] else 'NO':>7s}"
+                     f"{c['linear_spectral_radius']:>10.6f}{f(c['slowest_decay_s'], '.1f'):>9s}"
+                     f"{f(c['settling_time_s'], '.2f'):>10s}{f(c['overshoot_pct'], '.1f'):>12s}"
+                     f"{f(c['rise_time_s'], '.2f'):>8s}{f(c['vibration_index'], '.2e'):>11s}"
+                     f"{f(c['max_fin_rate_rad_s'], '.3f'):>10s}{c['real_time_factor']:>12.0f}")
+    return "\n".join(lines)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="F", help="airframe config (default: configs/airframe.toml)")
+    p.add_argument("--tuning", metavar="NAME", help="DMPFC tuning from [dmpfc.tunings] (default: the config's)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    p.add_argument("--plots", metavar="DIR", help="write PNG figures into DIR")
+    p.add_argument("--step-rad", type=float, default=0.02, help="reference step, rad (default 0.02)")
+    p.add_argument("--duration", type=float, default=20.0, help="simulated seconds per case (default 20)")
+    p.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                   help="override an airframe config value, TOML syntax (e.g. environment.air_density_kg_m3=1.007)")
+
+
+def main(args: argparse.Namespace) -> int:
+    from flightsw.app import parse_sets
+    t_start = time.perf_counter()
+    try:
+        cfg = load_airframe(args.config, parse_sets(args.set) or None)
+        if args.tuning:
+            cfg = cfg.with_tuning(args.tuning)
+        if not (0 < abs(args.step_rad) <= 0.5) or not args.duration > 2.0:
+            raise ConfigError("--step-rad must be in (0, 0.5] rad and --duration > 2 s")
+    except ConfigError as exc:
+        print(f"hil study: {exc}", file=sys.stderr)
+        return 2
+    scenario = StepScenario(size_rad=args.step_rad, step_time_s=1.0, duration_s=args.duration)
+
+    def progress(done, total, law, case):
+        print(f"\rhil study: {done}/{total} {law:12s} {case:16s}", end="", file=sys.stderr, flush=True)
+
+    result, traces = run_study(cfg, scenario, progress)
+    print(file=sys.stderr)
+    result["checks"] = acceptance_checks(result["cases"])
+    result.update({
+        "config": cfg.source, "tuning": cfg.tuning_name,
+        "physics_step_s": cfg.simulation.physics_step_s,
+        "sample_time_s": cfg.timing.sample_time_s,
+        "step": {"size_rad": scenario.size_rad, "time_s": scenario.step_time_s,
+                 "duration_s": scenario.duration_s},
+        "vibration_index_definition": {
+            "signal": "body pitch rate Omega, rad/s", "filter": "4th-order Butterworth high-pass, zero phase",
+            "cutoff_hz": VIBRATION_CUTOFF_HZ, "window_s": VIBRATION_WINDOW_S, "statistic": "RMS"},
+    })
+    if args.plots:
+        from hil.study_plots import write_study_plots
+        result["plots"] = write_study_plots(cfg, scenario, traces, result["cases"], args.plots)
+    result["wall_time_s"] = time.perf_counter() - t_start
+    if args.json:
+        print(json.dumps(json_safe(result), indent=1))
+    else:
+        print(format_table(result["cases"]))
+        print()
+        for name, check in result["checks"].items():
+            detail = ", ".join(f"{k}={_fmt(v)}" for k, v in check.items() if k != "pass")
+            print(f"{'PASS' if check['pass'] else 'FAIL'}  {name}: {detail}")
+        if args.plots:
+            print(f"\nplots: {', '.join(result['plots'])}")
+        print(f"wall time {result['wall_time_s']:.1f} s")
+    return 0
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return "inf" if not math.isfinite(v) else f"{v:.4g}"
+    return str(v)
+
+
+__all__ = ["run_study", "acceptance_checks", "Trace", "open_loop_step"]

@@ -1,0 +1,230 @@
+"""Black-box tests of `flightsw run`: the real process on a real bus, the test plays the gyro."""
+
+import ast
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from fcc_harness import REPO, FlightSoftwareUnderTest
+from flightsw.airframe_config import load_airframe
+from flightsw.can_frames import CODEC, FIN_QUANTUM_RAD, GYRO_PITCH_RATE_ID
+from flightsw.control_law import build_controller
+from flightsw.flight_log import read_flight_log
+from flightsw.mixer import mix
+
+GOOD_TO_ACTIVATE = 3
+MISSED_TO_FAILSAFE = 4
+LOCKSTEP_SETS = (f"modes.good_samples_to_activate={GOOD_TO_ACTIVATE}",
+                 f"modes.missed_cycles_to_failsafe={MISSED_TO_FAILSAFE}",
+                 "clock.watchdog_s=0.3", "reference.schedule=[[0.0, 0.0], [0.2, 0.05]]")
+
+
+def rate_profile(k: int) -> float:
+    return 0.02 * math.sin(0.15 * k) + 0.001 * (k % 7)
+
+
+def test_flightsw_never_imports_sim_or_hil():
+    offenders = []
+    for path in (REPO / "flightsw").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0:
+                names = [node.module or ""]
+            offenders += [f"{path.name}: {n}" for n in names if n.split(".")[0] in ("sim", "hil")]
+    assert not offenders
+    # and at run time, nothing pulls them in indirectly
+    code = ("import sys, flightsw.app, flightsw.topology, flightsw.cli; "
+            "bad = [m for m in sys.modules if m.split('.')[0] in ('sim', 'hil')]; print(bad); "
+            "sys.exit(1 if bad else 0)")
+    assert subprocess.run([sys.executable, "-c", code], cwd=REPO).returncode == 0
+
+
+def test_config_error_names_the_key(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "flightsw", "run", "--set", "control.fin_limit_rad=3.0",
+                          "--can-interface", "virtual", "--can-channel", "x"],
+                         cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "fin_limit_rad" in out.stderr
+
+
+def expected_commands(rates, activation_index, schedule_step=(0.2, 0.05)):
+    """The pure step function fed the same gyro sequence: (fins per sample) after activation."""
+    cfg = load_airframe()
+    ctrl = build_controller(cfg, "dmpfc")
+    ts = cfg.timing.sample_time_s
+    state = ctrl.initial_state()
+    fins = []
+    for k, rate in enumerate(rates):
+        if k < activation_index:
+            state = ctrl.hold(state, rate, 0.0)
+            fins.append((0.0, 0.0, 0.0, 0.0))
+            continue
+        if k == activation_index:
+            state = ctrl.initial_state(state.pitch_rad)
+        ref = schedule_step[1] if k * ts >= schedule_step[0] - 1e-12 else 0.0
+        state, out = ctrl.step(state, ref, rate, cfg.actuator.fin_limit_rad)
+        fins.append(mix(out.limited_command_rad, cfg.actuator.fin_limit_rad)[0])
+    return fins
+
+
+@pytest.mark.bus
+def test_fin_cmd_answers_each_sample_and_matches_pure_step(bus_config, tmp_path):
+    fcc = FlightSoftwareUnderTest(bus_config, tmp_path, clock="gyro", sets=LOCKSTEP_SETS)
+    try:
+        rates = [rate_profile(k) for k in range(120)]
+        got = []
+        for k, rate in enumerate(rates):
+            fcc.send_gyro(rate, k)
+            frame = fcc.recv_fin_cmd(2.0, seq=k)
+            assert frame is not None, f"no FIN_CMD answered sample {k}"
+            got.append(frame.fins_rad)
+        # boot takes the first cycle, then GOOD_TO_ACTIVATE good samples close the loop
+        expected = expected_commands(rates, activation_index=GOOD_TO_ACTIVATE - 1)
+        worst = max(abs(g - e) for gf, ef in zip(got, expected) for g, e in zip(gf, ef))
+        assert worst <= FIN_QUANTUM_RAD / 2 + 1e-12
+        assert any(abs(f[0]) > 0.001 for f in got)  # the loop really commanded something
+        code, _, err = fcc.stop()
+        assert code == 0, err
+    finally:
+        fcc.close()
+
+
+@pytest.mark.bus
+def test_bad_frames_never_drive_a_command(bus_config, tmp_path):
+    fcc = FlightSoftwareUnderTest(bus_config, tmp_path, clock="gyro", sets=LOCKSTEP_SETS)
+    try:
+        rates = []
+        seq = 0
+        for k in range(60):
+            rate = rate_profile(k)
+            fcc.send_gyro(rate, seq)
+            assert fcc.recv_fin_cmd(2.0, seq=seq) is not None
+            rates.append(rate)
+            if k % 10 == 5:
+                good = CODEC.encode_gyro_pitch_rate(0.5, seq + 1)
+                bad_crc = bytes(good[:7]) + bytes([good[7] ^ 0x5A])
+                fcc.send_raw(GYRO_PITCH_RATE_ID, bad_crc)                  # wrong CRC
+                fcc.send_raw(GYRO_PITCH_RATE_ID, bytes(good[:6]))          # wrong length
+                fcc.send_gyro(0.7, seq)                                    # stale counter
+                fcc.send_gyro(50.0, seq + 1)                               # out of range
+                # none of them may release a cycle or change a command
+                assert fcc.recv_fin_cmd(0.08) is None
+            seq += 1
+        expected = expected_commands(rates, activation_index=GOOD_TO_ACTIVATE - 1)
+        got = [f for _, f, _ in fcc.fin_cmds]
+        assert len(got) == len(expected)
+        assert max(abs(g - e) for gf, ef in zip(got, expected) for g, e in zip(gf, ef)) <= FIN_QUANTUM_RAD / 2 + 1e-12
+        code, _, err = fcc.stop()
+        assert code == 0
+        counters = json.loads(fcc.summary_path.read_text())["can"]
+        for kind in ("crc", "length", "stale_counter", "range"):
+            assert counters[kind] == 6, (kind, counters)
+    finally:
+        fcc.close()
+
+
+@pytest.mark.bus
+def test_failsafe_when_gyro_stops_and_recovery_wall_clock(bus_config, tmp_path):
+    """Wall clock at 100 Hz; the gyro stops for 0.6 s: fins neutral within the configured
+    cycles, the loop keeps its period, and control resumes after the good run."""
+    fcc = FlightSoftwareUnderTest(bus_config, tmp_path, clock="wall", sets=(
+        f"modes.good_samples_to_activate={GOOD_TO_ACTIVATE}",
+        f"modes.missed_cycles_to_failsafe={MISSED_TO_FAILSAFE}",
+        "reference.schedule=[[0.0, 0.05]]"))
+    try:
+        def play(seconds, start_seq, seen):
+            seq, t0 = start_seq, time.monotonic()
+            while time.monotonic() - t0 < seconds:
+                fcc.send_gyro(0.0, seq)
+                seq += 1
+                time.sleep(0.01)
+                seen += fcc.pending()
+            return seq
+        before = []
+        seq = play(1.0, 0, before)
+        t_stop = time.monotonic()
+        stream = fcc.drain(0.6)
+        after = []
+        seq = play(1.0, seq, after)
+        after += fcc.drain(0.2)
+        code, _, err = fcc.stop()
+        assert code == 0, err
+    finally:
+        fcc.close()
+    # before the stop: active, commanding the 0.05 rad step (non-neutral fins)
+    assert any(f.fins_rad[0] != 0.0 for _, f in before)
+    # FIN_CMD keeps flowing at ~100 Hz while the gyro is silent
+    assert len(stream) >= 40
+    neutral_at = next(t for t, f in stream if f.fins_rad == (0.0, 0.0, 0.0, 0.0))
+    # MISSED_TO_FAILSAFE cycles of 10 ms, plus scheduling slack on a loaded machine
+    assert neutral_at - t_stop <= MISSED_TO_FAILSAFE * 0.01 + 0.1
+    assert all(f.fins_rad == (0.0, 0.0, 0.0, 0.0) for t, f in stream if t > neutral_at)
+    assert any(f.fins_rad[0] != 0.0 for _, f in after), "control did not resume"
+    header, cols = read_flight_log(fcc.log_path)
+    modes = set(cols["mode"].tolist())
+    assert {1, 2, 3} <= modes  # standby, active, failsafe all logged
+
+
+@pytest.mark.bus
+def test_sigterm_leaves_neutral_command_and_complete_log(bus_config, tmp_path):
+    fcc = FlightSoftwareUnderTest(bus_config, tmp_path, clock="gyro", sets=LOCKSTEP_SETS)
+    try:
+        for k in range(40):
+            fcc.send_gyro(rate_profile(k), k)
+            assert fcc.recv_fin_cmd(2.0, seq=k) is not None
+        assert fcc.fin_cmds[-1][1] != (0.0, 0.0, 0.0, 0.0)
+        fcc.proc.send_signal(signal.SIGTERM)
+        tail = fcc.drain(1.0)
+        code, _, err = fcc.stop()
+    finally:
+        fcc.close()
+    assert code == 0, err
+    assert tail and tail[-1][1].fins_rad == (0.0, 0.0, 0.0, 0.0)
+    assert "control" in err and "overruns" in err  # the timing table
+    header, cols = read_flight_log(fcc.log_path)
+    assert header["torn_bytes"] == 0
+    summary = json.loads(fcc.summary_path.read_text())
+    assert len(cols["cycle"]) == summary["log_records"] == summary["cycles"]
+    assert list(cols["gyro_seq"][-40:]) == list(range(40))
+
+
+@pytest.mark.bus
+def test_sigkill_loses_at_most_the_last_cycles(bus_config, tmp_path):
+    fcc = FlightSoftwareUnderTest(bus_config, tmp_path, clock="gyro", sets=LOCKSTEP_SETS)
+    try:
+        for k in range(80):
+            fcc.send_gyro(rate_profile(k), k)
+            assert fcc.recv_fin_cmd(2.0, seq=k) is not None
+        fcc.proc.kill()
+        fcc.proc.wait(10)
+    finally:
+        fcc.close()
+    header, cols = read_flight_log(fcc.log_path)
+    seqs = [s for s in cols["gyro_seq"].tolist() if s >= 0]
+    # every answered sample but at most the last two is in the log
+    assert seqs[: len(seqs)] == list(range(len(seqs)))
+    assert len(seqs) >= 78
+
+
+@pytest.mark.slow
+def test_wall_clock_30_s_no_slips_p99_under_1_ms(tmp_path):
+    """30 s on the wall clock (no gyro: standby), as the issue asks; bounds for a shared 2-core box."""
+    summary = tmp_path / "s.json"
+    out = subprocess.run([sys.executable, "-m", "flightsw", "run", "--can-interface", "virtual",
+                          "--can-channel", "wall30", "--clock", "wall", "--duration", "30",
+                          "--log", str(tmp_path / "f.log"), "--summary-json", str(summary),
+                          "--set", "realtime.lock_memory=false"],
+                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    ex = json.loads(summary.read_text())["executive"]
+    control = ex["groups"]["control"]
+    assert ex["cycle_slips"] == 0, out.stderr
+    assert control["period_error_us"]["p99"] < 1000.0, out.stderr
+    assert control["count"] >= 2990
