@@ -1,0 +1,374 @@
+"""Scenario files (configs/scenarios/*.toml, schema "scenario/1"): what one SIL run flies and how it is judged.
+
+A scenario names the time mode (lockstep or real time), the controller law,
+the dispersion case, the reference schedule, sensor imperfections, faults,
+config overrides for both sides and the acceptance criteria that decide the
+exit status of ``hil run``. Every table is validated with
+:func:`flightsw.config_schema.build_section`, so an unknown or out-of-range
+key fails with a message naming the file and the key.
+
+Layout (every key but ``schema`` and ``duration_s`` optional)::
+
+    schema = "scenario/1"
+    description = "..."
+    duration_s = 20.0               # simulated flight time
+    time_mode = "lockstep"          # or "realtime"
+    dispersion_case = "nominal"     # sim.dispersion names: plus40, minus40, cla+40_cld-40, ...
+    law = "dmpfc"                   # or "compensator"
+    fcc_clock = "gyro"              # flightsw --clock; lockstep needs "gyro"
+    flight_config = "../flight.toml"  # relative to the scenario file
+
+    [reference]
+    schedule = [[0.0, 0.0], [1.0, 0.02]]   # [time_s, pitch_rad] steps
+
+    [sensor]                         # the simulated gyro (sim.gyro), never the FCC
+    gyro_noise_std_rad_s = 0.0
+    gyro_bias_rad_s = 0.0
+    seed = 0
+
+    [faults]
+    gyro_dropout_s = [[5.0, 5.5]]    # windows in which the gyro node sends nothing
+
+    [sim]                            # hil sim options (see hil.sim_node)
+    fin_cmd_timeout_s = 0.25 ...
+
+    [acceptance]                     # see AcceptanceSection
+    settling_time_s_max = 10.0 ...
+
+    [flight_overrides]               # passed to flightsw run as --set TABLE.KEY=VALUE
+    [airframe_overrides]             # merged into the airframe config of both processes
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+from flightsw.config_schema import ConfigError, build_section, load_toml, spec
+
+__all__ = ["Scenario", "SensorSection", "SimSection", "AcceptanceSection", "load_scenario",
+           "scenario_from_dict", "first_step", "flatten_overrides", "toml_value",
+           "evaluate_acceptance", "SCENARIO_DIR", "DEFAULT_SCHEDULE"]
+
+SCENARIO_DIR = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
+#: The offline study's step (hil study): 0.02 rad at 1 s.
+DEFAULT_SCHEDULE = ((0.0, 0.0), (1.0, 0.02))
+
+_TOP_KEYS = {"schema", "description", "duration_s", "time_mode", "dispersion_case", "law",
+             "fcc_clock", "flight_config", "reference", "sensor", "faults", "sim", "acceptance",
+             "flight_overrides", "airframe_overrides"}
+
+
+@dataclass(frozen=True)
+class SensorSection:
+    """[sensor]: imperfections of the simulated gyro (the flight software is not told)."""
+
+    gyro_noise_std_rad_s: float = spec(ge=0.0, lt=1.0, default=0.0,
+                                       doc="white noise std per sample, rad/s")
+    gyro_bias_rad_s: float = spec(gt=-1.0, lt=1.0, default=0.0, doc="constant bias, rad/s")
+    seed: int = spec(ge=0, default=0, doc="numpy Generator seed of the noise")
+
+
+@dataclass(frozen=True)
+class SimSection:
+    """[sim]: options of ``hil sim`` for this scenario."""
+
+    #: Lockstep: how long to wait for the FIN_CMD answering a sample (ICD); a miss keeps the command.
+    fin_cmd_timeout_s: float = spec(gt=0.0, le=10.0, default=0.25)
+    #: Misses in a row after which 'flight software not answering' is reported.
+    not_answering_after_misses: int = spec(ge=1, le=100000, default=5)
+    #: How long to wait for the flight software to show up before simulated time starts.
+    startup_timeout_s: float = spec(gt=0.0, le=600.0, default=60.0)
+    #: Lockstep T_d applied by the plant's delay line; default the airframe's [timing].
+    computational_delay_s: float | None = spec(ge=0.0, le=1.0, default=None)
+    #: Lockstep: flightsw clock.watchdog_s, longer than any simulator hiccup (bit-identical runs).
+    fcc_watchdog_s: float = spec(gt=0.0, le=60.0, default=0.5)
+
+
+@dataclass(frozen=True)
+class AcceptanceSection:
+    """[acceptance]: each criterion given is checked; a failing one makes ``hil run`` exit 1.
+
+    Step-response figures are those of :func:`hil.metrics.step_metrics` on the
+    simulator's truth (1 kHz body pitch and rate) for the first step of the
+    reference schedule.
+    """
+
+    settling_time_s_max: float | None = spec(gt=0.0, default=None)
+    overshoot_pct_max: float | None = spec(ge=0.0, default=None)
+    vibration_index_max: float | None = spec(gt=0.0, default=None)
+    #: A lower bound: the run must ring at least this much (a controller shown to fail).
+    vibration_index_min: float | None = spec(ge=0.0, default=None)
+    final_error_rad_max: float | None = spec(gt=0.0, default=None)
+    must_be_stable: bool | None = spec(default=None)
+    #: The run must NOT be stable (the paper's compensator at +40 %).
+    must_be_unstable: bool | None = spec(default=None)
+    missed_cycles_max: int | None = spec(ge=0, default=None)
+    cycle_slips_max: int | None = spec(ge=0, default=None)
+    latency_p99_ms_max: float | None = spec(gt=0.0, default=None)
+    fin_limit_hits_max: int | None = spec(ge=0, default=None)
+    #: The flight software must have entered failsafe at least this often (fault scenarios).
+    failsafe_entries_min: int | None = spec(ge=0, default=None)
+    failsafe_entries_max: int | None = spec(ge=0, default=None)
+    #: Mode of the flight software at the end of the run (BOOT, STANDBY, ACTIVE, FAILSAFE).
+    final_mode: str | None = spec(choices=("BOOT", "STANDBY", "ACTIVE", "FAILSAFE", None), default=None)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario; ``name`` is the file stem, ``source`` the path."""
+
+    name: str
+    source: str
+    description: str
+    duration_s: float
+    time_mode: str
+    dispersion_case: str
+    law: str
+    fcc_clock: str
+    flight_config: str | None
+    schedule: tuple[tuple[float, float], ...]
+    sensor: SensorSection
+    gyro_dropout_s: tuple[tuple[float, float], ...]
+    sim: SimSection
+    acceptance: AcceptanceSection
+    flight_overrides: Mapping[str, Any]
+    airframe_overrides: Mapping[str, Any]
+
+    def with_changes(self, **changes) -> "Scenario":
+        """A copy with fields replaced (``--duration`` and friends of ``hil run``), re-checked."""
+        new = dataclasses.replace(self, **changes)
+        _check_consistency(new, new.source)
+        return new
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (for summary.json and the simulator's trace)."""
+        d = dataclasses.asdict(self)
+        d["schedule"] = [list(p) for p in self.schedule]
+        d["gyro_dropout_s"] = [list(w) for w in self.gyro_dropout_s]
+        return json.loads(json.dumps(d, default=str))
+
+
+@dataclass(frozen=True)
+class _Top:
+    description: str = spec(default="")
+    duration_s: float = spec(gt=0.0, le=3600.0)
+    time_mode: str = spec(choices=("lockstep", "realtime"), default="lockstep")
+    dispersion_case: str = spec(default="nominal")
+    law: str = spec(choices=("dmpfc", "compensator"), default="dmpfc")
+    fcc_clock: str = spec(choices=("gyro", "wall"), default="gyro")
+    flight_config: str | None = spec(default=None)
+
+
+def _pairs(raw: Any, where: str, what: str) -> tuple[tuple[float, float], ...]:
+    if not isinstance(raw, list):
+        raise ConfigError(f"{where}: expected a list of {what} pairs, got {raw!r}")
+    out = []
+    for i, item in enumerate(raw):
+        if (not isinstance(item, list) or len(item) != 2
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                           and math.isfinite(v) for v in item)):
+            raise ConfigError(f"{where}[{i}]: expected [{what}] (two finite numbers), got {item!r}")
+        out.append((float(item[0]), float(item[1])))
+    return tuple(out)
+
+
+def _schedule(raw: Any, where: str) -> tuple[tuple[float, float], ...]:
+    pairs = _pairs(raw, where, "time_s, pitch_rad")
+    if not pairs:
+        raise ConfigError(f"{where}: needs at least one [time_s, pitch_rad] pair")
+    for i, (t, p) in enumerate(pairs):
+        if t < 0.0 or abs(p) > 0.5:
+            raise ConfigError(f"{where}[{i}]: time must be >= 0 s and |pitch| <= 0.5 rad, got {[t, p]}")
+        if i and t <= pairs[i - 1][0]:
+            raise ConfigError(f"{where}[{i}]: times must increase, {t} after {pairs[i - 1][0]}")
+    return pairs
+
+
+def _dropouts(raw: Any, where: str, duration_s: float) -> tuple[tuple[float, float], ...]:
+    windows = _pairs(raw, where, "start_s, end_s")
+    for i, (a, b) in enumerate(windows):
+        if not 0.0 <= a < b <= duration_s:
+            raise ConfigError(f"{where}[{i}]: need 0 <= start_s < end_s <= duration_s ({duration_s}), got {[a, b]}")
+        if i and a < windows[i - 1][1]:
+            raise ConfigError(f"{where}[{i}]: windows must be in order and not overlap")
+    return windows
+
+
+def _check_consistency(sc: Scenario, source: str) -> None:
+    from sim.dispersion import case_fractions
+
+    try:
+        case_fractions(sc.dispersion_case)
+    except ValueError as exc:
+        raise ConfigError(f"{source}: dispersion_case: {exc}") from None
+    if sc.time_mode == "lockstep" and sc.fcc_clock != "gyro":
+        raise ConfigError(f"{source}: fcc_clock: lockstep needs the gyro-triggered clock "
+                          f"(the simulator owns time), got {sc.fcc_clock!r}")
+    if sc.acceptance.must_be_stable and sc.acceptance.must_be_unstable:
+        raise ConfigError(f"{source}: [acceptance]: must_be_stable and must_be_unstable exclude each other")
+    for i, (a, b) in enumerate(sc.gyro_dropout_s):
+        if b > sc.duration_s:
+            raise ConfigError(f"{source}: [faults].gyro_dropout_s[{i}]: ends at {b} s, after duration_s {sc.duration_s}")
+
+
+def scenario_from_dict(raw: Mapping[str, Any], source: str, name: str) -> Scenario:
+    """Validate a parsed scenario document; errors name ``source`` and the key."""
+    if raw.get("schema") != "scenario/1":
+        raise ConfigError(f"{source}: schema: expected \"scenario/1\", got {raw.get('schema')!r}")
+    unknown = sorted(set(raw) - _TOP_KEYS)
+    if unknown:
+        raise ConfigError(f"{source}: unknown key(s) or table(s) {', '.join(unknown)} "
+                          f"(known: {', '.join(sorted(_TOP_KEYS))})")
+    top = build_section(_Top, {k: raw[k] for k in raw if k in {f.name for f in dataclasses.fields(_Top)}},
+                        source)
+    reference = raw.get("reference", {})
+    if not isinstance(reference, Mapping) or set(reference) - {"schedule"}:
+        raise ConfigError(f"{source}: [reference]: only the key 'schedule' is known")
+    schedule = (_schedule(reference["schedule"], f"{source}: [reference].schedule")
+                if "schedule" in reference else DEFAULT_SCHEDULE)
+    faults = raw.get("faults", {})
+    if not isinstance(faults, Mapping) or set(faults) - {"gyro_dropout_s"}:
+        raise ConfigError(f"{source}: [faults]: only the key 'gyro_dropout_s' is known")
+    dropouts = _dropouts(faults.get("gyro_dropout_s", []), f"{source}: [faults].gyro_dropout_s",
+                         top.duration_s)
+    overrides = {}
+    for table in ("flight_overrides", "airframe_overrides"):
+        value = raw.get(table, {})
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{source}: [{table}]: expected a table, got {value!r}")
+        overrides[table] = dict(value)
+    if "airframe_overrides" in overrides["flight_overrides"]:
+        raise ConfigError(f"{source}: [flight_overrides]: put airframe changes in [airframe_overrides]")
+    flight_config = top.flight_config
+    if flight_config is not None and not Path(flight_config).is_absolute():
+        flight_config = str(Path(source).resolve().parent / flight_config)
+    sc = Scenario(
+        name=name, source=source, description=top.description, duration_s=top.duration_s,
+        time_mode=top.time_mode, dispersion_case=top.dispersion_case, law=top.law,
+        fcc_clock=top.fcc_clock, flight_config=flight_config, schedule=schedule,
+        sensor=build_section(SensorSection, raw.get("sensor", {}), f"{source}: [sensor]"),
+        gyro_dropout_s=dropouts,
+        sim=build_section(SimSection, raw.get("sim", {}), f"{source}: [sim]"),
+        acceptance=build_section(AcceptanceSection, raw.get("acceptance", {}), f"{source}: [acceptance]"),
+        **overrides)
+    _check_consistency(sc, source)
+    return sc
+
+
+def resolve_scenario_path(name_or_path: str | Path) -> Path:
+    """A path as given, or a bare name looked up in configs/scenarios/ ('nominal' -> nominal.toml)."""
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    candidate = SCENARIO_DIR / (path.name if path.suffix == ".toml" else f"{path.name}.toml")
+    if candidate.is_file():
+        return candidate
+    known = ", ".join(sorted(p.stem for p in SCENARIO_DIR.glob("*.toml")))
+    raise ConfigError(f"{name_or_path}: no such scenario file (scenarios in {SCENARIO_DIR}: {known})")
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load and validate a scenario by path or by name in configs/scenarios/."""
+    path = resolve_scenario_path(name_or_path)
+    return scenario_from_dict(load_toml(path), str(path), path.stem)
+
+
+def first_step(schedule: tuple[tuple[float, float], ...]) -> tuple[float, float, float] | None:
+    """(t_step_s, initial_rad, size_rad) of the first change of the reference, or None."""
+    previous = 0.0
+    for t, p in schedule:
+        if p != previous:
+            return t, previous, p - previous
+        previous = p
+    return None
+
+
+# -- overrides as flightsw --set arguments ---------------------------------------------------
+def toml_value(value: Any) -> str:
+    """A Python value as a TOML literal (what ``flightsw run --set`` parses)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        text = repr(value)
+        return text if any(c in text for c in ".en") else text + ".0"
+    if isinstance(value, str):
+        return json.dumps(value)  # a TOML basic string for plain text
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    if isinstance(value, Mapping):
+        return "{" + ", ".join(f"{k} = {toml_value(v)}" for k, v in value.items()) + "}"
+    raise ConfigError(f"cannot express {value!r} ({type(value).__name__}) as a TOML value")
+
+
+def flatten_overrides(table: Mapping[str, Any], prefix: str = "") -> list[str]:
+    """``{"a": {"b": 1}}`` -> ``["a.b=1"]`` (tables become dotted keys, values TOML literals)."""
+    out = []
+    for key, value in table.items():
+        dotted = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out.extend(flatten_overrides(value, dotted + "."))
+        else:
+            out.append(f"{dotted}={toml_value(value)}")
+    return out
+
+
+# -- acceptance -------------------------------------------------------------------------------
+#: criterion -> (measured key in the run summary, comparison, text)
+_CRITERIA = {
+    "settling_time_s_max": ("settling_time_s", "max"),
+    "overshoot_pct_max": ("overshoot_pct", "max"),
+    "vibration_index_max": ("vibration_index", "max"),
+    "vibration_index_min": ("vibration_index", "min"),
+    "final_error_rad_max": ("abs_final_error_rad", "max"),
+    "must_be_stable": ("stable", "is_true"),
+    "must_be_unstable": ("stable", "is_false"),
+    "missed_cycles_max": ("missed_cycles", "max"),
+    "cycle_slips_max": ("cycle_slips", "max"),
+    "latency_p99_ms_max": ("latency_p99_ms", "max"),
+    "fin_limit_hits_max": ("fin_limit_hits", "max"),
+    "failsafe_entries_min": ("failsafe_entries", "min"),
+    "failsafe_entries_max": ("failsafe_entries", "max"),
+    "final_mode": ("final_mode", "equal"),
+}
+
+
+def evaluate_acceptance(acceptance: AcceptanceSection, measured: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Check every criterion given against the run's figures.
+
+    Returns
+    -------
+    list of dict
+        ``{"criterion", "limit", "measured", "pass"}`` per criterion set; a
+        figure the run could not produce (None, e.g. no step) fails.
+    """
+    results = []
+    for name, (key, how) in _CRITERIA.items():
+        limit = getattr(acceptance, name)
+        if limit is None or (how in ("is_true", "is_false") and limit is False):
+            continue
+        value = measured.get(key)
+        if value is None:
+            ok = False
+        elif how == "max":
+            ok = value <= limit
+        elif how == "min":
+            ok = value >= limit
+        elif how == "is_true":
+            ok = bool(value)
+        elif how == "is_false":
+            ok = not value
+        else:
+            ok = value == limit
+        results.append({"criterion": name, "limit": limit, "measured": value, "pass": bool(ok)})
+    return results
