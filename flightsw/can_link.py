@@ -46,7 +46,11 @@ class CanDeviceLink:
         self._gyro_id = GYRO_PITCH_RATE_ID
         self._fin_pos_id = FIN_POS_ID
         self.sample: GyroSample | None = None   # newest accepted gyro sample
-        self.sample_rx_ns = 0                   # when it was received
+        self.sample_rx_ns = 0                   # CLOCK_MONOTONIC when this process took it
+        # Kernel receive time (CLOCK_REALTIME, python-can's Message.timestamp from
+        # SO_TIMESTAMP on socketcan and udp_multicast): the frame's true arrival,
+        # also when the wall clock leaves it queued until the next cycle.
+        self.sample_timestamp_s = 0.0
         self._fresh = False
         self.fin_position: FinFrame | None = None
         self.fin_position_rx_ns = 0
@@ -69,6 +73,7 @@ class CanDeviceLink:
         if msg.arbitration_id == self._gyro_id:
             self.sample = value
             self.sample_rx_ns = now_ns
+            self.sample_timestamp_s = msg.timestamp
             self._fresh = True
             return True
         if msg.arbitration_id == self._fin_pos_id:
@@ -105,12 +110,13 @@ class CanDeviceLink:
                 self.poll()
                 return True
 
-    def take_sample(self) -> tuple[GyroSample | None, int]:
-        """The newest accepted sample if it was not taken yet, else (None, 0)."""
+    def take_sample(self) -> tuple[GyroSample | None, float]:
+        """The newest accepted sample and its kernel receive time (epoch s) if it was not
+        taken yet, else (None, 0.0)."""
         if not self._fresh:
-            return None, 0
+            return None, 0.0
         self._fresh = False
-        return self.sample, self.sample_rx_ns
+        return self.sample, self.sample_timestamp_s
 
     # -- send ------------------------------------------------------------------
     def send_fin_cmd(self, fins_rad, seq: int) -> bool:

@@ -46,7 +46,7 @@ FIELDS: tuple[tuple[str, str, str], ...] = (
     ("fin2_rad", "d", "FIN_CMD fin 2"),
     ("fin3_rad", "d", "FIN_CMD fin 3"),
     ("fin4_rad", "d", "FIN_CMD fin 4"),
-    ("latency_ns", "q", "gyro frame received -> FIN_CMD sent, -1 if no fresh sample"),
+    ("latency_ns", "q", "gyro frame kernel receive time -> FIN_CMD sent, -1 if no fresh sample"),
     ("prev_exec_ns", "q", "execution time of the previous control cycle"),
 )
 

@@ -29,6 +29,7 @@ from flightsw.modes import Mode, ModeRules, initial_mode_state, mode_step
 
 _log = logging.getLogger("flightsw.pitch_loop")
 _NAN = math.nan
+_time_ns = time.time_ns
 
 
 class PitchLoop:
@@ -87,7 +88,7 @@ class PitchLoop:
         link = self.link
         if self.poll_bus:
             link.poll()
-        sample, rx_ns = link.take_sample()
+        sample, rx_timestamp_s = link.take_sample()
         good = (sample is not None and sample.valid and not sample.sensor_fault
                 and not sample.over_range)
         fault = sample is not None and sample.sensor_fault
@@ -136,8 +137,8 @@ class PitchLoop:
         self.last_output = out
 
         link.send_fin_cmd(self.fins, self.last_seq)
-        t_sent = self._clock_ns()
-        self.latency_ns = t_sent - rx_ns if sample is not None else -1
+        # frame arrival (kernel timestamp, realtime clock) -> command sent
+        self.latency_ns = (_time_ns() - int(rx_timestamp_s * 1e9)) if sample is not None else -1
         self.cycles += 1
 
         log = self.flight_log

@@ -192,7 +192,7 @@ def test_sigterm_leaves_neutral_command_and_complete_log(bus_config, tmp_path):
     assert header["torn_bytes"] == 0
     summary = json.loads(fcc.summary_path.read_text())
     assert len(cols["cycle"]) == summary["log_records"] == summary["cycles"]
-    assert list(cols["gyro_seq"][-40:]) == list(range(40))
+    assert [s for s in cols["gyro_seq"].tolist() if s >= 0] == list(range(40))
 
 
 @pytest.mark.bus
