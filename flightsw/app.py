@@ -27,6 +27,9 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--can-interface", metavar="NAME",
                    help="python-can interface: socketcan, udp_multicast, slcan, virtual, ...")
     p.add_argument("--can-channel", metavar="CH", help="bus channel: can0, vcan0, 239.74.163.2, ...")
+    p.add_argument("--transport", choices=("can", "mavlink"),
+                   help="device link: the ICD's CAN frames, or MAVLink HIL_SENSOR/HIL_ACTUATOR_CONTROLS "
+                        "(simulation only; endpoint [device_link].mavlink_url)")
     p.add_argument("--clock", choices=("wall", "gyro"),
                    help="wall: 100 Hz CLOCK_MONOTONIC deadlines; gyro: each gyro sample releases the cycle")
     p.add_argument("--duration", type=float, metavar="S",
@@ -67,6 +70,8 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
         ov.setdefault("bus", {})["channel"] = args.can_channel
     if args.clock:
         ov.setdefault("clock", {})["source"] = args.clock
+    if args.transport:
+        ov.setdefault("device_link", {})["transport"] = args.transport
     airframe = ov.pop("airframe_overrides", None)
     return ov, airframe
 

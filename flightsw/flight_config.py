@@ -31,6 +31,14 @@ class BusSection:
 
 
 @dataclass(frozen=True)
+class DeviceLinkSection:
+    # "can": the ICD's CAN frames on [bus]. "mavlink": PX4-style HIL_SENSOR in,
+    # HIL_ACTUATOR_CONTROLS out (simulation only), on mavlink_url.
+    transport: str = spec(choices=("can", "mavlink"), default="can")
+    mavlink_url: str = spec(default="udpin:127.0.0.1:4560")
+
+
+@dataclass(frozen=True)
 class ClockSection:
     source: str = spec(choices=("wall", "gyro"))
     spin_s: float = spec(ge=0.0, lt=0.01, default=0.0002)
@@ -71,11 +79,18 @@ class LogSection:
 class MavlinkSection:
     ground_url: str = spec(default="")
     baud: int = spec(gt=0, default=57600)
+    # Ground link (flightsw.ground_link): how often its task serves the port,
+    # how often the fast telemetry streams go out, the signing key (see
+    # flightsw.mavlink_signing; "" = no signing).
+    link_rate_hz: int = spec(choices=(10, 20, 25, 50, 100), default=50)
+    stream_rate_hz: int = spec(choices=(1, 2, 5, 10, 25, 50), default=10)
+    signing_key_file: str = spec(default="")
 
 
 @dataclass(frozen=True)
 class FlightConfig:
     bus: BusSection
+    device_link: DeviceLinkSection
     clock: ClockSection
     realtime: RealtimeSection
     control: ControlSection
@@ -87,7 +102,7 @@ class FlightConfig:
     source: str = "<memory>"
 
 
-_SECTIONS = {"bus": BusSection, "clock": ClockSection, "realtime": RealtimeSection,
+_SECTIONS = {"bus": BusSection, "device_link": DeviceLinkSection, "clock": ClockSection, "realtime": RealtimeSection,
              "control": ControlSection, "modes": ModesSection, "reference": ReferenceSection,
              "log": LogSection, "mavlink": MavlinkSection}
 

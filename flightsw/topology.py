@@ -82,7 +82,7 @@ class FlightSoftware:
     """The assembled program; ``run`` flies until stopped."""
 
     config: FlightConfig
-    link: CanDeviceLink
+    link: CanDeviceLink  # or MavlinkHilLink: the same interface
     loop: PitchLoop
     executive: Executive
     flight_log: FlightLogWriter | None
@@ -110,15 +110,23 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
     """Wire the components for ``cfg``; nothing runs until ``executive.run``."""
     af = cfg.airframe
     controller = build_controller(af, cfg.control.law)
-    bus = open_bus(cfg.bus.interface, cfg.bus.channel, **cfg.bus.bus_options())
-    link = CanDeviceLink(bus, max_pitch_rate_rad_s=cfg.bus.max_pitch_rate_rad_s)
+    if cfg.device_link.transport == "mavlink":
+        from flightsw.mavlink_hil import MavlinkHilLink  # pymavlink only when asked for
+        link = MavlinkHilLink(cfg.device_link.mavlink_url,
+                              max_pitch_rate_rad_s=cfg.bus.max_pitch_rate_rad_s,
+                              fin_limit_rad=cfg.control.fin_limit_rad,
+                              sample_time_s=af.timing.sample_time_s,
+                              lockstep=cfg.clock.source == "gyro")
+    else:
+        bus = open_bus(cfg.bus.interface, cfg.bus.channel, **cfg.bus.bus_options())
+        link = CanDeviceLink(bus, max_pitch_rate_rad_s=cfg.bus.max_pitch_rate_rad_s)
 
     path = cfg.log.path if log_path is None else log_path
     flight_log = None
     if path:
         flight_log = FlightLogWriter(path, meta={
             "config": cfg.source, "law": cfg.control.law, "clock": cfg.clock.source,
-            "bus": f"{cfg.bus.interface}:{cfg.bus.channel}", "sample_time_s": af.timing.sample_time_s,
+            "bus": _link_name(cfg), "sample_time_s": af.timing.sample_time_s,
             "fin_limit_rad": cfg.control.fin_limit_rad, "tuning": af.tuning_name,
             "started_unix_s": time.time()})
 
@@ -153,9 +161,15 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
     return FlightSoftware(cfg, link, loop, executive, flight_log, ground)
 
 
+def _link_name(cfg: FlightConfig) -> str:
+    if cfg.device_link.transport == "mavlink":
+        return f"mavlink-hil:{cfg.device_link.mavlink_url}"
+    return f"{cfg.bus.interface}:{cfg.bus.channel}"
+
+
 def describe(fs: FlightSoftware) -> str:
     cfg = fs.config
-    return json.dumps({"bus": f"{cfg.bus.interface}:{cfg.bus.channel}", "clock": cfg.clock.source,
+    return json.dumps({"bus": _link_name(cfg), "clock": cfg.clock.source,
                        "law": cfg.control.law, "tuning": cfg.airframe.tuning_name,
                        "fin_limit_rad": cfg.control.fin_limit_rad,
                        "groups": [(g.name, g.divisor) for g in fs.executive.groups]})
