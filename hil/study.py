@@ -99,6 +99,38 @@ def acceptance_checks(cases: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def drag_sensitivity(cfg: AirframeConfig, scenario: StepScenario,
+                     drag_coefficients=(0.1, 0.3, 0.6)) -> list[dict[str, Any]]:
+    """Nominal responses for several C_D (the paper gives none): the pitch loop barely cares."""
+    out = []
+    for cd in drag_coefficients:
+        c2 = load_airframe(cfg.source, {"airframe": {"drag_coefficient": cd}}).with_tuning(cfg.tuning_name)
+        for law in LAWS:
+            tr = run_closed_loop(c2, law, "nominal", scenario)
+            m = step_metrics(tr.t, tr.theta, tr.omega, tr.fins, scenario.step_time_s, 0.0, scenario.size_rad)
+            out.append({"drag_coefficient": cd, "controller": law,
+                        "settling_time_s": m["settling_time_s"], "overshoot_pct": m["overshoot_pct"],
+                        "vibration_index": m["vibration_index"]})
+    return out
+
+
+def linear_vs_nonlinear(cfg: AirframeConfig, traces, scenario: StepScenario) -> dict[str, Any]:
+    """Closed-loop pitch of the nonlinear run against the linearised sampled loop, nominal case."""
+    import control
+
+    from hil.linear_analysis import closed_loop
+    out = {}
+    for law in LAWS:
+        tr = traces[(law, "nominal")]
+        loop = closed_loop(cfg, cfg, law)
+        _, y = control.forced_response(loop, T=tr.t_ctrl, U=tr.reference)
+        diff = tr.pitch_estimate - np.asarray(y)
+        out[law] = {"rms_difference_rad": float(np.sqrt(np.mean(diff ** 2))),
+                    "max_difference_rad": float(np.max(np.abs(diff))),
+                    "relative_to_step": float(np.max(np.abs(diff)) / abs(scenario.size_rad))}
+    return out
+
+
 def format_table(cases: list[dict[str, Any]]) -> str:
     head = (f"{'controller':12s}{'case':16s}{'stable':>7s}{'radius':>10s}{'decay s':>9s}{'settle s':>10s}"
             f"{'overshoot %':>12s}{'rise s':>8s}{'vibration':>11s}{'fin rate':>10s}{'x real time':>12s}")
@@ -144,6 +176,8 @@ def main(args: argparse.Namespace) -> int:
     result, traces = run_study(cfg, scenario, progress)
     print(file=sys.stderr)
     result["checks"] = acceptance_checks(result["cases"])
+    result["linear_vs_nonlinear"] = linear_vs_nonlinear(cfg, traces, scenario)
+    result["drag_sensitivity"] = drag_sensitivity(cfg, scenario)
     result.update({
         "config": cfg.source, "tuning": cfg.tuning_name,
         "physics_step_s": cfg.simulation.physics_step_s,
@@ -166,6 +200,13 @@ def main(args: argparse.Namespace) -> int:
         for name, check in result["checks"].items():
             detail = ", ".join(f"{k}={_fmt(v)}" for k, v in check.items() if k != "pass")
             print(f"{'PASS' if check['pass'] else 'FAIL'}  {name}: {detail}")
+        print("\nnonlinear vs linearised closed loop (nominal, same step): " + ", ".join(
+            f"{law} max diff {v['max_difference_rad']:.2e} rad ({v['relative_to_step']:.1%} of the step)"
+            for law, v in result["linear_vs_nonlinear"].items()))
+        print("drag coefficient C_D (not in the paper) at nominal:")
+        for d in result["drag_sensitivity"]:
+            print(f"  C_D {d['drag_coefficient']:.1f} {d['controller']:12s} settling {_fmt(d['settling_time_s'])} s, "
+                  f"overshoot {d['overshoot_pct']:.2f} %, vibration {d['vibration_index']:.3e}")
         if args.plots:
             print(f"\nplots: {', '.join(result['plots'])}")
         print(f"wall time {result['wall_time_s']:.1f} s")
