@@ -34,6 +34,8 @@ _log = logging.getLogger(__name__)
 class CanDeviceLink:
     """CAN side of the flight computer (see module docstring)."""
 
+    provides_fin_position = True  # FIN_POS from the servo node (ICD)
+
     def __init__(self, bus: can.BusABC, *, max_pitch_rate_rad_s: float, codec: FrameCodec = CODEC,
                  clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
         self.bus = bus

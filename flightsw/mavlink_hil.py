@@ -53,6 +53,8 @@ def parse_hil_url(url: str) -> tuple[str, int]:
 class MavlinkHilLink:
     """HIL_SENSOR in, HIL_ACTUATOR_CONTROLS out, on one UDP socket."""
 
+    provides_fin_position = False  # PX4's HIL convention has no servo feedback
+
     def __init__(self, url: str, *, max_pitch_rate_rad_s: float, fin_limit_rad: float,
                  sample_time_s: float, lockstep: bool = True, system_id: int = 1,
                  component_id: int = 1) -> None:

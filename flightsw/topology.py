@@ -67,6 +67,16 @@ class HealthMonitor:
             elif not stale and name in self._missing:
                 self._missing.discard(name)
                 self.loop.report(6, f"{name}: NODE_STATUS back (state {entry[0].state})")
+        # FIN_POS: the servos' measured positions, 100 Hz by the ICD
+        pos_ns = self.link.fin_position_rx_ns or self.started_ns
+        pos_stale = (self.link.provides_fin_position
+                     and (now - pos_ns) > NODE_STATUS_TIMEOUT_S * 1e9)
+        if pos_stale and "fin positions" not in self._missing:
+            self._missing.add("fin positions")
+            self.loop.report(4, f"fin servos: no FIN_POS for {NODE_STATUS_TIMEOUT_S:.0f} s")
+        elif not pos_stale and "fin positions" in self._missing:
+            self._missing.discard("fin positions")
+            self.loop.report(6, "fin servos: FIN_POS back")
         counters = self.link.counters()
         for kind, count in counters.items():
             if kind in ("accepted",):
