@@ -186,14 +186,8 @@ class MavlinkHilLink:
             return False
         limit = self.fin_limit_rad
         controls = [f / limit for f in fins_rad] + [0.0] * 12
-        packet = self._mav.hil_actuator_controls_encode(self._taken_time_usec, controls, 0,
-                                                        self._flags).pack(self._mav)
-        try:
-            self.sock.sendto(packet, self._peer)
-            return True
-        except OSError:
-            self._counts["send_errors"] += 1
-            return False
+        return self._send(self._mav.hil_actuator_controls_encode(self._taken_time_usec, controls, 0,
+                                                                 self._flags))
 
     def send_fcc_status(self, uptime_s: int, state: int) -> bool:
         """NODE_STATUS's counterpart here: a HEARTBEAT to the simulator (once it is known)."""
@@ -202,12 +196,15 @@ class MavlinkHilLink:
     def _send_heartbeat(self) -> bool:
         if self._peer is None:
             return False
-        packet = self._mav.heartbeat_encode(mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_GENERIC,
-                                            0, 0, mavlink.MAV_STATE_ACTIVE).pack(self._mav)
+        return self._send(self._mav.heartbeat_encode(mavlink.MAV_TYPE_FIXED_WING,
+                                                     mavlink.MAV_AUTOPILOT_GENERIC, 0, 0,
+                                                     mavlink.MAV_STATE_ACTIVE))
+
+    def _send(self, msg) -> bool:
         try:
-            self.sock.sendto(packet, self._peer)
+            self.sock.sendto(msg.pack(self._mav), self._peer)
             return True
-        except OSError:
+        except OSError:  # non-blocking: a full buffer drops the packet, counted
             self._counts["send_errors"] += 1
             return False
 

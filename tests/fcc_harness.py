@@ -77,6 +77,16 @@ class FlightSoftwareUnderTest:
             if seq is None or frame.seq == (seq & 0xFF):
                 return frame
 
+    def play_lockstep(self, n: int, rate_of=lambda k: 0.0, timeout_s: float = 2.0) -> list:
+        """Send samples 0..n-1, each only after the FIN_CMD answering the previous one."""
+        answers = []
+        for k in range(n):
+            self.send_gyro(rate_of(k), k)
+            frame = self.recv_fin_cmd(timeout_s, seq=k)
+            assert frame is not None, f"no FIN_CMD answered sample {k}"
+            answers.append(frame)
+        return answers
+
     def pending(self) -> list:
         """FIN_CMD frames (raw, unchecked) already queued, without waiting."""
         out = []

@@ -79,12 +79,7 @@ def test_fin_cmd_answers_each_sample_and_matches_pure_step(bus_config, tmp_path)
     fcc = FlightSoftwareUnderTest(bus_config, tmp_path, clock="gyro", sets=LOCKSTEP_SETS)
     try:
         rates = [rate_profile(k) for k in range(120)]
-        got = []
-        for k, rate in enumerate(rates):
-            fcc.send_gyro(rate, k)
-            frame = fcc.recv_fin_cmd(2.0, seq=k)
-            assert frame is not None, f"no FIN_CMD answered sample {k}"
-            got.append(frame.fins_rad)
+        got = [f.fins_rad for f in fcc.play_lockstep(len(rates), rate_profile)]
         # boot takes the first cycle, then GOOD_TO_ACTIVATE good samples close the loop
         expected = expected_commands(rates, activation_index=GOOD_TO_ACTIVATE - 1)
         worst = max(abs(g - e) for gf, ef in zip(got, expected) for g, e in zip(gf, ef))
@@ -176,9 +171,7 @@ def test_failsafe_when_gyro_stops_and_recovery_wall_clock(bus_config, tmp_path):
 def test_sigterm_leaves_neutral_command_and_complete_log(bus_config, tmp_path):
     fcc = FlightSoftwareUnderTest(bus_config, tmp_path, clock="gyro", sets=LOCKSTEP_SETS)
     try:
-        for k in range(40):
-            fcc.send_gyro(rate_profile(k), k)
-            assert fcc.recv_fin_cmd(2.0, seq=k) is not None
+        fcc.play_lockstep(40, rate_profile)
         assert fcc.fin_cmds[-1][1] != (0.0, 0.0, 0.0, 0.0)
         fcc.proc.send_signal(signal.SIGTERM)
         tail = fcc.drain(1.0)
@@ -199,9 +192,7 @@ def test_sigterm_leaves_neutral_command_and_complete_log(bus_config, tmp_path):
 def test_sigkill_loses_at_most_the_last_cycles(bus_config, tmp_path):
     fcc = FlightSoftwareUnderTest(bus_config, tmp_path, clock="gyro", sets=LOCKSTEP_SETS)
     try:
-        for k in range(80):
-            fcc.send_gyro(rate_profile(k), k)
-            assert fcc.recv_fin_cmd(2.0, seq=k) is not None
+        fcc.play_lockstep(80, rate_profile)
         fcc.proc.kill()
         fcc.proc.wait(10)
     finally:
