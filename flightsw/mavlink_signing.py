@@ -10,6 +10,11 @@ says why, so a key never flies that other users could have read. Make one with::
 
     (umask 077; python -c "import secrets; print(secrets.token_hex(32))" > fcc_signing.key)
 
+The flight software reads it from ``[mavlink].signing_key_file`` (or
+``flightsw run --set mavlink.signing_key_file='PATH'``); tools/monitor.py
+takes ``--key PATH``. Copy it to the ground station over a trusted channel
+and keep it out of the repository and of logs.
+
 Accept rule
 -----------
 With a key, every message the FCC sends is signed, and a received message
@@ -124,21 +129,70 @@ def signing_timestamp_now() -> int:
     return int((time.time() - SIGNING_EPOCH_UNIX_S) * 100_000)
 
 
-class SigningCounters:
-    """Counts of what the accept rule dropped (and let through unsigned)."""
+def verify_signature(signing, frame, src_system: int, src_component: int) -> bool:
+    """Check the signature of one signed MAVLink 2 frame (bytes, header to signature).
 
-    __slots__ = ("unsigned_rejected", "bad_signature_rejected", "unsigned_accepted",
-                 "_badsig_seen")
+    ``signing`` is a pymavlink ``MAVLinkSigning`` (key, our timestamp, the
+    newest timestamp seen per stream). A stream's timestamp must increase; a
+    new stream may start at most a minute behind our timestamp. The stream's
+    timestamp is recorded only once the signature is good.
+    """
+    tlow, thigh = _SIGNATURE_TIMESTAMP.unpack_from(frame, len(frame) - 12)
+    timestamp = tlow + (thigh << 32)
+    stream = (frame[-13], src_system, src_component)
+    last = signing.stream_timestamps.get(stream)
+    if last is not None:
+        if timestamp <= last:
+            return False  # replay or reordering
+    elif timestamp + NEW_STREAM_TOLERANCE_10US < signing.timestamp:
+        return False  # a new stream from the past
+    digest = hashlib.sha256(signing.secret_key + bytes(frame[:-6])).digest()[:6]
+    if not hmac.compare_digest(digest, bytes(frame[-6:])):
+        return False
+    signing.stream_timestamps[stream] = timestamp
+    if timestamp > signing.timestamp:
+        signing.timestamp = timestamp
+    return True
 
-    def __init__(self) -> None:
+
+class SigningPolicy:
+    """The accept rule of one link, with counts of what it dropped.
+
+    Attributes
+    ----------
+    unsigned_rejected, bad_signature_rejected, unsigned_accepted : int
+    """
+
+    __slots__ = ("signing", "accept", "unsigned_rejected", "bad_signature_rejected",
+                 "unsigned_accepted", "_badsig_seen")
+
+    def __init__(self, signing, accept_unsigned_ids=HARMLESS_UNSIGNED_IDS) -> None:
+        self.signing = signing
+        self.accept = frozenset(accept_unsigned_ids)
         self.unsigned_rejected = 0
         self.bad_signature_rejected = 0
         self.unsigned_accepted = 0
         self._badsig_seen = 0
 
+    def judge(self, msg_id: int, signed: bool, good_signature: bool) -> bool:
+        """True if a received frame may be acted on (its signature checked already)."""
+        if good_signature:
+            return True
+        return self._unsigned(msg_id, bad_signature=signed)
+
+    def _unsigned(self, msg_id: int, bad_signature: bool) -> bool:
+        if msg_id in self.accept:
+            self.unsigned_accepted += 1
+            return True
+        if bad_signature:
+            self.bad_signature_rejected += 1
+        else:
+            self.unsigned_rejected += 1
+        return False
+
 
 def install_signing(mav, key: bytes, *, accept_unsigned_ids=HARMLESS_UNSIGNED_IDS,
-                    link_id: int = 0) -> SigningCounters:
+                    link_id: int = 0) -> SigningPolicy:
     """Turn on signing for a pymavlink ``MAVLink`` object.
 
     Parameters
@@ -155,46 +209,25 @@ def install_signing(mav, key: bytes, *, accept_unsigned_ids=HARMLESS_UNSIGNED_ID
 
     Returns
     -------
-    SigningCounters
-        Updated as messages are parsed.
+    SigningPolicy
+        The rule pymavlink's parser now applies (and counts in); its
+        `SigningPolicy.judge` applies the same rule to frames split elsewhere
+        (after `verify_signature`).
     """
     if len(key) != KEY_BYTES:
         raise ValueError(f"a signing key is {KEY_BYTES} bytes, got {len(key)}")
     signing = mav.signing
-    counters = SigningCounters()
-    accept = frozenset(accept_unsigned_ids)
+    policy = SigningPolicy(signing, accept_unsigned_ids)
 
     def allow_unsigned(_mav, msg_id: int) -> bool:
         # pymavlink calls this for every message without a good signature,
         # right after counting a bad one: the count tells the two cases apart.
-        bad = signing.badsig_count != counters._badsig_seen
-        counters._badsig_seen = signing.badsig_count
-        if msg_id in accept:
-            counters.unsigned_accepted += 1
-            return True
-        if bad:
-            counters.bad_signature_rejected += 1
-        else:
-            counters.unsigned_rejected += 1
-        return False
+        bad = signing.badsig_count != policy._badsig_seen
+        policy._badsig_seen = signing.badsig_count
+        return policy._unsigned(msg_id, bad_signature=bad)
 
     def check_signature(msgbuf, src_system: int, src_component: int) -> bool:
-        tlow, thigh = _SIGNATURE_TIMESTAMP.unpack(msgbuf[-12:-6])
-        timestamp = tlow + (thigh << 32)
-        stream = (msgbuf[-13], src_system, src_component)
-        last = signing.stream_timestamps.get(stream)
-        if last is not None:
-            if timestamp <= last:
-                return False  # replay or reordering
-        elif timestamp + NEW_STREAM_TOLERANCE_10US < signing.timestamp:
-            return False  # a new stream from the past
-        digest = hashlib.sha256(signing.secret_key + bytes(msgbuf[:-6])).digest()[:6]
-        if not hmac.compare_digest(digest, bytes(msgbuf[-6:])):
-            return False
-        signing.stream_timestamps[stream] = timestamp
-        if timestamp > signing.timestamp:
-            signing.timestamp = timestamp
-        return True
+        return verify_signature(signing, msgbuf, src_system, src_component)
 
     signing.secret_key = bytes(key)
     signing.sign_outgoing = True
@@ -202,7 +235,7 @@ def install_signing(mav, key: bytes, *, accept_unsigned_ids=HARMLESS_UNSIGNED_ID
     signing.timestamp = max(signing.timestamp, signing_timestamp_now())
     signing.allow_unsigned_callback = allow_unsigned
     mav.check_signature = check_signature  # decode() looks it up on the instance
-    return counters
+    return policy
 
 
 def refresh_timestamp(mav) -> None:

@@ -160,7 +160,13 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
     groups = [RateGroup("control", 1, [loop])]
     if url:
         from flightsw.ground_link import GroundLink  # pymavlink only when a ground link is asked for
-        ground = GroundLink(url, cfg, loop, baud=cfg.mavlink.baud)
+        try:
+            ground = GroundLink(url, cfg, loop, baud=cfg.mavlink.baud)
+        except BaseException:
+            link.close()  # the bus is open already: release it before the error goes up
+            if flight_log is not None:
+                flight_log.close()
+            raise
         groups.append(RateGroup("telemetry", max(1, base_hz // ground.rate_hz), [ground], phase=1))
     groups.append(RateGroup("health", base_hz, [health], phase=base_hz // 2))
     # Lockstep intervals are the simulator's, not ours: count only real slips there.

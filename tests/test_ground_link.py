@@ -1,0 +1,931 @@
+"""The ground link (flightsw.ground_link): a pymavlink ground station against the flight software.
+
+Two kinds of test, both over real loopback sockets and real pseudo-terminals:
+
+- in-process: one `GroundLink` built by the real topology (python-can's
+  virtual bus; the test plays the gyro on it where one is needed) and driven
+  tick by tick, for the protocol details;
+- process: `flightsw run` as its own OS process, a ground station here; the
+  SIL test adds a plant process (sim.plant) playing gyro and fin servos over
+  udp_multicast, so it runs inside a private network namespace
+  (tools/netns-run .venv/bin/pytest tests/test_ground_link.py) and is skipped
+  elsewhere.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import math
+import os
+import random
+import re
+import select
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from flightsw import ground_link as gl  # noqa: E402
+from flightsw.can_frames import CODEC, GYRO_PITCH_RATE_ID  # noqa: E402
+from flightsw.design import DesignError  # noqa: E402
+from flightsw.flight_config import load_flight  # noqa: E402
+from flightsw.mavlink_params import SPECS, FlightParameters  # noqa: E402
+from flightsw.mavlink_signing import (SigningKeyError, install_signing, load_signing_key,  # noqa: E402
+                                      write_signing_key)
+from flightsw.modes import Mode  # noqa: E402
+from flightsw.topology import build_flight_software  # noqa: E402
+
+REPO = Path(__file__).resolve().parent.parent
+PARAM_NAMES = [s.name for s in SPECS]
+KEY = bytes(range(1, 33))
+OTHER_KEY = bytes(range(101, 133))
+START_TIMEOUT_S = 20.0  # a flightsw start on a loaded 2-core machine
+
+
+# ------------------------------------------------------------------ helpers
+class GroundStation:
+    """A pymavlink ground station on a loopback UDP socket or a pty master."""
+
+    def __init__(self, *, key: bytes | None = None, fd: int | None = None) -> None:
+        self.fd = fd
+        self.sock = None
+        if fd is None:
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.sock.bind(("127.0.0.1", 0))
+        self.peer = None
+        self.mav = self.codec(key)
+        self.parser = mavlink.MAVLink(None, 255, 190)
+        self.parser.robust_parsing = True
+        self.signing = install_signing(self.parser, key, accept_unsigned_ids=()) if key else None
+        self.bad = 0
+        self.raw_flags: list[int] = []
+
+    @property
+    def url(self) -> str:
+        return f"udpout:127.0.0.1:{self.sock.getsockname()[1]}"
+
+    def codec(self, key: bytes | None = None):
+        """A sender framing as this station (optionally signed with ``key``)."""
+        mav = mavlink.MAVLink(self, 255, 190)
+        if key:
+            install_signing(mav, key)
+        return mav
+
+    def write(self, data: bytes) -> None:  # pymavlink's file interface
+        if self.fd is not None:
+            os.write(self.fd, data)
+        else:
+            assert self.peer is not None, "no packet from the FCC yet: its address is unknown"
+            self.sock.sendto(data, self.peer)
+
+    def send_raw(self, data: bytes) -> None:
+        self.write(data)
+
+    def poll(self, timeout_s: float) -> list:
+        source = self.fd if self.fd is not None else self.sock
+        ready, _, _ = select.select([source], [], [], max(timeout_s, 0.0))
+        if not ready:
+            return []
+        if self.fd is not None:
+            data = os.read(self.fd, 4096)
+        else:
+            data, self.peer = self.sock.recvfrom(65536)
+        out = []
+        for msg in self.parser.parse_buffer(data) or []:
+            if msg.get_type() == "BAD_DATA":
+                self.bad += 1
+                continue
+            self.raw_flags.append(msg._header.incompat_flags)
+            msg.rx_monotonic_s = time.monotonic()
+            out.append(msg)
+        return out
+
+    def collect(self, duration_s: float) -> list:
+        end = time.monotonic() + duration_s
+        out = []
+        while time.monotonic() < end:
+            out += self.poll(end - time.monotonic())
+        return out
+
+    def wait(self, kind: str, timeout_s: float = 3.0, where=lambda m: True, seen=None):
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            for msg in self.poll(end - time.monotonic()):
+                if seen is not None:
+                    seen.append(msg)
+                if msg.get_type() == kind and where(msg):
+                    return msg
+        return None
+
+    def param(self, name: str, timeout_s: float = 3.0):
+        return self.wait("PARAM_VALUE", timeout_s, lambda m: _text(m.param_id) == name)
+
+    def close(self) -> None:
+        if self.sock is not None:
+            self.sock.close()
+
+
+def _text(field) -> str:
+    return (field.decode() if isinstance(field, bytes) else field).rstrip("\x00")
+
+
+def _flightsw(tmp_path: Path, *args: str, name: str = "fcc") -> tuple[subprocess.Popen, Path, Path]:
+    """Start ``flightsw run``; stderr goes to a file (a full pipe would block the FCC)."""
+    err = tmp_path / f"{name}.stderr"
+    summary = tmp_path / f"{name}.summary.json"
+    cmd = [sys.executable, "-m", "flightsw", "run", "--summary-json", str(summary), *args]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err.open("w"), cwd=tmp_path)
+    return proc, err, summary
+
+
+def _stop(proc: subprocess.Popen, err: Path, summary: Path) -> dict:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(timeout=15)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == 0, err.read_text()[-3000:]
+    return json.loads(summary.read_text())
+
+
+def _virtual_bus_args(name: str) -> list[str]:
+    return ["--can-interface", "virtual", "--can-channel", name, "--log", ""]
+
+
+def _in_process(tmp_path, url: str, name: str, **mavlink_cfg):
+    overrides = {"bus": {"interface": "virtual", "channel": name}, "log": {"path": ""},
+                 "modes": {"auto_arm": False}}
+    if mavlink_cfg:
+        overrides["mavlink"] = mavlink_cfg
+    cfg = load_flight(overrides=overrides)
+    fs = build_flight_software(cfg, ground_url=url)
+    return cfg, fs
+
+
+class GyroPlayer:
+    """Good gyro samples on the in-process virtual bus, one per control cycle."""
+
+    def __init__(self, channel: str) -> None:
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.seq = 0
+
+    def sample(self, rate_rad_s: float = 0.0) -> None:
+        self.bus.send(can.Message(arbitration_id=GYRO_PITCH_RATE_ID, is_extended_id=False,
+                                  data=CODEC.encode_gyro_pitch_rate(rate_rad_s, self.seq & 0xFF)))
+        self.seq += 1
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+
+def _run_ticks(fs, gs: GroundStation, n: int, gyro: GyroPlayer | None = None) -> list:
+    """n steps of (gyro sample, control cycle, ground-link call); returns what arrived."""
+    out = []
+    for _ in range(n):
+        if gyro is not None:
+            gyro.sample()
+        fs.loop(None)
+        fs.ground_link(None)
+        out += gs.poll(0.0)
+    return out + gs.poll(0.05)
+
+
+@pytest.fixture
+def link(tmp_path, request):
+    """An in-process flight software with a ground link to a UDP ground station."""
+    gs = GroundStation()
+    name = f"gl-{request.node.name}-{os.getpid()}"
+    cfg, fs = _in_process(tmp_path, gs.url, name)
+    gyro = GyroPlayer(name)
+    _run_ticks(fs, gs, 5)  # the station learns the FCC's address
+    yield fs, gs, gyro
+    gyro.close()
+    fs.close()
+    gs.close()
+
+
+# ------------------------------------------------------------ key file
+def test_signing_key_file_rules(tmp_path):
+    hex_key = tmp_path / "hex.key"
+    write_signing_key(hex_key, KEY)
+    assert os.stat(hex_key).st_mode & 0o777 == 0o600
+    assert load_signing_key(hex_key) == KEY
+    raw = tmp_path / "raw.key"
+    raw.write_bytes(KEY)
+    raw.chmod(0o600)
+    assert load_signing_key(raw) == KEY
+    raw.chmod(0o640)
+    with pytest.raises(SigningKeyError, match="chmod 600"):
+        load_signing_key(raw)
+    short = tmp_path / "short.key"
+    short.write_text("abcd\n")
+    short.chmod(0o600)
+    with pytest.raises(SigningKeyError, match="32 raw bytes or 64 hex"):
+        load_signing_key(short)
+    zero = tmp_path / "zero.key"
+    zero.write_bytes(bytes(32))
+    zero.chmod(0o600)
+    with pytest.raises(SigningKeyError, match="all zeros"):
+        load_signing_key(zero)
+    with pytest.raises(SigningKeyError, match="no such file"):
+        load_signing_key(tmp_path / "missing.key")
+
+
+def test_flightsw_refuses_an_open_key_file(tmp_path):
+    key = tmp_path / "open.key"
+    key.write_text(KEY.hex())
+    key.chmod(0o644)
+    out = subprocess.run([sys.executable, "-m", "flightsw", "run", *_virtual_bus_args("k"),
+                          "--mavlink", "udpout:127.0.0.1:9", "--duration", "1",
+                          "--set", f"mavlink.signing_key_file='{key}'"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 3 and "chmod 600" in out.stderr, out.stderr
+
+
+# ------------------------------------------------------------ framing
+def test_telemetry_framer_is_what_pymavlink_parses():
+    sink = []
+    mav = mavlink.MAVLink(None, 1, 1)
+    framer = gl.TelemetryFramer(mav)
+    fields = {
+        gl._HEARTBEAT: (2, 1, 0, 129, 4, 3),
+        gl._SYS_STATUS: (32769, 32769, 1, 17, 0xFFFF, -1, 0, 3, 4, 5, 0, 0, -1, 0, 0, 0),
+        gl._ATTITUDE: (123, 0.0, 0.05, 0.0, 0.0, -0.25, 0.0),
+        gl._ACTUATOR_OUTPUT_STATUS: (10**12, 0xFF, 0.01, 0.02, -0.03, 0.04, 0.0, 0.0, 0.05, 0.0,
+                                     *(0.0,) * 24),
+        gl._SERVO_OUTPUT_RAW: (4000000000, 1600, 1400, 1500, 2000, 0, 0, 1000, 0, 0, *(0,) * 8),
+        gl._NAMED_VALUE_FLOAT: (77, -1.5, b"pitch_err"),
+        gl._NAMED_VALUE_INT: (78, -3, b"gl_rx_bad"),
+    }
+    for key in (None, KEY):
+        parser = mavlink.MAVLink(None, 255, 190)
+        if key:
+            install_signing(mav, key)
+            install_signing(parser, key, accept_unsigned_ids=())
+        for seq, (cls, wire) in enumerate(fields.items()):
+            frame = framer.pack(cls, *wire)
+            msg = parser.parse_char(frame)
+            assert msg is not None and msg.get_type() == cls.msgname, (cls.msgname, frame)
+            assert msg._header.srcSystem == 1 and msg._header.srcComponent == 1
+            expected = cls.unpacker.unpack(cls.unpacker.pack(*wire))  # float32 rounding
+            got = tuple(getattr(msg, n) for n in cls.ordered_fieldnames)
+            flat = []
+            for value in got:
+                flat += value if isinstance(value, list) else [value]
+            assert tuple(flat) == tuple(v.rstrip(b"\0").decode() if isinstance(v, bytes) else v
+                                        for v in expected), cls.msgname
+            assert bool(msg._header.incompat_flags & 1) == (key is not None)
+            sink.append(msg._header.seq)
+    assert sink == [s & 0xFF for s in range(len(sink))]  # one sequence shared with pymavlink
+    # A frame signed with another key is rejected by the parser.
+    other = mavlink.MAVLink(None, 1, 1)
+    install_signing(other, OTHER_KEY)
+    parser = mavlink.MAVLink(None, 255, 190)
+    parser.robust_parsing = True
+    install_signing(parser, KEY, accept_unsigned_ids=())
+    bad = parser.parse_char(gl.TelemetryFramer(other).pack(gl._ATTITUDE, *fields[gl._ATTITUDE]))
+    assert bad.get_type() == "BAD_DATA" and bad.reason == "Invalid signature"
+
+
+def test_frame_reader_streams_datagrams_mavlink1_and_resync():
+    mav2 = mavlink.MAVLink(None, 255, 190)
+    ps = mav2.param_set_encode(1, 1, b"DMPFC_H", 7.0, mavlink.MAV_PARAM_TYPE_INT32).pack(mav2)
+    ts = mav2.timesync_encode(0, -5).pack(mav2)
+    hb = mav2.heartbeat_encode(6, 8, 0, 0, 0).pack(mav2)
+    wanted = (mavlink.MAVLINK_MSG_ID_PARAM_SET, mavlink.MAVLINK_MSG_ID_TIMESYNC)
+    # A byte stream cut anywhere: every frame once, decoded as pymavlink would.
+    stream = hb + ps + ts
+    for cut in range(1, len(stream)):
+        reader = gl.FrameReader(wanted, datagram=False)
+        got = reader.feed(stream[:cut]) + reader.feed(stream[cut:])
+        assert [m.get_type() for m in got] == ["PARAM_SET", "TIMESYNC"], cut
+        assert reader.messages == 3 and reader.bad == 0
+    (m,) = gl.FrameReader(wanted, datagram=False).feed(ps)
+    assert (_text(m.param_id), m.param_value, m.target_system, m.get_srcSystem()) == ("DMPFC_H", 7.0, 1, 255)
+    # A datagram ends what it carries.
+    reader = gl.FrameReader(wanted, datagram=True)
+    assert reader.feed(ps[:-3]) == [] and reader.truncated == 1
+    assert [x.get_type() for x in reader.feed(ts)] == ["TIMESYNC"]
+    # A corrupt frame right before a good one: the good one survives.
+    bad = bytearray(ps)
+    bad[12] ^= 0xFF
+    reader = gl.FrameReader(wanted, datagram=True)
+    assert [x.get_type() for x in reader.feed(bytes(bad) + ts)] == ["TIMESYNC"] and reader.bad >= 1
+    # MAVLink 1 framing is understood too.
+    mav1 = mavlink.MAVLink(None, 255, 190)
+    v1 = mav1.timesync_encode(0, 42).pack(mav1, force_mavlink1=True)
+    assert v1[0] == 0xFE
+    (m,) = gl.FrameReader(wanted, datagram=True).feed(v1)
+    assert m.ts1 == 42
+
+
+# ------------------------------------------------------------ parameters (in-process)
+def test_parameter_table_bounds_types_and_safe_point(tmp_path):
+    cfg, fs = _in_process(tmp_path, "", "params")
+    try:
+        loop = fs.loop
+        params = FlightParameters(cfg, loop)
+        assert [s.name for s in params.specs] == PARAM_NAMES and len(params) == 8
+        i = params.index_of
+        r = params.set(i("FIN_LIMIT_RAD"), 0.5)
+        assert not r.accepted and r.value == 0.05 and loop.fin_limit_rad == 0.05
+        assert "out of range" in r.message
+        r = params.set(i("DMPFC_H"), 4.5)
+        assert not r.accepted and r.value == 5 and "not an integer" in r.message
+        assert not params.set(i("PITCH_REF_RAD"), math.nan).accepted
+        r = params.set(i("PITCH_REF_RAD"), 0.03)
+        assert r.accepted and loop.reference_override == 0.03 and params.value(i("REF_SOURCE")) == 1
+        params.set(i("REF_SOURCE"), 0)
+        assert loop.reference_override is None and params.value(i("PITCH_REF_RAD")) == 0.03
+        assert params.set(i("FS_MISSED_CYC"), 7).accepted and loop.rules.missed_cycles_to_failsafe == 7
+        # In closed loop a redesign waits for the safe point.
+        loop.mode_state = loop.mode_state._replace(mode=Mode.ACTIVE)
+        before = loop.controller
+        r = params.set(i("DMPFC_TR_S"), 3.0)
+        assert r.accepted and "pending" in r.message and loop.controller is before
+        assert loop.pending_controller.dmpfc.reference_time_s == 3.0
+        r = params.set(i("CTRL_LAW"), 1)
+        assert r.accepted and loop.pending_controller.law == "compensator"
+        assert params.value(i("DMPFC_TR_S")) == 3.0  # kept for a switch back
+        # An impossible design is refused and changes nothing.
+
+        def no_design(*args):
+            raise DesignError("coincidence horizon below the relative order")
+
+        strict = FlightParameters(cfg, loop, build=no_design)
+        pending = loop.pending_controller
+        r = strict.set(i("DMPFC_H"), 2)
+        assert not r.accepted and r.value == 5 and "relative order" in r.message
+        assert loop.pending_controller is pending
+    finally:
+        fs.close()
+
+
+def test_parameter_protocol_and_commands(link):
+    fs, gs, gyro = link
+    # Full list with index and count.
+    gs.mav.param_request_list_send(1, 1)
+    values = [m for m in _run_ticks(fs, gs, 40) if m.get_type() == "PARAM_VALUE"]
+    assert [_text(m.param_id) for m in values] == PARAM_NAMES
+    assert [m.param_index for m in values] == list(range(8))
+    assert {m.param_count for m in values} == {8}
+    assert {_text(m.param_id): m.param_type for m in values}["DMPFC_H"] == mavlink.MAV_PARAM_TYPE_INT32
+    # Read by name and by index; a set for another system is not for us.
+    gs.mav.param_request_read_send(1, 1, b"DMPFC_TR_S", -1)
+    gs.mav.param_request_read_send(1, 1, b"", 2)
+    gs.mav.param_set_send(7, 1, b"FIN_LIMIT_RAD", 0.02, mavlink.MAV_PARAM_TYPE_REAL32)
+    got = [m for m in _run_ticks(fs, gs, 15) if m.get_type() == "PARAM_VALUE"]
+    assert [(_text(m.param_id), m.param_value) for m in got] == [("DMPFC_TR_S", 7.0),
+                                                                ("FIN_LIMIT_RAD", pytest.approx(0.05))]
+    # Refused set: answered with the unchanged value, and said why.
+    gs.mav.param_set_send(1, 1, b"FIN_LIMIT_RAD", 0.3, mavlink.MAV_PARAM_TYPE_REAL32)
+    out = _run_ticks(fs, gs, 15)
+    pv = [m for m in out if m.get_type() == "PARAM_VALUE"]
+    assert len(pv) == 1 and pv[0].param_value == pytest.approx(0.05) and fs.loop.fin_limit_rad == 0.05
+    texts = " ".join(_text(m.text) for m in out if m.get_type() == "STATUSTEXT")
+    assert "FIN_LIMIT_RAD refused" in texts
+    # Accepted set: both the parameter and the one it switched.
+    gs.mav.param_set_send(1, 1, b"PITCH_REF_RAD", 0.04, mavlink.MAV_PARAM_TYPE_REAL32)
+    pv = [m for m in _run_ticks(fs, gs, 15) if m.get_type() == "PARAM_VALUE"]
+    assert [(_text(m.param_id), round(m.param_value, 6)) for m in pv] == [("PITCH_REF_RAD", 0.04),
+                                                                          ("REF_SOURCE", 1.0)]
+    assert fs.loop.reference_override == pytest.approx(0.04)
+
+    def ack(command, *params, target=1, with_gyro=True):
+        p = list(params) + [0.0] * (7 - len(params))
+        gs.mav.command_long_send(target, 1, command, 0, *p)
+        return [m for m in _run_ticks(fs, gs, 15, gyro if with_gyro else None)
+                if m.get_type() == "COMMAND_ACK"]
+
+    arm = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+    (a,) = ack(arm, 1.0, with_gyro=False)  # no gyro yet
+    assert (a.result, a.result_param2) == (mavlink.MAV_RESULT_DENIED, gl.DENY_NO_GYRO)
+    assert (a.target_system, a.target_component) == (255, 190)
+    (a,) = ack(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Mode.ACTIVE,
+               with_gyro=False)
+    assert (a.result, a.result_param2) == (mavlink.MAV_RESULT_DENIED, gl.DENY_NO_GYRO)
+    _run_ticks(fs, gs, 3, gyro)
+    (a,) = ack(arm, 1.0)
+    assert a.result == mavlink.MAV_RESULT_ACCEPTED
+    _run_ticks(fs, gs, 15, gyro)
+    assert fs.loop.mode_state.mode == Mode.ACTIVE
+    (a,) = ack(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Mode.FAILSAFE)
+    assert (a.result, a.result_param2) == (mavlink.MAV_RESULT_DENIED, gl.DENY_MODE)
+    (a,) = ack(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Mode.STANDBY)
+    assert a.result == mavlink.MAV_RESULT_ACCEPTED
+    assert fs.loop.mode_state.mode == Mode.STANDBY and not fs.loop.mode_state.armed
+    (a,) = ack(mavlink.MAV_CMD_NAV_TAKEOFF)
+    assert a.result == mavlink.MAV_RESULT_UNSUPPORTED
+    assert ack(arm, 1.0, target=9) == []  # another vehicle's command: no answer
+    # TIMESYNC request answered with our time and their ts1; a reply is not answered.
+    gs.mav.timesync_send(0, 123456)
+    gs.mav.timesync_send(5, 654321)
+    ts = [m for m in _run_ticks(fs, gs, 15) if m.get_type() == "TIMESYNC"]
+    assert [m.ts1 for m in ts] == [123456] and ts[0].tc1 > 0
+
+
+def test_controller_change_waits_for_the_safe_point(link):
+    fs, gs, gyro = link
+    fs.loop.pending_arm = True
+    _run_ticks(fs, gs, 15, gyro)
+    assert fs.loop.mode_state.mode == Mode.ACTIVE
+    flying = fs.loop.controller
+    gs.mav.param_set_send(1, 1, b"DMPFC_TR_S", 2.5, mavlink.MAV_PARAM_TYPE_REAL32)
+    out = _run_ticks(fs, gs, 10, gyro)
+    assert [m.param_value for m in out if m.get_type() == "PARAM_VALUE"] == [2.5]
+    assert fs.loop.controller is flying and fs.loop.mode_state.mode == Mode.ACTIVE
+    # The STATUSTEXT that says so is longer than 50 bytes: chunks, in order, that join up.
+    chunks = [m for m in out if m.get_type() == "STATUSTEXT" and m.id != 0]
+    assert [m.chunk_seq for m in chunks] == list(range(len(chunks))) and len(chunks) >= 2
+    assert len({m.id for m in chunks}) == 1
+    joined = "".join(_text(m.text) for m in chunks)
+    assert joined == ("DMPFC_TR_S = 2.5 s (pending: applied at the next safe point, "
+                      "when not in active control)")
+    gs.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+    out = _run_ticks(fs, gs, 20, gyro)
+    assert fs.loop.mode_state.mode == Mode.STANDBY
+    assert fs.loop.controller.dmpfc.reference_time_s == 2.5 and fs.loop.pending_controller is None
+    assert "controller updated" in " ".join(_text(m.text) for m in out if m.get_type() == "STATUSTEXT")
+
+
+def test_heartbeat_sys_status_and_telemetry_content(link):
+    fs, gs, gyro = link
+    fs.loop.pending_arm = True
+    fs.loop.reference_override = 0.02
+    msgs = _run_ticks(fs, gs, 110, gyro)  # 110 ground-link ticks: 2.2 s of its schedule
+    kinds = {m.get_type() for m in msgs}
+    assert {"HEARTBEAT", "SYS_STATUS", "ATTITUDE", "ACTUATOR_OUTPUT_STATUS", "SERVO_OUTPUT_RAW",
+            "NAMED_VALUE_FLOAT", "NAMED_VALUE_INT"} <= kinds
+    hb = [m for m in msgs if m.get_type() == "HEARTBEAT"][-1]
+    assert (hb.type, hb.autopilot) == (mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_GENERIC)
+    assert (hb._header.srcSystem, hb._header.srcComponent) == (1, mavlink.MAV_COMP_ID_AUTOPILOT1)
+    assert hb.custom_mode == Mode.ACTIVE and hb.system_status == mavlink.MAV_STATE_ACTIVE
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    st = [m for m in msgs if m.get_type() == "SYS_STATUS"][-1]
+    assert st.onboard_control_sensors_present & mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    assert st.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    named = {_text(m.name): m.value for m in msgs if m.get_type().startswith("NAMED_VALUE")}
+    assert named["pitch_ref"] == pytest.approx(0.02)
+    assert named["pitch_err"] == pytest.approx(0.02 - fs.loop.ctrl_state.pitch_rad, abs=1e-3)
+    aos = [m for m in msgs if m.get_type() == "ACTUATOR_OUTPUT_STATUS"][-1]
+    assert aos.active == 0x0F and aos.actuator[:4] == pytest.approx(list(fs.loop.fins), abs=1e-3)
+    assert fs.loop.fins != (0.0, 0.0, 0.0, 0.0)  # closed loop toward 0.02 rad: fins move
+    assert {"slips", "overruns", "gl_rx_bad", "gl_unsign", "gl_badsig", "gl_txdrop"} <= set(named)
+    # Gyro lost: failsafe, and HEARTBEAT / SYS_STATUS / STATUSTEXT say so.
+    msgs = _run_ticks(fs, gs, 110)
+    hb = [m for m in msgs if m.get_type() == "HEARTBEAT"][-1]
+    assert hb.custom_mode == Mode.FAILSAFE and hb.system_status == mavlink.MAV_STATE_CRITICAL
+    st = [m for m in msgs if m.get_type() == "SYS_STATUS"][-1]
+    assert not st.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    texts = [(m.severity, _text(m.text)) for m in msgs if m.get_type() == "STATUSTEXT"]
+    assert any(sev <= 2 and "FAILSAFE" in t for sev, t in texts), texts
+
+
+def test_garbage_and_truncated_packets_are_counted_and_bounded(link):
+    fs, gs, gyro = link
+    rng = random.Random(7)
+    mav = gs.codec()
+    good = mav.param_request_read_encode(1, 1, b"DMPFC_H", -1).pack(mav)
+    for _ in range(60):
+        gs.send_raw(rng.randbytes(rng.randint(1, 1000)))
+        gs.send_raw(good[:rng.randint(1, len(good) - 1)])
+        gs.send_raw(b"\xfd\xff" + rng.randbytes(20))  # a header that promises 255 bytes
+    gs.send_raw(good)
+    durations = []  # CPU time: the work per call, whatever else the machine runs
+    answers = []
+    gc.collect()
+    gc.disable()  # as in the executive: a collection here is not the link's cost
+    try:
+        for _ in range(60):
+            t0 = time.thread_time_ns()
+            fs.ground_link(None)
+            durations.append(time.thread_time_ns() - t0)
+            answers += [m for m in gs.poll(0.0) if m.get_type() == "PARAM_VALUE"]
+            if answers:
+                break
+    finally:
+        gc.enable()
+    c = fs.ground_link.counters()
+    assert answers and _text(answers[0].param_id) == "DMPFC_H"  # the good packet after the garbage
+    assert c["rx_bad"] + c["rx_truncated"] >= 120 and c["handler_errors"] == 0
+    assert c["rx_budget_hits"] > 0  # the work was spread over several calls ...
+    assert max(durations) < 2e6     # ... each bounded (budget 150 us + one datagram's parse)
+
+
+def test_signing_in_process(tmp_path):
+    key_file = tmp_path / "fcc.key"
+    write_signing_key(key_file, KEY)
+    gs = GroundStation(key=KEY)
+    cfg, fs = _in_process(tmp_path, gs.url, "signing", signing_key_file=str(key_file))
+    try:
+        out = _run_ticks(fs, gs, 10)
+        assert out and all(f & 1 for f in gs.raw_flags)  # everything we hear is signed ...
+        assert gs.bad == 0                                # ... with the shared key
+        unsigned, stranger = gs.codec(None), gs.codec(OTHER_KEY)
+        unsigned.param_set_send(1, 1, b"FIN_LIMIT_RAD", 0.03, mavlink.MAV_PARAM_TYPE_REAL32)
+        stranger.param_set_send(1, 1, b"FIN_LIMIT_RAD", 0.03, mavlink.MAV_PARAM_TYPE_REAL32)
+        unsigned.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+        unsigned.param_request_read_send(1, 1, b"FIN_LIMIT_RAD", -1)  # harmless: answered
+        out = _run_ticks(fs, gs, 15)
+        assert [m.get_type() for m in out if m.get_type() in ("PARAM_VALUE", "COMMAND_ACK")] == \
+            ["PARAM_VALUE"]
+        assert fs.loop.fin_limit_rad == 0.05
+        c = fs.ground_link.counters()
+        assert (c["unsigned_rejected"], c["bad_signature_rejected"]) == (2, 1)
+        # A forged packet far in the future must not lock the real station out.
+        forger = gs.codec(OTHER_KEY)
+        forger.signing.timestamp += 10**9
+        forger.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+        gs.mav.param_set_send(1, 1, b"FIN_LIMIT_RAD", 0.03, mavlink.MAV_PARAM_TYPE_REAL32)
+        packet = gs.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                            0, 0, 0, 0, 0, 0, 0).pack(gs.mav)
+        gs.send_raw(packet)
+        gs.send_raw(packet)  # the replay is rejected
+        out = _run_ticks(fs, gs, 15)
+        assert [m.get_type() for m in out if m.get_type() in ("PARAM_VALUE", "COMMAND_ACK")] == \
+            ["PARAM_VALUE", "COMMAND_ACK"]
+        assert fs.loop.fin_limit_rad == pytest.approx(0.03)
+        assert fs.ground_link.counters()["bad_signature_rejected"] == 3  # stranger, forger, replay
+    finally:
+        fs.close()
+        gs.close()
+
+
+def test_udpin_answers_the_station_it_heard(tmp_path):
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    cfg, fs = _in_process(tmp_path, f"udpin:127.0.0.1:{port}", "udpin")
+    gs, noise = GroundStation(), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        assert _run_ticks(fs, gs, 10) == []  # nobody heard yet: nothing sent anywhere
+        assert fs.ground_link.transport.tx_dropped > 0
+        gs.peer = ("127.0.0.1", port)
+        gs.mav.param_request_read_send(1, 1, b"DMPFC_H", -1)
+        noise.sendto(b"\xfd\x09garbage-from-elsewhere", ("127.0.0.1", port))  # proves nothing
+        out = _run_ticks(fs, gs, 10)
+        assert "PARAM_VALUE" in {m.get_type() for m in out}
+        assert fs.ground_link.transport.peer == gs.sock.getsockname()
+    finally:
+        noise.close()
+        fs.close()
+        gs.close()
+
+
+def test_serial_full_buffer_and_unplug_in_process(tmp_path):
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+    cfg, fs = _in_process(tmp_path, path, "serial")
+    os.close(slave)
+    try:
+        g = fs.ground_link
+        assert isinstance(g.transport, gl.SerialTransport) and g.transport.fd >= 0
+        durations = []  # CPU time per call
+        for _ in range(3000):  # nobody reads the master: the tty buffer fills
+            t0 = time.thread_time_ns()
+            g(None)
+            durations.append(time.thread_time_ns() - t0)
+            if g.transport.tx_dropped > 20:
+                break
+        assert g.transport.tx_dropped > 20 and max(durations) < 5e6
+        # What did go out is whole packets: a ground station parses it all cleanly.
+        gs = GroundStation(fd=master)
+        msgs = []
+        while True:
+            got = gs.poll(0.05)
+            if not got:
+                break
+            msgs += got
+        for _ in range(20):
+            g(None)
+            msgs += gs.poll(0.01)
+        msgs += gs.collect(0.1)
+        assert len(msgs) > 50 and gs.bad == 0
+        os.close(master)  # unplugged
+        master = -1
+        for _ in range(20):
+            t0 = time.thread_time_ns()
+            g(None)
+            durations.append(time.thread_time_ns() - t0)
+        assert g.transport.link_errors >= 1 and g.transport.fd < 0
+        assert max(durations[-20:]) < 5e6
+    finally:
+        if master >= 0:
+            os.close(master)
+        fs.close()
+
+
+def test_no_reference_cycles_per_tick(link):
+    # The executive runs with the garbage collector off: a tick must not leave cycles behind.
+    fs, gs, gyro = link
+    gc.collect()
+    gc.disable()
+    try:
+        gs.mav.param_request_list_send(1, 1)
+        gs.mav.timesync_send(0, 1)
+        gs.send_raw(b"\xfe\x05garbage")
+        _run_ticks(fs, gs, 400, gyro)
+        assert gc.collect() < 50
+    finally:
+        gc.enable()
+
+
+# ------------------------------------------------------------ flightsw run processes
+def test_ground_link_over_a_pseudo_terminal(tmp_path):
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+    proc, err, summary = _flightsw(tmp_path, *_virtual_bus_args(f"pty{os.getpid()}"),
+                                   "--mavlink", path, "--set", "modes.auto_arm=false",
+                                   "--duration", "40")
+    gs = GroundStation(fd=master)
+    try:
+        hb = gs.wait("HEARTBEAT", START_TIMEOUT_S)
+        assert hb is not None, err.read_text()
+        os.close(slave)
+        slave = -1
+        assert hb.type == mavlink.MAV_TYPE_FIXED_WING and hb.custom_mode == Mode.STANDBY
+        gs.mav.param_request_list_send(1, 1)
+        names = set()
+        end = time.monotonic() + 5
+        while len(names) < 8 and time.monotonic() < end:
+            for m in gs.poll(0.1):
+                if m.get_type() == "PARAM_VALUE":
+                    names.add(_text(m.param_id))
+                    assert m.param_count == 8
+        assert names == set(PARAM_NAMES)
+        gs.mav.param_set_send(1, 1, b"ACT_GOOD_SMP", 0, mavlink.MAV_PARAM_TYPE_INT32)
+        assert gs.param("ACT_GOOD_SMP").param_value == 10
+        gs.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        ack = gs.wait("COMMAND_ACK")
+        assert (ack.result, ack.result_param2) == (mavlink.MAV_RESULT_DENIED, gl.DENY_NO_GYRO)
+        gs.mav.timesync_send(0, 99)
+        assert gs.wait("TIMESYNC").ts1 == 99
+        assert gs.bad == 0
+    finally:
+        if slave >= 0:
+            os.close(slave)
+        os.close(master)  # the radio is unplugged: the FCC flies on
+    time.sleep(1.5)
+    result = _stop(proc, err, summary)
+    log = err.read_text()
+    assert "failed" in log and re.search(r"'link_errors': [1-9]", log), log[-2000:]
+    control = result["executive"]["groups"]["control"]
+    assert control["overruns"] == 0 and result["executive"]["task_errors"] == 0
+
+
+def test_random_bytes_on_the_ground_port_leave_control_timing_unchanged(tmp_path):
+    gs = GroundStation()
+    flight_log = tmp_path / "flood.log"
+    proc, err, summary = _flightsw(tmp_path, "--can-interface", "virtual", "--can-channel",
+                                   f"flood{os.getpid()}", "--log", str(flight_log),
+                                   "--mavlink", gs.url, "--duration", "40")
+    try:
+        assert gs.wait("HEARTBEAT", START_TIMEOUT_S) is not None, err.read_text()
+        gs.collect(1.5)
+        quiet = (time.monotonic_ns(), None)
+        time.sleep(1.5)
+        flood_start = time.monotonic_ns()
+        rng = random.Random(11)
+        mav = gs.codec()
+        good = mav.param_request_read_encode(1, 1, b"DMPFC_H", -1).pack(mav)
+        heard = []
+        sent = 0
+        while time.monotonic_ns() - flood_start < 2.5e9:
+            for _ in range(10):
+                gs.send_raw(rng.randbytes(rng.randint(1, 600)))
+                gs.send_raw(good[:rng.randint(1, len(good) - 1)])
+                sent += 2
+            heard += gs.poll(0.005)  # ~4000 datagrams/s
+        flood_end = time.monotonic_ns()
+        heard += gs.collect(1.2)
+        gs.send_raw(good)
+        assert gs.param("DMPFC_H") is not None  # still answering
+        during = [m for m in heard if flood_start / 1e9 < m.rx_monotonic_s < flood_end / 1e9]
+        assert sum(m.get_type() == "HEARTBEAT" for m in during) >= 2  # telemetry kept flowing
+        bad = [m.value for m in heard if m.get_type() == "NAMED_VALUE_INT"
+               and _text(m.name) == "gl_rx_bad"]
+        assert bad and bad[-1] > 100
+    finally:
+        result = _stop(proc, err, summary)
+    assert "ground rx:" in err.read_text()
+    ex = result["executive"]
+    assert ex["task_errors"] == 0 and ex["groups"]["control"]["overruns"] == 0
+    assert ex["groups"]["telemetry"]["exec_us"]["max"] < 5000
+    from flightsw.flight_log import read_flight_log
+    import numpy as np
+    _, cols = read_flight_log(flight_log)
+    release, perr = cols["release_ns"], cols["period_error_ns"] / 1e3
+    before = perr[(release > quiet[0]) & (release < flood_start)]
+    flood = perr[(release > flood_start) & (release < flood_end)]
+    assert len(before) > 100 and len(flood) > 200
+    p99_before, p99_flood = np.percentile(before, 99), np.percentile(flood, 99)
+    print(f"control period error p99: quiet {p99_before:.0f} us, flood {p99_flood:.0f} us; "
+          f"{sent} datagrams sent")
+    # The ground link runs after the control group and is bounded: the 100 Hz releases do
+    # not move. Margin for a loaded machine (more without SCHED_FIFO); a link that blocked
+    # or parsed the flood unbounded would cost milliseconds per cycle.
+    margin_us = 500 if "SCHED_FIFO 80 applied" in err.read_text() else 2000
+    assert p99_flood < p99_before + margin_us and flood.max() < 5000 + margin_us
+
+
+def test_signing_with_flightsw_run_and_the_monitor(tmp_path):
+    key_file = tmp_path / "fcc.key"
+    write_signing_key(key_file, KEY)
+    gs = GroundStation(key=KEY)
+    proc, err, summary = _flightsw(tmp_path, *_virtual_bus_args(f"sig{os.getpid()}"),
+                                   "--mavlink", gs.url, "--duration", "40",
+                                   "--set", f"mavlink.signing_key_file='{key_file}'")
+    try:
+        assert gs.wait("HEARTBEAT", START_TIMEOUT_S) is not None, err.read_text()
+        arm = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+        for sender in (gs.codec(None), gs.codec(OTHER_KEY)):
+            sender.command_long_send(1, 1, arm, 0, 0, 0, 0, 0, 0, 0, 0)
+            sender.param_set_send(1, 1, b"FIN_LIMIT_RAD", 0.02, mavlink.MAV_PARAM_TYPE_REAL32)
+        assert gs.wait("COMMAND_ACK", 1.5) is None  # ignored
+        gs.codec(None).param_request_read_send(1, 1, b"FIN_LIMIT_RAD", -1)
+        assert gs.param("FIN_LIMIT_RAD").param_value == pytest.approx(0.05)  # unchanged
+        gs.mav.command_long_send(1, 1, arm, 0, 0, 0, 0, 0, 0, 0, 0)
+        assert gs.wait("COMMAND_ACK").result == mavlink.MAV_RESULT_ACCEPTED
+        counters = {}
+        end = time.monotonic() + 3
+        while time.monotonic() < end and not {"gl_unsign", "gl_badsig"} <= set(counters):
+            for m in gs.poll(0.1):
+                if m.get_type() == "NAMED_VALUE_INT":
+                    counters[_text(m.name)] = m.value
+        assert counters["gl_unsign"] >= 2 and counters["gl_badsig"] >= 2
+        assert all(f & 1 for f in gs.raw_flags) and gs.bad == 0  # telemetry flows, signed
+        where = gs.url.replace("udpout:", "udpin:")
+        gs.close()
+        # The monitor with the key: it listens where the FCC sends.
+        out = subprocess.run([sys.executable, str(REPO / "tools" / "monitor.py"), "--url",
+                              where, "--key", str(key_file),
+                              "--once", "--set", "FIN_LIMIT_RAD=0.04", "--disarm"],
+                             capture_output=True, text=True, timeout=60)
+        assert out.returncode == 0, out.stdout + out.stderr
+        assert "FIN_LIMIT_RAD = 0.04" in out.stdout and "ARM_DISARM: ACCEPTED" in out.stdout
+    finally:
+        _stop(proc, err, summary)
+
+
+def test_monitor_shows_sets_commands_and_writes_a_tlog(tmp_path):
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    proc, err, summary = _flightsw(tmp_path, *_virtual_bus_args(f"mon{os.getpid()}"),
+                                   "--mavlink", f"udpout:127.0.0.1:{port}", "--duration", "40",
+                                   "--set", "modes.auto_arm=false")
+    tlog = tmp_path / "ground.tlog"
+    try:
+        out = subprocess.run([sys.executable, str(REPO / "tools" / "monitor.py"), "--url",
+                              f"udpin:127.0.0.1:{port}", "--once", "--params", "--timeout", "30",
+                              "--set", "PITCH_REF_RAD=0.02", "--set", "FIN_LIMIT_RAD=9",
+                              "--arm", "--tlog", str(tlog)],
+                             capture_output=True, text=True, timeout=90)
+    finally:
+        _stop(proc, err, summary)
+    text = out.stdout
+    assert out.returncode == 1, text + out.stderr  # a refused set and a denied arm
+    assert all(name in text for name in PARAM_NAMES)
+    assert "PITCH_REF_RAD = 0.02" in text and "FIN_LIMIT_RAD refused: stays 0.05" in text
+    assert "ARM_DISARM: DENIED (reason 1)" in text
+    assert "mode STANDBY (disarmed)" in text and "ref +0.0200 rad" in text
+    assert "arm denied: no good gyro samples" in text
+    dump = subprocess.run([sys.executable, str(Path(sys.executable).parent / "mavlogdump.py"),
+                           "--types", "HEARTBEAT,PARAM_VALUE,PARAM_SET,COMMAND_ACK", str(tlog)],
+                          capture_output=True, text=True, timeout=60)
+    assert dump.returncode == 0, dump.stderr
+    lines = dump.stdout.splitlines()
+    assert any("HEARTBEAT {type : 1, autopilot : 0" in line for line in lines)
+    assert any("PARAM_SET" in line and "FIN_LIMIT_RAD" in line for line in lines)  # what we sent
+    assert any("COMMAND_ACK" in line and "result : 2" in line for line in lines)
+
+
+# ------------------------------------------------------------ SIL: a plant on the CAN bus
+PLANT_NODE = textwrap.dedent(
+    """
+    import json, signal, sys, time, tomllib
+    import can
+    from flightsw import can_bus, can_frames as cf
+    from sim.plant import Plant
+
+    cfg = json.loads(sys.argv[1])
+    with open(cfg["airframe"], "rb") as fh:
+        plant = Plant.from_config(tomllib.load(fh))
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
+    rx = cf.FrameReceiver([cf.FIN_CMD_ID])
+    trace = []
+    theta0 = plant.theta_rad
+    with can_bus.open_bus(cfg["interface"], cfg["channel"], **cfg["options"]) as bus:
+        def send(frame_id, data):
+            bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
+        print("ready", flush=True)
+        k, applied, next_t = 0, 0, time.monotonic()
+        while not stop:
+            g = plant.sample_gyro()
+            send(cf.GYRO_PITCH_RATE_ID, cf.CODEC.encode_gyro_pitch_rate(
+                g.rate_rad_s, k & 0xFF, sensor_fault=g.fault, over_range=g.over_range))
+            deadline = next_t + 0.008
+            while True:  # the FCC answers sample k with FIN_CMD seq k
+                msg = bus.recv(timeout=max(0.0, deadline - time.monotonic()))
+                if msg is None:
+                    break
+                f = rx.accept(msg.arbitration_id, msg.data, msg.is_extended_id)
+                if f is not None and f.seq == k & 0xFF:
+                    plant.set_fin_commands(*f.fins_rad)
+                    applied = f.seq
+                    break
+            plant.advance(0.01)
+            send(cf.FIN_POS_ID, cf.CODEC.encode_fin_pos(plant.actuators.positions_rad, applied))
+            trace.append((time.monotonic(), plant.theta_rad - theta0))
+            k += 1
+            next_t += 0.01
+            time.sleep(max(0.0, next_t - time.monotonic()))
+    print(json.dumps({"trace": trace}), flush=True)
+    """
+)
+
+
+@pytest.mark.bus
+def test_sil_ground_station_against_flightsw_run(tmp_path, bus_config):
+    import numpy as np
+    node_cfg = {"interface": bus_config.interface, "channel": bus_config.channel,
+                "options": bus_config.options, "airframe": str(REPO / "configs" / "airframe.toml")}
+    plant = subprocess.Popen([sys.executable, "-c", PLANT_NODE, json.dumps(node_cfg)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    gs = GroundStation()
+    bus_args = ["--can-interface", bus_config.interface, "--can-channel", bus_config.channel]
+    if "port" in bus_config.options:
+        bus_args += ["--set", f"bus.udp_port={bus_config.options['port']}"]
+    proc = err = summary = None
+    try:
+        assert plant.stdout.readline().strip() == "ready", plant.stderr.read()
+        proc, err, summary = _flightsw(tmp_path, *bus_args, "--clock", "gyro", "--log", "",
+                                       "--mavlink", gs.url, "--set", "modes.auto_arm=false",
+                                       "--set", "reference.schedule=[[0.0, 0.0]]",
+                                       "--duration", "60")
+        hb = gs.wait("HEARTBEAT", START_TIMEOUT_S)
+        assert hb is not None, err.read_text()
+        assert (hb.type, hb.autopilot) == (mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_GENERIC)
+        assert (hb._header.srcSystem, hb._header.srcComponent) == (1, 1)
+        assert hb.custom_mode == Mode.STANDBY and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        # The full parameter list.
+        gs.mav.param_request_list_send(1, 1)
+        listed = {}
+        end = time.monotonic() + 5
+        while len(listed) < len(PARAM_NAMES) and time.monotonic() < end:
+            for m in gs.poll(0.1):
+                if m.get_type() == "PARAM_VALUE":
+                    listed[m.param_index] = (_text(m.param_id), m.param_count)
+        assert [listed[i] for i in range(8)] == [(n, 8) for n in PARAM_NAMES]
+        # Out of range: refused with the unchanged value.
+        gs.mav.param_set_send(1, 1, b"PITCH_REF_RAD", 2.0, mavlink.MAV_PARAM_TYPE_REAL32)
+        assert gs.param("PITCH_REF_RAD").param_value == 0.0
+        # A faster reference trajectory, applied in standby (the safe point).
+        gs.mav.param_set_send(1, 1, b"DMPFC_TR_S", 1.5, mavlink.MAV_PARAM_TYPE_REAL32)
+        assert gs.param("DMPFC_TR_S").param_value == 1.5
+        assert gs.wait("SYS_STATUS", 5, lambda m: m.onboard_control_sensors_health
+                       & mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO) is not None
+        gs.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        assert gs.wait("COMMAND_ACK").result == mavlink.MAV_RESULT_ACCEPTED
+        assert gs.wait("HEARTBEAT", 3, lambda m: m.custom_mode == Mode.ACTIVE) is not None
+        gs.mav.param_set_send(1, 1, b"PITCH_REF_RAD", 0.05, mavlink.MAV_PARAM_TYPE_REAL32)
+        assert gs.param("PITCH_REF_RAD").param_value == pytest.approx(0.05)
+        msgs = gs.collect(4.0)
+    finally:
+        if proc is not None:
+            result = _stop(proc, err, summary)
+        plant.send_signal(signal.SIGTERM)
+        out, plant_err = plant.communicate(timeout=15)
+        gs.close()
+    attitude = [m for m in msgs if m.get_type() == "ATTITUDE"]
+    assert len(attitude) > 30
+    # The vehicle tracks the new reference (T_r = 1.5 s: settled within the 4 s).
+    assert attitude[0].pitch < 0.02  # the schedule held 0 rad until the set
+    assert attitude[-1].pitch == pytest.approx(0.05, abs=0.006)
+    refs = [m.value for m in msgs if m.get_type() == "NAMED_VALUE_FLOAT" and _text(m.name) == "pitch_ref"]
+    assert refs and set(np.round(refs, 6)) == {0.05}
+    # ATTITUDE follows the simulated pitch (both on CLOCK_MONOTONIC: one machine).
+    trace = np.array(json.loads(out.strip().splitlines()[-1])["trace"])
+    truth = np.interp([m.rx_monotonic_s for m in attitude], trace[:, 0], trace[:, 1])
+    error = np.abs(np.array([m.pitch for m in attitude]) - truth)
+    print(f"SIL: pitch {attitude[0].pitch:.4f} -> {attitude[-1].pitch:.4f} rad (ref 0.05), "
+          f"|ATTITUDE - plant| max {error.max():.5f} rad over {len(attitude)} messages")
+    assert error.max() < 0.006, error.max()
+    aos = [m for m in msgs if m.get_type() == "ACTUATOR_OUTPUT_STATUS"]
+    assert aos[-1].active == 0xFF  # measured fins (FIN_POS) too
+    assert result["executive"]["task_errors"] == 0

@@ -1,0 +1,297 @@
+"""Benchmark what the MAVLink ground link costs the 100 Hz flight software.
+
+Builds the real flight software (flightsw.topology) in this process on
+python-can's virtual bus, with a gyro playing one good sample before every
+control cycle, so the loop flies in active control, and runs the executive in
+alternating phases, ground link on / off (ABAB..., ``--pairs`` of each, so a
+drift in machine load falls on both), in one run per scenario:
+
+- ``gcs``: a pymavlink ground station process listens, sends its HEARTBEAT
+  and a TIMESYNC request every second and reads one parameter every 2 s;
+- ``dead``: nobody listens on the ground port;
+- ``flood``: a process sends random bytes and truncated packets to the FCC's
+  port as fast as it can;
+- ``serial``: the link is a pseudo-terminal whose other end is never read,
+  its buffer filled up before the run, so every write finds it full.
+
+For every phase the table gives the control group's period error (release
+lateness on the absolute 10 ms grid: what a slow ground link would move), the
+control group's execution time, the ground link's execution time (the
+telemetry group; with it off the group runs empty) and the busiest cycle
+(control + ground link in the same cycle). The summary lines compare the
+ground link's p99 with the 100 us budget, and the period-error p99 on vs off
+with the spread between phases of the same kind (the noise).
+
+Example::
+
+    python tools/bench_ground_link.py                   # all scenarios, ~50 s
+    python tools/bench_ground_link.py --scenario gcs --pairs 6 --phase-s 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import random
+import statistics
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import can
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from flightsw.can_frames import CODEC, GYRO_PITCH_RATE_ID  # noqa: E402
+from flightsw.flight_config import load_flight  # noqa: E402
+from flightsw.realtime import apply_realtime  # noqa: E402
+from flightsw.timing_stats import percentile_sorted  # noqa: E402
+from flightsw.topology import build_flight_software  # noqa: E402
+
+BUDGET_US = 100.0
+SCENARIOS = ("gcs", "dead", "flood", "serial")
+
+GROUND_STATION = textwrap.dedent(
+    """
+    import os, socket, sys, time
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink.dialects.v20 import common as mavlink
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", int(sys.argv[1])))
+    sock.settimeout(0.1)
+    peer = None
+    class Out:
+        def write(self, data):
+            if peer is not None:
+                sock.sendto(data, peer)
+    mav = mavlink.MAVLink(Out(), 255, 190)
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    received = 0
+    next_ask = time.monotonic()
+    asked = 0
+    end = time.monotonic() + float(sys.argv[2])
+    while time.monotonic() < end:
+        try:
+            data, peer = sock.recvfrom(65536)
+            received += len(parser.parse_buffer(data) or [])
+        except socket.timeout:
+            pass
+        if time.monotonic() >= next_ask:
+            next_ask += 1.0
+            asked += 1
+            mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            mav.timesync_send(0, time.monotonic_ns())
+            if asked % 2:
+                mav.param_request_read_send(1, 1, b"DMPFC_TR_S", -1)
+    print(received, flush=True)
+    """
+)
+
+FLOODER = textwrap.dedent(
+    """
+    import os, random, socket, sys, time
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink.dialects.v20 import common as mavlink
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    dest = ("127.0.0.1", int(sys.argv[1]))
+    rng = random.Random(1)
+    mav = mavlink.MAVLink(None, 255, 190)
+    packet = mav.param_request_read_encode(1, 1, b"DMPFC_H", -1).pack(mav)
+    end = time.monotonic() + float(sys.argv[2])
+    sent = 0
+    while time.monotonic() < end:
+        sock.sendto(rng.randbytes(rng.randint(1, 600)), dest)
+        sock.sendto(packet[:rng.randint(1, len(packet) - 1)], dest)
+        sent += 2
+        if sent % 64 == 0:
+            time.sleep(0.001)  # leave the other core some air
+    print(sent, flush=True)
+    """
+)
+
+
+class GyroFeeder:
+    """One good GYRO_PITCH_RATE frame on the virtual bus before each control cycle."""
+
+    def __init__(self, channel: str) -> None:
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.msg = can.Message(arbitration_id=GYRO_PITCH_RATE_ID, is_extended_id=False, dlc=8)
+        self.seq = 0
+
+    def __call__(self, info) -> None:
+        self.msg.data = CODEC.encode_gyro_pitch_rate(0.0, self.seq)
+        self.seq = (self.seq + 1) & 0xFF
+        self.bus.send(self.msg)
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+
+class Switch:
+    """The telemetry group's task: the ground link, or nothing."""
+
+    def __init__(self, ground) -> None:
+        self.ground = ground
+        self.on = True
+
+    def __call__(self, info) -> None:
+        if self.on:
+            self.ground(info)
+
+
+def _helper(script: str, *args) -> subprocess.Popen:
+    """A helper process at normal priority (a SCHED_FIFO child would starve the machine)."""
+    def normal_priority():
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return subprocess.Popen([sys.executable, "-c", script, *map(str, args)],
+                            stdout=subprocess.PIPE, text=True, preexec_fn=normal_priority)
+
+
+def _free_port() -> int:
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _summary_us(values_ns) -> dict:
+    v = sorted(values_ns)
+    if not v:
+        return {"p50": float("nan"), "p99": float("nan"), "max": float("nan")}
+    return {"p50": percentile_sorted(v, 50) / 1e3, "p99": percentile_sorted(v, 99) / 1e3,
+            "max": v[-1] / 1e3}
+
+
+def run_scenario(name: str, pairs: int, phase_s: float) -> list[dict]:
+    """ABAB phases of one scenario; one row per phase."""
+    helpers = []
+    master = None
+    channel = f"bench-gl-{name}-{os.getpid()}"
+    if name == "serial":
+        master, slave = os.openpty()
+        url = os.ttyname(slave)
+    else:
+        port = _free_port()
+        url = f"udpout:127.0.0.1:{port}"
+        if name == "gcs":
+            helpers.append(_helper(GROUND_STATION, port, 2 * pairs * phase_s + 5))
+    cfg = load_flight(overrides={"bus": {"interface": "virtual", "channel": channel},
+                                 "log": {"path": ""}})
+    fs = build_flight_software(cfg, ground_url=url)
+    if name == "serial":
+        fill = os.open(url, os.O_WRONLY | os.O_NONBLOCK | os.O_NOCTTY)
+        try:
+            while True:
+                os.write(fill, bytes(1024))
+        except BlockingIOError:
+            pass
+        os.close(fill)
+        os.close(slave)
+    ground = fs.ground_link
+    if name == "flood":
+        fcc_port = ground.transport.sock.getsockname()[1]
+        helpers.append(_helper(FLOODER, fcc_port, 2 * pairs * phase_s + 5))
+    feeder = GyroFeeder(channel)
+    control, telemetry = fs.executive.groups[0], fs.executive.groups[1]
+    control.tasks = (feeder, *control.tasks)
+    control._task_names = ("gyro feeder", *control._task_names)
+    switch = Switch(ground)
+    telemetry.tasks = (switch,)
+    time.sleep(1.0)  # helpers up
+    fs.executive.run(duration_s=1.0)  # warm-up: boot, arm, active control
+    rows = []
+    try:
+        for k in range(2 * pairs):
+            switch.on = k % 2 == 0
+            for group in fs.executive.groups:
+                group.period_error.reset()
+                group.exec_time.reset()
+            fs.executive.run(duration_s=phase_s)
+            c_exec = list(control.exec_time.window_ns())
+            t_exec = list(telemetry.exec_time.window_ns())
+            # Telemetry runs on the odd ticks of a run (phase 1 of divisor 2).
+            busiest = [c + t for c, t in zip(c_exec[1::2], t_exec)]
+            rows.append({"scenario": name, "on": switch.on, "cycles": control.exec_time.count,
+                         "mode": fs.loop.mode_state.mode.name,
+                         "perr": _summary_us(control.period_error.window_ns()),
+                         "ctl": _summary_us(c_exec), "gl": _summary_us(t_exec),
+                         "busiest": _summary_us(busiest), "overruns": control.overruns})
+    finally:
+        counters = ground.counters()
+        feeder.close()
+        fs.close()
+        if master is not None:
+            os.close(master)
+        for h in helpers:
+            h.terminate()
+            h.wait()
+    rows[-1]["counters"] = counters
+    return rows
+
+
+def format_rows(rows: list[dict]) -> str:
+    head = (f"{'scenario':<8} {'link':<4} {'cycles':>6} {'mode':<8} "
+            f"{'perr p50':>8} {'p99':>7} {'max':>7}  {'ctl p50':>7} {'p99':>7}  "
+            f"{'link p50':>8} {'p99':>7} {'max':>7}  {'busiest p99':>11}")
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        gl = r["gl"]
+        lines.append(f"{r['scenario']:<8} {'on' if r['on'] else 'off':<4} {r['cycles']:>6} "
+                     f"{r['mode']:<8} {r['perr']['p50']:>8.1f} {r['perr']['p99']:>7.1f} "
+                     f"{r['perr']['max']:>7.1f}  {r['ctl']['p50']:>7.1f} {r['ctl']['p99']:>7.1f}  "
+                     f"{gl['p50']:>8.1f} {gl['p99']:>7.1f} {gl['max']:>7.1f}  "
+                     f"{r['busiest']['p99']:>11.1f}")
+    return "\n".join(lines)
+
+
+def verdict(rows: list[dict]) -> str:
+    out = []
+    for name in dict.fromkeys(r["scenario"] for r in rows):
+        on = [r for r in rows if r["scenario"] == name and r["on"]]
+        off = [r for r in rows if r["scenario"] == name and not r["on"]]
+        link_p99 = max(r["gl"]["p99"] for r in on)
+        empty_p99 = max(r["gl"]["p99"] for r in off)
+        added = link_p99 - empty_p99
+        p_on = [r["perr"]["p99"] for r in on]
+        p_off = [r["perr"]["p99"] for r in off]
+        noise = max(max(p_on) - min(p_on), max(p_off) - min(p_off))
+        diff = statistics.mean(p_on) - statistics.mean(p_off)
+        out.append(f"{name:<8} ground link p99 {link_p99:6.1f} us (empty group {empty_p99:4.1f}: "
+                   f"adds {added:5.1f} us; budget {BUDGET_US:.0f} us: "
+                   f"{'PASS' if added < BUDGET_US else 'FAIL'}); control period error p99 on "
+                   f"{statistics.mean(p_on):.1f} vs off {statistics.mean(p_off):.1f} us: "
+                   f"difference {diff:+.1f} us, phase-to-phase noise {noise:.1f} us "
+                   f"({'within noise' if abs(diff) <= max(noise, 1.0) else 'OUTSIDE noise'}); "
+                   f"overruns {sum(r['overruns'] for r in on + off)}")
+        counters = next((r["counters"] for r in rows if r["scenario"] == name and "counters" in r), None)
+        if counters:
+            out.append(f"{'':<8} link counters: " + ", ".join(f"{k} {v}" for k, v in counters.items() if v))
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--scenario", choices=SCENARIOS + ("all",), default="all")
+    p.add_argument("--pairs", type=int, default=3, help="on/off phase pairs per scenario (default 3)")
+    p.add_argument("--phase-s", type=float, default=2.0, help="seconds per phase (default 2)")
+    p.add_argument("--priority", type=int, default=80,
+                   help="SCHED_FIFO priority as configs/flight.toml (0: stay SCHED_OTHER)")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.ERROR)
+    print("; ".join(apply_realtime(args.priority or None, None, True)))
+    random.seed(0)
+    names = SCENARIOS if args.scenario == "all" else (args.scenario,)
+    rows = []
+    for name in names:
+        rows += run_scenario(name, args.pairs, args.phase_s)
+    print(format_rows([{k: v for k, v in r.items() if k != "counters"} for r in rows]))
+    print()
+    print(verdict(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
