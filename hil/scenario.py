@@ -87,6 +87,8 @@ class SimSection:
     computational_delay_s: float | None = spec(ge=0.0, le=1.0, default=None)
     #: Lockstep: flightsw clock.watchdog_s, longer than any simulator hiccup (bit-identical runs).
     fcc_watchdog_s: float = spec(gt=0.0, le=60.0, default=0.5)
+    #: Real time: SCHED_FIFO priority of the simulator process where permitted (0 = stay SCHED_OTHER).
+    sched_fifo_priority: int = spec(ge=0, le=99, default=0)
 
 
 @dataclass(frozen=True)
@@ -155,8 +157,8 @@ class Scenario:
 
 @dataclass(frozen=True)
 class _Top:
-    description: str = spec(default="")
     duration_s: float = spec(gt=0.0, le=3600.0)
+    description: str = spec(default="")
     time_mode: str = spec(choices=("lockstep", "realtime"), default="lockstep")
     dispersion_case: str = spec(default="nominal")
     law: str = spec(choices=("dmpfc", "compensator"), default="dmpfc")
@@ -212,8 +214,12 @@ def _check_consistency(sc: Scenario, source: str) -> None:
     if sc.acceptance.must_be_stable and sc.acceptance.must_be_unstable:
         raise ConfigError(f"{source}: [acceptance]: must_be_stable and must_be_unstable exclude each other")
     for i, (a, b) in enumerate(sc.gyro_dropout_s):
+        if sc.time_mode == "lockstep" and a == 0.0:
+            raise ConfigError(f"{source}: [faults].gyro_dropout_s[{i}]: lockstep starts on the flight "
+                              "software's answer to sample 0, so a dropout cannot start at 0 s")
         if b > sc.duration_s:
-            raise ConfigError(f"{source}: [faults].gyro_dropout_s[{i}]: ends at {b} s, after duration_s {sc.duration_s}")
+            raise ConfigError(f"{source}: [faults].gyro_dropout_s[{i}]: ends at {b} s, "
+                              f"after duration_s {sc.duration_s}")
 
 
 def scenario_from_dict(raw: Mapping[str, Any], source: str, name: str) -> Scenario:
@@ -225,7 +231,7 @@ def scenario_from_dict(raw: Mapping[str, Any], source: str, name: str) -> Scenar
         raise ConfigError(f"{source}: unknown key(s) or table(s) {', '.join(unknown)} "
                           f"(known: {', '.join(sorted(_TOP_KEYS))})")
     top = build_section(_Top, {k: raw[k] for k in raw if k in {f.name for f in dataclasses.fields(_Top)}},
-                        source)
+                        f"{source}: (top level)")
     reference = raw.get("reference", {})
     if not isinstance(reference, Mapping) or set(reference) - {"schedule"}:
         raise ConfigError(f"{source}: [reference]: only the key 'schedule' is known")

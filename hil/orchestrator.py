@@ -1,0 +1,634 @@
+"""``hil run SCENARIO``: fly a scenario end to end over a real bus and judge it.
+
+Starts ``hil sim`` (the gyro and fin-servo nodes, :mod:`hil.sim_node`) and the
+unmodified flight software (``flightsw run``, only config overrides) as two OS
+processes on one python-can bus, optionally records the bus with python-can's
+logger (``--record-bus run.asc`` or ``.blf``), shows progress, stops both
+cleanly, scores the run and prints a verdict table. The exit status is 0 when
+every acceptance criterion of the scenario holds, 1 when one fails, 2 on a
+config error, 3 when the run itself failed (a process died, no bus).
+
+The bus: SocketCAN ``vcan0`` where it exists (tools/vcan-up.sh); otherwise
+python-can's ``udp_multicast`` inside a private network namespace, into which
+``hil run`` re-executes itself when it is not in one already (icd.md, network
+rule: multicast never leaves the machine). ``--bus-interface``/``--bus-channel``
+override the choice; ``--netns fresh`` always makes a new namespace.
+
+Scoring (summary.json in the output directory):
+
+- step response: :func:`hil.metrics.step_metrics` (as ``hil study``) on the
+  simulator's truth at the physics step, for the first step of the reference;
+- cycles, cycle slips, watchdog releases: the flight software's --summary-json
+  (plus the simulator's own late gyro deadlines in real time);
+- missed cycles: samples the simulator sent that got no FIN_CMD (in time);
+- gyro -> fin latency: the flight log's latency_ns (gyro frame received ->
+  FIN_CMD sent, inside the flight software; with ``--clock wall`` this is the
+  age of the sample used); the simulator's round trip (gyro sent -> FIN_CMD
+  received) beside it;
+- real-time factor: simulated time / wall time of the simulator's loop;
+- flight-log digest: :func:`flightsw.flight_log.deterministic_digest`, equal
+  for two lockstep runs of one scenario.
+
+Examples::
+
+    hil run nominal                        # configs/scenarios/nominal.toml, results in out/nominal/
+    hil run configs/scenarios/plus40.toml --plots out/plus40 --record-bus out/plus40/bus.asc
+    hil run realtime_nominal --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flightsw.can_bus import (DEFAULT_UDP_MULTICAST_GROUP, BusUnavailableError, choose_default_bus,
+                              private_network_namespace)
+from flightsw.config_schema import ConfigError
+from hil.scenario import Scenario, evaluate_acceptance, first_step, flatten_overrides, load_scenario
+
+__all__ = ["BusChoice", "choose_bus", "sim_command", "flightsw_command", "RunPaths", "run_scenario",
+           "score_run", "format_verdict", "add_arguments", "main"]
+
+REPO = Path(__file__).resolve().parent.parent
+#: flightsw overrides for any SIL run: no real-time privileges needed on a desktop or CI box.
+SIL_FLIGHT_SETS = ("realtime.sched_fifo_priority=0", "realtime.lock_memory=false")
+#: Environment marker of a process re-executed by ``--netns fresh`` (loop guard).
+FRESH_NETNS_ENV = "HIL_RUN_FRESH_NETNS"
+EXIT_PASS, EXIT_FAIL, EXIT_CONFIG, EXIT_RUN = 0, 1, 2, 3
+
+
+# ---------------------------------------------------------------------------------- the bus
+class BusChoice:
+    """Interface, channel, optional udp port, and why."""
+
+    def __init__(self, interface: str, channel: str, port: int | None, reason: str) -> None:
+        self.interface, self.channel, self.port, self.reason = interface, channel, port, reason
+
+    def describe(self) -> str:
+        port = f" port {self.port}" if self.port else ""
+        return f"{self.interface} {self.channel}{port} ({self.reason})"
+
+
+def choose_bus(interface: str | None, channel: str | None, port: int | None) -> BusChoice:
+    """The bus for this run: the override, else vcan0, else udp_multicast (see module docstring)."""
+    if interface:
+        if not channel:
+            channel = DEFAULT_UDP_MULTICAST_GROUP if interface == "udp_multicast" else None
+        if not channel:
+            raise ConfigError(f"--bus-channel is needed with --bus-interface {interface}")
+        return BusChoice(interface, channel, port, "chosen with --bus-interface")
+    iface, default_channel, reason = choose_default_bus()
+    return BusChoice(iface, channel or default_channel, port, reason)
+
+
+def _reexec_fresh_netns() -> None:
+    """Re-execute this program in a new private network namespace (once)."""
+    from hil.netns import NETNS_ENV_VAR, _probe_unshare, isolated_command
+
+    _probe_unshare()
+    os.environ[FRESH_NETNS_ENV] = "1"
+    os.environ[NETNS_ENV_VAR] = "1"
+    command = isolated_command([sys.executable, *sys.orig_argv[1:]])
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os.execvp(command[0], command)
+
+
+def ensure_network_rule(bus: BusChoice, netns: str) -> None:
+    """udp_multicast only in a private network namespace: re-execute into one when needed.
+
+    Returns in the namespace the run may use; may replace the process (exec).
+    """
+    if bus.interface != "udp_multicast":
+        return
+    fresh = netns == "fresh" and not os.environ.get(FRESH_NETNS_ENV)
+    if fresh or not private_network_namespace():
+        why = ("--netns fresh" if fresh else
+               "this namespace has other interfaces than lo, and multicast must not leave the machine")
+        print(f"hil run: udp_multicast needs a private network namespace ({why}); re-executing in a new one",
+              file=sys.stderr)
+        if fresh:
+            _reexec_fresh_netns()
+        from hil.netns import reexec_in_private_netns
+        reexec_in_private_netns()
+
+
+# ---------------------------------------------------------------------------------- commands
+class RunPaths:
+    """Files of one run in ``out_dir``."""
+
+    def __init__(self, out_dir: Path) -> None:
+        self.out_dir = Path(out_dir)
+        self.flight_log = self.out_dir / "flight.log"
+        self.fcc_summary = self.out_dir / "flightsw_summary.json"
+        self.fcc_stderr = self.out_dir / "flightsw.stderr.log"
+        self.sim_trace = self.out_dir / "sim_trace.npz"
+        self.sim_summary = self.out_dir / "sim_summary.json"
+        self.sim_stderr = self.out_dir / "sim.stderr.log"
+        self.summary = self.out_dir / "summary.json"
+
+
+def _bus_args(bus: BusChoice, flag_prefix: str) -> list[str]:
+    return [f"--{flag_prefix}-interface", bus.interface, f"--{flag_prefix}-channel", bus.channel]
+
+
+def sim_command(scenario: Scenario, bus: BusChoice, paths: RunPaths, airframe_path: str, *,
+                progress_fd: int | None = None, duration_s: float | None = None) -> list[str]:
+    """The ``hil sim`` command line for this scenario."""
+    cmd = [sys.executable, "-m", "hil", "sim", "--scenario", scenario.source, "--config", airframe_path,
+           *_bus_args(bus, "bus"), "--trace", str(paths.sim_trace), "--summary-json", str(paths.sim_summary),
+           "--time-mode", scenario.time_mode, "--duration", repr(duration_s or scenario.duration_s)]
+    if bus.port:
+        cmd += ["--bus-port", str(bus.port)]
+    if progress_fd is not None:
+        cmd += ["--progress-fd", str(progress_fd)]
+    return cmd
+
+
+def flight_sets(scenario: Scenario) -> list[str]:
+    """The ``--set`` overrides flightsw gets for this scenario, in order (later ones win)."""
+    sets = list(SIL_FLIGHT_SETS)
+    sets.append(f"control.law={json.dumps(scenario.law)}")
+    sets.append("reference.schedule=[" + ", ".join(f"[{t!r}, {p!r}]" for t, p in scenario.schedule) + "]")
+    if scenario.time_mode == "lockstep":
+        sets.append(f"clock.watchdog_s={scenario.sim.fcc_watchdog_s!r}")
+    sets += flatten_overrides(scenario.flight_overrides)
+    sets += flatten_overrides(scenario.airframe_overrides, "airframe_overrides.")
+    return sets
+
+
+def flightsw_command(scenario: Scenario, bus: BusChoice, paths: RunPaths, *,
+                     fcc_clock: str | None = None) -> list[str]:
+    """The ``flightsw run`` command line: the flight software as onboard, plus config overrides."""
+    cmd = [sys.executable, "-m", "flightsw", "run", *_bus_args(bus, "can"),
+           "--clock", fcc_clock or scenario.fcc_clock, "--log", str(paths.flight_log),
+           "--summary-json", str(paths.fcc_summary)]
+    if scenario.flight_config:
+        cmd += ["--config", scenario.flight_config]
+    sets = flight_sets(scenario)
+    if bus.port:
+        sets.append(f"bus.udp_port={bus.port}")
+    for s in sets:
+        cmd += ["--set", s]
+    return cmd
+
+
+def validate_flight_config(scenario: Scenario, bus: BusChoice, fcc_clock: str | None):
+    """Load the flight config with the run's overrides here, so errors show before anything starts."""
+    from flightsw.app import parse_sets
+    from flightsw.flight_config import load_flight
+
+    overrides = parse_sets(flight_sets(scenario))
+    airframe = overrides.pop("airframe_overrides", None)
+    overrides.setdefault("bus", {}).update(interface=bus.interface, channel=bus.channel)
+    overrides.setdefault("clock", {})["source"] = fcc_clock or scenario.fcc_clock
+    return load_flight(scenario.flight_config, overrides, airframe)
+
+
+# ---------------------------------------------------------------------------------- running
+class _Progress:
+    """Reads the simulator's progress lines; prints one progress line on stderr."""
+
+    def __init__(self, read_fd: int, label: str, show: bool) -> None:
+        self.sim_time_s = 0.0
+        self.duration_s = math.nan
+        self.ended = threading.Event()
+        self._label = label
+        self._show = show
+        self._tty = sys.stderr.isatty()
+        self._started = time.monotonic()
+        self._last_print = 0.0
+        self._last_quarter = -1
+        self._thread = threading.Thread(target=self._read, args=(read_fd,), daemon=True)
+        self._thread.start()
+
+    def _read(self, fd: int) -> None:
+        with os.fdopen(fd, "r") as stream:
+            for line in stream:
+                parts = line.split()
+                if parts and parts[0] == "end":
+                    self.ended.set()
+                    continue
+                try:
+                    self.sim_time_s = float(parts[0])
+                    self.duration_s = float(parts[1])
+                except (IndexError, ValueError):
+                    continue
+        self.ended.set()
+
+    def show(self, final: bool = False) -> None:
+        if not self._show or self.duration_s != self.duration_s:  # nothing heard yet
+            return
+        wall = time.monotonic() - self._started
+        d = self.duration_s
+        text = (f"hil run {self._label}: t = {self.sim_time_s:6.1f}/{d:.1f} s simulated, "
+                f"{wall:5.1f} s wall")
+        if self._tty:
+            if final or wall - self._last_print >= 0.2:
+                self._last_print = wall
+                print("\r" + text, end="\n" if final else "", file=sys.stderr, flush=True)
+            return
+        quarter = int(4 * self.sim_time_s / d) if d == d and d > 0 else 0
+        if quarter > self._last_quarter or final:
+            self._last_quarter = quarter
+            print(text, file=sys.stderr, flush=True)
+
+
+def _stop(proc: subprocess.Popen | None, timeout_s: float, name: str, errors: list[str]) -> int | None:
+    """SIGTERM, wait, SIGKILL if needed; returns the exit status."""
+    if proc is None:
+        return None
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            errors.append(f"{name} did not stop within {timeout_s:g} s of SIGTERM; killed")
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
+def _start_recorder(bus: BusChoice, path: str):
+    import can
+
+    from flightsw.can_bus import open_bus
+
+    kwargs = {"port": bus.port} if bus.port and bus.interface == "udp_multicast" else {}
+    rec_bus = open_bus(bus.interface, bus.channel, **kwargs)
+    logger = can.Logger(path)
+    notifier = can.Notifier(rec_bus, [logger], timeout=0.1)
+    return rec_bus, logger, notifier
+
+
+def run_scenario(scenario: Scenario, bus: BusChoice, out_dir: Path, *, airframe_path: str,
+                 record_bus: str | None = None, fcc_clock: str | None = None,
+                 show_progress: bool = True) -> dict[str, Any]:
+    """Start both processes, wait for the simulated flight, stop both; returns run facts.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    bus : BusChoice
+    out_dir : Path
+        Gets the flight log, the simulator's trace, both summaries and stderr logs.
+    airframe_path : str
+        The airframe config the flight config names (the simulator flies the same one).
+    record_bus : str, optional
+        Bus log path for python-can's logger (.asc, .blf, ...).
+    fcc_clock : str, optional
+        Overrides the scenario's fcc_clock.
+    show_progress : bool
+
+    Returns
+    -------
+    dict
+        ``errors`` (list of str), exit statuses, wall times, paths.
+
+    Raises
+    ------
+    BusUnavailableError
+        The recorder's bus connection could not be opened.
+    """
+    paths = RunPaths(out_dir)
+    paths.out_dir.mkdir(parents=True, exist_ok=True)
+    for stale in (paths.flight_log, paths.fcc_summary, paths.sim_trace, paths.sim_summary):
+        stale.unlink(missing_ok=True)
+    errors: list[str] = []
+    recorder = _start_recorder(bus, record_bus) if record_bus else None
+    read_fd, write_fd = os.pipe()
+    progress = _Progress(read_fd, scenario.name, show_progress)
+    sim = fcc = None
+    sim_status = fcc_status = None
+    t_start = t_flight_end = time.monotonic()
+    interrupted = False
+    sim_err = open(paths.sim_stderr, "w")
+    fcc_err = open(paths.fcc_stderr, "w")
+    try:
+        # The simulator first: in lockstep it repeats sample 0 until the flight software is up.
+        sim = subprocess.Popen(sim_command(scenario, bus, paths, airframe_path, progress_fd=write_fd),
+                               cwd=REPO, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=sim_err,
+                               pass_fds=(write_fd,))
+        os.close(write_fd)
+        write_fd = -1
+        fcc = subprocess.Popen(flightsw_command(scenario, bus, paths, fcc_clock=fcc_clock), cwd=REPO,
+                               stdin=subprocess.DEVNULL, stdout=fcc_err, stderr=fcc_err)
+        try:
+            while not progress.ended.wait(0.05):
+                progress.show()
+                if sim.poll() is not None:
+                    break
+                if fcc.poll() is not None:
+                    errors.append(f"flightsw exited early with status {fcc.returncode} "
+                                  f"(see {paths.fcc_stderr})")
+                    break
+        except KeyboardInterrupt:
+            interrupted = True
+            errors.append("interrupted (SIGINT): both processes stopped, partial results")
+        t_flight_end = time.monotonic()
+        # Stop the flight software at once: every watchdog release after the last sample
+        # would add a record to the flight log.
+        fcc_status = _stop(fcc, 10.0 + scenario.sim.fcc_watchdog_s, "flightsw", errors)
+        if errors or interrupted:
+            sim_status = _stop(sim, 30.0, "hil sim", errors)
+        else:  # it ends by itself and writes its trace
+            sim_status = _wait(sim, 60.0, "hil sim", errors)
+        progress.show(final=True)
+    finally:
+        for proc in (fcc, sim):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        if write_fd >= 0:
+            os.close(write_fd)
+        sim_err.close()
+        fcc_err.close()
+        if recorder is not None:
+            rec_bus, _, notifier = recorder
+            try:
+                notifier.stop()  # stops the logger too (python-can stops every listener)
+            finally:
+                rec_bus.shutdown()
+    if sim_status not in (0, None):
+        errors.append(f"hil sim exited with status {sim_status} (see {paths.sim_stderr}): "
+                      + _last_line(paths.sim_stderr))
+    if fcc_status not in (0, None) and not any("flightsw exited" in e for e in errors):
+        errors.append(f"flightsw exited with status {fcc_status} (see {paths.fcc_stderr}): "
+                      + _last_line(paths.fcc_stderr))
+    return {"errors": errors, "sim_status": sim_status, "flightsw_status": fcc_status,
+            "wall_s": time.monotonic() - t_start, "flight_wall_s": t_flight_end - t_start,
+            "paths": {k: str(v) for k, v in vars(paths).items()}, "record_bus": record_bus}
+
+
+def _wait(proc: subprocess.Popen, timeout_s: float, name: str, errors: list[str]) -> int | None:
+    try:
+        return proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        return _stop(proc, 10.0, name, errors)
+
+
+def _last_line(path: Path) -> str:
+    try:
+        lines = [ln for ln in Path(path).read_text(errors="replace").splitlines() if ln.strip()]
+    except OSError:
+        return ""
+    return lines[-1] if lines else ""
+
+
+# ---------------------------------------------------------------------------------- scoring
+def _percentiles_ms(values_ns: np.ndarray) -> dict[str, float] | None:
+    if values_ns.size == 0:
+        return None
+    ms = values_ns.astype(float) / 1e6
+    return {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
+            "max": float(ms.max()), "n": int(ms.size)}
+
+
+def score_run(scenario: Scenario, paths: RunPaths, fin_limit_rad: float) -> dict[str, Any]:
+    """Figures of merit of a finished run from the truth trace, the flight log and both summaries."""
+    from flightsw.flight_log import deterministic_digest, read_flight_log
+    from flightsw.modes import Mode
+    from hil.metrics import step_metrics
+    from hil.sim_node import load_trace
+
+    out: dict[str, Any] = {}
+    meta, trace = load_trace(paths.sim_trace)
+    sim = meta["summary"]
+    t = trace["t_s"]
+    keep = t > 0.0  # the same grid as hil study (its record starts one physics step in)
+    step = first_step(scenario.schedule)
+    if step is not None and keep.sum() > 10:
+        t_step, initial, size = step
+        m = step_metrics(t[keep], trace["theta_rad"][keep], trace["omega_rad_s"][keep],
+                         trace["fins_rad"][keep], t_step, initial, size, fin_limit_rad)
+        m["abs_final_error_rad"] = abs(m["final_error_rad"])
+        m["step"] = {"time_s": t_step, "initial_rad": initial, "size_rad": size}
+        out.update(m)
+    out["sim"] = sim
+    out["missed_cycles"] = sim["missed_cycles"]
+    out["real_time_factor"] = sim["real_time_factor"]
+    out["sim_round_trip_ms"] = sim["round_trip_ms"]
+    out["sim_time_s"] = sim["sim_time_s"]
+    out["events"] = meta.get("events", [])
+
+    fcc = json.loads(paths.fcc_summary.read_text()) if paths.fcc_summary.is_file() else None
+    out["flightsw"] = fcc
+    if fcc is not None:
+        ex = fcc["executive"]
+        out["cycles"] = ex["cycles"]
+        out["watchdog_releases"] = ex["watchdog_releases"]
+        out["fcc_cycle_slips"] = ex["cycle_slips"]
+        out["cycle_slips"] = ex["cycle_slips"] + sim.get("realtime_slips", 0)
+        out["final_mode_at_stop"] = fcc["mode"]
+    if paths.flight_log.is_file():
+        _, cols = read_flight_log(paths.flight_log)
+        # Judge the flight, not the stop: records after the last sample's period (the
+        # flight software's watchdog noticing the silent simulator) are left out. Both
+        # processes read the same CLOCK_MONOTONIC.
+        sent_ns = trace["sample_sent_ns"]
+        sent_ns = sent_ns[sent_ns > 0]
+        if sent_ns.size:
+            end_ns = sent_ns.max() + round(meta["sample_time_s"] * 1e9)
+            cols = {k: v[cols["release_ns"] <= end_ns] for k, v in cols.items()}
+        lat = cols["latency_ns"]
+        out["latency_ms"] = _percentiles_ms(lat[lat >= 0])
+        out["latency_p99_ms"] = out["latency_ms"]["p99"] if out["latency_ms"] else None
+        command = cols["command_rad"]
+        finite = np.isfinite(command)
+        out["fin_limit_hits"] = int(np.sum(np.abs(command[finite]) > fin_limit_rad))
+        mode = cols["mode"]
+        out["failsafe_entries"] = int(np.sum((mode[1:] == Mode.FAILSAFE) & (mode[:-1] != Mode.FAILSAFE)))
+        if mode.size:
+            out["final_mode"] = Mode(int(mode[-1])).name
+        perr = cols["period_error_ns"][1:]
+        out["fcc_period_error_ms"] = _percentiles_ms(np.abs(perr)) if perr.size else None
+        out["flight_log_records_scored"] = int(mode.size)
+        out["flight_log_digest"] = deterministic_digest(paths.flight_log)  # the whole file
+    return out
+
+
+# ---------------------------------------------------------------------------------- verdict
+def _fmt(value: Any, fmt: str = ".3g", unit: str = "") -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "NO"
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            return "inf"
+        return f"{value:{fmt}}{unit}"
+    return f"{value}{unit}"
+
+
+def _fmt_pcts(d: dict | None) -> str:
+    if not d:
+        return "-"
+    return f"{d['p50']:.3f} / {d['p99']:.3f} / {d['max']:.3f} ms"
+
+
+def format_verdict(summary: dict[str, Any]) -> str:
+    """The verdict table: figures, their criteria and PASS/FAIL."""
+    sc = summary["scenario"]
+    res = summary["results"]
+    checks = {c["criterion"]: c for c in summary["acceptance"]}
+    rows = [
+        ("settling time", _fmt(res.get("settling_time_s"), ".2f", " s"), ("settling_time_s_max",)),
+        ("overshoot", _fmt(res.get("overshoot_pct"), ".2f", " %"), ("overshoot_pct_max",)),
+        ("vibration index", _fmt(res.get("vibration_index"), ".3e", " rad/s"),
+         ("vibration_index_max", "vibration_index_min")),
+        ("stable", _fmt(res.get("stable")), ("must_be_stable", "must_be_unstable")),
+        ("final error", _fmt(res.get("final_error_rad"), ".2e", " rad"), ("final_error_rad_max",)),
+        ("fin limit hits (cycles)", _fmt(res.get("fin_limit_hits")), ("fin_limit_hits_max",)),
+        ("cycles (flight software)", _fmt(res.get("cycles")), ()),
+        ("missed cycles", _fmt(res.get("missed_cycles")), ("missed_cycles_max",)),
+        ("cycle slips", _fmt(res.get("cycle_slips")), ("cycle_slips_max",)),
+        ("watchdog releases", _fmt(res.get("watchdog_releases")), ()),
+        ("failsafe entries", _fmt(res.get("failsafe_entries")), ("failsafe_entries_min", "failsafe_entries_max")),
+        ("final mode", _fmt(res.get("final_mode")), ("final_mode",)),
+        ("gyro->fin latency p50/p99/max", _fmt_pcts(res.get("latency_ms")), ("latency_p99_ms_max",)),
+        ("sim round trip p50/p99/max", _fmt_pcts(res.get("sim_round_trip_ms")), ()),
+        ("real-time factor", _fmt(res.get("real_time_factor"), ".1f", " x"), ()),
+    ]
+    head = f"{'figure':32s}{'value':32s}{'criterion':26s}verdict"
+    lines = [f"hil run {sc['name']}: {sc['law']}, {sc['dispersion_case']}, {sc['time_mode']}, "
+             f"{summary['results'].get('sim_time_s', 0):.1f} s simulated"
+             + (f" — {sc['description']}" if sc.get("description") else ""),
+             f"bus: {summary['bus']}", head, "-" * len(head)]
+    for label, value, names in rows:
+        crit = [checks[n] for n in names if n in checks]
+        if not crit:
+            lines.append(f"{label:32s}{value:32s}")
+        for c in crit:
+            text = _criterion_text(c)
+            lines.append(f"{label:32s}{value:32s}{text:26s}{'PASS' if c['pass'] else 'FAIL'}")
+    if res.get("flight_log_digest"):
+        lines.append(f"{'flight-log digest':32s}{res['flight_log_digest'][:16]}...")
+    for t_s, text in res.get("events", []):
+        lines.append(f"simulator at t = {t_s:.2f} s: {text}")
+    for err in summary["errors"]:
+        lines.append(f"ERROR: {err}")
+    n_fail = sum(not c["pass"] for c in summary["acceptance"])
+    verdict = "PASS" if summary["passed"] else "FAIL"
+    lines.append(f"verdict: {verdict} ({len(summary['acceptance']) - n_fail}/{len(summary['acceptance'])} "
+                 f"criteria{', run errors' if summary['errors'] else ''}); results in {summary['out_dir']}")
+    return "\n".join(lines)
+
+
+def _criterion_text(c: dict[str, Any]) -> str:
+    name, limit = c["criterion"], c["limit"]
+    if name == "must_be_stable":
+        return "must be stable"
+    if name == "must_be_unstable":
+        return "must lose stability"
+    if name == "final_mode":
+        return f"== {limit}"
+    op = "<=" if name.endswith("_max") else ">="
+    return f"{op} {limit:g}" if isinstance(limit, (int, float)) else f"{op} {limit}"
+
+
+# ---------------------------------------------------------------------------------- command line
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", metavar="SCENARIO",
+                   help="scenario file, or a name in configs/scenarios/ (nominal, plus40, realtime_nominal, ...)")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object instead of the table")
+    p.add_argument("--plots", metavar="DIR", nargs="?", const="",
+                   help="write PNG plots (reference, pitch, pitch rate, fins, latency) into DIR "
+                        "(default: the output directory)")
+    p.add_argument("--out", metavar="DIR", help="output directory (default: out/<scenario name>/)")
+    p.add_argument("--record-bus", metavar="FILE",
+                   help="record every frame with python-can's logger; the suffix picks the format (.asc, .blf, ...)")
+    p.add_argument("--duration", type=float, metavar="S", help="override the scenario's duration_s")
+    p.add_argument("--fcc-clock", choices=("gyro", "wall"),
+                   help="override the scenario's fcc_clock (real time only; wall reports the sample age)")
+    p.add_argument("--bus-interface", metavar="NAME",
+                   help="python-can interface instead of the automatic choice (socketcan on vcan0, "
+                        "else udp_multicast in a private network namespace)")
+    p.add_argument("--bus-channel", metavar="CH", help="bus channel (vcan0, a multicast group, ...)")
+    p.add_argument("--bus-port", type=int, metavar="N", help="udp_multicast port (default 43113)")
+    p.add_argument("--netns", choices=("auto", "fresh"), default="auto",
+                   help="udp_multicast: auto = re-execute into a private network namespace only when not "
+                        "in one; fresh = always a new one (isolates concurrent runs)")
+    p.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        scenario = load_scenario(args.scenario)
+        changes = {}
+        if args.duration is not None:
+            if not args.duration > 0:
+                raise ConfigError(f"--duration must be > 0 s, got {args.duration}")
+            changes["duration_s"] = args.duration
+        if args.fcc_clock:
+            changes["fcc_clock"] = args.fcc_clock
+        if changes:
+            scenario = scenario.with_changes(**changes)
+        bus = choose_bus(args.bus_interface, args.bus_channel, args.bus_port)
+        if args.bus_port is not None and not 0 < args.bus_port < 65536:
+            raise ConfigError(f"--bus-port must be 1..65535, got {args.bus_port}")
+        if args.record_bus and Path(args.record_bus).suffix.lower() not in (".asc", ".blf", ".log", ".csv",
+                                                                            ".trc", ".mf4", ".db"):
+            raise ConfigError(f"--record-bus {args.record_bus}: use a python-can logger suffix (.asc, .blf, ...)")
+    except ConfigError as exc:
+        print(f"hil run: config error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    try:
+        flight_cfg = validate_flight_config(scenario, bus, args.fcc_clock)
+    except ConfigError as exc:
+        print(f"hil run: config error: {scenario.source} applied to the flight config: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    try:
+        ensure_network_rule(bus, args.netns)
+    except RuntimeError as exc:
+        print(f"hil run: cannot use {bus.describe()}: {exc}", file=sys.stderr)
+        return EXIT_RUN
+    out_dir = Path(args.out) if args.out else Path("out") / scenario.name
+    print(f"hil run {scenario.name}: bus {bus.describe()}; output in {out_dir}", file=sys.stderr)
+    try:
+        facts = run_scenario(scenario, bus, out_dir, record_bus=args.record_bus, fcc_clock=args.fcc_clock,
+                             show_progress=not args.no_progress, airframe_path=flight_cfg.airframe.source)
+    except (BusUnavailableError, OSError) as exc:
+        print(f"hil run: cannot run: {exc}", file=sys.stderr)
+        return EXIT_RUN
+    paths = RunPaths(out_dir)
+    results: dict[str, Any] = {}
+    if paths.sim_trace.is_file():
+        try:
+            results = score_run(scenario, paths, flight_cfg.control.fin_limit_rad)
+        except (OSError, ValueError, KeyError) as exc:
+            facts["errors"].append(f"could not score the run: {exc}")
+    else:
+        facts["errors"].append("no simulator trace: nothing to score")
+    acceptance = evaluate_acceptance(scenario.acceptance, results)
+    passed = not facts["errors"] and all(c["pass"] for c in acceptance)
+    summary = {"scenario": scenario.to_dict(), "bus": bus.describe(), "out_dir": str(out_dir),
+               "results": results, "acceptance": acceptance, "passed": passed, **facts}
+    if args.plots is not None and results:
+        from hil.run_plots import write_run_plots
+        plot_dir = Path(args.plots) if args.plots else out_dir
+        try:
+            summary["plots"] = write_run_plots(scenario, paths, plot_dir)
+        except (OSError, ValueError) as exc:
+            summary["errors"].append(f"plots failed: {exc}")
+    from hil.metrics import json_safe
+    paths.summary.write_text(json.dumps(json_safe(summary), indent=1, default=str))
+    if args.json:
+        print(json.dumps(json_safe(summary), indent=1, default=str))
+    else:
+        print(format_verdict(summary))
+        if summary.get("plots"):
+            print("plots: " + ", ".join(summary["plots"]))
+    if facts["errors"] and not results:
+        return EXIT_RUN
+    return EXIT_PASS if passed else (EXIT_RUN if facts["errors"] else EXIT_FAIL)

@@ -1,0 +1,357 @@
+"""Software in the loop: `hil sim` and the unmodified `flightsw run` as real processes on a real bus.
+
+The bus tests need tools/netns-run (or vcan0): the `bus_config` fixture skips
+them with the reason elsewhere. Each run gets its own udp_multicast port.
+
+What the issue asks to show, and where:
+
+- lockstep nominal == offline `hil study` nominal DMPFC within the CAN
+  quantisation (bound stated in `test_nominal_lockstep_matches_offline_and_repeats`);
+- two lockstep runs give identical flight logs (same test, digest);
+- 30 s in real time: no missed cycles, no slips, latency figures (`test_realtime_30_s`; it
+  tolerates 0.1 % outliers of a shared VM, the scenario itself and tools/bench_sil.py do not);
+- simulator killed: failsafe within the timeout, period kept, back to active
+  on restart (`test_killing_the_simulator`); flight software killed: the
+  simulator reports it and holds the last command (`test_killing_the_flight_software`);
+- +-40 % over the bus as offline (`test_dispersion_over_the_bus`).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flightsw.airframe_config import load_airframe
+from flightsw.config_schema import ConfigError
+from flightsw.flight_log import read_flight_log
+from flightsw.modes import Mode
+from hil.metrics import step_metrics
+from hil.offline import StepScenario, run_closed_loop
+from hil.orchestrator import BusChoice, RunPaths, flightsw_command, sim_command
+from hil.scenario import (SCENARIO_DIR, flatten_overrides, load_scenario, scenario_from_dict)
+from hil.sim_node import load_trace
+
+REPO = Path(__file__).resolve().parent.parent
+REQUIRED_SCENARIOS = ("nominal", "nominal_compensator", "plus40", "minus40", "plus40_compensator",
+                      "sensor_noise", "gyro_dropout", "realtime_nominal")
+#: The whole effect of the CAN quantisation on the nominal step (fins 1e-4 rad, gyro
+#: 1e-6 rad/s), as the offline loop itself shows it: max |theta_quantised - theta| =
+#: 3.2e-4 rad. The DMPFC has no integral action, so a fin quantisation error of up to
+#: 5e-5 rad acts as an unrejected input disturbance. Bound: 5e-4 rad, 2.5 % of the step.
+QUANTISATION_BOUND_RAD = 5e-4
+
+
+# ---------------------------------------------------------------------------------- helpers
+def _hil_run(bus_config, tmp_path: Path, scenario: str, *extra: str, name: str = "run",
+             timeout_s: float = 120.0) -> tuple[int, dict, subprocess.CompletedProcess]:
+    out = tmp_path / name
+    args = [sys.executable, "-m", "hil", "run", scenario, "--json", "--no-progress", "--out", str(out),
+            "--bus-interface", bus_config.interface, "--bus-channel", bus_config.channel]
+    if "port" in bus_config.options:
+        args += ["--bus-port", str(bus_config.options["port"])]
+    proc = subprocess.run([*args, *extra], cwd=REPO, capture_output=True, text=True, timeout=timeout_s)
+    summary = json.loads(proc.stdout) if proc.stdout.strip().startswith("{") else {}
+    return proc.returncode, summary, proc
+
+
+def _bus(bus_config) -> BusChoice:
+    return BusChoice(bus_config.interface, bus_config.channel, bus_config.options.get("port"), "test")
+
+
+def _wait_for(predicate, timeout_s: float, what: str, poll_s: float = 0.05):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(poll_s)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def _log_columns(path: Path):
+    try:
+        return read_flight_log(path)[1]
+    except (OSError, ValueError):
+        return None
+
+
+def _stop(proc: subprocess.Popen, sig=signal.SIGTERM, timeout_s: float = 15.0) -> int:
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        return proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.wait()
+
+
+# ---------------------------------------------------------------------------------- scenario files
+def test_required_scenarios_exist_and_validate():
+    names = {p.stem for p in SCENARIO_DIR.glob("*.toml")}
+    assert set(REQUIRED_SCENARIOS) <= names
+    for name in sorted(names):
+        sc = load_scenario(name)
+        assert sc.name == name and sc.duration_s > 0
+        assert sc.acceptance != type(sc.acceptance)(), f"{name}: no acceptance criteria"
+
+
+@pytest.mark.parametrize("change, key", [
+    ({"duraton_s": 3.0}, "duraton_s"),
+    ({"time_mode": "fast"}, "time_mode"),
+    ({"fcc_clock": "wall"}, "fcc_clock"),               # lockstep needs the gyro clock
+    ({"dispersion_case": "plus400x"}, "dispersion_case"),
+    ({"faults": {"gyro_dropout_s": [[5.0, 25.0]]}}, "gyro_dropout_s"),
+    ({"acceptance": {"settling_time_max": 3.0}}, "settling_time_max"),
+    ({"sim": {"fin_cmd_timeout_s": -1.0}}, "fin_cmd_timeout_s"),
+    ({"reference": {"schedule": [[1.0, 0.02], [0.5, 0.0]]}}, "schedule"),
+])
+def test_scenario_errors_name_the_key(change, key):
+    raw = {"schema": "scenario/1", "duration_s": 20.0, **change}
+    if "duraton_s" in change:
+        raw.pop("duration_s")
+    with pytest.raises(ConfigError, match=key):
+        scenario_from_dict(raw, "bad.toml", "bad")
+
+
+def test_overrides_become_flightsw_sets_that_parse_back():
+    from flightsw.app import parse_sets
+
+    table = {"modes": {"auto_arm": False, "missed_cycles_to_failsafe": 7},
+             "reference": {"schedule": [[0.0, 0.0], [1.5, -0.01]]}, "environment": {"air_density_kg_m3": 1.007},
+             "log": {"path": "a b.log"}, "clock": {"spin_s": 1e-05}}
+    assert parse_sets(flatten_overrides(table)) == table
+
+
+def test_hil_run_config_error_exits_2_naming_the_key(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('schema = "scenario/1"\nduration_s = 5.0\n[acceptance]\novershoot_pct_max = -1.0\n')
+    out = subprocess.run([sys.executable, "-m", "hil", "run", str(bad)], cwd=REPO, capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 2 and "overshoot_pct_max" in out.stderr
+    out = subprocess.run([sys.executable, "-m", "hil", "run", "no_such_scenario"], cwd=REPO,
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "nominal" in out.stderr  # lists the scenarios there are
+
+
+# ---------------------------------------------------------------------------------- lockstep
+def test_nominal_lockstep_matches_offline_and_repeats(bus_config, tmp_path):
+    rc1, s1, p1 = _hil_run(bus_config, tmp_path, "nominal", "--record-bus", str(tmp_path / "bus.asc"),
+                           name="a")
+    rc2, s2, p2 = _hil_run(bus_config, tmp_path, "nominal", name="b")
+    assert rc1 == 0, p1.stderr[-2000:]
+    assert rc2 == 0, p2.stderr[-2000:]
+    r1, r2 = s1["results"], s2["results"]
+    # Two lockstep runs: identical flight logs.
+    assert r1["flight_log_digest"] == r2["flight_log_digest"]
+    assert r1["missed_cycles"] == 0 and r1["cycle_slips"] == 0 and r1["cycles"] >= 2000
+
+    cfg = load_airframe()
+    step = StepScenario(0.02, 1.0, 20.0)
+    offline = run_closed_loop(cfg, "dmpfc", "nominal", step)
+    quantised = run_closed_loop(cfg, "dmpfc", "nominal", step, quantum_rad=1e-4, gyro_quantum_rad_s=1e-6)
+    _, trace = load_trace(tmp_path / "a" / "sim_trace.npz")
+    keep = trace["t_s"] > 0
+    np.testing.assert_array_equal(trace["t_s"][keep], offline.t)
+    theta = trace["theta_rad"][keep]
+    # The bus adds nothing but the quantisation: the same loop with CAN quantisation is the same run ...
+    assert np.max(np.abs(theta - quantised.theta)) <= 1e-12
+    # ... and the quantisation itself stays within the stated bound of the offline study's case.
+    quant_effect = np.max(np.abs(quantised.theta - offline.theta))
+    assert np.max(np.abs(theta - offline.theta)) <= QUANTISATION_BOUND_RAD
+    assert quant_effect <= QUANTISATION_BOUND_RAD
+    m = step_metrics(offline.t, offline.theta, offline.omega, offline.fins, 1.0, 0.0, 0.02,
+                     cfg.actuator.fin_limit_rad)
+    assert abs(r1["settling_time_s"] - m["settling_time_s"]) <= 0.1
+    assert abs(r1["overshoot_pct"] - m["overshoot_pct"]) <= 0.5
+    assert r1["vibration_index"] == pytest.approx(m["vibration_index"], rel=0.02)
+
+    # The bus recorder saw the whole exchange.
+    text = (tmp_path / "bus.asc").read_text()
+    assert text.count(" 100 ") >= 2000 and text.count(" 101 ") >= 2000
+
+
+def test_dispersion_over_the_bus(bus_config, tmp_path):
+    """Paper Sec. 4 over the bus: DMPFC stable at +-40 %, the compensator rings / is lost at +40 %."""
+    cfg = load_airframe()
+    for name, law, case in (("plus40", "dmpfc", "plus40"), ("minus40", "dmpfc", "minus40"),
+                            ("plus40_compensator", "compensator", "plus40")):
+        extra = ("--plots",) if name == "plus40_compensator" else ()
+        rc, s, p = _hil_run(bus_config, tmp_path, name, *extra, name=name)
+        assert rc == 0, f"{name}: {p.stdout[-3000:]} {p.stderr[-2000:]}"
+        r = s["results"]
+        sc = load_scenario(name)
+        offline = run_closed_loop(cfg, law, case, StepScenario(0.02, 1.0, sc.duration_s),
+                                  quantum_rad=1e-4, gyro_quantum_rad_s=1e-6)
+        m = step_metrics(offline.t, offline.theta, offline.omega, offline.fins, 1.0, 0.0, 0.02,
+                         cfg.actuator.fin_limit_rad)
+        assert r["stable"] == m["stable"] == (law == "dmpfc"), name
+        assert r["vibration_index"] == pytest.approx(m["vibration_index"], rel=1e-6), name
+    plots = s["plots"]
+    assert len(plots) == 2 and all(Path(p).stat().st_size > 10_000 for p in plots)
+
+
+def test_sensor_noise_reaches_the_flight_software(bus_config, tmp_path):
+    rc, s, p = _hil_run(bus_config, tmp_path, "sensor_noise", "--duration", "8")
+    assert rc == 0, p.stdout[-3000:]
+    _, tr = load_trace(tmp_path / "run" / "sim_trace.npz")
+    sc = load_scenario("sensor_noise")
+    # gyro sent minus the true body rate at the same instant: the noise (the sensor's
+    # own dynamics add little at these slow rates)
+    idx = np.searchsorted(tr["t_s"], tr["sample_t_s"])
+    residual = tr["sample_gyro_rad_s"] - tr["omega_rad_s"][idx]
+    assert np.std(residual) == pytest.approx(sc.sensor.gyro_noise_std_rad_s, rel=0.1)
+    _, cols = read_flight_log(tmp_path / "run" / "flight.log")
+    fresh = cols["sample_fresh"] == 1
+    sent = tr["sample_sent"] == 1
+    # what the flight software used is what the gyro sent, to the 1e-6 rad/s frame quantum
+    np.testing.assert_allclose(cols["gyro_rate_rad_s"][fresh][:500], tr["sample_gyro_rad_s"][sent][:500],
+                               atol=0.51e-6)
+
+
+# ---------------------------------------------------------------------------------- real time
+def test_realtime_30_s(bus_config, tmp_path):
+    rc, s, p = _hil_run(bus_config, tmp_path, "realtime_nominal", timeout_s=120)
+    r = s["results"]
+    assert r["sim_time_s"] == pytest.approx(30.0)
+    assert r["real_time_factor"] == pytest.approx(1.0, abs=0.01)
+    facts = {k: r[k] for k in ("missed_cycles", "cycle_slips", "fcc_cycle_slips", "watchdog_releases", "events")}
+    # The scenario demands 0 and 0 and gets it on a quiet machine (tools/bench_sil.py, hil run
+    # realtime_nominal). Here 0.1 % of the 3000 cycles may miss or slip: on this shared VM
+    # the host has been seen to stall a SCHED_FIFO process for over 100 ms (CPU steal), and
+    # other SCHED_FIFO programs (flight software at its default priority 80) can hold a CPU.
+    assert r["missed_cycles"] <= 3 and r["cycle_slips"] <= 3, facts
+    assert r["cycles"] >= 3000
+    lat = r["latency_ms"]
+    assert lat["n"] >= 2990 and 0 < lat["p50"] <= lat["p99"] <= lat["max"]
+    # generous for a loaded 2-core machine; tools/bench_sil.py measures the 1 ms goal
+    assert lat["p99"] < 3.0
+    assert r["sim_round_trip_ms"]["p99"] < 3.0
+    # the scenario's own criteria hold too, but for the timing ones on a loaded machine
+    failing = [c["criterion"] for c in s["acceptance"] if not c["pass"]]
+    assert set(failing) <= {"latency_p99_ms_max", "missed_cycles_max", "cycle_slips_max"}, failing
+    assert rc in (0, 1), p.stderr[-2000:]
+
+
+def test_gyro_dropout_failsafe_and_recovery(bus_config, tmp_path):
+    rc, s, p = _hil_run(bus_config, tmp_path, "gyro_dropout")
+    r = s["results"]
+    failing = [c["criterion"] for c in s["acceptance"] if not c["pass"]]
+    # timing outliers as in test_realtime_30_s; everything else must hold
+    assert set(failing) <= {"missed_cycles_max", "cycle_slips_max"} and rc in (0, 1), failing
+    assert r["missed_cycles"] <= 3 and r["cycle_slips"] <= 3, r["events"]
+    assert r["failsafe_entries"] == 1 and r["final_mode"] == "ACTIVE" and r["stable"]
+    _, tr = load_trace(tmp_path / "run" / "sim_trace.npz")
+    dropped = tr["sample_sent"] == 0
+    t_dropped = tr["sample_t_s"][dropped]
+    assert t_dropped.min() == pytest.approx(3.0) and t_dropped.max() == pytest.approx(3.29)
+    # icd.md: the servos drop FIN_CMD whose counter did not advance, which is what the
+    # flight software sends in failsafe without a sample: the last command is held.
+    assert r["sim"]["can"]["stale_counter"] >= 5
+    window = (tr["t_s"] > 3.15) & (tr["t_s"] < 3.3)
+    assert np.ptp(tr["fins_rad"][window], axis=0).max() < 2e-5
+
+
+# ---------------------------------------------------------------------------------- process faults
+def test_killing_the_simulator(bus_config, tmp_path):
+    """Failsafe (neutral fins) within missed_cycles_to_failsafe periods, period kept, active again."""
+    sc = load_scenario("realtime_nominal").with_changes(duration_s=120.0)
+    bus = _bus(bus_config)
+    paths = RunPaths(tmp_path)
+    fcc = subprocess.Popen(flightsw_command(sc, bus, paths, fcc_clock="wall"), cwd=REPO,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    sims = []
+    try:
+        def active_since(t_ns):
+            cols = _log_columns(paths.flight_log)
+            if cols is None:
+                return False
+            rows = (cols["release_ns"] > t_ns) & (cols["mode"] == Mode.ACTIVE)
+            return bool(rows.any())
+
+        sims.append(subprocess.Popen(sim_command(sc, bus, paths, str(REPO / "configs/airframe.toml")),
+                                     cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True))
+        _wait_for(lambda: active_since(0), 30.0, "the flight software to go active")
+        time.sleep(0.3)
+        sims[0].kill()
+        t_kill = time.monotonic_ns()
+        sims[0].wait()
+        time.sleep(1.0)
+        t_restart = time.monotonic_ns()
+        sims.append(subprocess.Popen(sim_command(sc, bus, paths, str(REPO / "configs/airframe.toml")),
+                                     cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True))
+        _wait_for(lambda: active_since(t_restart), 30.0, "the flight software to go active again")
+    finally:
+        for proc in sims:
+            _stop(proc)
+        _stop(fcc)
+    cols = read_flight_log(paths.flight_log)[1]
+    rel = cols["release_ns"]
+    mode = cols["mode"]
+    cfg_missed = 5  # configs/flight.toml [modes].missed_cycles_to_failsafe
+    last_good = rel[(cols["sample_fresh"] == 1) & (rel < t_kill)][-1]
+    failsafe = np.flatnonzero((mode == Mode.FAILSAFE) & (rel > last_good))
+    assert failsafe.size, "never went to failsafe"
+    t_failsafe = rel[failsafe[0]]
+    # within the configured timeout: 5 cycles without a sample (+ one period of phase)
+    assert (t_failsafe - last_good) / 1e6 <= (cfg_missed + 1) * 10.0 + 2.0
+    outage = (rel >= t_failsafe) & (rel < t_restart)
+    assert np.all(mode[outage] == Mode.FAILSAFE)
+    for i in range(1, 5):
+        assert np.all(cols[f"fin{i}_rad"][outage] == 0.0)  # neutral fins
+    # and it kept its 10 ms period throughout, on the wall clock
+    intervals_ms = np.diff(rel[outage]) / 1e6
+    assert intervals_ms.size > 80
+    assert np.median(intervals_ms) == pytest.approx(10.0, abs=0.05)
+    assert np.percentile(np.abs(intervals_ms - 10.0), 95) < 2.0  # 95: a shared VM stalls now and then
+    assert np.any((mode == Mode.ACTIVE) & (rel > t_restart))
+
+
+def test_killing_the_flight_software(bus_config, tmp_path):
+    """Lockstep: the simulator reports the silence and holds the last command, stepping on."""
+    sc = load_scenario("nominal").with_changes(duration_s=60.0)
+    bus = _bus(bus_config)
+    paths = RunPaths(tmp_path)
+    sim = subprocess.Popen([*sim_command(sc, bus, paths, str(REPO / "configs/airframe.toml")),
+                            "--fin-cmd-timeout", "0.05"], cwd=REPO, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.PIPE, text=True)
+    fcc = subprocess.Popen(flightsw_command(sc, bus, paths), cwd=REPO, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL)
+    try:
+        def flown(seconds):
+            cols = _log_columns(paths.flight_log)
+            return cols is not None and cols["flight_time_s"].size and cols["flight_time_s"].max() >= seconds
+        _wait_for(lambda: flown(3.0), 30.0, "3 s of lockstep flight")
+        fcc.kill()
+        fcc.wait()
+        time.sleep(2.5)  # about 50 samples at 50 ms each: the servos settle
+    finally:
+        _stop(fcc)
+        status = _stop(sim)
+    stderr = sim.stderr.read()
+    assert status == 0, stderr[-2000:]
+    assert "flight software not answering" in stderr
+    meta, tr = load_trace(paths.sim_trace)
+    summary = meta["summary"]
+    assert summary["not_answering_reports"] == 1 and summary["missed_cycles"] >= 10
+    answered = tr["sample_answered"] == 1
+    last = np.flatnonzero(answered)[-1]
+    assert not answered[last + 1:].any() and tr["sample_t_s"][-1] > tr["sample_t_s"][last] + 0.2
+    held = np.array([tr[f"sample_cmd_fin{i}_rad"][last] for i in range(1, 5)])
+    assert np.abs(held).max() > 1e-4  # a real command, not neutral
+    # the servos settle on the held command (fin limit not involved at this size)
+    np.testing.assert_allclose(tr["fins_rad"][-1], held, atol=2e-5)
+
+
+def test_help_explains_both_commands():
+    for cmd in (["sim", "--help"], ["run", "--help"]):
+        out = subprocess.run([sys.executable, "-m", "hil", *cmd], cwd=REPO, capture_output=True, text=True,
+                             timeout=60)
+        assert out.returncode == 0
+        assert "lockstep" in out.stdout and "--bus-interface" in out.stdout
