@@ -79,6 +79,15 @@ DEFAULT_MAX_PITCH_RATE_RAD_S = 20.0
 #: Kinds of rejected frames, in the order `FrameReceiver.counters` lists them.
 REJECTION_KINDS = ("length", "crc", "stale_counter", "range", "unknown_id")
 
+#: Frames whose seq echoes another frame's instead of counting on its own:
+#: FIN_CMD carries the seq of the gyro sample it was computed from, FIN_POS the
+#: seq of the last FIN_CMD applied (icd.md). The ICD's "drop a frame whose
+#: counter did not advance" cannot apply to them: every cycle without a new
+#: sample (failsafe, watchdog, shutdown) repeats the seq, and the servos would
+#: drop exactly the neutral commands that must reach them. So the alive-counter
+#: check covers GYRO_PITCH_RATE and NODE_STATUS only (README, "ICD notes").
+ECHO_SEQ_IDS = frozenset((FIN_CMD_ID, FIN_POS_ID))
+
 
 class NodeId(IntEnum):
     """Node numbers of icd.md."""
@@ -607,9 +616,11 @@ class FrameReceiver:
 
     For each frame, in order: unknown id -> ``unknown_id``; dlc != 8 ->
     ``length``; CRC mismatch -> ``crc``; seq equal to the last accepted seq of
-    that id -> ``stale_counter``; value out of range -> ``range``. An accepted
-    frame whose seq is not last + 1 (mod 256) also counts a ``seq_gap`` and
-    adds the number of frames skipped to ``frames_lost``. Only accepted frames
+    that id -> ``stale_counter`` (alive counters only: not FIN_CMD and FIN_POS,
+    whose seq is an echo, see `ECHO_SEQ_IDS`); value out of range -> ``range``.
+    An accepted alive-counter frame whose seq is not last + 1 (mod 256) also
+    counts a ``seq_gap`` and adds the number of frames skipped to
+    ``frames_lost``. Only accepted frames
     update the last seq, so a dropped frame shows up as a gap afterwards.
     Limits are inclusive and compared on the raw integers, so a frame carrying
     exactly the limit passes.
@@ -711,14 +722,15 @@ class FrameReceiver:
         u = int.from_bytes(data, "little")
         seq = (u >> seq_bit) & 0xFF
         last = self._last_seq.get(arbitration_id)
-        if seq == last:
+        alive = arbitration_id not in ECHO_SEQ_IDS
+        if seq == last and alive:
             counts["stale_counter"] += 1
             return None
         value = checked(arbitration_id, u)
         if value is None:
             counts["range"] += 1
             return None
-        if last is not None and seq != (last + 1) & 0xFF:
+        if alive and last is not None and seq != (last + 1) & 0xFF:
             counts["seq_gap"] += 1
             counts["frames_lost"] += (seq - last - 1) & 0xFF
         self._last_seq[arbitration_id] = seq

@@ -314,6 +314,8 @@ class Executive:
             clock_wait(info)
             if end_ns is not None and info.release_ns >= end_ns:
                 break
+            if self._stop_requested and info.watchdog:
+                break  # stopped while waiting: no degraded cycle on the way out
             index = info.index
             deadline_ns = info.release_ns + period_ns
             self.cycles += 1

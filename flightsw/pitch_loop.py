@@ -57,6 +57,7 @@ class PitchLoop:
         self.last_pitch_command_rad = 0.0
         self.last_seq = 0
         self.flight_time_s = 0.0
+        self._sample_time_s = 0.0      # flight time of the newest sample
         self._started = False          # a first sample arrived
         self._prev_exec_ns = 0
         self.events: deque[tuple[int, str]] = deque(maxlen=64)  # (severity, text) for STATUSTEXT
@@ -73,12 +74,15 @@ class PitchLoop:
 
     def _advance_time(self, sample) -> None:
         # Flight time follows the gyro's sample counter once samples flow, so
-        # it is simulation time in lockstep and needs no wall clock.
+        # it is simulation time in lockstep and needs no wall clock. Cycles
+        # without a sample extrapolate by T_s; the next sample puts the time
+        # back on its own counter (the gap counts once, not twice).
         if sample is not None:
             if self._started:
                 gap = (sample.seq - self.last_seq) & 0xFF
-                self.flight_time_s += self.sample_time_s * (gap if gap else 1)
+                self._sample_time_s += self.sample_time_s * (gap if gap else 1)
             self._started = True
+            self.flight_time_s = self._sample_time_s
         elif self._started:
             self.flight_time_s += self.sample_time_s
 

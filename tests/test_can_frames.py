@@ -395,13 +395,28 @@ def test_receiver_counters_are_per_id_and_wrap():
     rx = cf.FrameReceiver([cf.GYRO_PITCH_RATE_ID, cf.FIN_CMD_ID])
     for seq in (254, 255, 0, 1):
         assert rx.accept(0x100, cf.encode_gyro_pitch_rate(0.0, seq)) is not None
-    # Same seq on another id is not stale.
+    # Same seq on another id is not stale (nor would it be on FIN_CMD, an echo).
     assert rx.accept(0x101, cf.encode_fin_cmd((0.0,) * 4, 1)) is not None
     assert rx.last_seq(0x100) == 1 and rx.last_seq(0x101) == 1
     # 1 -> 200 loses 198 samples; 200 -> 3 across the wrap loses 58.
     assert rx.accept(0x100, cf.encode_gyro_pitch_rate(0.0, 200)) is not None
     assert rx.accept(0x100, cf.encode_gyro_pitch_rate(0.0, 3)) is not None
     _expect(rx.counters(), accepted=7, seq_gap=2, frames_lost=198 + 58)
+
+
+def test_echo_seq_frames_may_repeat_their_seq():
+    """FIN_CMD/FIN_POS seq echoes the sample/command: a repeat is the failsafe's neutral command."""
+    rx = cf.FrameReceiver([cf.FIN_CMD_ID, cf.FIN_POS_ID, cf.GYRO_PITCH_RATE_ID])
+    assert rx.accept(0x101, cf.encode_fin_cmd((0.03, 0.03, -0.03, -0.03), 7)) is not None
+    neutral = rx.accept(0x101, cf.encode_fin_cmd((0.0,) * 4, 7))
+    assert neutral is not None and neutral.fins_rad == (0.0,) * 4
+    assert rx.accept(0x102, cf.encode_fin_pos((0.0,) * 4, 7)) is not None
+    assert rx.accept(0x102, cf.encode_fin_pos((0.0,) * 4, 7)) is not None
+    assert rx.accept(0x101, cf.encode_fin_cmd((0.0,) * 4, 30)) is not None  # no gap either
+    # the gyro's seq is a real alive counter
+    assert rx.accept(0x100, cf.encode_gyro_pitch_rate(0.1, 7)) is not None
+    assert rx.accept(0x100, cf.encode_gyro_pitch_rate(0.1, 7)) is None
+    _expect(rx.counters(), accepted=6, stale_counter=1)
 
 
 def test_receiver_counters_dict_is_a_copy():

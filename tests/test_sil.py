@@ -251,11 +251,12 @@ def test_gyro_dropout_failsafe_and_recovery(bus_config, tmp_path):
     dropped = tr["sample_sent"] == 0
     t_dropped = tr["sample_t_s"][dropped]
     assert t_dropped.min() == pytest.approx(3.0) and t_dropped.max() == pytest.approx(3.29)
-    # icd.md: the servos drop FIN_CMD whose counter did not advance, which is what the
-    # flight software sends in failsafe without a sample: the last command is held.
-    assert r["sim"]["can"]["stale_counter"] >= 5
-    window = (tr["t_s"] > 3.15) & (tr["t_s"] < 3.3)
-    assert np.ptp(tr["fins_rad"][window], axis=0).max() < 2e-5
+    # The failsafe's neutral FIN_CMD repeats the last sample's seq; FIN_CMD's seq is an
+    # echo, not an alive counter (flightsw.can_frames.ECHO_SEQ_IDS), so the servos apply
+    # it, and the fins move to neutral once failsafe is in (5 cycles after 3.0 s).
+    assert r["sim"]["can"]["stale_counter"] == 0
+    at = lambda t: np.abs(tr["fins_rad"][np.searchsorted(tr["t_s"], t)]).max()  # noqa: E731
+    assert at(3.05) > 1e-4 and at(3.29) < 0.2 * at(3.05)
 
 
 # ---------------------------------------------------------------------------------- process faults
