@@ -118,7 +118,7 @@ def run_from_args(args: argparse.Namespace) -> int:
         fs.close()
     summary = fs.summary()
     print(fs.executive.format_table(), file=sys.stderr)
-    print("CAN rx/tx counters: " + json.dumps(summary["can"]), file=sys.stderr)
+    print("device link rx/tx counters: " + json.dumps(summary["can"]), file=sys.stderr)
     print(f"cycles {summary['cycles']}, final mode {summary['mode']}, "
           f"log records {summary['log_records']}", file=sys.stderr)
     if args.summary_json:

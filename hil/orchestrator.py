@@ -80,8 +80,20 @@ class BusChoice:
         return f"{self.interface} {self.channel}{port} ({self.reason})"
 
 
-def choose_bus(interface: str | None, channel: str | None, port: int | None) -> BusChoice:
-    """The bus for this run: the override, else vcan0, else udp_multicast (see module docstring)."""
+#: The MAVLink HIL transport's endpoint when ``--transport mavlink`` (PX4's port).
+MAVLINK_HIL_HOST, MAVLINK_HIL_PORT = "127.0.0.1", 4560
+
+
+def choose_bus(interface: str | None, channel: str | None, port: int | None,
+               transport: str = "can") -> BusChoice:
+    """The bus for this run: the override, else vcan0, else udp_multicast (see module docstring).
+
+    With ``transport = "mavlink"`` there is no CAN bus: the devices talk PX4's
+    HIL MAVLink over UDP on loopback (``port`` picks the UDP port).
+    """
+    if transport == "mavlink":
+        return BusChoice("mavlink", MAVLINK_HIL_HOST, port or MAVLINK_HIL_PORT,
+                         "--transport mavlink: HIL_SENSOR / HIL_ACTUATOR_CONTROLS over UDP on loopback")
     if interface:
         if not channel:
             channel = DEFAULT_UDP_MULTICAST_GROUP if interface == "udp_multicast" else None
@@ -111,7 +123,7 @@ def ensure_network_rule(bus: BusChoice, netns: str) -> None:
     Returns in the namespace the run may use; may replace the process (exec).
     """
     if bus.interface != "udp_multicast":
-        return
+        return  # SocketCAN, or MAVLink on 127.0.0.1: nothing can leave the machine
     fresh = netns == "fresh" and not os.environ.get(FRESH_NETNS_ENV)
     if fresh or not private_network_namespace():
         why = ("--netns fresh" if fresh else
@@ -140,6 +152,10 @@ class RunPaths:
 
 
 def _bus_args(bus: BusChoice, flag_prefix: str) -> list[str]:
+    if bus.interface == "mavlink":
+        if flag_prefix == "bus":  # the simulator sends to where the flight software listens
+            return ["--transport", "mavlink", "--mavlink-url", f"udpout:{bus.channel}:{bus.port}"]
+        return ["--transport", "mavlink"]
     return [f"--{flag_prefix}-interface", bus.interface, f"--{flag_prefix}-channel", bus.channel]
 
 
@@ -149,7 +165,7 @@ def sim_command(scenario: Scenario, bus: BusChoice, paths: RunPaths, airframe_pa
     cmd = [sys.executable, "-m", "hil", "sim", "--scenario", scenario.source, "--config", airframe_path,
            *_bus_args(bus, "bus"), "--trace", str(paths.sim_trace), "--summary-json", str(paths.sim_summary),
            "--time-mode", scenario.time_mode, "--duration", repr(duration_s or scenario.duration_s)]
-    if bus.port:
+    if bus.port and bus.interface != "mavlink":
         cmd += ["--bus-port", str(bus.port)]
     if progress_fd is not None:
         cmd += ["--progress-fd", str(progress_fd)]
@@ -176,12 +192,16 @@ def flightsw_command(scenario: Scenario, bus: BusChoice, paths: RunPaths, *,
            "--summary-json", str(paths.fcc_summary)]
     if scenario.flight_config:
         cmd += ["--config", scenario.flight_config]
-    sets = flight_sets(scenario)
-    if bus.port:
-        sets.append(f"bus.udp_port={bus.port}")
+    sets = flight_sets(scenario) + _link_sets(bus)
     for s in sets:
         cmd += ["--set", s]
     return cmd
+
+
+def _link_sets(bus: BusChoice) -> list[str]:
+    if bus.interface == "mavlink":
+        return [f'device_link.mavlink_url="udpin:{bus.channel}:{bus.port}"']
+    return [f"bus.udp_port={bus.port}"] if bus.port else []
 
 
 def validate_flight_config(scenario: Scenario, bus: BusChoice, fcc_clock: str | None):
@@ -189,9 +209,12 @@ def validate_flight_config(scenario: Scenario, bus: BusChoice, fcc_clock: str | 
     from flightsw.app import parse_sets
     from flightsw.flight_config import load_flight
 
-    overrides = parse_sets(flight_sets(scenario))
+    overrides = parse_sets(flight_sets(scenario) + _link_sets(bus))
     airframe = overrides.pop("airframe_overrides", None)
-    overrides.setdefault("bus", {}).update(interface=bus.interface, channel=bus.channel)
+    if bus.interface == "mavlink":
+        overrides.setdefault("device_link", {})["transport"] = "mavlink"
+    else:
+        overrides.setdefault("bus", {}).update(interface=bus.interface, channel=bus.channel)
     overrides.setdefault("clock", {})["source"] = fcc_clock or scenario.fcc_clock
     return load_flight(scenario.flight_config, overrides, airframe)
 
@@ -551,11 +574,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, metavar="S", help="override the scenario's duration_s")
     p.add_argument("--fcc-clock", choices=("gyro", "wall"),
                    help="override the scenario's fcc_clock (real time only; wall reports the sample age)")
+    p.add_argument("--transport", choices=("can", "mavlink"), default="can",
+                   help="can: the ICD's CAN frames (default); mavlink: PX4-style HIL_SENSOR / "
+                        "HIL_ACTUATOR_CONTROLS over UDP on loopback, same flight software")
     p.add_argument("--bus-interface", metavar="NAME",
                    help="python-can interface instead of the automatic choice (socketcan on vcan0, "
                         "else udp_multicast in a private network namespace)")
     p.add_argument("--bus-channel", metavar="CH", help="bus channel (vcan0, a multicast group, ...)")
-    p.add_argument("--bus-port", type=int, metavar="N", help="udp_multicast port (default 43113)")
+    p.add_argument("--bus-port", type=int, metavar="N",
+                   help="udp_multicast port (default 43113); with --transport mavlink the UDP port (default 4560)")
     p.add_argument("--netns", choices=("auto", "fresh"), default="auto",
                    help="udp_multicast: auto = re-execute into a private network namespace only when not "
                         "in one; fresh = always a new one (isolates concurrent runs)")
@@ -574,7 +601,9 @@ def main(args: argparse.Namespace) -> int:
             changes["fcc_clock"] = args.fcc_clock
         if changes:
             scenario = scenario.with_changes(**changes)
-        bus = choose_bus(args.bus_interface, args.bus_channel, args.bus_port)
+        bus = choose_bus(args.bus_interface, args.bus_channel, args.bus_port, args.transport)
+        if args.transport == "mavlink" and (args.record_bus or args.bus_interface):
+            raise ConfigError("--record-bus and --bus-interface are CAN options; --transport mavlink has no bus")
         if args.bus_port is not None and not 0 < args.bus_port < 65536:
             raise ConfigError(f"--bus-port must be 1..65535, got {args.bus_port}")
         if args.record_bus and Path(args.record_bus).suffix.lower() not in (".asc", ".blf", ".log", ".csv",

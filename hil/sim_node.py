@@ -27,9 +27,13 @@ The node writes its truth trace (1 kHz body pitch, rate and fin positions;
 per sample: gyro value sent, answer, latency; counters) to an ``.npz`` file at
 the end and on SIGTERM/SIGINT; :func:`load_trace` reads it back.
 
+``--transport mavlink`` plays the same devices with PX4's HIL MAVLink messages
+instead of CAN frames (:mod:`hil.sim_mavlink`); the loops are the same.
+
 Examples::
 
     hil sim --scenario nominal --bus-interface udp_multicast --bus-channel 239.74.163.2
+    hil sim --scenario nominal --transport mavlink
     hil sim --time-mode realtime --duration 30 --gyro-noise-std 0.001
 """
 
@@ -154,7 +158,9 @@ class DeviceFrames:
             self.send_errors += 1
             return False
 
-    def send_gyro(self, rate_rad_s: float, seq: int, *, over_range: bool, sensor_fault: bool) -> bool:
+    def send_gyro(self, rate_rad_s: float, seq: int, *, over_range: bool, sensor_fault: bool,
+                  t_s: float = 0.0) -> bool:
+        """GYRO_PITCH_RATE; ``t_s`` (the sample's time) only matters on the MAVLink transport."""
         if not -_GYRO_FRAME_LIMIT_RAD_S <= rate_rad_s <= _GYRO_FRAME_LIMIT_RAD_S:  # also NaN
             rate_rad_s = math.copysign(_GYRO_FRAME_LIMIT_RAD_S, rate_rad_s) if rate_rad_s == rate_rad_s else 0.0
             over_range = True
@@ -201,6 +207,9 @@ class DeviceFrames:
         out = self.receiver.counters()
         out["send_errors"] = self.send_errors
         return out
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()
 
 
 # ---------------------------------------------------------------------------------- truth record
@@ -285,16 +294,17 @@ class SimNode:
     cfg : AirframeConfig
         Airframe config (with any overrides already merged).
     options : SimOptions
-    bus : can.BusABC
+    frames : DeviceFrames or hil.sim_mavlink.MavlinkDeviceFrames
+        The devices' side of the transport: CAN frames on a bus, or PX4-style HIL MAVLink.
     progress : callable(sim_time_s, duration_s or None), optional
         Called at most every PROGRESS_INTERVAL_S of wall time.
     """
 
-    def __init__(self, cfg: AirframeConfig, options: SimOptions, bus: can.BusABC, progress=None) -> None:
+    def __init__(self, cfg: AirframeConfig, options: SimOptions, frames, progress=None) -> None:
         options.check()
         self.cfg = cfg
         self.options = options
-        self.frames = DeviceFrames(bus)
+        self.frames = frames
         self.recorder = TruthRecorder()
         self.counters = _Counters()
         self.progress = progress
@@ -382,7 +392,7 @@ class SimNode:
             return sample.rate_rad_s, False, 0
         sent_ns = time.monotonic_ns()  # before the send: the round trip includes our own send
         self.frames.send_gyro(sample.rate_rad_s, self._seq(k), over_range=sample.over_range,
-                              sensor_fault=sample.fault)
+                              sensor_fault=sample.fault, t_s=t_s)
         self.counters.samples_sent += 1
         return sample.rate_rad_s, True, sent_ns
 
@@ -683,6 +693,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="run SCHED_FIFO at PRIO 1..99 where permitted (0 = no; real time against a loaded machine)")
     p.add_argument("--no-wait-for-fcc", action="store_true",
                    help="realtime: start the clock at once instead of when the flight software is heard")
+    p.add_argument("--transport", choices=("can", "mavlink"), default="can",
+                   help="can: the ICD's frames on a python-can bus (default); mavlink: PX4-style HIL_SENSOR "
+                        "out / HIL_ACTUATOR_CONTROLS in on --mavlink-url")
+    p.add_argument("--mavlink-url", metavar="URL", default="udpout:127.0.0.1:4560",
+                   help="MAVLink transport: where the flight software listens (default udpout:127.0.0.1:4560)")
     p.add_argument("--bus-interface", metavar="NAME", help="python-can interface (default: automatic, see hil run)")
     p.add_argument("--bus-channel", metavar="CH", help="bus channel (vcan0, a multicast group, ...)")
     p.add_argument("--bus-port", type=int, metavar="N", help="udp_multicast port (default 43113, as flightsw)")
@@ -782,25 +797,36 @@ def main(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"hil sim: config error: {exc}", file=sys.stderr)
         return 2
-    interface, channel = args.bus_interface, args.bus_channel
-    if interface is None:
-        interface, default_channel, reason = choose_default_bus()
-        channel = channel or default_channel
-        _log.info("bus: %s %s (%s)", interface, channel, reason)
-    elif channel is None:
-        print("hil sim: --bus-channel is needed with --bus-interface", file=sys.stderr)
-        return 2
-    kwargs = {"port": args.bus_port} if args.bus_port is not None and interface == "udp_multicast" else {}
-    try:
-        bus = open_bus(interface, channel, **kwargs)
-    except (BusUnavailableError, ValueError) as exc:
-        print(f"hil sim: cannot open the bus: {exc}", file=sys.stderr)
-        return 3
+    if args.transport == "mavlink":
+        from hil.sim_mavlink import MavlinkDeviceFrames
+        try:
+            frames = MavlinkDeviceFrames(args.mavlink_url, sample_time_s=cfg.timing.sample_time_s,
+                                         fin_limit_rad=cfg.actuator.fin_limit_rad)
+        except (ValueError, OSError) as exc:
+            print(f"hil sim: cannot open the MAVLink endpoint: {exc}", file=sys.stderr)
+            return 3
+        link_name = f"mavlink {args.mavlink_url}"
+    else:
+        interface, channel = args.bus_interface, args.bus_channel
+        if interface is None:
+            interface, default_channel, reason = choose_default_bus()
+            channel = channel or default_channel
+            _log.info("bus: %s %s (%s)", interface, channel, reason)
+        elif channel is None:
+            print("hil sim: --bus-channel is needed with --bus-interface", file=sys.stderr)
+            return 2
+        kwargs = {"port": args.bus_port} if args.bus_port is not None and interface == "udp_multicast" else {}
+        try:
+            frames = DeviceFrames(open_bus(interface, channel, **kwargs))
+        except (BusUnavailableError, ValueError) as exc:
+            print(f"hil sim: cannot open the bus: {exc}", file=sys.stderr)
+            return 3
+        link_name = f"bus {interface}:{channel}"
     progress = _ProgressOutput(args.progress_fd)
     try:
-        node = SimNode(cfg, opts, bus, progress=progress if progress.enabled() else None)
+        node = SimNode(cfg, opts, frames, progress=progress if progress.enabled() else None)
     except ConfigError as exc:
-        bus.shutdown()
+        frames.shutdown()
         print(f"hil sim: config error: {exc}", file=sys.stderr)
         return 2
 
@@ -812,9 +838,9 @@ def main(args: argparse.Namespace) -> int:
     if opts.sched_fifo_priority:
         from flightsw.realtime import apply_realtime
         apply_realtime(opts.sched_fifo_priority, None, False)  # logs what it got; a refusal is no error
-    _log.info("%s, case %s, T_s %g s, physics step %g s, T_d in the plant %g s, bus %s:%s",
+    _log.info("%s, case %s, T_s %g s, physics step %g s, T_d in the plant %g s, %s",
               opts.time_mode, opts.dispersion_case, node.sample_time_s, node.physics_step_s,
-              node.command_delay_s, interface, channel)
+              node.command_delay_s, link_name)
     status = 0
     try:
         node.run()
@@ -823,7 +849,7 @@ def main(args: argparse.Namespace) -> int:
         status = 4
     finally:
         progress.end()
-        bus.shutdown()
+        frames.shutdown()
         summary = node.summary()
         if args.trace:
             node.save_trace(args.trace)
@@ -832,7 +858,7 @@ def main(args: argparse.Namespace) -> int:
                 json.dump(summary, fh, indent=1, default=str)
     rtf = summary["real_time_factor"]
     _log.info("simulated %.2f s in %.2f s (x%s real time); samples %d sent, %d dropped, %d answered, "
-              "%d missed, %d late; CAN rx %s",
+              "%d missed, %d late; rx %s",
               summary["sim_time_s"], summary["loop_wall_s"], f"{rtf:.1f}" if rtf else "-",
               summary["samples_sent"], summary["samples_dropped"], summary["answered"],
               summary["missed_cycles"], summary["late_answers"], json.dumps(summary["can"]))

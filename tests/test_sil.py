@@ -356,3 +356,58 @@ def test_help_explains_both_commands():
                              timeout=60)
         assert out.returncode == 0
         assert "lockstep" in out.stdout and "--bus-interface" in out.stdout
+
+
+# ---------------------------------------------------------------------------------- MAVLink transport
+def _free_udp_port() -> int:
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _hil_run_mavlink(tmp_path: Path, scenario: str, name: str):
+    out = tmp_path / name
+    args = [sys.executable, "-m", "hil", "run", scenario, "--json", "--no-progress", "--out", str(out),
+            "--transport", "mavlink", "--bus-port", str(_free_udp_port())]
+    proc = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=120)
+    summary = json.loads(proc.stdout) if proc.stdout.strip().startswith("{") else {}
+    return proc.returncode, summary, proc, out
+
+
+#: MAVLink carries gyro and fin controls as float32: relative 6e-8, so about 3e-9 rad
+#: per fin command and far below 1e-6 rad of pitch over the run.
+FLOAT32_BOUND_RAD = 1e-6
+
+
+def test_mavlink_transport_lockstep_matches_offline(tmp_path):
+    """The same flight software over PX4-style HIL MAVLink (UDP on loopback, no bus needed)."""
+    rc, s, p, out = _hil_run_mavlink(tmp_path, "nominal", "mav")
+    assert rc == 0, p.stderr[-2000:]
+    r = s["results"]
+    assert r["missed_cycles"] == 0 and r["cycles"] >= 2000 and r["final_mode"] == "ACTIVE"
+    cfg = load_airframe()
+    step = StepScenario(0.02, 1.0, 20.0)
+    offline = run_closed_loop(cfg, "dmpfc", "nominal", step)
+    can_like = run_closed_loop(cfg, "dmpfc", "nominal", step, quantum_rad=1e-4, gyro_quantum_rad_s=1e-6)
+    _, trace = load_trace(out / "sim_trace.npz")
+    keep = trace["t_s"] > 0
+    theta = trace["theta_rad"][keep]
+    # within float32 of the unquantised loop, and within the CAN bound of the CAN result
+    # (which equals the CAN-quantised offline loop bit for bit: see the test above)
+    assert np.max(np.abs(theta - offline.theta)) <= FLOAT32_BOUND_RAD
+    assert np.max(np.abs(theta - can_like.theta)) <= QUANTISATION_BOUND_RAD
+    header, cols = read_flight_log(out / "flight.log")
+    assert header["meta"]["bus"].startswith("mavlink-hil:")
+
+
+def test_mavlink_and_can_transports_agree(bus_config, tmp_path):
+    rc_m, s_m, p_m, _ = _hil_run_mavlink(tmp_path, "nominal", "mav")
+    rc_c, s_c, p_c = _hil_run(bus_config, tmp_path, "nominal", name="can")
+    assert rc_m == 0 and rc_c == 0, (p_m.stderr[-1500:], p_c.stderr[-1500:])
+    _, tm = load_trace(tmp_path / "mav" / "sim_trace.npz")
+    _, tc = load_trace(tmp_path / "can" / "sim_trace.npz")
+    assert np.max(np.abs(tm["theta_rad"] - tc["theta_rad"])) <= QUANTISATION_BOUND_RAD
+    rm, rcan = s_m["results"], s_c["results"]
+    assert abs(rm["settling_time_s"] - rcan["settling_time_s"]) <= 0.1
+    assert rm["vibration_index"] == pytest.approx(rcan["vibration_index"], rel=0.02)

@@ -1,0 +1,143 @@
+"""The simulated devices over MAVLink instead of CAN: PX4's HIL convention (icd.md).
+
+:class:`MavlinkDeviceFrames` has the face of :class:`hil.sim_node.DeviceFrames`,
+so the simulator node's lockstep and real-time loops run unchanged:
+
+* a gyro sample goes out as HIL_SENSOR (``ygyro`` = pitch rate, ``time_usec`` =
+  simulation time of the sample; over-range or faulty samples go out with the
+  ``ygyro`` bit cleared in ``fields_updated``, which the flight software
+  treats as no sample);
+* HIL_ACTUATOR_CONTROLS comes back (``controls[0..3]`` x fin limit = fins,
+  ``time_usec`` = the answered sample's) and is handed on as a FinFrame whose
+  seq is the sample number mod 256, as on CAN;
+* the devices' NODE_STATUS becomes the simulator's HEARTBEAT (system 2), which
+  also tells the flight software where to answer; FIN_POS has no HIL
+  counterpart and is not sent.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import select
+import socket
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from flightsw.can_frames import FinFrame, NodeState, NodeStatus  # noqa: E402
+from flightsw.mavlink_hil import YGYRO_UPDATED  # noqa: E402
+
+DEFAULT_SIM_URL = "udpout:127.0.0.1:4560"
+SIM_SYSTEM_ID = 2
+
+
+def parse_sim_url(url: str) -> tuple[str, int]:
+    kind, _, rest = url.partition(":")
+    host, _, port = rest.rpartition(":")
+    if kind != "udpout" or not host or not port.isdigit():
+        raise ValueError(f"simulator MAVLink endpoint {url!r}: expected udpout:HOST:PORT (e.g. {DEFAULT_SIM_URL})")
+    return host, int(port)
+
+
+class _NoCounterCheck:
+    """Stands where DeviceFrames has its CAN FrameReceiver: MAVLink answers carry time, not a counter."""
+
+    @staticmethod
+    def last_seq(_frame_id):
+        return None
+
+
+class MavlinkDeviceFrames:
+    """HIL_SENSOR out, HIL_ACTUATOR_CONTROLS in, on one UDP socket (see module docstring)."""
+
+    def __init__(self, url: str, *, sample_time_s: float, fin_limit_rad: float,
+                 clock_ns=time.monotonic_ns) -> None:
+        self.dest = parse_sim_url(url)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1" if self.dest[0].startswith("127.") else "", 0))
+        self.sock.setblocking(False)
+        self._mav = mavlink.MAVLink(None, srcSystem=SIM_SYSTEM_ID, srcComponent=1)
+        self._mav.robust_parsing = True
+        self._sample_us = sample_time_s * 1e6
+        self.fin_limit_rad = fin_limit_rad
+        self._clock_ns = clock_ns
+        self.receiver = _NoCounterCheck()
+        self._last_packet = b""
+        self._boot_ns = clock_ns()
+        self.send_errors = 0
+        self.fcc_status = None
+        self.fcc_status_rx_ns = 0
+        self.fcc_heard_ns = 0
+        self._counts = {"accepted": 0, "garbage": 0, "other_messages": 0}
+
+    def _send(self, packet: bytes) -> bool:
+        try:
+            self.sock.sendto(packet, self.dest)
+            return True
+        except OSError:
+            self.send_errors += 1
+            return False
+
+    def send_gyro(self, rate_rad_s: float, seq: int, *, over_range: bool, sensor_fault: bool,
+                  t_s: float = 0.0) -> bool:
+        fields = 0 if (over_range or sensor_fault or not math.isfinite(rate_rad_s)) else YGYRO_UPDATED
+        msg = self._mav.hil_sensor_encode(round(t_s * 1e6), 0.0, 0.0, -9.80665, 0.0, rate_rad_s, 0.0,
+                                          0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, fields)
+        self._last_packet = msg.pack(self._mav)
+        return self._send(self._last_packet)
+
+    def resend_gyro(self) -> bool:
+        return self._send(self._last_packet)
+
+    def send_fin_pos(self, positions_rad, seq: int) -> bool:
+        return True  # no FIN_POS in PX4's HIL convention
+
+    def send_status(self, node, uptime_s: int, state) -> bool:
+        msg = self._mav.heartbeat_encode(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                         mavlink.MAV_STATE_ACTIVE)
+        return self._send(msg.pack(self._mav))
+
+    def receive(self, timeout_s: float):
+        """(FinFrame or None, rx_ns) within ``timeout_s``; (None, 0) on timeout."""
+        ready, _, _ = select.select((self.sock,), (), (), timeout_s if timeout_s > 0 else 0.0)
+        if not ready:
+            return None, 0
+        try:
+            data, _ = self.sock.recvfrom(2048)
+        except BlockingIOError:
+            return None, 0
+        rx_ns = self._clock_ns()
+        before = self._mav.total_receive_errors
+        try:
+            messages = self._mav.parse_buffer(data) or []
+        except mavlink.MAVError:
+            messages = []
+        self._counts["garbage"] += self._mav.total_receive_errors - before
+        self._mav.buf, self._mav.buf_index = bytearray(), 0  # one datagram, whole packets
+        self._mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        frame = None
+        for msg in messages:
+            mtype = msg.get_type()
+            if mtype == "HIL_ACTUATOR_CONTROLS":
+                limit = self.fin_limit_rad
+                fins = tuple(float(c) * limit for c in msg.controls[:4])
+                frame = FinFrame(fins, round(msg.time_usec / self._sample_us) & 0xFF)
+                self._counts["accepted"] += 1
+                self.fcc_heard_ns = rx_ns
+            elif mtype == "HEARTBEAT":
+                self.fcc_status = NodeStatus(1, 0, int(NodeState.OPERATIONAL), 0)
+                self.fcc_status_rx_ns = self.fcc_heard_ns = rx_ns
+            else:
+                self._counts["other_messages"] += 1
+        return frame, rx_ns
+
+    def counters(self) -> dict[str, int]:
+        out = dict(self._counts)
+        out["send_errors"] = self.send_errors
+        return out
+
+    def shutdown(self) -> None:
+        self.sock.close()
