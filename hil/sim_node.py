@@ -70,7 +70,8 @@ __all__ = ["SimOptions", "SimNode", "DeviceFrames", "TruthRecorder", "StartupTim
 _log = logging.getLogger("hil.sim")
 
 #: Lockstep start-up: sample 0 is re-sent this often until the flight software answers it.
-#: The flight software drops the copies it already has as stale (counted), nothing else.
+#: The flight software drops the copies it already has as stale (GYRO_PITCH_RATE's seq is an
+#: alive counter; counted), nothing else.
 HANDSHAKE_REPEAT_S = 0.2
 #: Real time: busy-spin this long before each gyro deadline (sleep wake-up jitter is larger).
 REALTIME_SPIN_S = 0.0002
@@ -336,7 +337,8 @@ class SimNode:
         self._stop = False
         self._last_applied_seq = 0
         # Lockstep: seq = k from 0, so that the flight log is the same in every run. Real time:
-        # past the last FIN_CMD seq heard before the start, or its answer would look stale.
+        # past the last FIN_CMD seq heard before the start, so that a command the flight
+        # software repeats from before (same seq) is not taken for the answer to sample 0.
         self._seq_offset = 0
         self._misses_in_row = 0
         self._silent = False
@@ -450,10 +452,9 @@ class SimNode:
         t_start = time.monotonic()
         deadline = t_start + self.options.startup_timeout_s
         # Frames of a flight software that was up before us (watchdog cycles, FIN_CMD seq 0)
-        # are no part of the exchange: forget them, or the answer to sample 0 looks stale.
+        # are no part of the exchange: forget them, or one could pass for the answer to sample 0.
         while self.frames.receive(0.0)[1]:
             pass
-        self.frames.receiver = FrameReceiver((FIN_CMD_ID, node_status_id(NodeId.FCC)))
         # No FIN_POS yet: its seq (the last FIN_CMD applied) would repeat at sample 1.
         self._device_frames(0, 0.0, fin_pos=False)
         rate, _, sent_ns = self._send_sample(0, 0.0)
