@@ -40,6 +40,28 @@ LOCKSTEP_FLAG = 1        # HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
 MAX_DATAGRAM = 2048
 
 
+def parse_datagram(mav, data: bytes) -> tuple[list, int]:
+    """The MAVLink messages of one UDP datagram and the number of errors in it.
+
+    A datagram holds whole packets, so a tail left in pymavlink's buffer is a
+    truncated packet: it is counted and dropped, or it would swallow the start
+    of the next datagram.
+    """
+    before = mav.total_receive_errors
+    raised = 0
+    try:
+        messages = mav.parse_buffer(data) or []
+    except mavlink.MAVError:
+        messages, raised = [], 1
+    errors = mav.total_receive_errors - before + raised
+    if mav.buf_index < len(mav.buf):
+        errors += 1
+    mav.buf = bytearray()  # pymavlink keeps a partial packet in these three
+    mav.buf_index = 0
+    mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+    return messages, errors
+
+
 def parse_hil_url(url: str) -> tuple[str, int]:
     """``udpin:HOST:PORT`` -> (host, port); the flight software listens, the simulator sends."""
     kind, _, rest = url.partition(":")
@@ -95,18 +117,8 @@ class MavlinkHilLink:
                     return new
                 raise
             arrival = time.time()
-            before = self._mav.total_receive_errors
-            try:
-                messages = self._mav.parse_buffer(data) or []
-            except mavlink.MAVError:
-                messages = []
-                self._counts["garbage"] += 1
-            self._counts["garbage"] += self._mav.total_receive_errors - before
-            if self._mav.buf_index < len(self._mav.buf):
-                # A datagram holds whole packets: a tail is a truncated packet.
-                # Drop it so it cannot swallow the start of the next datagram.
-                self._counts["garbage"] += 1
-                self._reset_parser()
+            messages, errors = parse_datagram(self._mav, data)
+            self._counts["garbage"] += errors
             for msg in messages:
                 mtype = msg.get_type()
                 if mtype == "HIL_SENSOR":
@@ -123,12 +135,6 @@ class MavlinkHilLink:
                             NodeStatus(int(node), 0, int(NodeState.OPERATIONAL), 0), now)
                 else:
                     self._counts["other_messages"] += 1
-
-    def _reset_parser(self) -> None:
-        mav = self._mav  # pymavlink keeps a partial packet in these three
-        mav.buf = bytearray()
-        mav.buf_index = 0
-        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
 
     def _accept_sensor(self, msg, arrival_s: float) -> bool:
         counts = self._counts

@@ -28,7 +28,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from flightsw.can_frames import FinFrame, NodeState, NodeStatus  # noqa: E402
-from flightsw.mavlink_hil import YGYRO_UPDATED  # noqa: E402
+from flightsw.mavlink_hil import YGYRO_UPDATED, parse_datagram  # noqa: E402
 
 DEFAULT_SIM_URL = "udpout:127.0.0.1:4560"
 SIM_SYSTEM_ID = 2
@@ -110,14 +110,8 @@ class MavlinkDeviceFrames:
         except BlockingIOError:
             return None, 0
         rx_ns = self._clock_ns()
-        before = self._mav.total_receive_errors
-        try:
-            messages = self._mav.parse_buffer(data) or []
-        except mavlink.MAVError:
-            messages = []
-        self._counts["garbage"] += self._mav.total_receive_errors - before
-        self._mav.buf, self._mav.buf_index = bytearray(), 0  # one datagram, whole packets
-        self._mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        messages, errors = parse_datagram(self._mav, data)
+        self._counts["garbage"] += errors
         frame = None
         for msg in messages:
             mtype = msg.get_type()
