@@ -48,16 +48,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     p.set_defaults(func=_cmd_design)
 
-    try:
-        from flightsw.app import add_run_arguments
-    except ImportError:  # pragma: no cover - during bring-up only
-        add_run_arguments = None
-    if add_run_arguments is not None:
-        p = sub.add_parser("run", help="fly: run the 100 Hz pitch loop on the bus",
-                           description="Run the flight software: the deterministic 100 Hz executive, "
-                                       "CAN gyro in, fin commands out, ground link over MAVLink.")
-        add_run_arguments(p)
-        p.set_defaults(func=_cmd_run)
+    from flightsw.app import add_run_arguments
+    p = sub.add_parser("run", help="fly: run the 100 Hz pitch loop on the bus",
+                       description="Run the flight software: the deterministic 100 Hz executive, "
+                                   "gyro in and fin commands out over CAN (or MAVLink HIL in "
+                                   "simulation), ground link over MAVLink.")
+    add_run_arguments(p)
+    p.set_defaults(func=_cmd_run)
     return parser
 
 
