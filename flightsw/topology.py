@@ -167,7 +167,8 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
             if flight_log is not None:
                 flight_log.close()
             raise
-        groups.append(RateGroup("telemetry", max(1, base_hz // ground.rate_hz), [ground], phase=1))
+        divisor = max(1, base_hz // ground.rate_hz)
+        groups.append(RateGroup("telemetry", divisor, [ground], phase=1 % divisor))
     groups.append(RateGroup("health", base_hz, [health], phase=base_hz // 2))
     # Lockstep intervals are the simulator's, not ours: count only real slips there.
     slip = float("inf") if cfg.clock.source == "gyro" else None

@@ -929,3 +929,18 @@ def test_sil_ground_station_against_flightsw_run(tmp_path, bus_config):
     aos = [m for m in msgs if m.get_type() == "ACTUATOR_OUTPUT_STATUS"]
     assert aos[-1].active == 0xFF  # measured fins (FIN_POS) too
     assert result["executive"]["task_errors"] == 0
+
+
+def test_every_allowed_link_rate_builds_a_schedule():
+    """Each [mavlink].link_rate_hz the schema allows must wire into the executive (100 Hz too)."""
+    from flightsw.flight_config import load_flight
+    from flightsw.topology import build_flight_software
+    for rate, stream in ((10, 10), (20, 10), (25, 5), (50, 10), (100, 10)):
+        cfg = load_flight(overrides={"bus": {"interface": "virtual", "channel": f"rate{rate}"},
+                                     "mavlink": {"link_rate_hz": rate, "stream_rate_hz": stream}})
+        fs = build_flight_software(cfg, log_path="", ground_url="udpout:127.0.0.1:9")
+        try:
+            group = next(g for g in fs.executive.groups if g.name == "telemetry")
+            assert group.divisor * rate == 100 and 0 <= group.phase < group.divisor
+        finally:
+            fs.close()
