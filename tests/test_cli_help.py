@@ -1,0 +1,24 @@
+"""Every command's --help works and says something (a user's first step)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+COMMANDS = [
+    ["-m", "hil"], ["-m", "hil", "study"], ["-m", "hil", "sim"], ["-m", "hil", "run"],
+    ["-m", "flightsw"], ["-m", "flightsw", "design"], ["-m", "flightsw", "run"],
+    ["tools/monitor.py"], ["tools/plot_flightlog.py"], ["tools/bench_control.py"], ["tools/bench_sim.py"],
+    ["tools/bench_can.py"], ["tools/bench_executive.py"], ["tools/bench_flightsw.py"], ["tools/bench_sil.py"],
+    ["tools/bench_ground_link.py"],
+]
+
+
+@pytest.mark.parametrize("command", COMMANDS, ids=lambda c: " ".join(c))
+def test_help(command):
+    out = subprocess.run([sys.executable, *command, "--help"], cwd=REPO, capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr[-1500:]
+    assert "usage:" in out.stdout and len(out.stdout.splitlines()) > 3
