@@ -15,7 +15,7 @@ design model takes of the same integrator.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 from flightsw.airframe_config import AirframeConfig, DmpfcTuning
 from flightsw.compensator import (CompensatorDesign, compensator_initial_state,
