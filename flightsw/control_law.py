@@ -52,8 +52,10 @@ class PitchController:
         return ControllerState(pitch_rad, compensator_initial_state())
 
     def step(self, state: ControllerState, reference_rad: float, rate_rad_s: float,
-             limit_rad: float) -> tuple[ControllerState, ControllerOutput]:
-        pitch = state.pitch_rad + self.sample_time_s * rate_rad_s
+             limit_rad: float, sample_periods: int = 1) -> tuple[ControllerState, ControllerOutput]:
+        """One control cycle. ``sample_periods``: how many gyro sample periods this
+        sample stands for (more than 1 when samples were lost or superseded)."""
+        pitch = state.pitch_rad + self.sample_time_s * sample_periods * rate_rad_s
         if self.law == "dmpfc":
             law_state, out = dmpfc_step(self.dmpfc, state.law_state, reference_rad, pitch, limit_rad)
             flat = law_state.x_m1 + (law_state.x_m2,)
@@ -67,14 +69,15 @@ class PitchController:
                                  law_state.filter_state))
 
     def hold(self, state: ControllerState, rate_rad_s: float | None,
-             applied_rad: float) -> ControllerState:
+             applied_rad: float, sample_periods: int = 1) -> ControllerState:
         """Advance without closing the loop (standby/failsafe).
 
         The internal model is fed what the fins really got (Eq. 25's rule), and
         the pitch integrator keeps integrating valid gyro samples; with no
         sample (``rate_rad_s is None``) the pitch estimate is held.
         """
-        pitch = state.pitch_rad if rate_rad_s is None else state.pitch_rad + self.sample_time_s * rate_rad_s
+        pitch = (state.pitch_rad if rate_rad_s is None
+                 else state.pitch_rad + self.sample_time_s * sample_periods * rate_rad_s)
         if self.law == "dmpfc":
             d = self.dmpfc
             s = state.law_state

@@ -29,6 +29,8 @@ from flightsw.modes import Mode, ModeRules, initial_mode_state, mode_step
 
 _log = logging.getLogger("flightsw.pitch_loop")
 _NAN = math.nan
+#: Most gyro sample periods one sample's rate is integrated over (see _advance_time).
+MAX_INTEGRATED_GAP = 5
 _time_ns = time.time_ns
 
 
@@ -72,19 +74,29 @@ class PitchLoop:
         self.events.append((severity, text))
         _log.log(logging.WARNING if severity <= 4 else logging.INFO, text)
 
-    def _advance_time(self, sample) -> None:
-        # Flight time follows the gyro's sample counter once samples flow, so
-        # it is simulation time in lockstep and needs no wall clock. Cycles
-        # without a sample extrapolate by T_s; the next sample puts the time
-        # back on its own counter (the gap counts once, not twice).
+    def _advance_time(self, sample) -> int:
+        """Advance flight time; return the sample periods the new sample stands for.
+
+        Flight time follows the gyro's sample counter once samples flow, so it
+        is simulation time in lockstep and needs no wall clock. Cycles without
+        a sample extrapolate by T_s; the next sample puts the time back on its
+        own counter (the gap counts once, not twice). The gap is also how many
+        periods the sample's rate is integrated over: on the wall clock two
+        samples can arrive in one cycle (the newest is used) and none in the
+        next, and a lost frame leaves a gap. It is capped, so that a rate is
+        never integrated over a long outage.
+        """
+        periods = 1
         if sample is not None:
             if self._started:
                 gap = (sample.seq - self.last_seq) & 0xFF
                 self._sample_time_s += self.sample_time_s * (gap if gap else 1)
+                periods = min(max(gap, 1), MAX_INTEGRATED_GAP)
             self._started = True
             self.flight_time_s = self._sample_time_s
         elif self._started:
             self.flight_time_s += self.sample_time_s
+        return periods
 
     # ------------------------------------------------------------- the cycle
     def __call__(self, info) -> None:
@@ -96,7 +108,7 @@ class PitchLoop:
         good = (sample is not None and sample.valid and not sample.sensor_fault
                 and not sample.over_range)
         fault = sample is not None and sample.sensor_fault
-        self._advance_time(sample)
+        periods = self._advance_time(sample)
         if sample is not None:
             self.last_seq = sample.seq
 
@@ -127,7 +139,7 @@ class PitchLoop:
                 self.ctrl_state = self.controller.initial_state(self.ctrl_state.pitch_rad)
             if rate is not None:
                 self.ctrl_state, out = self.controller.step(self.ctrl_state, reference, rate,
-                                                            self.fin_limit_rad)
+                                                            self.fin_limit_rad, periods)
                 command = out.command_rad
                 self.fins, pitch_cmd = mix(out.limited_command_rad, self.fin_limit_rad)
                 self.last_pitch_command_rad = pitch_cmd
@@ -137,7 +149,7 @@ class PitchLoop:
         else:
             self.fins = NEUTRAL_FINS
             self.last_pitch_command_rad = 0.0
-            self.ctrl_state = self.controller.hold(self.ctrl_state, rate, 0.0)
+            self.ctrl_state = self.controller.hold(self.ctrl_state, rate, 0.0, periods)
         self.last_output = out
 
         link.send_fin_cmd(self.fins, self.last_seq)

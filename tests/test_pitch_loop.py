@@ -1,0 +1,63 @@
+"""The control cycle in one process, on python-can's virtual bus (one component, real frames)."""
+
+import can
+import pytest
+
+from flightsw.airframe_config import load_airframe
+from flightsw.can_frames import CODEC, GYRO_PITCH_RATE_ID
+from flightsw.can_link import CanDeviceLink
+from flightsw.clocks import CycleInfo
+from flightsw.control_law import build_controller
+from flightsw.modes import Mode, ModeRules
+from flightsw.pitch_loop import MAX_INTEGRATED_GAP, PitchLoop
+
+
+@pytest.fixture
+def rig():
+    channel = f"pitch_loop_{id(object())}"
+    fcc_bus = can.Bus(interface="virtual", channel=channel)
+    gyro_bus = can.Bus(interface="virtual", channel=channel)
+    link = CanDeviceLink(fcc_bus, max_pitch_rate_rad_s=20.0)
+    cfg = load_airframe()
+    loop = PitchLoop(build_controller(cfg, "dmpfc"), link, fin_limit_rad=0.05,
+                     schedule=((0.0, 0.0),), rules=ModeRules(3, 4), auto_arm=True, poll_bus=True)
+    info = CycleInfo()
+    info.index = 0
+
+    def cycle(*samples):
+        for seq, rate in samples:
+            gyro_bus.send(can.Message(arbitration_id=GYRO_PITCH_RATE_ID, is_extended_id=False,
+                                      data=CODEC.encode_gyro_pitch_rate(rate, seq & 0xFF)))
+        loop(info)
+        info.index += 1
+
+    yield loop, cycle, cfg.timing.sample_time_s
+    fcc_bus.shutdown()
+    gyro_bus.shutdown()
+
+
+def test_lost_and_superseded_samples_are_integrated_over_their_periods(rig):
+    loop, cycle, ts = rig
+    cycle((0, 0.1))
+    cycle((1, 0.1))
+    cycle()                      # no sample this cycle ...
+    cycle((2, 0.1), (3, 0.1))    # ... two the next: the newest stands for both periods
+    cycle((6, 0.1))              # frames 4 and 5 lost on the bus
+    assert loop.ctrl_state.pitch_rad == pytest.approx(0.1 * ts * 7)
+    assert loop.flight_time_s == pytest.approx(6 * ts)
+    cycle((100, 0.1))            # a long outage: never more than the cap
+    assert loop.ctrl_state.pitch_rad == pytest.approx(0.1 * ts * (7 + MAX_INTEGRATED_GAP))
+
+
+def test_active_after_good_run_and_neutral_fins_in_failsafe(rig):
+    loop, cycle, _ = rig
+    for k in range(3):
+        cycle((k, 0.0))
+    assert loop.mode_state.mode == Mode.ACTIVE
+    loop.reference_override = 0.05
+    cycle((3, 0.0))
+    assert loop.fins[0] != 0.0
+    for _ in range(4):
+        cycle()
+    assert loop.mode_state.mode == Mode.FAILSAFE and loop.fins == (0.0, 0.0, 0.0, 0.0)
+    assert any("FAILSAFE" in text for _, text in loop.events)
