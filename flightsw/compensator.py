@@ -10,8 +10,9 @@ biquad in transposed direct form II. Tustin keeps the filter's direct
 feed-through, so the current gyro sample acts in the same cycle; the
 zero-order-hold equivalent has none and adds a full sample (10 ms) of lag in
 the rate loop, which on this airframe raised the nominal overshoot from 10 %
-to 18 % and the 2 % settling time from 8 s to 25 s (linear plant with actuator,
-sensor and T_d; see tests/test_control_laws.py). The output is limited to the
+to 18 % and the 2 % settling time from 8 s to 25 s (measured when this was
+chosen: 1 kHz simulation of the linear plant with actuator, sensor and T_d,
+0.02 rad step). The output is limited to the
 fin limit like the DMPFC's (Eq. 25).
 """
 
