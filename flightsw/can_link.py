@@ -48,7 +48,6 @@ class CanDeviceLink:
         self._gyro_id = GYRO_PITCH_RATE_ID
         self._fin_pos_id = FIN_POS_ID
         self.sample: GyroSample | None = None   # newest accepted gyro sample
-        self.sample_rx_ns = 0                   # CLOCK_MONOTONIC when this process took it
         # Kernel receive time (CLOCK_REALTIME, python-can's Message.timestamp from
         # SO_TIMESTAMP on socketcan and udp_multicast): the frame's true arrival,
         # also when the wall clock leaves it queued until the next cycle.
@@ -57,7 +56,6 @@ class CanDeviceLink:
         self.fin_position: FinFrame | None = None
         self.fin_position_rx_ns = 0
         self.node_status: dict[int, tuple[NodeStatus, int]] = {}
-        self.fin_cmd_seq_mismatch = 0
         self.send_errors = 0
         self._logged_send_error = False
         self._fcc_status_seq = 0
@@ -74,7 +72,6 @@ class CanDeviceLink:
             return False
         if msg.arbitration_id == self._gyro_id:
             self.sample = value
-            self.sample_rx_ns = now_ns
             self.sample_timestamp_s = msg.timestamp
             self._fresh = True
             return True

@@ -64,7 +64,6 @@ class PitchLoop:
         self._prev_exec_ns = 0
         self.events: deque[tuple[int, str]] = deque(maxlen=64)  # (severity, text) for STATUSTEXT
         self.reference_rad = 0.0
-        self.last_output = None
         self.latency_ns = -1
         self.cycles = 0
 
@@ -150,7 +149,6 @@ class PitchLoop:
             self.fins = NEUTRAL_FINS
             self.last_pitch_command_rad = 0.0
             self.ctrl_state = self.controller.hold(self.ctrl_state, rate, 0.0, periods)
-        self.last_output = out
 
         link.send_fin_cmd(self.fins, self.last_seq)
         # frame arrival (kernel timestamp, realtime clock) -> command sent
