@@ -85,6 +85,9 @@ class MavlinkSection:
     link_rate_hz: int = spec(choices=(10, 20, 25, 50, 100), default=50)
     stream_rate_hz: int = spec(choices=(1, 2, 5, 10, 25, 50), default=10)
     signing_key_file: str = spec(default="")
+    # "separate": the ground link runs in its own process, fed from shared
+    # memory (flightsw.ground_process); "inline": in the telemetry group.
+    process: str = spec(choices=("separate", "inline"), default="separate")
 
 
 @dataclass(frozen=True)

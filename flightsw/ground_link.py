@@ -1,10 +1,12 @@
 """The ground link: MAVLink 2 between the flight software and a ground station.
 
-The FCC is system 1, component 1 (MAV_COMP_ID_AUTOPILOT1). `GroundLink` is
-the task of the telemetry rate group: ``rate_hz`` calls a second
-(``[mavlink].link_rate_hz``, default 50), each after the control group has
-sent its fins in the same cycle. A call does a bounded slice of work and
-never waits; it either
+The FCC is system 1, component 1 (MAV_COMP_ID_AUTOPILOT1). `GroundLink`
+reads the vehicle only through a `VehicleState` snapshot and asks things of
+it only through requests (:mod:`flightsw.ground_vehicle`), so the same link
+runs in the ground-link process (default, :mod:`flightsw.ground_process`) or
+inline as the telemetry group's task. Either way it is called ``rate_hz``
+times a second (``[mavlink].link_rate_hz``, default 50); a call does a
+bounded slice of work and never waits; it either
 
 - sends the telemetry a fixed one-second schedule puts on that tick (two or
   three packets, one write), or
@@ -14,14 +16,16 @@ never waits; it either
   parameter list and one STATUSTEXT chunk; answers go out with the next
   telemetry write.
 
-Why so spread out: woken from the sleep between cycles with cold caches, a
-syscall costs about 20 us and a pymavlink ``*_send`` or ``parse_buffer``
-about 50 us per packet on the reference machine (2-core VM), against 2 and
-5 us warm. So packets are framed by `TelemetryFramer` and split by
-`FrameReader` in a few C calls each, with pymavlink's message classes
-(field layout, CRC extra, ids) and enums as the definition of the protocol;
-pymavlink's ``MAVLink`` object keeps the sequence number and signing state.
-tools/bench_ground_link.py measures the result.
+A HEARTBEAT also goes out at once on a change of mode or arming.
+
+Why so spread out (it matters inline): woken from the sleep between cycles
+with cold caches, a syscall costs about 20 us and a pymavlink ``*_send`` or
+``parse_buffer`` about 50 us per packet on the reference machine (2-core
+VM), against 2 and 5 us warm. So packets are framed by `TelemetryFramer` and
+split by `FrameReader` in a few C calls each, with pymavlink's message
+classes (field layout, CRC extra, ids) and enums as the definition of the
+protocol; pymavlink's ``MAVLink`` object keeps the sequence number and
+signing state. tools/bench_ground_link.py measures both placements.
 
 Nothing blocks. The UDP socket and the serial port are non-blocking; what
 does not fit the socket or tty buffer, or has no peer yet, is dropped as whole
@@ -55,7 +59,9 @@ SERVO_OUTPUT_RAW         10 Hz    servo1..4 commanded, servo5..8 measured fins a
 NAMED_VALUE_FLOAT        10 Hz    pitch_ref (rad), pitch_err = ref - pitch (rad)
 NAMED_VALUE_FLOAT        1 Hz     ctl_exec / ctl_exmax (control exec, last / max,
                                   us), ctl_perr / ctl_pemax (control period error,
-                                  last / max |.|, us), gl_exec / gl_exmax (this task)
+                                  last / max |.|, us), gl_exec / gl_exmax (the
+                                  telemetry group's task: what the link costs
+                                  the flight software)
 NAMED_VALUE_INT          1 Hz     slips, overruns (executive); gl_rx_bad, gl_unsign,
                                   gl_badsig, gl_txdrop (the counters below)
 STATUSTEXT               events   every PitchLoop.report (mode changes, faults,
@@ -68,7 +74,7 @@ PARAM_REQUEST_READ / PARAM_SET (:mod:`flightsw.mavlink_params`), COMMAND_LONG:
 MAV_CMD_COMPONENT_ARM_DISARM (param1 1 arm / 0 disarm) and MAV_CMD_DO_SET_MODE
 (param1 with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 = 1 standby / 2 active)
 answered with COMMAND_ACK ACCEPTED, DENIED or TEMPORARILY_REJECTED (reason in
-``result_param2``, see ``DENY_*``, and in a STATUSTEXT), anything else
+``result_param2``, see ``ground_vehicle.DENY_*``, and in a STATUSTEXT), anything else
 UNSUPPORTED; COMMAND_INT is answered UNSUPPORTED. Everything else (the ground
 station's HEARTBEAT, ...) is CRC-checked, counted and not decoded. Messages
 addressed to another system or component are ignored. With a signing key:
@@ -88,7 +94,6 @@ import hashlib
 import logging
 import os
 import re
-import socket
 import struct
 import time
 from collections import deque
@@ -98,8 +103,11 @@ os.environ.setdefault("MAVLINK20", "1")  # for any mavutil user in this process
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from flightsw.config_schema import ConfigError  # noqa: E402
-from flightsw.mavlink_params import FlightParameters  # noqa: E402
+from flightsw.ground_transport import open_transport  # noqa: E402
+from flightsw.ground_vehicle import (DENY_BAD_PARAM, DENY_MODE, REQ_ARM,  # noqa: E402
+                                     REQ_DISARM, REQ_PARAM_SET, REQ_SET_MODE,
+                                     GroundSettings)
+from flightsw.mavlink_params import SPECS  # noqa: E402
 from flightsw.mavlink_signing import (install_signing, load_signing_key,  # noqa: E402
                                       refresh_timestamp, verify_signature)
 from flightsw.modes import Mode  # noqa: E402
@@ -111,221 +119,14 @@ COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
 
 RX_BUDGET_NS = 50_000         # receive work per call, checked after each read
 RX_MAX_READS = 8              # datagrams (UDP) or reads (serial) per call
-RX_DATAGRAM_MAX = 1024        # bytes: a few whole MAVLink packets (<= 280 B each)
-SERIAL_READ_BYTES = 512       # per read; 57600 baud brings ~115 B per 20 ms
-SERIAL_REOPEN_S = 2.0
 PARAMS_PER_TICK = 2           # PARAM_VALUE of a list being streamed
 FLUSH_PACKETS = 4             # answers queued that are written without waiting for telemetry
-FIN_POS_STALE_NS = 200_000_000  # FIN_POS is 100 Hz (ICD): 20 missed frames = stale
 STATUSTEXT_CHUNK = 50         # STATUSTEXT.text bytes
-
-# COMMAND_ACK.result_param2 for a refused command (also said in a STATUSTEXT).
-DENY_NO_GYRO = 1              # arming needs good gyro samples
-DENY_CONTROLLER_PENDING = 2   # a controller change waits for its safe point
-DENY_MODE = 3                 # that mode cannot be commanded
-DENY_BAD_PARAM = 4            # param1/param2 not understood
 
 _SYSTEM_STATUS = {Mode.BOOT: mavlink.MAV_STATE_BOOT, Mode.STANDBY: mavlink.MAV_STATE_STANDBY,
                   Mode.ACTIVE: mavlink.MAV_STATE_ACTIVE, Mode.FAILSAFE: mavlink.MAV_STATE_CRITICAL}
 _GYRO = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
 _FINS = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-
-
-# ------------------------------------------------------------------ transports
-class UdpTransport:
-    """A non-blocking UDP socket: ``udpout`` sends to host:port and hears the
-    answers on its own port; ``udpin`` listens on host:port and answers the
-    last sender.
-
-    The packets of one call go out as one datagram (`flush`): a syscall costs
-    more than the encoding, and MAVLink over UDP is a byte stream to its
-    parsers (QGroundControl, MAVProxy, pymavlink).
-    """
-
-    datagram = True
-
-    def __init__(self, mode: str, host: str, port: int) -> None:
-        self.description = f"{mode}:{host}:{port}"
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setblocking(False)
-        self.listen = mode == "udpin"
-        if self.listen:
-            self.sock.bind((host, port))
-            self.peer = None
-        else:
-            self.sock.bind(("", 0))  # the port answers come to, known from the start
-            self.peer = (socket.gethostbyname(host), port)  # resolved once, not per packet
-        self.sender = None
-        self.tx_dropped = 0
-        self.link_errors = 0
-        self.queue: list[bytes] = []
-
-    def read(self) -> bytes:
-        try:
-            data, self.sender = self.sock.recvfrom(RX_DATAGRAM_MAX)
-        except BlockingIOError:
-            return b""
-        except OSError:  # e.g. ECONNREFUSED left by an ICMP error
-            self.link_errors += 1
-            return b""
-        return data
-
-    def heard_from_sender(self) -> None:
-        """The last datagram proved its sender: ``udpin`` answers it from now on."""
-        if self.listen:
-            self.peer = self.sender
-
-    def write(self, packet: bytes) -> None:
-        self.queue.append(packet)
-
-    def flush(self) -> None:
-        batch = self.queue
-        if not batch:
-            return
-        self.queue = []
-        if self.peer is None:
-            self.tx_dropped += len(batch)
-            return
-        try:
-            self.sock.sendto(b"".join(batch) if len(batch) > 1 else batch[0], self.peer)
-        except OSError:  # EAGAIN, ENOBUFS, unreachable: drop, never wait
-            self.tx_dropped += len(batch)
-
-    def close(self) -> None:
-        self.sock.close()
-
-
-class SerialTransport:
-    """A serial port through pyserial, read and written with non-blocking
-    ``os.read``/``os.write`` on its descriptor (pyserial's own ``write`` with
-    ``write_timeout=0`` spins while the tty buffer is full).
-
-    The packets of one call are written together (`flush`). What the tty
-    buffer takes only in part is finished before anything else is sent, so
-    the stream never carries a torn packet; packets written while such a
-    remainder is pending are dropped whole.
-    """
-
-    datagram = False
-
-    def __init__(self, device: str, baud: int, clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
-        self.description = f"{device}@{baud}"
-        self.device = device
-        self.baud = baud
-        self._clock_ns = clock_ns
-        self._port = None
-        self.fd = -1
-        self._pending = b""
-        self.queue: list[bytes] = []
-        self._next_open_ns = 0
-        self.tx_dropped = 0
-        self.link_errors = 0
-        self._open()
-        if self.fd < 0:
-            _log.warning("ground link: %s not available; retrying every %.0f s", device, SERIAL_REOPEN_S)
-
-    def _open(self) -> None:
-        import serial  # pyserial, only when a serial link is configured
-        try:
-            port = serial.Serial(self.device, self.baud, timeout=0, write_timeout=0, exclusive=True)
-        except (serial.SerialException, OSError, ValueError):
-            self._next_open_ns = self._clock_ns() + int(SERIAL_REOPEN_S * 1e9)
-            return
-        self._port = port
-        self.fd = port.fileno()
-        self._pending = b""
-
-    def _fail(self, exc: OSError) -> None:
-        self.link_errors += 1
-        _log.warning("ground link: %s failed (%s); closed, retrying every %.0f s",
-                     self.device, exc, SERIAL_REOPEN_S)
-        try:
-            self._port.close()
-        except Exception:  # noqa: BLE001 - the port is gone either way
-            pass
-        self._port = None
-        self.fd = -1
-        self._pending = b""
-        self._next_open_ns = self._clock_ns() + int(SERIAL_REOPEN_S * 1e9)
-
-    def _push(self, data: bytes) -> bool:
-        """Write what the tty takes; False if it took nothing (the rest is not kept then)."""
-        try:
-            n = os.write(self.fd, data)
-        except BlockingIOError:
-            return False
-        except OSError as exc:
-            self._fail(exc)
-            return False
-        self._pending = data[n:] if 0 < n < len(data) else b""
-        return n > 0
-
-    def heard_from_sender(self) -> None:
-        pass
-
-    def read(self) -> bytes:
-        if self.fd < 0:
-            return b""
-        try:
-            data = os.read(self.fd, SERIAL_READ_BYTES)
-        except BlockingIOError:
-            return b""
-        except OSError as exc:  # EIO: the device or the other end of the pty is gone
-            self._fail(exc)
-            return b""
-        # b"" is no data (raw mode, VMIN 0), not end of file; a hung-up port
-        # fails the next write with EIO.
-        return data
-
-    def write(self, packet: bytes) -> None:
-        self.queue.append(packet)
-
-    def flush(self) -> None:
-        """Write this call's packets; reopen a failed port when due."""
-        batch = self.queue
-        self.queue = []
-        if self.fd < 0:
-            self.tx_dropped += len(batch)
-            if self._clock_ns() >= self._next_open_ns:
-                self._open()
-                if self.fd >= 0:
-                    _log.info("ground link: %s open again", self.device)
-            return
-        if self._pending:
-            self._push(self._pending)
-        if not batch:
-            return
-        if self._pending or not self._push(b"".join(batch)):
-            self.tx_dropped += len(batch)
-
-    def close(self) -> None:
-        if self._port is not None:
-            self._port.close()
-            self._port = None
-            self.fd = -1
-
-
-def open_transport(url: str, baud: int):
-    """The transport for a ground URL.
-
-    ``udpout:HOST:PORT`` (the default kind: QGroundControl listens on 14550),
-    ``udpin:HOST:PORT`` or ``udp:HOST:PORT`` (listen), or a serial device
-    ``/dev/ttyUSB0`` / ``serial:/dev/ttyUSB0``, optionally ``,BAUD``.
-    """
-    kind, sep, rest = url.partition(":")
-    if sep and kind in ("udpout", "udpin", "udp"):
-        host, sep, port = rest.rpartition(":")
-        if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-            raise ConfigError(f"ground link {url!r}: expected {kind}:HOST:PORT")
-        return UdpTransport("udpin" if kind == "udp" else kind, host, int(port))
-    device = rest if kind == "serial" and sep else url
-    if device.startswith("/"):
-        path, sep, rate = device.partition(",")
-        if sep and not (rate.isdigit() and int(rate) > 0):
-            raise ConfigError(f"ground link {url!r}: expected DEVICE,BAUD with a positive baud")
-        return SerialTransport(path, int(rate) if sep else baud)
-    raise ConfigError(f"ground link {url!r}: expected udpout:HOST:PORT, udpin:HOST:PORT, "
-                      f"/dev/DEVICE[,BAUD] or serial:/dev/DEVICE[,BAUD]")
 
 
 # ------------------------------------------------------------------ framing
@@ -526,50 +327,33 @@ class TelemetryFramer:
 
 # ------------------------------------------------------------------ the link
 class GroundLink:
-    """MAVLink ground link of one flight software instance (module docstring).
+    """MAVLink ground link (module docstring).
 
     Parameters
     ----------
-    url : str
-        See `open_transport`.
-    cfg : FlightConfig
-        ``[mavlink]`` rates and signing key, initial parameter values.
-    loop : PitchLoop
-        Read for telemetry; parameters and commands act on it.
-    baud : int, default 57600
-        Serial baud rate unless the URL gives one.
+    settings : GroundSettings
+    vehicle : LocalVehicle or ground_process.RemoteVehicle
+        ``state`` (a `VehicleState` or None before the first one), ``request``
+        and ``take_event`` (:mod:`flightsw.ground_vehicle`).
     clock_ns : callable, default time.monotonic_ns
 
     Attributes
     ----------
     rate_hz : int
-        Calls per second the topology must make (``[mavlink].link_rate_hz``).
-    executive : Executive or None
-        Set by the topology; the source of load and loop timing.
-    params : FlightParameters
+        Calls per second the caller must make.
     """
 
-    def __init__(self, url: str, cfg, loop, *, baud: int = 57600,
+    def __init__(self, settings: GroundSettings, vehicle, *,
                  clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
-        m = cfg.mavlink
-        base_hz = round(1.0 / cfg.airframe.timing.sample_time_s)
-        self.rate_hz = int(getattr(m, "link_rate_hz", 50))
-        self.stream_hz = int(getattr(m, "stream_rate_hz", 10))
-        if base_hz % self.rate_hz:
-            raise ConfigError(f"[mavlink].link_rate_hz = {self.rate_hz} must divide the "
-                              f"{base_hz} Hz control rate")
-        if self.rate_hz % self.stream_hz:
-            raise ConfigError(f"[mavlink].stream_rate_hz = {self.stream_hz} must divide "
-                              f"link_rate_hz = {self.rate_hz}")
-        key_file = getattr(m, "signing_key_file", "")
-        key = load_signing_key(key_file) if key_file else None
-        self.loop = loop
-        self.link = loop.link
-        self.executive = None
-        self.params = FlightParameters(cfg, loop)
+        self.settings = settings
+        self.rate_hz = settings.rate_hz
+        self.stream_hz = settings.stream_hz
+        key = load_signing_key(settings.signing_key_file) if settings.signing_key_file else None
+        self.vehicle = vehicle
+        self._state = None
         self._clock_ns = clock_ns
-        self._start_ns = clock_ns()
-        self.transport = open_transport(url, baud)
+        self._start_ns = settings.start_ns
+        self.transport = open_transport(settings.url, settings.baud, settings.local_port)
         # Sequence number, ids and signing state; framing is TelemetryFramer's.
         self.mav = mavlink.MAVLink(None, SYSTEM_ID, COMPONENT_ID)
         self._pack = TelemetryFramer(self.mav).pack
@@ -582,14 +366,12 @@ class GroundLink:
         self._logged_handler_error = False
         self._tick = 0
         self._param_cursor = -1
+        self._events: deque[tuple[int, str]] = deque(maxlen=64)  # the link's own texts
         self._chunks: deque[tuple[int, bytes, int, int]] = deque()
         self._statustext_id = 0
         self._load_mark = (0, 0)
         self._reported = {}
-        self._groups = None
-        # Fin servos report positions over CAN (FIN_POS), not over the HIL transport.
-        self._sensors_present = _GYRO | (_FINS if getattr(loop.link, "provides_fin_position", True)
-                                         else 0)
+        self._announced = None     # (mode, armed) of the last HEARTBEAT
         self._handlers = {
             mavlink.MAVLINK_MSG_ID_TIMESYNC: self._on_timesync,
             mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: self._on_param_request_list,
@@ -607,13 +389,13 @@ class GroundLink:
     def _build_schedule(self):
         """One second of ticks: what each sends, and which ticks serve the port.
 
-        Right after the sleep between cycles, caches are cold and a syscall
-        costs some 20 us on the reference machine, so a tick either sends
-        telemetry (one write) or reads the port (one read, plus one write
-        only when there is something to answer). At the default 50 Hz / 10 Hz,
-        of every 5 ticks: 0 ATTITUDE + pitch_ref + pitch_err; 2
-        ACTUATOR_OUTPUT_STATUS + SERVO_OUTPUT_RAW; 4 one of the 1 Hz items;
-        1 and 3 read and answer (20 Hz).
+        Inline in the flight process, right after the sleep between cycles,
+        caches are cold and a syscall costs some 20 us on the reference
+        machine, so a tick either sends telemetry (one write) or reads the
+        port (one read, plus one write only when there is something to
+        answer). At the default 50 Hz / 10 Hz, of every 5 ticks: 0 ATTITUDE +
+        pitch_ref + pitch_err; 2 ACTUATOR_OUTPUT_STATUS + SERVO_OUTPUT_RAW; 4
+        one of the 1 Hz items; 1 and 3 read and answer (20 Hz).
         """
         n = self.rate_hz
         slots: list[list] = [[] for _ in range(n)]
@@ -638,12 +420,17 @@ class GroundLink:
     def __call__(self, info) -> None:
         tick = self._tick
         self._tick = tick + 1 if tick + 1 < self.rate_hz else 0
-        sends = self._slots[tick]
+        state = self._state = self.vehicle.state
+        sends = self._slots[tick] if state is not None else ()
         for send in sends:
             send()
+        if state is not None and (state.mode, state.armed) != self._announced:
+            if self._send_heartbeat not in sends:  # a mode change is told at once, not within 1 s
+                self._send_heartbeat()
+                sends = True
         if self._serve[tick]:
             self._receive(self._clock_ns() + RX_BUDGET_NS)
-            if self._param_cursor >= 0:
+            if self._param_cursor >= 0 and state is not None:
                 self._stream_params()
             self._send_statustext()
         # Answers ride with the next telemetry write: one syscall per call.
@@ -665,6 +452,11 @@ class GroundLink:
     def close(self) -> None:
         _log.info("ground link counters: %s", self.counters())
         self.transport.close()
+
+    def _report(self, severity: int, text: str) -> None:
+        """A text of the link's own, for STATUSTEXT and the log."""
+        self._events.append((severity, text))
+        _log.log(logging.WARNING if severity <= 4 else logging.INFO, text)
 
     # --------------------------------------------------------------- receive
     def _receive(self, deadline_ns: int) -> None:
@@ -706,45 +498,47 @@ class GroundLink:
 
     # ------------------------------------------------------------ parameters
     def _on_param_request_list(self, msg) -> None:
-        if self._for_us(msg):
+        if self._for_us(msg) and self._state is not None:
             self._param_cursor = 0
 
     def _on_param_request_read(self, msg) -> None:
-        if not self._for_us(msg):
+        if not self._for_us(msg) or self._state is None:
             return
         index = msg.param_index
         if index < 0:
-            index = self.params.index_of(_text(msg.param_id))
-        if 0 <= index < len(self.params):
-            self._send_param(index)
+            index = _PARAM_INDEX.get(_text(msg.param_id), -1)
+        if 0 <= index < len(SPECS):
+            self._send_param(index, self._state.params)
 
     def _on_param_set(self, msg) -> None:
         if not self._for_us(msg):
             return
-        params = self.params
         name = _text(msg.param_id)
-        index = params.index_of(name)
+        index = _PARAM_INDEX.get(name, -1)
         if index < 0:
-            self.loop.report(4, f"PARAM_SET {name!r}: no such parameter")
+            self._report(4, f"PARAM_SET {name!r}: no such parameter")
             return
-        before = [params.value(i) for i in range(len(params))]
-        result = params.set(index, float(msg.param_value))
-        self._send_param(index)
-        for i, old in enumerate(before):  # e.g. PITCH_REF_RAD also switches REF_SOURCE
-            if i != index and params.value(i) != old:
-                self._send_param(i)
-        if result.message:
-            self.loop.report(result.severity, result.message)
 
-    def _send_param(self, index: int) -> None:
-        spec = self.params.specs[index]
-        self._write(self._pack(_PARAM_VALUE, self.params.value(index), len(self.params), index,
+        def answer(reply) -> None:
+            # The value now set (unchanged if refused), then any it moved too
+            # (PITCH_REF_RAD also switches REF_SOURCE).
+            self._send_param(index, reply.params)
+            for i in range(len(SPECS)):
+                if i != index and reply.reason >> i & 1:
+                    self._send_param(i, reply.params)
+
+        self.vehicle.request(REQ_PARAM_SET, index, float(msg.param_value), answer)
+
+    def _send_param(self, index: int, values) -> None:
+        spec = SPECS[index]
+        self._write(self._pack(_PARAM_VALUE, values[index], len(SPECS), index,
                                spec.name.encode(), spec.param_type))
 
     def _stream_params(self) -> None:
-        n = len(self.params)
+        n = len(SPECS)
+        values = self._state.params
         for _ in range(PARAMS_PER_TICK):
-            self._send_param(self._param_cursor)
+            self._send_param(self._param_cursor, values)
             self._param_cursor += 1
             if self._param_cursor >= n:
                 self._param_cursor = -1
@@ -757,19 +551,37 @@ class GroundLink:
         command = msg.command
         if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             if msg.param1 == 1.0:
-                result, reason, text = self._arm()
+                self._forward(REQ_ARM, 0, msg)
             elif msg.param1 == 0.0:
-                result, reason, text = self._disarm()
+                self._forward(REQ_DISARM, 0, msg)
             else:
-                result, reason, text = (mavlink.MAV_RESULT_DENIED, DENY_BAD_PARAM,
-                                        f"arm/disarm: param1 must be 1 or 0, got {msg.param1:g}")
+                self._refuse(msg, DENY_BAD_PARAM,
+                             f"arm/disarm: param1 must be 1 or 0, got {msg.param1:g}")
         elif command == mavlink.MAV_CMD_DO_SET_MODE:
-            result, reason, text = self._set_mode(msg.param1, msg.param2)
+            if not int(msg.param1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                self._refuse(msg, DENY_BAD_PARAM,
+                             "set mode: only custom modes (param1 with CUSTOM_MODE_ENABLED)")
+            elif msg.param2 != int(msg.param2):
+                self._refuse(msg, DENY_MODE, f"set mode {msg.param2:g}: only 1 standby and "
+                                             f"2 active can be commanded")
+            else:
+                self._forward(REQ_SET_MODE, int(msg.param2), msg)
         else:
-            result, reason, text = mavlink.MAV_RESULT_UNSUPPORTED, 0, ""
-        self._ack(command, result, reason, msg)
-        if text:
-            self.loop.report(6 if result == mavlink.MAV_RESULT_ACCEPTED else 4, text)
+            self._ack(command, mavlink.MAV_RESULT_UNSUPPORTED, 0, msg)
+
+    def _forward(self, kind: int, index: int, msg) -> None:
+        """The vehicle decides; its texts come back as events."""
+        command, system, component = msg.command, msg.get_srcSystem(), msg.get_srcComponent()
+
+        def answer(reply) -> None:
+            self._write(self._pack(_COMMAND_ACK, command, reply.result, 0, reply.reason,
+                                   system, component))
+
+        self.vehicle.request(kind, index, 0.0, answer)
+
+    def _refuse(self, msg, reason: int, text: str) -> None:
+        self._ack(msg.command, mavlink.MAV_RESULT_DENIED, reason, msg)
+        self._report(4, text)
 
     def _on_command_int(self, msg) -> None:
         if self._for_us(msg):
@@ -779,44 +591,6 @@ class GroundLink:
         self._write(self._pack(_COMMAND_ACK, command, result, 0, reason, msg.get_srcSystem(),
                                msg.get_srcComponent()))
 
-    def _arm(self):
-        loop = self.loop
-        if loop.mode_state.armed and loop.pending_arm is not False:
-            return mavlink.MAV_RESULT_ACCEPTED, 0, ""
-        if not self._gyro_healthy():
-            return (mavlink.MAV_RESULT_DENIED, DENY_NO_GYRO,
-                    "arm denied: no good gyro samples")
-        if loop.pending_controller is not None:
-            return (mavlink.MAV_RESULT_TEMPORARILY_REJECTED, DENY_CONTROLLER_PENDING,
-                    "arm rejected: controller change not applied yet, try again")
-        loop.pending_arm = True
-        return (mavlink.MAV_RESULT_ACCEPTED, 0,
-                f"armed by ground: active after {loop.rules.good_samples_to_activate} good samples")
-
-    def _disarm(self):
-        self.loop.pending_arm = False
-        return mavlink.MAV_RESULT_ACCEPTED, 0, "disarmed by ground: standby, fins neutral"
-
-    def _set_mode(self, base_mode: float, custom_mode: float):
-        if not int(base_mode) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return (mavlink.MAV_RESULT_DENIED, DENY_BAD_PARAM,
-                    "set mode: only custom modes (param1 with CUSTOM_MODE_ENABLED)")
-        if custom_mode == Mode.STANDBY:
-            return self._disarm()
-        if custom_mode == Mode.ACTIVE:
-            if not self._gyro_healthy():  # armed or not, active needs the gyro now
-                return (mavlink.MAV_RESULT_DENIED, DENY_NO_GYRO,
-                        "active denied: no good gyro samples")
-            return self._arm()
-        return (mavlink.MAV_RESULT_DENIED, DENY_MODE,
-                f"set mode {custom_mode:g}: only 1 standby and 2 active can be commanded")
-
-    def _gyro_healthy(self) -> bool:
-        sample = self.link.sample
-        st = self.loop.mode_state
-        return (sample is not None and sample.valid and not sample.sensor_fault
-                and st.missed_run < self.loop.rules.missed_cycles_to_failsafe)
-
     # ------------------------------------------------------------- telemetry
     # Fields go to TelemetryFramer.pack in wire order (pymavlink's
     # ``ordered_fieldnames``); each sender writes one or two packets.
@@ -824,105 +598,81 @@ class GroundLink:
         return ((self._clock_ns() - self._start_ns) // 1_000_000) & 0xFFFFFFFF
 
     def _send_heartbeat(self) -> None:
-        st = self.loop.mode_state
+        s = self._state
+        self._announced = (s.mode, s.armed)
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if st.armed:
+        if s.armed:
             base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        if st.mode == Mode.ACTIVE:
+        if s.mode == Mode.ACTIVE:
             base |= mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
-        self._write(self._pack(_HEARTBEAT, int(st.mode), mavlink.MAV_TYPE_FIXED_WING,
-                               mavlink.MAV_AUTOPILOT_GENERIC, base, _SYSTEM_STATUS[st.mode], 3))
+        self._write(self._pack(_HEARTBEAT, s.mode, mavlink.MAV_TYPE_FIXED_WING,
+                               mavlink.MAV_AUTOPILOT_GENERIC, base,
+                               _SYSTEM_STATUS.get(s.mode, mavlink.MAV_STATE_UNINIT), 3))
 
     def _send_sys_status(self) -> None:
-        health = (_GYRO if self._gyro_healthy() else 0) | (_FINS if self._fins_fresh() else 0)
+        s = self._state
+        health = (_GYRO if s.gyro_healthy else 0) | (_FINS if s.fins_fresh else 0)
         load = 0
-        slips = 0
-        ex = self.executive
-        if ex is not None:  # own marks: Executive.take_load may belong to someone else
-            cycles, busy = ex.cycles, ex.busy_ns
-            d_cycles = cycles - self._load_mark[0]
-            if d_cycles > 0:
-                load = min(1000, (busy - self._load_mark[1]) * 1000 // (d_cycles * ex.period_ns))
-            self._load_mark = (cycles, busy)
-            slips = ex.cycle_slips
-        can_rejected = sum(v for k, v in self.link.counters().items() if k != "accepted")
-        present = self._sensors_present
+        d_cycles = s.cycles - self._load_mark[0]
+        if d_cycles > 0:
+            load = min(1000, (s.busy_ns - self._load_mark[1]) * 1000 // (d_cycles * s.period_ns))
+        self._load_mark = (s.cycles, s.busy_ns)
+        present = _GYRO | (_FINS if s.has_fin_positions else 0)
         self._write(self._pack(_SYS_STATUS, present, present, health, load,
                                0xFFFF, -1, 0, min(self.reader.bad + self.reader.truncated, 0xFFFF),
-                               min(can_rejected, 0xFFFF), min(slips, 0xFFFF), 0, 0, -1, 0, 0, 0))
-
-    def _fins_fresh(self) -> bool:
-        link = self.link
-        return (link.fin_position is not None
-                and self._clock_ns() - link.fin_position_rx_ns < FIN_POS_STALE_NS)
+                               min(s.can_rejected, 0xFFFF), min(s.cycle_slips, 0xFFFF),
+                               0, 0, -1, 0, 0, 0))
 
     def _send_attitude(self) -> None:
-        sample = self.link.sample
-        rate = sample.pitch_rate_rad_s if sample is not None else 0.0
-        self._write(self._pack(_ATTITUDE, self._boot_ms(), 0.0, self.loop.ctrl_state.pitch_rad,
-                               0.0, 0.0, rate, 0.0))
+        s = self._state
+        self._write(self._pack(_ATTITUDE, self._boot_ms(), 0.0, s.pitch_rad,
+                               0.0, 0.0, s.pitch_rate_rad_s, 0.0))
 
     def _send_actuators(self) -> None:
-        f1, f2, f3, f4 = self.loop.fins
-        m1 = m2 = m3 = m4 = 0.0
-        active = 0x0F
-        if self._fins_fresh():
-            m1, m2, m3, m4 = self.link.fin_position.fins_rad
-            active = 0xFF
+        s = self._state
+        f1, f2, f3, f4 = s.fins
+        m1, m2, m3, m4 = s.fin_positions
         usec = (self._clock_ns() - self._start_ns) // 1000
-        self._write(self._pack(_ACTUATOR_OUTPUT_STATUS, usec, active, f1, f2, f3, f4,
-                               m1, m2, m3, m4, *_ZEROS_24))
+        self._write(self._pack(_ACTUATOR_OUTPUT_STATUS, usec, 0xFF if s.fins_fresh else 0x0F,
+                               f1, f2, f3, f4, m1, m2, m3, m4, *_ZEROS_24))
 
     def _send_servo_raw(self) -> None:
-        scale = 500.0 / self.loop.fin_limit_rad
-        f1, f2, f3, f4 = self.loop.fins
+        s = self._state
+        scale = 500.0 / s.fin_limit_rad
+        f1, f2, f3, f4 = s.fins
         m1 = m2 = m3 = m4 = 0
-        if self._fins_fresh():
-            p1, p2, p3, p4 = self.link.fin_position.fins_rad
+        if s.fins_fresh:
+            p1, p2, p3, p4 = s.fin_positions
             m1, m2, m3, m4 = _pwm(p1, scale), _pwm(p2, scale), _pwm(p3, scale), _pwm(p4, scale)
         usec = ((self._clock_ns() - self._start_ns) // 1000) & 0xFFFFFFFF
         self._write(self._pack(_SERVO_OUTPUT_RAW, usec, _pwm(f1, scale), _pwm(f2, scale),
                                _pwm(f3, scale), _pwm(f4, scale), m1, m2, m3, m4, 0, *_ZEROS_8))
 
     def _send_reference(self) -> None:
-        loop = self.loop
+        s = self._state
         ms = self._boot_ms()
-        ref = loop.reference_rad
-        self._write(self._pack(_NAMED_VALUE_FLOAT, ms, ref, b"pitch_ref"))
-        self._write(self._pack(_NAMED_VALUE_FLOAT, ms, ref - loop.ctrl_state.pitch_rad, b"pitch_err"))
-
-    def _timing_groups(self):
-        ex = self.executive
-        if ex is None:
-            return None, None
-        if self._groups is None:  # the executive's base group is the control group
-            self._groups = (ex.groups[0], next((g for g in ex.groups if self in g.tasks), None))
-        return self._groups
+        self._write(self._pack(_NAMED_VALUE_FLOAT, ms, s.reference_rad, b"pitch_ref"))
+        self._write(self._pack(_NAMED_VALUE_FLOAT, ms, s.reference_rad - s.pitch_rad,
+                               b"pitch_err"))
 
     def _send_control_exec(self) -> None:
-        control, _ = self._timing_groups()
-        if control is not None and control.exec_time.count:
-            self._named_floats(b"ctl_exec", control.exec_time.last_ns / 1e3,
-                               b"ctl_exmax", control.exec_time.max_ns / 1e3)
+        last, most, count = self._state.ctl_exec
+        if count:
+            self._named_floats(b"ctl_exec", last / 1e3, b"ctl_exmax", most / 1e3)
 
     def _send_control_period_error(self) -> None:
-        control, _ = self._timing_groups()
-        if control is not None and control.period_error.count:
-            perr = control.period_error
-            self._named_floats(b"ctl_perr", perr.last_ns / 1e3,
-                               b"ctl_pemax", max(perr.max_ns, -perr.min_ns) / 1e3)
+        last, most, count = self._state.ctl_period_error
+        if count:
+            self._named_floats(b"ctl_perr", last / 1e3, b"ctl_pemax", most / 1e3)
 
     def _send_own_exec(self) -> None:
-        _, mine = self._timing_groups()
-        if mine is not None and mine.exec_time.count:
-            self._named_floats(b"gl_exec", mine.exec_time.last_ns / 1e3,
-                               b"gl_exmax", mine.exec_time.max_ns / 1e3)
+        last, most, count = self._state.link_exec
+        if count:
+            self._named_floats(b"gl_exec", last / 1e3, b"gl_exmax", most / 1e3)
 
     def _send_executive_counters(self) -> None:
-        ex = self.executive
-        if ex is not None:
-            self._named_ints(b"slips", ex.cycle_slips,
-                             b"overruns", sum(g.overruns for g in ex.groups))
+        s = self._state
+        self._named_ints(b"slips", s.cycle_slips, b"overruns", s.overruns)
 
     def _send_rx_counters(self) -> None:
         s = self.signing
@@ -953,17 +703,16 @@ class GroundLink:
                           ("bad_signature_rejected", "badly signed command(s)/set(s) ignored")):
             new = c[key] - self._reported.get(key, 0)
             if new > 0:
-                self.loop.report(4, f"ground rx: {new} {what} (total {c[key]})")
+                self._report(4, f"ground rx: {new} {what} (total {c[key]})")
             self._reported[key] = c[key]
 
     def _send_statustext(self) -> None:
         chunks = self._chunks
         if not chunks:
-            events = self.loop.events
-            if not events:
+            event = self._events.popleft() if self._events else self.vehicle.take_event()
+            if event is None:
                 return
-            severity, text = events.popleft()
-            self._queue_statustext(severity, text)
+            self._queue_statustext(*event)
         severity, chunk, text_id, seq = chunks.popleft()
         self._write(self._pack(_STATUSTEXT, severity, chunk, text_id, seq))
 
@@ -980,6 +729,8 @@ class GroundLink:
         for seq, part in enumerate(parts):
             self._chunks.append((severity, part, self._statustext_id, seq))
 
+
+_PARAM_INDEX = {s.name: i for i, s in enumerate(SPECS)}
 
 _HEARTBEAT = mavlink.MAVLink_heartbeat_message
 _SYS_STATUS = mavlink.MAVLink_sys_status_message

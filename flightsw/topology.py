@@ -112,6 +112,7 @@ class FlightSoftware:
     def summary(self) -> dict[str, Any]:
         return {"cycles": self.loop.cycles, "mode": self.loop.mode_state.mode.name,
                 "can": self.link.counters(), "executive": self.executive.stats(),
+                "ground_link": self.ground_link.counters() if self.ground_link is not None else {},
                 "log_records": self.flight_log.records if self.flight_log else 0}
 
 
@@ -158,10 +159,11 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
     ground = None
     url = cfg.mavlink.ground_url if ground_url is None else ground_url
     groups = [RateGroup("control", 1, [loop])]
+    health_tasks = [health]
+    access = None
     if url:
-        from flightsw.ground_link import GroundLink  # pymavlink only when a ground link is asked for
         try:
-            ground = GroundLink(url, cfg, loop, baud=cfg.mavlink.baud)
+            ground, access = _ground_link(cfg, url, loop)
         except BaseException:
             link.close()  # the bus is open already: release it before the error goes up
             if flight_log is not None:
@@ -169,13 +171,28 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
             raise
         divisor = max(1, base_hz // ground.rate_hz)
         groups.append(RateGroup("telemetry", divisor, [ground], phase=1 % divisor))
-    groups.append(RateGroup("health", base_hz, [health], phase=base_hz // 2))
+        if hasattr(ground, "check"):
+            health_tasks.append(ground.check)
+    groups.append(RateGroup("health", base_hz, health_tasks, phase=base_hz // 2))
     # Lockstep intervals are the simulator's, not ours: count only real slips there.
     slip = float("inf") if cfg.clock.source == "gyro" else None
     executive = Executive(clock, groups, slip_threshold_s=slip)
-    if ground is not None:
-        ground.executive = executive
+    if access is not None:
+        access.executive = executive
     return FlightSoftware(cfg, link, loop, executive, flight_log, ground)
+
+
+def _ground_link(cfg: FlightConfig, url: str, loop: PitchLoop):
+    """The telemetry group's task: a `GroundPort` to a ground-link process
+    (``[mavlink].process = "separate"``) or the `GroundLink` itself ("inline")."""
+    from flightsw.ground_vehicle import LocalVehicle, VehicleAccess, ground_settings
+    settings = ground_settings(cfg, url, time.monotonic_ns())
+    access = VehicleAccess(cfg, loop)
+    if cfg.mavlink.process == "separate":
+        from flightsw.ground_process import GroundPort
+        return GroundPort(settings, access), access
+    from flightsw.ground_link import GroundLink  # pymavlink in this process only when inline
+    return GroundLink(settings, LocalVehicle(access)), access
 
 
 def _link_name(cfg: FlightConfig) -> str:

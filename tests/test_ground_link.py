@@ -36,6 +36,8 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from flightsw import ground_link as gl  # noqa: E402
+from flightsw import ground_transport as gt  # noqa: E402
+from flightsw import ground_vehicle as gv  # noqa: E402
 from flightsw.can_frames import CODEC, GYRO_PITCH_RATE_ID  # noqa: E402
 from flightsw.design import DesignError  # noqa: E402
 from flightsw.flight_config import load_flight  # noqa: E402
@@ -135,6 +137,11 @@ class GroundStation:
             self.sock.close()
 
 
+def _past_boot(heartbeat) -> bool:
+    """The ground link may announce BOOT while the flight software starts."""
+    return heartbeat.custom_mode != Mode.BOOT
+
+
 def _text(field) -> str:
     return (field.decode() if isinstance(field, bytes) else field).rstrip("\x00")
 
@@ -165,10 +172,9 @@ def _virtual_bus_args(name: str) -> list[str]:
 
 
 def _in_process(tmp_path, url: str, name: str, **mavlink_cfg):
+    # Inline: the link is called tick by tick here, in step with the loop.
     overrides = {"bus": {"interface": "virtual", "channel": name}, "log": {"path": ""},
-                 "modes": {"auto_arm": False}}
-    if mavlink_cfg:
-        overrides["mavlink"] = mavlink_cfg
+                 "modes": {"auto_arm": False}, "mavlink": {"process": "inline", **mavlink_cfg}}
     cfg = load_flight(overrides=overrides)
     fs = build_flight_software(cfg, ground_url=url)
     return cfg, fs
@@ -411,18 +417,18 @@ def test_parameter_protocol_and_commands(link):
 
     arm = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
     (a,) = ack(arm, 1.0, with_gyro=False)  # no gyro yet
-    assert (a.result, a.result_param2) == (mavlink.MAV_RESULT_DENIED, gl.DENY_NO_GYRO)
+    assert (a.result, a.result_param2) == (mavlink.MAV_RESULT_DENIED, gv.DENY_NO_GYRO)
     assert (a.target_system, a.target_component) == (255, 190)
     (a,) = ack(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Mode.ACTIVE,
                with_gyro=False)
-    assert (a.result, a.result_param2) == (mavlink.MAV_RESULT_DENIED, gl.DENY_NO_GYRO)
+    assert (a.result, a.result_param2) == (mavlink.MAV_RESULT_DENIED, gv.DENY_NO_GYRO)
     _run_ticks(fs, gs, 3, gyro)
     (a,) = ack(arm, 1.0)
     assert a.result == mavlink.MAV_RESULT_ACCEPTED
     _run_ticks(fs, gs, 15, gyro)
     assert fs.loop.mode_state.mode == Mode.ACTIVE
     (a,) = ack(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Mode.FAILSAFE)
-    assert (a.result, a.result_param2) == (mavlink.MAV_RESULT_DENIED, gl.DENY_MODE)
+    assert (a.result, a.result_param2) == (mavlink.MAV_RESULT_DENIED, gv.DENY_MODE)
     (a,) = ack(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Mode.STANDBY)
     assert a.result == mavlink.MAV_RESULT_ACCEPTED
     assert fs.loop.mode_state.mode == Mode.STANDBY and not fs.loop.mode_state.armed
@@ -592,7 +598,7 @@ def test_serial_full_buffer_and_unplug_in_process(tmp_path):
     os.close(slave)
     try:
         g = fs.ground_link
-        assert isinstance(g.transport, gl.SerialTransport) and g.transport.fd >= 0
+        assert isinstance(g.transport, gt.SerialTransport) and g.transport.fd >= 0
         durations = []  # CPU time per call
         for _ in range(3000):  # nobody reads the master: the tty buffer fills
             t0 = time.thread_time_ns()
@@ -652,7 +658,7 @@ def test_ground_link_over_a_pseudo_terminal(tmp_path):
                                    "--duration", "40")
     gs = GroundStation(fd=master)
     try:
-        hb = gs.wait("HEARTBEAT", START_TIMEOUT_S)
+        hb = gs.wait("HEARTBEAT", START_TIMEOUT_S, _past_boot)
         assert hb is not None, err.read_text()
         os.close(slave)
         slave = -1
@@ -670,7 +676,7 @@ def test_ground_link_over_a_pseudo_terminal(tmp_path):
         assert gs.param("ACT_GOOD_SMP").param_value == 10
         gs.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
         ack = gs.wait("COMMAND_ACK")
-        assert (ack.result, ack.result_param2) == (mavlink.MAV_RESULT_DENIED, gl.DENY_NO_GYRO)
+        assert (ack.result, ack.result_param2) == (mavlink.MAV_RESULT_DENIED, gv.DENY_NO_GYRO)
         gs.mav.timesync_send(0, 99)
         assert gs.wait("TIMESYNC").ts1 == 99
         assert gs.bad == 0
@@ -878,7 +884,7 @@ def test_sil_ground_station_against_flightsw_run(tmp_path, bus_config):
                                        "--mavlink", gs.url, "--set", "modes.auto_arm=false",
                                        "--set", "reference.schedule=[[0.0, 0.0]]",
                                        "--duration", "60")
-        hb = gs.wait("HEARTBEAT", START_TIMEOUT_S)
+        hb = gs.wait("HEARTBEAT", START_TIMEOUT_S, _past_boot)
         assert hb is not None, err.read_text()
         assert (hb.type, hb.autopilot) == (mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_GENERIC)
         assert (hb._header.srcSystem, hb._header.srcComponent) == (1, 1)

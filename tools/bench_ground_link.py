@@ -34,6 +34,7 @@ import argparse
 import logging
 import os
 import random
+import signal
 import statistics
 import subprocess
 import sys
@@ -165,8 +166,9 @@ def _summary_us(values_ns) -> dict:
             "max": v[-1] / 1e3}
 
 
-def run_scenario(name: str, pairs: int, phase_s: float) -> list[dict]:
-    """ABAB phases of one scenario; one row per phase."""
+def run_scenario(name: str, pairs: int, phase_s: float, process: str) -> list[dict]:
+    """ABAB phases of one scenario with the ground link in ``process``; one row per phase."""
+    separate = process == "separate"
     helpers = []
     master = None
     channel = f"bench-gl-{name}-{os.getpid()}"
@@ -179,7 +181,7 @@ def run_scenario(name: str, pairs: int, phase_s: float) -> list[dict]:
         if name == "gcs":
             helpers.append(_helper(GROUND_STATION, port, 2 * pairs * phase_s + 5))
     cfg = load_flight(overrides={"bus": {"interface": "virtual", "channel": channel},
-                                 "log": {"path": ""}})
+                                 "log": {"path": ""}, "mavlink": {"process": process}})
     fs = build_flight_software(cfg, ground_url=url)
     if name == "serial":
         fill = os.open(url, os.O_WRONLY | os.O_NONBLOCK | os.O_NOCTTY)
@@ -192,7 +194,7 @@ def run_scenario(name: str, pairs: int, phase_s: float) -> list[dict]:
         os.close(slave)
     ground = fs.ground_link
     if name == "flood":
-        fcc_port = ground.transport.sock.getsockname()[1]
+        fcc_port = ground.local_port if separate else ground.transport.sock.getsockname()[1]
         helpers.append(_helper(FLOODER, fcc_port, 2 * pairs * phase_s + 5))
     feeder = GyroFeeder(channel)
     control, telemetry = fs.executive.groups[0], fs.executive.groups[1]
@@ -206,6 +208,8 @@ def run_scenario(name: str, pairs: int, phase_s: float) -> list[dict]:
     try:
         for k in range(2 * pairs):
             switch.on = k % 2 == 0
+            if separate:  # off: the ground-link process is stopped too, nothing of the link runs
+                os.kill(ground.pid, signal.SIGCONT if switch.on else signal.SIGSTOP)
             for group in fs.executive.groups:
                 group.period_error.reset()
                 group.exec_time.reset()
@@ -214,12 +218,14 @@ def run_scenario(name: str, pairs: int, phase_s: float) -> list[dict]:
             t_exec = list(telemetry.exec_time.window_ns())
             # Telemetry runs on the odd ticks of a run (phase 1 of divisor 2).
             busiest = [c + t for c, t in zip(c_exec[1::2], t_exec)]
-            rows.append({"scenario": name, "on": switch.on, "cycles": control.exec_time.count,
+            rows.append({"scenario": name, "process": process, "on": switch.on, "cycles": control.exec_time.count,
                          "mode": fs.loop.mode_state.mode.name,
                          "perr": _summary_us(control.period_error.window_ns()),
                          "ctl": _summary_us(c_exec), "gl": _summary_us(t_exec),
                          "busiest": _summary_us(busiest), "overruns": control.overruns})
     finally:
+        if separate:
+            os.kill(ground.pid, signal.SIGCONT)
         counters = ground.counters()
         feeder.close()
         fs.close()
@@ -233,42 +239,52 @@ def run_scenario(name: str, pairs: int, phase_s: float) -> list[dict]:
 
 
 def format_rows(rows: list[dict]) -> str:
-    head = (f"{'scenario':<8} {'link':<4} {'cycles':>6} {'mode':<8} "
+    head = (f"{'scenario':<8} {'process':<8} {'link':<4} {'cycles':>6} {'mode':<8} "
             f"{'perr p50':>8} {'p99':>7} {'max':>7}  {'ctl p50':>7} {'p99':>7}  "
-            f"{'link p50':>8} {'p99':>7} {'max':>7}  {'busiest p99':>11}")
+            f"{'task p50':>8} {'p99':>7} {'max':>7}  {'busiest p50':>11} {'p99':>7}")
     lines = [head, "-" * len(head)]
     for r in rows:
-        gl = r["gl"]
-        lines.append(f"{r['scenario']:<8} {'on' if r['on'] else 'off':<4} {r['cycles']:>6} "
-                     f"{r['mode']:<8} {r['perr']['p50']:>8.1f} {r['perr']['p99']:>7.1f} "
-                     f"{r['perr']['max']:>7.1f}  {r['ctl']['p50']:>7.1f} {r['ctl']['p99']:>7.1f}  "
-                     f"{gl['p50']:>8.1f} {gl['p99']:>7.1f} {gl['max']:>7.1f}  "
-                     f"{r['busiest']['p99']:>11.1f}")
+        gl, bz = r["gl"], r["busiest"]
+        lines.append(f"{r['scenario']:<8} {r['process']:<8} {'on' if r['on'] else 'off':<4} "
+                     f"{r['cycles']:>6} {r['mode']:<8} {r['perr']['p50']:>8.1f} "
+                     f"{r['perr']['p99']:>7.1f} {r['perr']['max']:>7.1f}  {r['ctl']['p50']:>7.1f} "
+                     f"{r['ctl']['p99']:>7.1f}  {gl['p50']:>8.1f} {gl['p99']:>7.1f} {gl['max']:>7.1f}  "
+                     f"{bz['p50']:>11.1f} {bz['p99']:>7.1f}")
     return "\n".join(lines)
 
 
 def verdict(rows: list[dict]) -> str:
+    """Per scenario and process: what the link adds to the busiest cycle, two ways.
+
+    - task: the telemetry group's own p99 with the link on, less the empty group's;
+    - busiest: the p99 of (control + telemetry) in the cycles they share, on
+      less off (means over the phases): this also holds what a separate
+      ground-link process costs the control task through shared caches.
+    The budget is met when both are under it.
+    """
     out = []
-    for name in dict.fromkeys(r["scenario"] for r in rows):
-        on = [r for r in rows if r["scenario"] == name and r["on"]]
-        off = [r for r in rows if r["scenario"] == name and not r["on"]]
-        link_p99 = max(r["gl"]["p99"] for r in on)
-        empty_p99 = max(r["gl"]["p99"] for r in off)
-        added = link_p99 - empty_p99
+    for key in dict.fromkeys((r["scenario"], r["process"]) for r in rows):
+        on = [r for r in rows if (r["scenario"], r["process"]) == key and r["on"]]
+        off = [r for r in rows if (r["scenario"], r["process"]) == key and not r["on"]]
+        task_added = max(r["gl"]["p99"] for r in on) - max(r["gl"]["p99"] for r in off)
+        busiest_added = (statistics.mean(r["busiest"]["p99"] for r in on)
+                         - statistics.mean(r["busiest"]["p99"] for r in off))
+        ok = max(task_added, busiest_added) < BUDGET_US
         p_on = [r["perr"]["p99"] for r in on]
         p_off = [r["perr"]["p99"] for r in off]
         noise = max(max(p_on) - min(p_on), max(p_off) - min(p_off))
         diff = statistics.mean(p_on) - statistics.mean(p_off)
-        out.append(f"{name:<8} ground link p99 {link_p99:6.1f} us (empty group {empty_p99:4.1f}: "
-                   f"adds {added:5.1f} us; budget {BUDGET_US:.0f} us: "
-                   f"{'PASS' if added < BUDGET_US else 'FAIL'}); control period error p99 on "
+        out.append(f"{key[0]:<8} {key[1]:<8} adds to the busiest cycle (p99): task {task_added:5.1f} us, "
+                   f"busiest on-off {busiest_added:+6.1f} us; budget {BUDGET_US:.0f} us: "
+                   f"{'PASS' if ok else 'FAIL'}. Control period error p99 on "
                    f"{statistics.mean(p_on):.1f} vs off {statistics.mean(p_off):.1f} us: "
-                   f"difference {diff:+.1f} us, phase-to-phase noise {noise:.1f} us "
+                   f"{diff:+.1f} us, phase-to-phase noise {noise:.1f} us "
                    f"({'within noise' if abs(diff) <= max(noise, 1.0) else 'OUTSIDE noise'}); "
                    f"overruns {sum(r['overruns'] for r in on + off)}")
-        counters = next((r["counters"] for r in rows if r["scenario"] == name and "counters" in r), None)
+        counters = next((r["counters"] for r in on + off if "counters" in r), None)
         if counters:
-            out.append(f"{'':<8} link counters: " + ", ".join(f"{k} {v}" for k, v in counters.items() if v))
+            out.append(f"{'':<17} link counters: "
+                       + ", ".join(f"{k} {v}" for k, v in counters.items() if v))
     return "\n".join(out)
 
 
@@ -277,6 +293,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scenario", choices=SCENARIOS + ("all",), default="all")
     p.add_argument("--pairs", type=int, default=3, help="on/off phase pairs per scenario (default 3)")
     p.add_argument("--phase-s", type=float, default=2.0, help="seconds per phase (default 2)")
+    p.add_argument("--process", choices=("separate", "inline", "both"), default="both",
+                   help="where the ground link runs ([mavlink].process); both: one after the other")
     p.add_argument("--priority", type=int, default=80,
                    help="SCHED_FIFO priority as configs/flight.toml (0: stay SCHED_OTHER)")
     args = p.parse_args(argv)
@@ -285,8 +303,11 @@ def main(argv: list[str] | None = None) -> int:
     random.seed(0)
     names = SCENARIOS if args.scenario == "all" else (args.scenario,)
     rows = []
+    processes = ("separate", "inline") if args.process == "both" else (args.process,)
     for name in names:
-        rows += run_scenario(name, args.pairs, args.phase_s)
+        for process in processes:
+            print(f"{name} / {process} ...", file=sys.stderr, flush=True)
+            rows += run_scenario(name, args.pairs, args.phase_s, process)
     print(format_rows([{k: v for k, v in r.items() if k != "counters"} for r in rows]))
     print()
     print(verdict(rows))

@@ -1,0 +1,376 @@
+"""The ground link in its own process (``[mavlink].process = "separate"``).
+
+`GroundPort` is the flight software's side: the telemetry group's task.
+Each call publishes the `VehicleState` into shared memory (a few C calls, no
+syscall), carries out requests only when the ground side's request counter
+moved, and forwards operator texts. Its ``__init__`` starts the ground-link
+process (``python -m flightsw.ground_process``) with the shared memory and
+one end of a socket pair, and waits for it to report its link up or why it
+could not start.
+
+The ground-link process (`main`) runs :class:`flightsw.ground_link.GroundLink`
+at ``link_rate_hz`` on `RemoteVehicle`, at normal priority on any CPU (it
+drops the SCHED_FIFO and affinity it may inherit). It ends when the flight
+software closes its end of the socket pair, dies, or is killed; the flight
+software restarts it (1 Hz health task, `GroundPort.check`) if it dies.
+Layout and records: :mod:`flightsw.ground_vehicle`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import mmap
+import os
+import select
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections import deque
+from typing import Callable
+
+from flightsw.config_schema import ConfigError
+from flightsw.ground_vehicle import (COUNTERS_OFFSET, COUNTERS_SIZE, RECORD_MAX, REQUEST_SIZE,
+                                     REQUESTS_OFFSET, SHM_SIZE, STATE_OFFSET, STATE_SIZE,
+                                     TAG_EVENT, TAG_FAILED, TAG_READY, TAG_REPLY, TAG_REQUEST,
+                                     VehicleAccess, pack_counters, pack_event, pack_reply,
+                                     pack_request, pack_state, read_crc_region, unpack_counters,
+                                     unpack_event, unpack_reply, unpack_request, unpack_state,
+                                     write_crc_region)
+
+_log = logging.getLogger("flightsw.ground_link")
+
+START_TIMEOUT_S = 20.0     # pymavlink's import alone takes ~0.5 s on the reference machine
+RESTART_BACKOFF_S = 5.0    # between restarts of a ground-link process that died
+STOP_TIMEOUT_S = 2.0
+_U32_MASK = 0xFFFFFFFF
+
+
+# ------------------------------------------------------------ flight side
+class GroundPort:
+    """The flight software's end of a separate ground-link process.
+
+    Parameters
+    ----------
+    settings : flightsw.ground_vehicle.GroundSettings
+    access : VehicleAccess
+    clock_ns : callable, default time.monotonic_ns
+
+    Attributes
+    ----------
+    rate_hz : int
+        Calls per second (the telemetry group's rate): one state publication each.
+    description : str
+        The link as the ground-link process reports it.
+    local_port : int or None
+        UDP: the port the ground-link process sends from and listens on.
+    """
+
+    def __init__(self, settings, access: VehicleAccess, *,
+                 clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
+        self.settings = settings
+        self.access = access
+        self.rate_hz = settings.rate_hz
+        self._clock_ns = clock_ns
+        self._seq = 0
+        self._requests_seen = 0
+        self.events_dropped = 0
+        self.replies_dropped = 0
+        self.bad_records = 0
+        self.restarts = 0
+        self._last_counters: dict[str, int] = {}
+        self._next_restart_ns = 0
+        self.description = ""
+        self.local_port = None     # UDP: the ground-link process's own port
+        self._proc = None
+        self._sock = None
+        self._final = None
+        self._start()
+
+    # ------------------------------------------------------------- process
+    def _start(self) -> None:
+        fd = os.memfd_create("flightsw-ground", os.MFD_CLOEXEC)
+        try:
+            os.ftruncate(fd, SHM_SIZE)
+            self._shm = mmap.mmap(fd, SHM_SIZE)
+            mine, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        except BaseException:
+            os.close(fd)
+            raise
+        self._requests_seen = 0
+        self._publish()
+        cmd = [sys.executable, "-m", "flightsw.ground_process", "--shm-fd", str(fd),
+               "--ctl-fd", str(theirs.fileno()), "--settings", json.dumps(self.settings._asdict()),
+               "--log-level", str(logging.getLogger("flightsw").getEffectiveLevel())]
+        try:
+            self._proc = subprocess.Popen(cmd, pass_fds=(fd, theirs.fileno()), stdin=subprocess.DEVNULL)
+        finally:
+            os.close(fd)  # the mapping and the child keep it
+            theirs.close()
+        self._sock = mine
+        self._await_ready()
+        mine.setblocking(False)
+
+    def _await_ready(self) -> None:
+        self._sock.settimeout(START_TIMEOUT_S)
+        try:
+            record = self._sock.recv(RECORD_MAX)
+        except socket.timeout:
+            record = b""
+        if record[:1] == TAG_READY:
+            ready = json.loads(record[1:])
+            self.description, self.local_port = ready["description"], ready["local_port"]
+            return
+        why = (record[1:].decode("utf-8", "replace") if record[:1] == TAG_FAILED
+               else f"no answer in {START_TIMEOUT_S:.0f} s" if record == b"" and self._proc.poll() is None
+               else f"it exited with status {self._proc.wait()}")
+        self._stop_process()
+        raise ConfigError(f"ground link {self.settings.url!r}: {why}")
+
+    def _stop_process(self) -> None:
+        if self._sock is not None:
+            self._sock.close()  # the ground side sees end of file and stops
+            self._sock = None
+        proc = self._proc
+        if proc is not None and proc.poll() is None:
+            try:
+                proc.wait(timeout=STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+    def check(self, info=None) -> None:
+        """1 Hz (health group): restart a ground-link process that died."""
+        proc = self._proc
+        if proc is None or proc.poll() is None:
+            return
+        now = self._clock_ns()
+        if now < self._next_restart_ns:
+            return
+        self._next_restart_ns = now + int(RESTART_BACKOFF_S * 1e9)
+        self._last_counters = self.counters()
+        self.access.loop.report(3, f"ground link process exited (status {proc.returncode}); "
+                                   f"restarting")
+        self._sock.close()
+        self._sock = None
+        self._proc = None
+        self.restarts += 1
+        if self.local_port:  # stations keep talking to the port they know
+            self.settings = self.settings._replace(local_port=self.local_port)
+        try:
+            self._start()
+        except (ConfigError, OSError) as exc:
+            self._proc = None
+            _log.error("ground link restart failed: %s", exc)
+
+    # ----------------------------------------------------------- the task
+    def __call__(self, info) -> None:
+        self._publish()
+        if self._sock is None:
+            return
+        if self._requests_sent() != self._requests_seen:
+            self._serve()
+        events = self.access.loop.events
+        while events:
+            severity, text = events.popleft()
+            self._send(pack_event(severity, text), "event")
+
+    def _publish(self) -> None:
+        self._seq += 1
+        write_crc_region(self._shm, STATE_OFFSET, pack_state(self._seq, self.access.flat()))
+
+    def _requests_sent(self) -> int:
+        return int.from_bytes(self._shm[REQUESTS_OFFSET:REQUESTS_OFFSET + 4], "little")
+
+    def _serve(self) -> None:
+        # The counter is read before the socket is drained, so a request
+        # whose bump we saw is in the socket already.
+        self._requests_seen = self._requests_sent()
+        while True:
+            try:
+                record = self._sock.recv(RECORD_MAX)
+            except BlockingIOError:
+                return
+            except OSError:
+                return
+            if not record:
+                return  # the ground side is gone; check() restarts it
+            if record[:1] != TAG_REQUEST or len(record) != REQUEST_SIZE:
+                self.bad_records += 1
+                continue
+            request_id, kind, index, value = unpack_request(record)
+            self._send(pack_reply(request_id, self.access.execute(kind, index, value)), "reply")
+
+    def _send(self, record: bytes, what: str) -> None:
+        try:
+            self._sock.send(record)
+        except OSError:  # full (the ground side stalls) or gone: drop, never wait
+            if what == "event":
+                self.events_dropped += 1
+            else:
+                self.replies_dropped += 1
+
+    # ------------------------------------------------------------ results
+    def counters(self) -> dict[str, int]:
+        """The ground-link process's counters (as last published) and this side's."""
+        if self._final is not None:
+            return dict(self._final)
+        body = read_crc_region(self._shm, COUNTERS_OFFSET, COUNTERS_SIZE)
+        counters = unpack_counters(body) if body is not None else dict(self._last_counters)
+        if self.restarts and self._last_counters:  # counters of earlier processes add up
+            counters = {k: counters.get(k, 0) + v for k, v in self._last_counters.items()}
+        counters.update(events_dropped=self.events_dropped, replies_dropped=self.replies_dropped,
+                        bad_records=self.bad_records, restarts=self.restarts)
+        return counters
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid if self._proc is not None else None
+
+    def close(self) -> None:
+        if self._final is not None:
+            return
+        self._stop_process()  # the ground side publishes its counters as it ends
+        self._final = self.counters()
+        _log.info("ground link counters: %s", self._final)
+        self._shm.close()
+
+
+# ------------------------------------------------------------ ground side
+class RemoteVehicle:
+    """`GroundLink`'s view of the vehicle across the process boundary."""
+
+    def __init__(self, shm, sock: socket.socket) -> None:
+        self._shm = shm
+        self._sock = sock
+        self._state = None
+        self._seq = -1
+        self._requests = 0
+        self._request_id = 0
+        self._waiting: dict[int, Callable] = {}
+        self._events: deque = deque(maxlen=256)  # (severity, text) not yet sent
+        self.torn_reads = 0
+        self.requests_dropped = 0
+
+    @property
+    def state(self):
+        """The newest whole snapshot (a torn one keeps the previous)."""
+        body = read_crc_region(self._shm, STATE_OFFSET, STATE_SIZE)
+        if body is None:
+            self.torn_reads += 1
+        else:
+            self._seq, self._state = unpack_state(body)
+        return self._state
+
+    def request(self, kind: int, index: int, value: float, on_reply: Callable) -> None:
+        self._request_id = (self._request_id + 1) & _U32_MASK
+        try:
+            self._sock.send(pack_request(self._request_id, kind, index, value))
+        except OSError:
+            self.requests_dropped += 1
+            return
+        self._waiting[self._request_id] = on_reply
+        self._requests = (self._requests + 1) & _U32_MASK
+        self._shm[REQUESTS_OFFSET:REQUESTS_OFFSET + 4] = self._requests.to_bytes(4, "little")
+
+    def take_event(self):
+        return self._events.popleft() if self._events else None
+
+    def poll(self) -> bool:
+        """Take what the flight side sent; False once it has gone."""
+        while True:
+            try:
+                record = self._sock.recv(RECORD_MAX)
+            except BlockingIOError:
+                return True
+            except OSError:
+                return False
+            if not record:
+                return False
+            tag = record[:1]
+            if tag == TAG_EVENT:
+                self._events.append(unpack_event(record))
+            elif tag == TAG_REPLY:
+                request_id, reply = unpack_reply(record)
+                callback = self._waiting.pop(request_id, None)
+                if callback is not None:
+                    callback(reply)
+
+    def publish_counters(self, counters: dict) -> None:
+        write_crc_region(self._shm, COUNTERS_OFFSET, pack_counters(counters))
+
+
+def _normal_scheduling() -> None:
+    """Leave the flight software's SCHED_FIFO and CPU pinning (inherited across exec)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except OSError:
+        pass
+    try:
+        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+    except OSError:
+        pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description="The flight software's ground-link process "
+                                            "(started by flightsw run; not for direct use).")
+    p.add_argument("--shm-fd", type=int, required=True)
+    p.add_argument("--ctl-fd", type=int, required=True)
+    p.add_argument("--settings", required=True, help="GroundSettings as JSON")
+    p.add_argument("--log-level", type=int, default=logging.INFO)
+    args = p.parse_args(argv)
+    logging.basicConfig(level=args.log_level, stream=sys.stderr,
+                        format="%(asctime)s flightsw ground-link %(levelname)s %(message)s")
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's ^C: the flight software stops us
+    _normal_scheduling()
+    sock = socket.socket(fileno=args.ctl_fd)
+    shm = mmap.mmap(args.shm_fd, SHM_SIZE)
+    os.close(args.shm_fd)
+    vehicle = RemoteVehicle(shm, sock)
+
+    from flightsw.ground_link import GroundLink  # pymavlink: here only
+    from flightsw.ground_vehicle import GroundSettings
+    try:
+        link = GroundLink(GroundSettings(**json.loads(args.settings)), vehicle)
+    except Exception as exc:  # noqa: BLE001 - reported to the flight software, which raises it
+        sock.send(TAG_FAILED + str(exc).encode("utf-8", "replace")[:RECORD_MAX - 1])
+        return 2
+    udp = getattr(link.transport, "sock", None)
+    sock.send(TAG_READY + json.dumps({"description": link.transport.description,
+                                      "local_port": udp.getsockname()[1] if udp else None}).encode())
+    sock.setblocking(False)
+    period_ns = 1_000_000_000 // link.rate_hz
+    next_ns = time.monotonic_ns()
+    counters_due = 0
+    try:
+        while True:
+            now = time.monotonic_ns()
+            if now < next_ns:
+                ready, _, _ = select.select([sock], [], [], (next_ns - now) / 1e9)
+                if ready:
+                    if not vehicle.poll():
+                        break
+                    link.transport.flush()  # answers to requests
+                    continue
+            if not vehicle.poll():
+                break
+            link(None)
+            link.transport.flush()
+            counters_due -= 1
+            if counters_due <= 0:
+                counters_due = link.rate_hz // 10 or 1
+                vehicle.publish_counters(link.counters())
+            # No catch-up after a stall: the next tick is a period from now.
+            next_ns = max(next_ns + period_ns, time.monotonic_ns())
+    finally:
+        vehicle.publish_counters(link.counters())
+        link.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

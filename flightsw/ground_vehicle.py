@@ -1,0 +1,426 @@
+"""What the ground link sees of the vehicle, and what it may ask of it.
+
+The MAVLink ground link (:mod:`flightsw.ground_link`) never touches the
+flight software's objects. It reads a `VehicleState` (a flat snapshot:
+mode, pitch, fins, loop timing, parameter values) and sends requests (arm,
+disarm, mode, parameter set) that `VehicleAccess`, on the flight side,
+carries out on the `PitchLoop` and answers. Operator texts (mode changes,
+faults, parameter changes) come back as events for STATUSTEXT.
+
+By default the ground link runs in its own process
+(:mod:`flightsw.ground_process`, ``[mavlink].process = "separate"``):
+`GroundPort`, the flight software's telemetry-group task, publishes the
+snapshot into shared memory and serves requests from a socket pair, so the
+control process makes no syscall for telemetry at all. Why: a syscall or a
+pymavlink call woken with cold caches after the 10 ms sleep costs 20-90 us
+on the reference machine; done in the flight process they put the ground
+link's cost at 60-120 us p99 (tools/bench_ground_link.py), against a budget
+of 100 us. ``process = "inline"`` runs the same `GroundLink` in the
+telemetry group through `LocalVehicle` (one process: a single-core target,
+the in-process tests).
+
+Shared memory (a memfd, both sides map it):
+
+========  ======================================================  ===========
+offset    content                                                 written by
+========  ======================================================  ===========
+0         u32 requests sent (bumped after each request record)    ground
+64        state: u64 seq, the `STATE_WIRE` fields, u32 CRC-32     flight
+1024      ground-link counters (`COUNTER_NAMES`), u32 CRC-32      ground
+========  ======================================================  ===========
+
+A reader that catches a region mid-write sees a bad CRC and keeps the last
+good copy; no lock and no memory-ordering assumption is needed. The socket
+pair (AF_UNIX, SOCK_SEQPACKET: one record per send) carries requests one way
+and replies and events the other; the flight side reads it only when the
+request counter moved, and never waits on it.
+"""
+
+from __future__ import annotations
+
+import logging
+import struct
+import time
+import zlib
+from typing import Callable, NamedTuple
+
+from flightsw.config_schema import ConfigError
+from flightsw.ground_transport import parse_ground_url
+from flightsw.mavlink_params import SPECS, FlightParameters
+from flightsw.mavlink_signing import load_signing_key
+from flightsw.modes import Mode
+
+_log = logging.getLogger("flightsw.ground_vehicle")
+
+# Requests (ground -> flight).
+REQ_ARM = 1
+REQ_DISARM = 2
+REQ_SET_MODE = 3       # index = the custom mode asked for
+REQ_PARAM_SET = 4      # index = parameter index, value = the new value
+
+# Results: MAV_RESULT numbering (MAVLink common.xml), so they go out unchanged.
+RESULT_ACCEPTED = 0
+RESULT_TEMPORARILY_REJECTED = 1
+RESULT_DENIED = 2
+RESULT_UNSUPPORTED = 3
+
+# Reasons in COMMAND_ACK.result_param2 for a refused command (also in a STATUSTEXT).
+DENY_NO_GYRO = 1              # arming needs good gyro samples
+DENY_CONTROLLER_PENDING = 2   # a controller change waits for its safe point
+DENY_MODE = 3                 # that mode cannot be commanded
+DENY_BAD_PARAM = 4            # param1/param2 not understood
+
+#: FIN_POS is 100 Hz (ICD): older than 20 missed frames is stale.
+FIN_POS_STALE_NS = 200_000_000
+
+N_PARAMS = len(SPECS)
+
+
+class Reply(NamedTuple):
+    result: int                # RESULT_*
+    reason: int                # DENY_* for commands; bit i set: parameter i changed (sets)
+    params: tuple              # parameter values after the request
+
+
+class VehicleState(NamedTuple):
+    """The snapshot the ground link reads (times in ns, angles in rad)."""
+
+    mode: int                  # flightsw.modes.Mode
+    armed: bool
+    gyro_healthy: bool         # good samples flow (arming is allowed)
+    fins_fresh: bool           # FIN_POS newer than FIN_POS_STALE_NS
+    has_fin_positions: bool    # the device link reports FIN_POS at all
+    pitch_rad: float           # Theta_s, the integrated gyro
+    pitch_rate_rad_s: float    # newest gyro sample
+    reference_rad: float
+    fin_limit_rad: float
+    fins: tuple                # commanded, rad
+    fin_positions: tuple       # measured (FIN_POS), rad; zeros unless fins_fresh
+    cycles: int                # executive cycles and busy time: the load
+    busy_ns: int
+    period_ns: int
+    cycle_slips: int
+    overruns: int
+    can_rejected: int          # device-link frames rejected, all kinds
+    ctl_exec: tuple            # control group exec time (last, max, count)
+    ctl_period_error: tuple    # control group period error (last, max |.|, count)
+    link_exec: tuple           # telemetry group exec time (last, max, count)
+    params: tuple              # values, in mavlink_params.SPECS order
+
+
+#: The flat wire layout of a VehicleState: (format, width) per field.
+STATE_WIRE = (("B", 1), ("?", 1), ("?", 1), ("?", 1), ("?", 1), ("d", 1), ("d", 1), ("d", 1),
+              ("d", 1), ("d", 4), ("d", 4), ("Q", 1), ("Q", 1), ("Q", 1), ("I", 1), ("I", 1),
+              ("I", 1), ("q", 3), ("q", 3), ("q", 3), ("d", N_PARAMS))
+assert len(STATE_WIRE) == len(VehicleState._fields)
+_STATE = struct.Struct("<Q" + "".join(f * n for f, n in STATE_WIRE))
+_SLICES = []
+_k = 0
+for _f, _n in STATE_WIRE:
+    _SLICES.append(_k if _n == 1 else slice(_k, _k + _n))
+    _k += _n
+del _k, _f, _n
+
+
+def state_from_flat(flat) -> VehicleState:
+    """A VehicleState from the flat field sequence (`STATE_WIRE` order)."""
+    return VehicleState(*[flat[s] if isinstance(s, int) else tuple(flat[s]) for s in _SLICES])
+
+
+def _u32(value: int) -> int:
+    return value if value < 0xFFFFFFFF else 0xFFFFFFFF
+
+
+class GroundSettings(NamedTuple):
+    """What the ground link needs of the flight config (JSON-able: it is
+    handed to the ground-link process)."""
+
+    url: str
+    baud: int
+    rate_hz: int               # task calls a second ([mavlink].link_rate_hz)
+    stream_hz: int             # fast streams ([mavlink].stream_rate_hz)
+    signing_key_file: str      # "" = no signing
+    start_ns: int              # CLOCK_MONOTONIC at flight-software start: time since boot
+    local_port: int = 0        # udpout: own UDP port (0: any; a restart keeps the old one)
+
+
+def ground_settings(cfg, url: str, start_ns: int) -> GroundSettings:
+    """The settings for ``cfg``; a clear ConfigError for a bad URL or rates."""
+    m = cfg.mavlink
+    base_hz = round(1.0 / cfg.airframe.timing.sample_time_s)
+    settings = GroundSettings(url, int(m.baud), int(m.link_rate_hz), int(m.stream_rate_hz),
+                              m.signing_key_file, start_ns)
+    if base_hz % settings.rate_hz:
+        raise ConfigError(f"[mavlink].link_rate_hz = {settings.rate_hz} must divide the "
+                          f"{base_hz} Hz control rate")
+    if settings.rate_hz % settings.stream_hz:
+        raise ConfigError(f"[mavlink].stream_rate_hz = {settings.stream_hz} must divide "
+                          f"link_rate_hz = {settings.rate_hz}")
+    parse_ground_url(url, settings.baud)
+    if settings.signing_key_file:
+        load_signing_key(settings.signing_key_file)  # refused here: wrong mode, size, missing
+    return settings
+
+
+
+# ------------------------------------------------------------ the flight side
+class VehicleAccess:
+    """The flight side: reads the loop into a state, carries out requests.
+
+    Parameters
+    ----------
+    cfg : FlightConfig
+        For the parameter table (initial values, airframe for redesigns).
+    loop : PitchLoop
+    clock_ns : callable, default time.monotonic_ns
+        The FIN_POS freshness clock (the device links stamp frames with it).
+    build : callable, optional
+        Passed to `FlightParameters` (tests use a failing one).
+
+    Attributes
+    ----------
+    executive : Executive or None
+        Set by the topology: the source of load and loop timing.
+    params : FlightParameters
+    """
+
+    def __init__(self, cfg, loop, clock_ns: Callable[[], int] = time.monotonic_ns,
+                 build: Callable | None = None) -> None:
+        self.loop = loop
+        self.link = loop.link
+        self.params = FlightParameters(cfg, loop) if build is None else FlightParameters(cfg, loop, build)
+        self.executive = None
+        self._clock_ns = clock_ns
+        self._groups = None
+        self._param_values = self._read_params()
+        self._has_fin_positions = bool(getattr(self.link, "provides_fin_position", True))
+        self._can_rejected = 0
+        self._counter_calls = 0
+
+    def _read_params(self) -> tuple:
+        p = self.params
+        return tuple(p.value(i) for i in range(len(p)))
+
+    def gyro_healthy(self) -> bool:
+        sample = self.link.sample
+        st = self.loop.mode_state
+        return (sample is not None and sample.valid and not sample.sensor_fault
+                and st.missed_run < self.loop.rules.missed_cycles_to_failsafe)
+
+    def fins_fresh(self) -> bool:
+        link = self.link
+        return (link.fin_position is not None
+                and self._clock_ns() - link.fin_position_rx_ns < FIN_POS_STALE_NS)
+
+    def _timing_groups(self):
+        if self._groups is None:  # the executive's base group is the control group
+            ex = self.executive
+            telemetry = next((g for g in ex.groups if g.name == "telemetry"), None)
+            self._groups = (ex.groups[0], telemetry)
+        return self._groups
+
+    def flat(self) -> tuple:
+        """The state in `STATE_WIRE` order, from plain attribute reads."""
+        loop = self.loop
+        link = self.link
+        st = loop.mode_state
+        sample = link.sample
+        rate = sample.pitch_rate_rad_s if sample is not None else 0.0
+        fresh = self.fins_fresh()
+        pos = link.fin_position.fins_rad if fresh else (0.0, 0.0, 0.0, 0.0)
+        # The counters are a dict built on each call: a fresh sum once a second is enough.
+        self._counter_calls -= 1
+        if self._counter_calls < 0:
+            self._counter_calls = 49
+            self._can_rejected = sum(v for k, v in link.counters().items() if k != "accepted")
+        ex = self.executive
+        if ex is None:
+            timing = (0, 0, 1, 0, 0, _u32(self._can_rejected), 0, 0, 0, 0, 0, 0, 0, 0, 0)
+        else:
+            control, mine = self._timing_groups()
+            ce, pe = control.exec_time, control.period_error
+            me = mine.exec_time if mine is not None else None
+            timing = (ex.cycles, ex.busy_ns, ex.period_ns, _u32(ex.cycle_slips),
+                      _u32(sum(g.overruns for g in ex.groups)), _u32(self._can_rejected),
+                      ce.last_ns or 0, ce.max_ns or 0, ce.count,
+                      pe.last_ns or 0, max(pe.max_ns or 0, -(pe.min_ns or 0)), pe.count,
+                      *((me.last_ns or 0, me.max_ns or 0, me.count) if me is not None else (0, 0, 0)))
+        return (int(st.mode), st.armed, self.gyro_healthy(), fresh, self._has_fin_positions,
+                loop.ctrl_state.pitch_rad, rate, loop.reference_rad, loop.fin_limit_rad,
+                *loop.fins, *pos, *timing, *self._param_values)
+
+    def state(self) -> VehicleState:
+        return state_from_flat(self.flat())
+
+    def take_event(self):
+        """The oldest (severity, text) not yet sent, or None."""
+        events = self.loop.events
+        return events.popleft() if events else None
+
+    # --------------------------------------------------------------- requests
+    def execute(self, kind: int, index: int, value: float) -> Reply:
+        """Carry out one request; operator texts go out as events."""
+        if kind == REQ_PARAM_SET:
+            return self._param_set(index, value)
+        if kind == REQ_ARM:
+            result, reason, text = self._arm()
+        elif kind == REQ_DISARM:
+            result, reason, text = self._disarm()
+        elif kind == REQ_SET_MODE:
+            result, reason, text = self._set_mode(index)
+        else:
+            result, reason, text = RESULT_UNSUPPORTED, 0, ""
+        if text:
+            self.loop.report(6 if result == RESULT_ACCEPTED else 4, text)
+        return Reply(result, reason, self._param_values)
+
+    def _param_set(self, index: int, value: float) -> Reply:
+        if not 0 <= index < N_PARAMS:
+            return Reply(RESULT_DENIED, 0, self._param_values)
+        before = self._param_values
+        outcome = self.params.set(index, float(value))
+        after = self._param_values = self._read_params()
+        changed = sum(1 << i for i in range(N_PARAMS) if after[i] != before[i])
+        if outcome.message:
+            self.loop.report(outcome.severity, outcome.message)
+        return Reply(RESULT_ACCEPTED if outcome.accepted else RESULT_DENIED, changed, after)
+
+    def _arm(self):
+        loop = self.loop
+        if loop.mode_state.armed and loop.pending_arm is not False:
+            return RESULT_ACCEPTED, 0, ""
+        if not self.gyro_healthy():
+            return RESULT_DENIED, DENY_NO_GYRO, "arm denied: no good gyro samples"
+        if loop.pending_controller is not None:
+            return (RESULT_TEMPORARILY_REJECTED, DENY_CONTROLLER_PENDING,
+                    "arm rejected: controller change not applied yet, try again")
+        loop.pending_arm = True
+        return (RESULT_ACCEPTED, 0,
+                f"armed by ground: active after {loop.rules.good_samples_to_activate} good samples")
+
+    def _disarm(self):
+        self.loop.pending_arm = False
+        return RESULT_ACCEPTED, 0, "disarmed by ground: standby, fins neutral"
+
+    def _set_mode(self, custom_mode: int):
+        if custom_mode == Mode.STANDBY:
+            return self._disarm()
+        if custom_mode == Mode.ACTIVE:
+            if not self.gyro_healthy():  # armed or not, active needs the gyro now
+                return RESULT_DENIED, DENY_NO_GYRO, "active denied: no good gyro samples"
+            return self._arm()
+        return (RESULT_DENIED, DENY_MODE,
+                f"set mode {custom_mode:g}: only 1 standby and 2 active can be commanded")
+
+
+class LocalVehicle:
+    """`GroundLink`'s view of a vehicle in the same process (``process = "inline"``)."""
+
+    def __init__(self, access: VehicleAccess) -> None:
+        self.access = access
+
+    @property
+    def state(self) -> VehicleState:
+        return self.access.state()
+
+    def request(self, kind: int, index: int, value: float, on_reply: Callable[[Reply], None]) -> None:
+        on_reply(self.access.execute(kind, index, value))
+
+    def take_event(self):
+        return self.access.take_event()
+
+
+# --------------------------------------------------------- shared memory
+SHM_SIZE = 4096
+REQUESTS_OFFSET = 0
+STATE_OFFSET = 64
+COUNTERS_OFFSET = 1024
+_U32 = struct.Struct("<I")
+_CRC_SIZE = 4
+COUNTER_NAMES = ("rx_bytes", "rx_messages", "rx_bad", "rx_truncated", "rx_unknown",
+                 "rx_budget_hits", "unsigned_rejected", "bad_signature_rejected",
+                 "tx_messages", "tx_dropped", "link_errors", "handler_errors")
+_COUNTERS = struct.Struct("<" + "Q" * len(COUNTER_NAMES))
+assert STATE_OFFSET + _STATE.size + _CRC_SIZE <= COUNTERS_OFFSET
+assert COUNTERS_OFFSET + _COUNTERS.size + _CRC_SIZE <= SHM_SIZE
+
+# Socket-pair records: a tag byte, then the fields.
+TAG_REQUEST = b"R"    # ground -> flight: request id, kind, index, value
+TAG_REPLY = b"A"      # flight -> ground: request id, result, reason, parameter values
+TAG_EVENT = b"S"      # flight -> ground: severity, UTF-8 text
+TAG_READY = b"H"      # ground -> flight, once: the link is up; its description
+TAG_FAILED = b"E"     # ground -> flight, once: the link could not start; why
+_REQUEST = struct.Struct("<cIBid")
+_REPLY = struct.Struct("<cIBI" + "d" * N_PARAMS)
+_EVENT_HEAD = struct.Struct("<cB")
+EVENT_TEXT_MAX = 1000  # bytes; STATUSTEXT splits long texts into chunks
+RECORD_MAX = 2048
+
+
+def write_crc_region(buf, offset: int, data: bytes) -> None:
+    """``data`` and its CRC-32 at ``offset`` in one slice assignment."""
+    end = offset + len(data) + _CRC_SIZE
+    buf[offset:end] = data + _U32.pack(zlib.crc32(data))
+
+
+def read_crc_region(buf, offset: int, size: int):
+    """The ``size`` bytes at ``offset`` if their CRC-32 holds (not torn), else None."""
+    data = bytes(buf[offset:offset + size + _CRC_SIZE])
+    body = data[:size]
+    if _U32.unpack_from(data, size)[0] != zlib.crc32(body):
+        return None
+    return body
+
+
+def pack_state(seq: int, flat) -> bytes:
+    return _STATE.pack(seq, *flat)
+
+
+def unpack_state(body: bytes) -> tuple[int, VehicleState]:
+    values = _STATE.unpack(body)
+    return values[0], state_from_flat(values[1:])
+
+
+STATE_SIZE = _STATE.size
+
+
+def pack_counters(counters: dict) -> bytes:
+    return _COUNTERS.pack(*(min(int(counters.get(k, 0)), 2**64 - 1) for k in COUNTER_NAMES))
+
+
+def unpack_counters(body: bytes) -> dict:
+    return dict(zip(COUNTER_NAMES, _COUNTERS.unpack(body)))
+
+
+COUNTERS_SIZE = _COUNTERS.size
+
+
+def pack_request(request_id: int, kind: int, index: int, value: float) -> bytes:
+    return _REQUEST.pack(TAG_REQUEST, request_id, kind, index, value)
+
+
+def unpack_request(record: bytes):
+    _, request_id, kind, index, value = _REQUEST.unpack(record)
+    return request_id, kind, index, value
+
+
+def pack_reply(request_id: int, reply: Reply) -> bytes:
+    return _REPLY.pack(TAG_REPLY, request_id, reply.result, reply.reason, *reply.params)
+
+
+def unpack_reply(record: bytes) -> tuple[int, Reply]:
+    values = _REPLY.unpack(record)
+    return values[1], Reply(values[2], values[3], tuple(values[4:]))
+
+
+def pack_event(severity: int, text: str) -> bytes:
+    data = text.encode("utf-8", "replace")[:EVENT_TEXT_MAX]
+    return _EVENT_HEAD.pack(TAG_EVENT, severity & 0xFF) + data
+
+
+def unpack_event(record: bytes) -> tuple[int, str]:
+    return record[1], record[_EVENT_HEAD.size:].decode("utf-8", "replace")
+
+
+REQUEST_SIZE = _REQUEST.size
+REPLY_SIZE = _REPLY.size

@@ -1,0 +1,221 @@
+"""The ground link in its own process (flightsw.ground_process, ground_vehicle).
+
+The flight side (`GroundPort`, the real topology on python-can's virtual
+bus) runs in the test process, driven tick by tick; the ground-link process
+is a real OS process; the ground station is pymavlink on a loopback socket.
+"""
+
+from __future__ import annotations
+
+import gc
+import mmap
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from flightsw import ground_vehicle as gv  # noqa: E402
+from flightsw.config_schema import ConfigError  # noqa: E402
+from flightsw.flight_config import load_flight  # noqa: E402
+from flightsw.ground_process import GroundPort  # noqa: E402
+from flightsw.modes import Mode  # noqa: E402
+from flightsw.topology import build_flight_software  # noqa: E402
+from test_ground_link import START_TIMEOUT_S, GroundStation, GyroPlayer, _text  # noqa: E402
+
+
+def _flight_software(name: str, url: str, **overrides):
+    cfg = load_flight(overrides={"bus": {"interface": "virtual", "channel": name},
+                                 "log": {"path": ""}, "modes": {"auto_arm": False}, **overrides})
+    return build_flight_software(cfg, ground_url=url)
+
+
+def _fly_until(fs, gs, predicate, timeout_s=5.0, gyro=None, seen=None):
+    """Control cycle + GroundPort call every ~10 ms until a message satisfies ``predicate``."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if gyro is not None:
+            gyro.sample()
+        fs.loop(None)
+        fs.ground_link(None)
+        for msg in gs.poll(0.01):
+            if seen is not None:
+                seen.append(msg)
+            if predicate(msg):
+                return msg
+    return None
+
+
+def _is(kind, where=lambda m: True):
+    return lambda m: m.get_type() == kind and where(m)
+
+
+@pytest.fixture
+def port(request):
+    gs = GroundStation()
+    name = f"gp-{request.node.name}-{os.getpid()}"
+    fs = _flight_software(name, gs.url)
+    gyro = GyroPlayer(name)
+    yield fs, gs, gyro
+    gyro.close()
+    fs.close()
+    gs.close()
+
+
+# ------------------------------------------------------------ the records
+def test_state_snapshot_and_records_round_trip(tmp_path):
+    fs = _flight_software(f"gp-rt-{os.getpid()}", "udpout:127.0.0.1:9", mavlink={"process": "inline"})
+    try:
+        access = gv.VehicleAccess(fs.config, fs.loop)
+        fs.loop.fins = (0.01, -0.02, 0.03, -0.04)
+        fs.loop.reference_rad = 0.125
+        flat = access.flat()
+        shm = mmap.mmap(-1, gv.SHM_SIZE)
+        gv.write_crc_region(shm, gv.STATE_OFFSET, gv.pack_state(7, flat))
+        body = gv.read_crc_region(shm, gv.STATE_OFFSET, gv.STATE_SIZE)
+        seq, state = gv.unpack_state(body)
+        assert seq == 7 and state == access.state()
+        assert state.fins == (0.01, -0.02, 0.03, -0.04) and state.reference_rad == 0.125
+        assert state.mode == Mode.BOOT and len(state.params) == gv.N_PARAMS
+        # A region caught mid-write (here: one byte changed) is refused, not misread.
+        shm[gv.STATE_OFFSET + 20] ^= 0xFF
+        assert gv.read_crc_region(shm, gv.STATE_OFFSET, gv.STATE_SIZE) is None
+        # Requests, replies, events, counters.
+        assert gv.unpack_request(gv.pack_request(5, gv.REQ_PARAM_SET, 2, 0.04)) == (5, 4, 2, 0.04)
+        reply = gv.Reply(gv.RESULT_DENIED, 0b11, tuple(float(i) for i in range(gv.N_PARAMS)))
+        assert gv.unpack_reply(gv.pack_reply(9, reply)) == (9, reply)
+        assert gv.unpack_event(gv.pack_event(4, "fin servos: no FIN_POS ä")) == (4, "fin servos: no FIN_POS ä")
+        counters = {name: i * 1000 for i, name in enumerate(gv.COUNTER_NAMES)}
+        assert gv.unpack_counters(gv.pack_counters(counters)) == counters
+        # A parameter set: the reply says what changed (PITCH_REF_RAD also switches REF_SOURCE).
+        out = access.execute(gv.REQ_PARAM_SET, 0, 0.04)
+        assert out.result == gv.RESULT_ACCEPTED and out.reason == 0b11
+        assert out.params[0] == pytest.approx(0.04) and out.params[1] == 1.0
+        assert access.execute(gv.REQ_PARAM_SET, 2, 9.0).result == gv.RESULT_DENIED
+        assert access.execute(gv.REQ_PARAM_SET, 99, 0.0).result == gv.RESULT_DENIED
+        assert access.execute(gv.REQ_ARM, 0, 0.0)[:2] == (gv.RESULT_DENIED, gv.DENY_NO_GYRO)
+        assert access.execute(gv.REQ_SET_MODE, 3, 0.0)[:2] == (gv.RESULT_DENIED, gv.DENY_MODE)
+        assert access.execute(77, 0, 0.0).result == gv.RESULT_UNSUPPORTED
+    finally:
+        fs.close()
+
+
+# ------------------------------------------------------------ the process
+def test_ground_link_process_serves_the_station(port):
+    fs, gs, gyro = port
+    g = fs.ground_link
+    assert isinstance(g, GroundPort) and g.pid != os.getpid()
+    assert _fly_until(fs, gs, _is("HEARTBEAT", lambda m: m.custom_mode == Mode.STANDBY),
+                      START_TIMEOUT_S) is not None
+    # The ground-link process runs at normal priority, whatever the flight software has.
+    assert os.sched_getscheduler(g.pid) == os.SCHED_OTHER
+    # Parameter set: the value and the one it switched, and the loop has it.
+    gs.mav.param_set_send(1, 1, b"PITCH_REF_RAD", 0.04, mavlink.MAV_PARAM_TYPE_REAL32)
+    seen = []
+    assert _fly_until(fs, gs, _is("PARAM_VALUE", lambda m: _text(m.param_id) == "REF_SOURCE"),
+                      seen=seen) is not None
+    values = {_text(m.param_id): m.param_value for m in seen if m.get_type() == "PARAM_VALUE"}
+    assert values["PITCH_REF_RAD"] == pytest.approx(0.04) and values["REF_SOURCE"] == 1.0
+    assert fs.loop.reference_override == pytest.approx(0.04)
+    # Refused set: the unchanged value; arm without gyro: denied with its reason and text.
+    gs.mav.param_set_send(1, 1, b"FIN_LIMIT_RAD", 9.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    pv = _fly_until(fs, gs, _is("PARAM_VALUE", lambda m: _text(m.param_id) == "FIN_LIMIT_RAD"))
+    assert pv.param_value == pytest.approx(0.05) and fs.loop.fin_limit_rad == 0.05
+    gs.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    seen = []
+    ack = _fly_until(fs, gs, _is("COMMAND_ACK"), seen=seen)
+    assert (ack.result, ack.result_param2) == (mavlink.MAV_RESULT_DENIED, gv.DENY_NO_GYRO)
+    assert _fly_until(fs, gs, _is("STATUSTEXT", lambda m: "arm denied" in _text(m.text)),
+                      seen=seen) is not None
+    # With good gyro samples: armed, active, and the HEARTBEAT says so at once.
+    gs.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    ack = _fly_until(fs, gs, _is("COMMAND_ACK"), gyro=gyro)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    assert _fly_until(fs, gs, _is("HEARTBEAT", lambda m: m.custom_mode == Mode.ACTIVE),
+                      gyro=gyro) is not None
+    att = _fly_until(fs, gs, _is("ATTITUDE"), gyro=gyro)
+    assert att.pitch == pytest.approx(fs.loop.ctrl_state.pitch_rad, abs=1e-6)
+    # The flight side's call leaves no garbage cycles (the executive runs with gc frozen).
+    gc.collect()
+    gc.disable()
+    try:
+        for _ in range(300):
+            g(None)
+        assert gc.collect() < 50
+    finally:
+        gc.enable()
+    counters = g.counters()
+    assert counters["rx_messages"] >= 4 and counters["tx_messages"] > 10
+    assert counters["events_dropped"] == counters["replies_dropped"] == counters["restarts"] == 0
+
+
+def test_ground_link_process_is_restarted_after_a_crash(port):
+    fs, gs, gyro = port
+    g = fs.ground_link
+    assert _fly_until(fs, gs, _is("HEARTBEAT"), START_TIMEOUT_S) is not None
+    first = g.pid
+    os.kill(first, signal.SIGKILL)
+    deadline = time.monotonic() + 5
+    while g.pid == first and time.monotonic() < deadline:
+        fs.loop(None)
+        g(None)  # publishing into memory nobody reads: nothing breaks
+        g.check()
+        time.sleep(0.01)
+    assert g.pid not in (None, first) and g.restarts == 1
+    old_port = g.local_port
+    assert any("ground link process exited" in text for _, text in fs.loop.events)
+    # Telemetry flows again from the new process, from the same port, and it still answers.
+    assert _fly_until(fs, gs, _is("HEARTBEAT"), START_TIMEOUT_S) is not None
+    assert g.local_port == old_port and gs.peer[1] == old_port
+    gs.mav.param_request_read_send(1, 1, b"DMPFC_H", -1)
+    assert _fly_until(fs, gs, _is("PARAM_VALUE", lambda m: _text(m.param_id) == "DMPFC_H"),
+                      START_TIMEOUT_S) is not None
+    assert g.counters()["restarts"] == 1
+
+
+def test_a_link_that_cannot_start_is_a_clear_error():
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", 0))
+    url = f"udpin:127.0.0.1:{taken.getsockname()[1]}"
+    try:
+        with pytest.raises(ConfigError, match=r"ground link 'udpin:127\.0\.0\.1:\d+': .*in use"):
+            _flight_software(f"gp-busy-{os.getpid()}", url)
+    finally:
+        taken.close()
+
+
+def test_ground_link_process_ends_with_the_flight_software(tmp_path):
+    gs = GroundStation()
+    proc = subprocess.Popen([sys.executable, "-m", "flightsw", "run", "--can-interface", "virtual",
+                             "--can-channel", f"gp-end-{os.getpid()}", "--log", "",
+                             "--mavlink", gs.url, "--duration", "60"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp_path)
+    try:
+        assert gs.wait("HEARTBEAT", START_TIMEOUT_S) is not None
+        children = open(f"/proc/{proc.pid}/task/{proc.pid}/children").read().split()
+        assert len(children) == 1
+        child = int(children[0])
+        assert "flightsw.ground_process" in open(f"/proc/{child}/cmdline").read()
+        proc.kill()  # no clean shutdown: the socket pair's end of file stops the child
+        proc.wait()
+        deadline = time.monotonic() + 5
+        while os.path.exists(f"/proc/{child}") and time.monotonic() < deadline:
+            try:
+                if open(f"/proc/{child}/stat").read().split()[2] == "Z":
+                    break  # exited; a zombie until init reaps it
+            except FileNotFoundError:
+                break
+            time.sleep(0.05)
+        alive = os.path.exists(f"/proc/{child}") and open(f"/proc/{child}/stat").read().split()[2] != "Z"
+        assert not alive, "the ground-link process outlived the flight software"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        gs.close()
