@@ -36,7 +36,8 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help="stop cleanly after S seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--log", metavar="PATH", help="flight log path (overrides [log].path; '' = none)")
     p.add_argument("--mavlink", metavar="URL",
-                   help="ground link: udpout:127.0.0.1:14550, /dev/ttyUSB0, ... ('' = none)")
+                   help="ground link: udpout:127.0.0.1:14550, /dev/ttyUSB0, ... ('' = none); it runs "
+                        "in its own process unless --set mavlink.process=\"inline\"")
     p.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
                    help="override one config value, TOML syntax (e.g. modes.auto_arm=false); repeatable")
     p.add_argument("--summary-json", metavar="PATH", help="write the end-of-run summary as JSON here")

@@ -9,8 +9,8 @@ one end of a socket pair, and waits for it to report its link up or why it
 could not start.
 
 The ground-link process (`main`) runs :class:`flightsw.ground_link.GroundLink`
-at ``link_rate_hz`` on `RemoteVehicle`, at normal priority on any CPU (it
-drops the SCHED_FIFO and affinity it may inherit). It ends when the flight
+at ``link_rate_hz`` on `RemoteVehicle`, at normal priority (it drops the
+SCHED_FIFO it may inherit), on the CPUs the flight software is not pinned to. It ends when the flight
 software closes its end of the socket pair, dies, or is killed; the flight
 software restarts it (1 Hz health task, `GroundPort.check`) if it dies.
 Layout and records: :mod:`flightsw.ground_vehicle`.
@@ -33,7 +33,7 @@ from collections import deque
 from typing import Callable
 
 from flightsw.config_schema import ConfigError
-from flightsw.ground_vehicle import (COUNTERS_OFFSET, COUNTERS_SIZE, RECORD_MAX, REQUEST_SIZE,
+from flightsw.ground_vehicle import (COUNTER_NAMES, COUNTERS_OFFSET, COUNTERS_SIZE, RECORD_MAX, REQUEST_SIZE,
                                      REQUESTS_OFFSET, SHM_SIZE, STATE_OFFSET, STATE_SIZE,
                                      TAG_EVENT, TAG_FAILED, TAG_READY, TAG_REPLY, TAG_REQUEST,
                                      VehicleAccess, pack_counters, pack_event, pack_reply,
@@ -46,6 +46,7 @@ _log = logging.getLogger("flightsw.ground_link")
 START_TIMEOUT_S = 20.0     # pymavlink's import alone takes ~0.5 s on the reference machine
 RESTART_BACKOFF_S = 5.0    # between restarts of a ground-link process that died
 STOP_TIMEOUT_S = 2.0
+MAX_WAITING = 64           # requests the ground side waits for a reply to
 _U32_MASK = 0xFFFFFFFF
 
 
@@ -81,54 +82,80 @@ class GroundPort:
         self.replies_dropped = 0
         self.bad_records = 0
         self.restarts = 0
-        self._last_counters: dict[str, int] = {}
+        self._earlier = dict.fromkeys(COUNTER_NAMES, 0)  # of processes that died
         self._next_restart_ns = 0
         self.description = ""
         self.local_port = None     # UDP: the ground-link process's own port
         self._proc = None
         self._sock = None
+        self._shm = None
         self._final = None
-        self._start()
+        self._spawn()
+        self._await_start_record()
 
     # ------------------------------------------------------------- process
-    def _start(self) -> None:
+    def _spawn(self) -> None:
+        """New shared memory, socket pair and ground-link process; returns at once."""
         fd = os.memfd_create("flightsw-ground", os.MFD_CLOEXEC)
+        mine = theirs = None
         try:
             os.ftruncate(fd, SHM_SIZE)
             self._shm = mmap.mmap(fd, SHM_SIZE)
             mine, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+            self._requests_seen = 0
+            self._publish()
+            cmd = [sys.executable, "-m", "flightsw.ground_process", "--shm-fd", str(fd),
+                   "--ctl-fd", str(theirs.fileno()),
+                   "--settings", json.dumps(self.settings._asdict()),
+                   "--log-level", str(logging.getLogger("flightsw").getEffectiveLevel())]
+            self._proc = subprocess.Popen(cmd, pass_fds=(fd, theirs.fileno()),
+                                          stdin=subprocess.DEVNULL)
         except BaseException:
-            os.close(fd)
+            if mine is not None:
+                mine.close()
             raise
-        self._requests_seen = 0
-        self._publish()
-        cmd = [sys.executable, "-m", "flightsw.ground_process", "--shm-fd", str(fd),
-               "--ctl-fd", str(theirs.fileno()), "--settings", json.dumps(self.settings._asdict()),
-               "--log-level", str(logging.getLogger("flightsw").getEffectiveLevel())]
-        try:
-            self._proc = subprocess.Popen(cmd, pass_fds=(fd, theirs.fileno()), stdin=subprocess.DEVNULL)
         finally:
             os.close(fd)  # the mapping and the child keep it
-            theirs.close()
-        self._sock = mine
-        self._await_ready()
+            if theirs is not None:
+                theirs.close()
         mine.setblocking(False)
+        self._sock = mine
+        self._starting = True
 
-    def _await_ready(self) -> None:
-        self._sock.settimeout(START_TIMEOUT_S)
-        try:
-            record = self._sock.recv(RECORD_MAX)
-        except socket.timeout:
-            record = b""
-        if record[:1] == TAG_READY:
-            ready = json.loads(record[1:])
-            self.description, self.local_port = ready["description"], ready["local_port"]
+    def _await_start_record(self) -> None:
+        """At start-up: wait for the ground-link process to say it is up, or why not."""
+        ready, _, _ = select.select([self._sock], [], [], START_TIMEOUT_S)
+        record = b""
+        if ready:
+            try:
+                record = self._sock.recv(RECORD_MAX)
+            except OSError:
+                pass
+        if self._take_start_record(record):
             return
-        why = (record[1:].decode("utf-8", "replace") if record[:1] == TAG_FAILED
-               else f"no answer in {START_TIMEOUT_S:.0f} s" if record == b"" and self._proc.poll() is None
-               else f"it exited with status {self._proc.wait()}")
+        if record[:1] == TAG_FAILED:
+            why = record[1:].decode("utf-8", "replace")
+        else:
+            try:
+                why = f"it exited with status {self._proc.wait(timeout=1.0 if ready else 0)}"
+            except subprocess.TimeoutExpired:
+                why = f"no answer in {START_TIMEOUT_S:.0f} s"
         self._stop_process()
         raise ConfigError(f"ground link {self.settings.url!r}: {why}")
+
+    def _take_start_record(self, record: bytes) -> bool:
+        """A READY record: note what the process reports (its link, its UDP port)."""
+        if record[:1] != TAG_READY:
+            return False
+        try:
+            ready = json.loads(record[1:])
+            self.description, self.local_port = ready["description"], ready["local_port"]
+        except (ValueError, KeyError, TypeError):
+            self.bad_records += 1
+        if self._starting and self.restarts:
+            _log.info("ground link process %d up again: %s", self._proc.pid, self.description)
+        self._starting = False
+        return True
 
     def _stop_process(self) -> None:
         if self._sock is not None:
@@ -143,34 +170,54 @@ class GroundPort:
                 proc.wait()
 
     def check(self, info=None) -> None:
-        """1 Hz (health group): restart a ground-link process that died."""
+        """1 Hz (health group): restart a ground-link process that died.
+
+        Never waits for it: the new process's start record is taken by a
+        later call (or `_serve`), and a start that fails is retried every
+        ``RESTART_BACKOFF_S``.
+        """
         proc = self._proc
-        if proc is None or proc.poll() is None:
+        if proc is not None and proc.poll() is None:
+            if self._starting:
+                self._poll_start_record()
             return
         now = self._clock_ns()
         if now < self._next_restart_ns:
             return
         self._next_restart_ns = now + int(RESTART_BACKOFF_S * 1e9)
-        self._last_counters = self.counters()
-        self.access.loop.report(3, f"ground link process exited (status {proc.returncode}); "
-                                   f"restarting")
-        self._sock.close()
-        self._sock = None
+        if proc is not None:
+            current = self._current_counters()
+            self._earlier = {k: self._earlier[k] + current[k] for k in COUNTER_NAMES}
+            self.access.loop.report(3, f"ground link process exited (status {proc.returncode}); "
+                                       f"restarting")
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+        if self._shm is not None:
+            self._shm.close()
+            self._shm = None
         self._proc = None
         self.restarts += 1
         if self.local_port:  # stations keep talking to the port they know
             self.settings = self.settings._replace(local_port=self.local_port)
         try:
-            self._start()
-        except (ConfigError, OSError) as exc:
-            self._proc = None
+            self._spawn()
+        except OSError as exc:
             _log.error("ground link restart failed: %s", exc)
+
+    def _poll_start_record(self) -> None:
+        try:
+            record = self._sock.recv(RECORD_MAX)
+        except OSError:  # nothing yet
+            return
+        if not self._take_start_record(record) and record[:1] == TAG_FAILED:
+            _log.error("ground link restart failed: %s", record[1:].decode("utf-8", "replace"))
 
     # ----------------------------------------------------------- the task
     def __call__(self, info) -> None:
-        self._publish()
         if self._sock is None:
-            return
+            return  # no ground-link process (a restart failed): check() retries
+        self._publish()
         if self._requests_sent() != self._requests_seen:
             self._serve()
         events = self.access.loop.events
@@ -192,12 +239,12 @@ class GroundPort:
         while True:
             try:
                 record = self._sock.recv(RECORD_MAX)
-            except BlockingIOError:
-                return
-            except OSError:
+            except OSError:  # drained (EAGAIN), or the socket failed
                 return
             if not record:
                 return  # the ground side is gone; check() restarts it
+            if self._take_start_record(record):
+                continue
             if record[:1] != TAG_REQUEST or len(record) != REQUEST_SIZE:
                 self.bad_records += 1
                 continue
@@ -214,14 +261,18 @@ class GroundPort:
                 self.replies_dropped += 1
 
     # ------------------------------------------------------------ results
+    def _current_counters(self) -> dict[str, int]:
+        body = (read_crc_region(self._shm, COUNTERS_OFFSET, COUNTERS_SIZE)
+                if self._shm is not None else None)
+        return unpack_counters(body) if body is not None else dict.fromkeys(COUNTER_NAMES, 0)
+
     def counters(self) -> dict[str, int]:
-        """The ground-link process's counters (as last published) and this side's."""
+        """The ground-link process's counters (as last published, summed over
+        restarts) and this side's."""
         if self._final is not None:
             return dict(self._final)
-        body = read_crc_region(self._shm, COUNTERS_OFFSET, COUNTERS_SIZE)
-        counters = unpack_counters(body) if body is not None else dict(self._last_counters)
-        if self.restarts and self._last_counters:  # counters of earlier processes add up
-            counters = {k: counters.get(k, 0) + v for k, v in self._last_counters.items()}
+        current = self._current_counters()
+        counters = {k: self._earlier[k] + current[k] for k in COUNTER_NAMES}
         counters.update(events_dropped=self.events_dropped, replies_dropped=self.replies_dropped,
                         bad_records=self.bad_records, restarts=self.restarts)
         return counters
@@ -236,7 +287,8 @@ class GroundPort:
         self._stop_process()  # the ground side publishes its counters as it ends
         self._final = self.counters()
         _log.info("ground link counters: %s", self._final)
-        self._shm.close()
+        if self._shm is not None:
+            self._shm.close()
 
 
 # ------------------------------------------------------------ ground side
@@ -272,6 +324,8 @@ class RemoteVehicle:
         except OSError:
             self.requests_dropped += 1
             return
+        if len(self._waiting) >= MAX_WAITING:  # replies lost (dropped): forget the oldest
+            self._waiting.pop(next(iter(self._waiting)))
         self._waiting[self._request_id] = on_reply
         self._requests = (self._requests + 1) & _U32_MASK
         self._shm[REQUESTS_OFFSET:REQUESTS_OFFSET + 4] = self._requests.to_bytes(4, "little")
@@ -304,13 +358,22 @@ class RemoteVehicle:
 
 
 def _normal_scheduling() -> None:
-    """Leave the flight software's SCHED_FIFO and CPU pinning (inherited across exec)."""
+    """Leave the flight software's SCHED_FIFO (inherited across exec)."""
     try:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     except OSError:
         pass
+
+
+def _keep_off_flight_cpus(flight_pid: int, everywhere: set[int]) -> None:
+    """Run on the CPUs the flight software is not pinned to (all, if it is not
+    pinned or has them all): its caches stay its own. Checked once a second,
+    since ``[realtime].cpu_affinity`` is applied after this process starts."""
     try:
-        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+        flight = os.sched_getaffinity(flight_pid)
+        target = (everywhere - flight) or everywhere
+        if os.sched_getaffinity(0) != target:
+            os.sched_setaffinity(0, target)
     except OSError:
         pass
 
@@ -327,6 +390,9 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(asctime)s flightsw ground-link %(levelname)s %(message)s")
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's ^C: the flight software stops us
     _normal_scheduling()
+    flight_pid = os.getppid()
+    everywhere = set(range(os.cpu_count() or 1))
+    _keep_off_flight_cpus(flight_pid, everywhere)
     sock = socket.socket(fileno=args.ctl_fd)
     shm = mmap.mmap(args.shm_fd, SHM_SIZE)
     os.close(args.shm_fd)
@@ -346,6 +412,7 @@ def main(argv: list[str] | None = None) -> int:
     period_ns = 1_000_000_000 // link.rate_hz
     next_ns = time.monotonic_ns()
     counters_due = 0
+    affinity_due = link.rate_hz
     try:
         while True:
             now = time.monotonic_ns()
@@ -364,6 +431,10 @@ def main(argv: list[str] | None = None) -> int:
             if counters_due <= 0:
                 counters_due = link.rate_hz // 10 or 1
                 vehicle.publish_counters(link.counters())
+            affinity_due -= 1
+            if affinity_due <= 0:
+                affinity_due = link.rate_hz
+                _keep_off_flight_cpus(flight_pid, everywhere)
             # No catch-up after a stall: the next tick is a period from now.
             next_ns = max(next_ns + period_ns, time.monotonic_ns())
     finally:

@@ -535,3 +535,14 @@ def test_bench_runs_and_prints_the_table():
     assert "executive control group start" in result.stdout
     assert "cyclictest" in result.stdout
     assert "p99.9" in result.stdout
+
+
+def test_flight_software_keeps_numpy_to_one_thread():
+    """A BLAS worker thread would inherit SCHED_FIFO and the CPU pin and starve the loop."""
+    code = ("import flightsw, numpy, os; numpy.ones((300, 300)) @ numpy.ones((300, 300)); "
+            "print(len(os.listdir('/proc/self/task')))")
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         timeout=60, check=True)
+    assert out.stdout.strip() == "1"

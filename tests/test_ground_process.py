@@ -160,23 +160,35 @@ def test_ground_link_process_is_restarted_after_a_crash(port):
     g = fs.ground_link
     assert _fly_until(fs, gs, _is("HEARTBEAT"), START_TIMEOUT_S) is not None
     first = g.pid
+    old_port = g.local_port
+    time.sleep(0.2)  # the ground side publishes its counters 10 times a second
+    sent_before = g.counters()["tx_messages"]
+    assert sent_before > 0
     os.kill(first, signal.SIGKILL)
     deadline = time.monotonic() + 5
+    slowest_check_s = 0.0
     while g.pid == first and time.monotonic() < deadline:
         fs.loop(None)
         g(None)  # publishing into memory nobody reads: nothing breaks
+        t0 = time.monotonic()
         g.check()
+        slowest_check_s = max(slowest_check_s, time.monotonic() - t0)
         time.sleep(0.01)
     assert g.pid not in (None, first) and g.restarts == 1
-    old_port = g.local_port
+    # The restart does not wait for the new process (its start takes ~1 s): the loop keeps its period.
+    assert slowest_check_s < 0.3, slowest_check_s
     assert any("ground link process exited" in text for _, text in fs.loop.events)
     # Telemetry flows again from the new process, from the same port, and it still answers.
+    while g._starting and time.monotonic() < deadline + START_TIMEOUT_S:
+        g.check()  # takes the new process's start record
+        time.sleep(0.05)
     assert _fly_until(fs, gs, _is("HEARTBEAT"), START_TIMEOUT_S) is not None
     assert g.local_port == old_port and gs.peer[1] == old_port
     gs.mav.param_request_read_send(1, 1, b"DMPFC_H", -1)
     assert _fly_until(fs, gs, _is("PARAM_VALUE", lambda m: _text(m.param_id) == "DMPFC_H"),
                       START_TIMEOUT_S) is not None
     assert g.counters()["restarts"] == 1
+    assert g.counters()["tx_messages"] > sent_before  # summed over both processes
 
 
 def test_a_link_that_cannot_start_is_a_clear_error():
@@ -219,3 +231,21 @@ def test_ground_link_process_ends_with_the_flight_software(tmp_path):
             proc.kill()
             proc.wait()
         gs.close()
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="needs 2 CPUs to keep the link off the flight's")
+def test_ground_link_process_keeps_off_the_flight_cpu(port):
+    fs, gs, gyro = port
+    g = fs.ground_link
+    before = os.sched_getaffinity(0)
+    everywhere = set(range(os.cpu_count()))
+    try:
+        os.sched_setaffinity(0, {0})  # as [realtime].cpu_affinity = [0] would, after the start
+        deadline = time.monotonic() + 5
+        while os.sched_getaffinity(g.pid) != everywhere - {0} and time.monotonic() < deadline:
+            fs.loop(None)
+            g(None)
+            time.sleep(0.01)
+        assert os.sched_getaffinity(g.pid) == everywhere - {0}
+    finally:
+        os.sched_setaffinity(0, before)

@@ -4,7 +4,11 @@ Builds the real flight software (flightsw.topology) in this process on
 python-can's virtual bus, with a gyro playing one good sample before every
 control cycle, so the loop flies in active control, and runs the executive in
 alternating phases, ground link on / off (ABAB..., ``--pairs`` of each, so a
-drift in machine load falls on both), in one run per scenario:
+drift in machine load falls on both), in one run per scenario and placement
+of the link (``[mavlink].process``: ``separate``, the ground-link process fed
+from shared memory; ``inline``, the link in the telemetry group; off in the
+separate case also stops the ground-link process, SIGSTOP, so nothing of the
+link runs):
 
 - ``gcs``: a pymavlink ground station process listens, sends its HEARTBEAT
   and a TIMESYNC request every second and reads one parameter every 2 s;
@@ -16,16 +20,17 @@ drift in machine load falls on both), in one run per scenario:
 
 For every phase the table gives the control group's period error (release
 lateness on the absolute 10 ms grid: what a slow ground link would move), the
-control group's execution time, the ground link's execution time (the
-telemetry group; with it off the group runs empty) and the busiest cycle
-(control + ground link in the same cycle). The summary lines compare the
-ground link's p99 with the 100 us budget, and the period-error p99 on vs off
-with the spread between phases of the same kind (the noise).
+control group's execution time, the telemetry group's task (the ground link
+or its snapshot; with it off the group runs empty) and the busiest cycle
+(control + telemetry in the same cycle). The summary lines give what the
+link adds to the busiest cycle two ways (see `verdict`) against the 100 us
+budget, and the period-error p99 on vs off with the spread between phases of
+the same kind (the noise).
 
 Example::
 
-    python tools/bench_ground_link.py                   # all scenarios, ~50 s
-    python tools/bench_ground_link.py --scenario gcs --pairs 6 --phase-s 3
+    python tools/bench_ground_link.py                   # all scenarios, both placements, ~2 min
+    python tools/bench_ground_link.py --scenario gcs --process separate --pairs 6 --phase-s 3
 """
 
 from __future__ import annotations
@@ -295,11 +300,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--phase-s", type=float, default=2.0, help="seconds per phase (default 2)")
     p.add_argument("--process", choices=("separate", "inline", "both"), default="both",
                    help="where the ground link runs ([mavlink].process); both: one after the other")
+    p.add_argument("--cpu", type=int, action="append",
+                   help="pin the flight software to this CPU ([realtime].cpu_affinity; repeatable); "
+                        "the ground-link process then keeps to the others")
     p.add_argument("--priority", type=int, default=80,
                    help="SCHED_FIFO priority as configs/flight.toml (0: stay SCHED_OTHER)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
-    print("; ".join(apply_realtime(args.priority or None, None, True)))
+    print("; ".join(apply_realtime(args.priority or None, args.cpu, True)))
     random.seed(0)
     names = SCENARIOS if args.scenario == "all" else (args.scenario,)
     rows = []
