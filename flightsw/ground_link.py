@@ -92,6 +92,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import math
 import os
 import re
 import struct
@@ -359,6 +360,10 @@ class GroundLink:
         self._pack = TelemetryFramer(self.mav).pack
         self._write = self.transport.write
         self.signing = install_signing(self.mav, key) if key is not None else None
+        if self.signing is not None:
+            for link_id, system, component, timestamp in settings.signing_streams:
+                self.mav.signing.stream_timestamps[(link_id, system, component)] = timestamp
+                self.mav.signing.timestamp = max(self.mav.signing.timestamp, timestamp)
 
         self.rx_bytes = 0
         self.rx_budget_hits = 0
@@ -448,6 +453,12 @@ class GroundLink:
                 "bad_signature_rejected": s.bad_signature_rejected if s else 0,
                 "tx_messages": self.mav.total_packets_sent, "tx_dropped": self.transport.tx_dropped,
                 "link_errors": self.transport.link_errors, "handler_errors": self.handler_errors}
+
+    def signing_streams(self) -> tuple:
+        """(link id, system, component, newest timestamp) of each signed stream heard."""
+        if self.signing is None:
+            return ()
+        return tuple((*key, ts) for key, ts in self.mav.signing.stream_timestamps.items())
 
     def close(self) -> None:
         _log.info("ground link counters: %s", self.counters())
@@ -558,14 +569,15 @@ class GroundLink:
                 self._refuse(msg, DENY_BAD_PARAM,
                              f"arm/disarm: param1 must be 1 or 0, got {msg.param1:g}")
         elif command == mavlink.MAV_CMD_DO_SET_MODE:
-            if not int(msg.param1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            base, custom = msg.param1, msg.param2
+            if not (_is_small_int(base) and int(base) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
                 self._refuse(msg, DENY_BAD_PARAM,
                              "set mode: only custom modes (param1 with CUSTOM_MODE_ENABLED)")
-            elif msg.param2 != int(msg.param2):
-                self._refuse(msg, DENY_MODE, f"set mode {msg.param2:g}: only 1 standby and "
+            elif not _is_small_int(custom):
+                self._refuse(msg, DENY_MODE, f"set mode {custom:g}: only 1 standby and "
                                              f"2 active can be commanded")
             else:
-                self._forward(REQ_SET_MODE, int(msg.param2), msg)
+                self._forward(REQ_SET_MODE, int(custom), msg)
         else:
             self._ack(command, mavlink.MAV_RESULT_UNSUPPORTED, 0, msg)
 
@@ -706,15 +718,22 @@ class GroundLink:
                 self._report(4, f"ground rx: {new} {what} (total {c[key]})")
             self._reported[key] = c[key]
 
-    def _send_statustext(self) -> None:
+    def send_texts(self, limit: int) -> None:
+        """Up to ``limit`` STATUSTEXT chunks now (the ground-link process, as events arrive)."""
+        for _ in range(limit):
+            if not self._send_statustext():
+                return
+
+    def _send_statustext(self) -> bool:
         chunks = self._chunks
         if not chunks:
             event = self._events.popleft() if self._events else self.vehicle.take_event()
             if event is None:
-                return
+                return False
             self._queue_statustext(*event)
         severity, chunk, text_id, seq = chunks.popleft()
         self._write(self._pack(_STATUSTEXT, severity, chunk, text_id, seq))
+        return True
 
     def _queue_statustext(self, severity: int, text: str) -> None:
         data = text.encode("utf-8", "replace")
@@ -745,6 +764,11 @@ _TIMESYNC = mavlink.MAVLink_timesync_message
 _STATUSTEXT = mavlink.MAVLink_statustext_message
 _ZEROS_8 = (0,) * 8
 _ZEROS_24 = (0.0,) * 24
+
+
+def _is_small_int(value: float) -> bool:
+    """A COMMAND_LONG float that is a whole number a mode or flag field can hold."""
+    return math.isfinite(value) and value == int(value) and 0 <= value <= 0xFFFF
 
 
 def _int32(value: int) -> int:

@@ -1,19 +1,24 @@
 """The ground link in its own process (``[mavlink].process = "separate"``).
 
 `GroundPort` is the flight software's side: the telemetry group's task.
-Each call publishes the `VehicleState` into shared memory (a few C calls, no
-syscall), carries out requests only when the ground side's request counter
-moved, and forwards operator texts. Its ``__init__`` starts the ground-link
+Each call carries out requests (at most ``REQUESTS_PER_CALL``, and only when
+the ground side's request counter moved), publishes the `VehicleState` into
+shared memory (a few C calls, no syscall) and forwards up to
+``EVENTS_PER_CALL`` operator texts. Its ``__init__`` starts the ground-link
 process (``python -m flightsw.ground_process``) with the shared memory and
 one end of a socket pair, and waits for it to report its link up or why it
 could not start.
 
 The ground-link process (`main`) runs :class:`flightsw.ground_link.GroundLink`
-at ``link_rate_hz`` on `RemoteVehicle`, at normal priority (it drops the
-SCHED_FIFO it may inherit), on the CPUs the flight software is not pinned to. It ends when the flight
-software closes its end of the socket pair, dies, or is killed; the flight
-software restarts it (1 Hz health task, `GroundPort.check`) if it dies.
-Layout and records: :mod:`flightsw.ground_vehicle`.
+at ``link_rate_hz`` on `RemoteVehicle`, at normal priority (the flight
+software's SCHED_FIFO carries SCHED_RESET_ON_FORK, and `main` drops it too),
+on the CPUs the flight software is not pinned to. It sends no telemetry while
+the snapshot stands still for ``STATE_STALE_S`` (the flight software hangs).
+It ends when the flight software closes its end of the socket pair, dies, or
+is killed; SIGINT and SIGTERM, which a terminal or a service manager sends to
+the whole group, it leaves to the flight software. The flight software
+restarts it if it dies (1 Hz health task, `GroundPort.check`, which never
+waits for it). Layout and records: :mod:`flightsw.ground_vehicle`.
 """
 
 from __future__ import annotations
@@ -33,20 +38,25 @@ from collections import deque
 from typing import Callable
 
 from flightsw.config_schema import ConfigError
-from flightsw.ground_vehicle import (COUNTER_NAMES, COUNTERS_OFFSET, COUNTERS_SIZE, RECORD_MAX, REQUEST_SIZE,
+from flightsw.ground_vehicle import (COUNTER_NAMES, COUNTERS_OFFSET, COUNTERS_SIZE, REPLY_SIZE,
+                                     STREAMS_OFFSET, STREAMS_SIZE, pack_streams, unpack_streams, RECORD_MAX, REQUEST_SIZE,
                                      REQUESTS_OFFSET, SHM_SIZE, STATE_OFFSET, STATE_SIZE,
                                      TAG_EVENT, TAG_FAILED, TAG_READY, TAG_REPLY, TAG_REQUEST,
-                                     VehicleAccess, pack_counters, pack_event, pack_reply,
+                                     RESULT_FAILED, Reply, VehicleAccess, pack_counters, pack_event, pack_reply,
                                      pack_request, pack_state, read_crc_region, unpack_counters,
                                      unpack_event, unpack_reply, unpack_request, unpack_state,
                                      write_crc_region)
 
 _log = logging.getLogger("flightsw.ground_link")
 
-START_TIMEOUT_S = 20.0     # pymavlink's import alone takes ~0.5 s on the reference machine
+START_TIMEOUT_S = 20.0     # its imports (scipy, pymavlink) take ~1 s on the reference machine
 RESTART_BACKOFF_S = 5.0    # between restarts of a ground-link process that died
 STOP_TIMEOUT_S = 2.0
 MAX_WAITING = 64           # requests the ground side waits for a reply to
+REQUESTS_PER_CALL = 4      # served per flight-side call (each may redesign, ~0.5 ms)
+EVENTS_PER_CALL = 4        # operator texts forwarded per flight-side call
+STATE_STALE_S = 1.0        # no new snapshot this long: the flight software is not responding
+TEXTS_PER_WAKE = 4         # STATUSTEXT chunks the ground side sends as soon as events arrive
 _U32_MASK = 0xFFFFFFFF
 
 
@@ -81,8 +91,10 @@ class GroundPort:
         self.events_dropped = 0
         self.replies_dropped = 0
         self.bad_records = 0
+        self.handler_errors = 0
         self.restarts = 0
         self._earlier = dict.fromkeys(COUNTER_NAMES, 0)  # of processes that died
+        self._counters_seen = dict.fromkeys(COUNTER_NAMES, 0)
         self._next_restart_ns = 0
         self.description = ""
         self.local_port = None     # UDP: the ground-link process's own port
@@ -101,6 +113,7 @@ class GroundPort:
         try:
             os.ftruncate(fd, SHM_SIZE)
             self._shm = mmap.mmap(fd, SHM_SIZE)
+            self._counters_seen = dict.fromkeys(COUNTER_NAMES, 0)
             mine, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
             self._requests_seen = 0
             self._publish()
@@ -113,6 +126,9 @@ class GroundPort:
         except BaseException:
             if mine is not None:
                 mine.close()
+            if self._shm is not None:
+                self._shm.close()
+                self._shm = None
             raise
         finally:
             os.close(fd)  # the mapping and the child keep it
@@ -141,6 +157,8 @@ class GroundPort:
             except subprocess.TimeoutExpired:
                 why = f"no answer in {START_TIMEOUT_S:.0f} s"
         self._stop_process()
+        self._shm.close()
+        self._shm = None
         raise ConfigError(f"ground link {self.settings.url!r}: {why}")
 
     def _take_start_record(self, record: bytes) -> bool:
@@ -188,6 +206,12 @@ class GroundPort:
         if proc is not None:
             current = self._current_counters()
             self._earlier = {k: self._earlier[k] + current[k] for k in COUNTER_NAMES}
+            # What the old process accepted stays refused as a replay.
+            self.settings = self.settings._replace(signing_streams=self._signing_streams())
+            if self._starting:  # it died starting: say why, and let the kernel pick the port
+                self._poll_start_record()
+                self.settings = self.settings._replace(local_port=0)
+                self.local_port = None
             self.access.loop.report(3, f"ground link process exited (status {proc.returncode}); "
                                        f"restarting")
         if self._sock is not None:
@@ -217,11 +241,14 @@ class GroundPort:
     def __call__(self, info) -> None:
         if self._sock is None:
             return  # no ground-link process (a restart failed): check() retries
-        self._publish()
         if self._requests_sent() != self._requests_seen:
             self._serve()
+        # Published after the requests, so the snapshot already holds what they changed.
+        self._publish()
         events = self.access.loop.events
-        while events:
+        for _ in range(EVENTS_PER_CALL):  # the rest waits in the loop's queue
+            if not events:
+                break
             severity, text = events.popleft()
             self._send(pack_event(severity, text), "event")
 
@@ -233,15 +260,21 @@ class GroundPort:
         return int.from_bytes(self._shm[REQUESTS_OFFSET:REQUESTS_OFFSET + 4], "little")
 
     def _serve(self) -> None:
-        # The counter is read before the socket is drained, so a request
-        # whose bump we saw is in the socket already.
-        self._requests_seen = self._requests_sent()
-        while True:
+        """Up to ``REQUESTS_PER_CALL`` requests; more wait for the next call.
+
+        The counter is read before the socket is drained, so a request whose
+        bump we saw is in the socket already; it is marked seen only once the
+        socket is empty.
+        """
+        sent = self._requests_sent()
+        for _ in range(REQUESTS_PER_CALL):
             try:
                 record = self._sock.recv(RECORD_MAX)
             except OSError:  # drained (EAGAIN), or the socket failed
+                self._requests_seen = sent
                 return
             if not record:
+                self._requests_seen = sent
                 return  # the ground side is gone; check() restarts it
             if self._take_start_record(record):
                 continue
@@ -249,7 +282,17 @@ class GroundPort:
                 self.bad_records += 1
                 continue
             request_id, kind, index, value = unpack_request(record)
-            self._send(pack_reply(request_id, self.access.execute(kind, index, value)), "reply")
+            self._send(pack_reply(request_id, self._execute(kind, index, value)), "reply")
+
+    def _execute(self, kind: int, index: int, value: float) -> Reply:
+        try:
+            return self.access.execute(kind, index, value)
+        except Exception as exc:  # noqa: BLE001 - one bad request must not stop the loop
+            self.handler_errors += 1
+            if self.handler_errors == 1:
+                _log.error("ground request %d failed (logged once, counted after): %s", kind, exc,
+                           exc_info=exc)
+            return Reply(RESULT_FAILED, 0, self.access.param_values)
 
     def _send(self, record: bytes, what: str) -> None:
         try:
@@ -261,10 +304,18 @@ class GroundPort:
                 self.replies_dropped += 1
 
     # ------------------------------------------------------------ results
+    def _signing_streams(self) -> tuple:
+        body = (read_crc_region(self._shm, STREAMS_OFFSET, STREAMS_SIZE)
+                if self._shm is not None else None)
+        return unpack_streams(body) if body is not None else self.settings.signing_streams
+
     def _current_counters(self) -> dict[str, int]:
+        """The running process's counters; a torn read gives the last good copy."""
         body = (read_crc_region(self._shm, COUNTERS_OFFSET, COUNTERS_SIZE)
                 if self._shm is not None else None)
-        return unpack_counters(body) if body is not None else dict.fromkeys(COUNTER_NAMES, 0)
+        if body is not None:
+            self._counters_seen = unpack_counters(body)
+        return self._counters_seen
 
     def counters(self) -> dict[str, int]:
         """The ground-link process's counters (as last published, summed over
@@ -274,7 +325,8 @@ class GroundPort:
         current = self._current_counters()
         counters = {k: self._earlier[k] + current[k] for k in COUNTER_NAMES}
         counters.update(events_dropped=self.events_dropped, replies_dropped=self.replies_dropped,
-                        bad_records=self.bad_records, restarts=self.restarts)
+                        bad_records=self.bad_records, request_errors=self.handler_errors,
+                        restarts=self.restarts)
         return counters
 
     @property
@@ -295,9 +347,14 @@ class GroundPort:
 class RemoteVehicle:
     """`GroundLink`'s view of the vehicle across the process boundary."""
 
-    def __init__(self, shm, sock: socket.socket) -> None:
+    def __init__(self, shm, sock: socket.socket, *, stale_s: float = STATE_STALE_S,
+                 clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
         self._shm = shm
         self._sock = sock
+        self._clock_ns = clock_ns
+        self._stale_ns = int(stale_s * 1e9)
+        self._fresh_ns = clock_ns()
+        self._stale = False
         self._state = None
         self._seq = -1
         self._requests = 0
@@ -309,13 +366,24 @@ class RemoteVehicle:
 
     @property
     def state(self):
-        """The newest whole snapshot (a torn one keeps the previous)."""
+        """The newest whole snapshot (a torn one keeps the previous), or None
+        while the flight software publishes none: telemetry then stops, as it
+        would with the link in the loop, and a STATUSTEXT says why."""
         body = read_crc_region(self._shm, STATE_OFFSET, STATE_SIZE)
+        now = self._clock_ns()
         if body is None:
             self.torn_reads += 1
         else:
-            self._seq, self._state = unpack_state(body)
-        return self._state
+            seq, state = unpack_state(body)
+            if seq != self._seq:
+                self._seq, self._state, self._fresh_ns = seq, state, now
+        stale = now - self._fresh_ns > self._stale_ns
+        if stale != self._stale:
+            self._stale = stale
+            self._events.append(
+                (2, f"flight software not responding: no new state for {self._stale_ns / 1e9:g} s; "
+                    f"telemetry stopped") if stale else (5, "flight software responding again"))
+        return None if stale else self._state
 
     def request(self, kind: int, index: int, value: float, on_reply: Callable) -> None:
         self._request_id = (self._request_id + 1) & _U32_MASK
@@ -347,14 +415,19 @@ class RemoteVehicle:
             tag = record[:1]
             if tag == TAG_EVENT:
                 self._events.append(unpack_event(record))
-            elif tag == TAG_REPLY:
+            elif tag == TAG_REPLY and len(record) == REPLY_SIZE:
                 request_id, reply = unpack_reply(record)
                 callback = self._waiting.pop(request_id, None)
                 if callback is not None:
                     callback(reply)
 
-    def publish_counters(self, counters: dict) -> None:
+    def publish_counters(self, counters: dict, signing_streams=()) -> None:
+        """The link's counters with this side's, and the signed streams heard."""
+        counters = dict(counters, state_torn_reads=self.torn_reads,
+                        requests_dropped=self.requests_dropped)
         write_crc_region(self._shm, COUNTERS_OFFSET, pack_counters(counters))
+        if signing_streams:
+            write_crc_region(self._shm, STREAMS_OFFSET, pack_streams(signing_streams))
 
 
 def _normal_scheduling() -> None:
@@ -388,7 +461,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     logging.basicConfig(level=args.log_level, stream=sys.stderr,
                         format="%(asctime)s flightsw ground-link %(levelname)s %(message)s")
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's ^C: the flight software stops us
+    # A terminal's ^C or a service manager's SIGTERM reaches the whole group:
+    # the flight software stops, closes its end, and this process ends cleanly.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     _normal_scheduling()
     flight_pid = os.getppid()
     everywhere = set(range(os.cpu_count() or 1))
@@ -421,7 +497,8 @@ def main(argv: list[str] | None = None) -> int:
                 if ready:
                     if not vehicle.poll():
                         break
-                    link.transport.flush()  # answers to requests
+                    link.send_texts(TEXTS_PER_WAKE)  # a mode change or refusal is told at once
+                    link.transport.flush()  # with the answers to requests
                     continue
             if not vehicle.poll():
                 break
@@ -430,7 +507,7 @@ def main(argv: list[str] | None = None) -> int:
             counters_due -= 1
             if counters_due <= 0:
                 counters_due = link.rate_hz // 10 or 1
-                vehicle.publish_counters(link.counters())
+                vehicle.publish_counters(link.counters(), link.signing_streams())
             affinity_due -= 1
             if affinity_due <= 0:
                 affinity_due = link.rate_hz
@@ -438,7 +515,7 @@ def main(argv: list[str] | None = None) -> int:
             # No catch-up after a stall: the next tick is a period from now.
             next_ns = max(next_ns + period_ns, time.monotonic_ns())
     finally:
-        vehicle.publish_counters(link.counters())
+        vehicle.publish_counters(link.counters(), link.signing_streams())
         link.close()
     return 0
 

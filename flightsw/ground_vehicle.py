@@ -27,6 +27,8 @@ offset    content                                                 written by
 0         u32 requests sent (bumped after each request record)    ground
 64        state: u64 seq, the `STATE_WIRE` fields, u32 CRC-32     flight
 1024      ground-link counters (`COUNTER_NAMES`), u32 CRC-32      ground
+2048      signing streams: u8 count, (u8 link id, u8 system,       ground
+          u8 component, u64 timestamp) x ``MAX_STREAMS``, CRC-32
 ========  ======================================================  ===========
 
 A reader that catches a region mid-write sees a bad CRC and keeps the last
@@ -38,7 +40,6 @@ request counter moved, and never waits on it.
 
 from __future__ import annotations
 
-import logging
 import struct
 import time
 import zlib
@@ -49,8 +50,6 @@ from flightsw.ground_transport import parse_ground_url
 from flightsw.mavlink_params import SPECS, FlightParameters
 from flightsw.mavlink_signing import load_signing_key
 from flightsw.modes import Mode
-
-_log = logging.getLogger("flightsw.ground_vehicle")
 
 # Requests (ground -> flight).
 REQ_ARM = 1
@@ -63,6 +62,7 @@ RESULT_ACCEPTED = 0
 RESULT_TEMPORARILY_REJECTED = 1
 RESULT_DENIED = 2
 RESULT_UNSUPPORTED = 3
+RESULT_FAILED = 4
 
 # Reasons in COMMAND_ACK.result_param2 for a refused command (also in a STATUSTEXT).
 DENY_NO_GYRO = 1              # arming needs good gyro samples
@@ -142,6 +142,10 @@ class GroundSettings(NamedTuple):
     signing_key_file: str      # "" = no signing
     start_ns: int              # CLOCK_MONOTONIC at flight-software start: time since boot
     local_port: int = 0        # udpout: own UDP port (0: any; a restart keeps the old one)
+    # Signed streams heard so far, (link id, system, component, newest timestamp):
+    # a restarted ground-link process starts from them, so no packet it has
+    # accepted before can be replayed to it.
+    signing_streams: tuple = ()
 
 
 def ground_settings(cfg, url: str, start_ns: int) -> GroundSettings:
@@ -197,6 +201,11 @@ class VehicleAccess:
         self._can_rejected = 0
         self._counter_calls = 0
 
+    @property
+    def param_values(self) -> tuple:
+        """Parameter values as last read (after the latest set)."""
+        return self._param_values
+
     def _read_params(self) -> tuple:
         p = self.params
         return tuple(p.value(i) for i in range(len(p)))
@@ -228,7 +237,8 @@ class VehicleAccess:
         rate = sample.pitch_rate_rad_s if sample is not None else 0.0
         fresh = self.fins_fresh()
         pos = link.fin_position.fins_rad if fresh else (0.0, 0.0, 0.0, 0.0)
-        # The counters are a dict built on each call: a fresh sum once a second is enough.
+        # The counters are a dict built on each call: a fresh sum every 50 calls
+        # (a second at the default link rate) is enough.
         self._counter_calls -= 1
         if self._counter_calls < 0:
             self._counter_calls = 49
@@ -335,14 +345,20 @@ SHM_SIZE = 4096
 REQUESTS_OFFSET = 0
 STATE_OFFSET = 64
 COUNTERS_OFFSET = 1024
+STREAMS_OFFSET = 2048
 _U32 = struct.Struct("<I")
 _CRC_SIZE = 4
 COUNTER_NAMES = ("rx_bytes", "rx_messages", "rx_bad", "rx_truncated", "rx_unknown",
                  "rx_budget_hits", "unsigned_rejected", "bad_signature_rejected",
-                 "tx_messages", "tx_dropped", "link_errors", "handler_errors")
+                 "tx_messages", "tx_dropped", "link_errors", "handler_errors",
+                 "state_torn_reads", "requests_dropped")
 _COUNTERS = struct.Struct("<" + "Q" * len(COUNTER_NAMES))
 assert STATE_OFFSET + _STATE.size + _CRC_SIZE <= COUNTERS_OFFSET
-assert COUNTERS_OFFSET + _COUNTERS.size + _CRC_SIZE <= SHM_SIZE
+MAX_STREAMS = 16
+_STREAM = struct.Struct("<BBBQ")
+STREAMS_SIZE = 1 + MAX_STREAMS * _STREAM.size
+assert COUNTERS_OFFSET + _COUNTERS.size + _CRC_SIZE <= STREAMS_OFFSET
+assert STREAMS_OFFSET + STREAMS_SIZE + _CRC_SIZE <= SHM_SIZE
 
 # Socket-pair records: a tag byte, then the fields.
 TAG_REQUEST = b"R"    # ground -> flight: request id, kind, index, value
@@ -393,6 +409,17 @@ def unpack_counters(body: bytes) -> dict:
 
 
 COUNTERS_SIZE = _COUNTERS.size
+
+
+def pack_streams(streams) -> bytes:
+    """The newest ``MAX_STREAMS`` of (link id, system, component, timestamp)."""
+    newest = sorted(streams, key=lambda s: s[3])[-MAX_STREAMS:]
+    body = bytes((len(newest),)) + b"".join(_STREAM.pack(*s) for s in newest)
+    return body.ljust(STREAMS_SIZE, b"\0")
+
+
+def unpack_streams(body: bytes) -> tuple:
+    return tuple(_STREAM.unpack_from(body, 1 + k * _STREAM.size) for k in range(body[0]))
 
 
 def pack_request(request_id: int, kind: int, index: int, value: float) -> bytes:

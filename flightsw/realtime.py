@@ -31,7 +31,8 @@ _POLICY_NAMES = {
 
 def _policy_name() -> str:
     try:
-        return _POLICY_NAMES.get(os.sched_getscheduler(0), "unknown policy")
+        policy = os.sched_getscheduler(0) & ~getattr(os, "SCHED_RESET_ON_FORK", 0)
+        return _POLICY_NAMES.get(policy, "unknown policy")
     except (AttributeError, OSError):
         return "unknown policy"
 
@@ -101,7 +102,11 @@ def apply_realtime(sched_fifo_priority: int | None, cpu_affinity: list[int] | No
 
     if sched_fifo_priority is not None:
         try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(sched_fifo_priority))
+            # RESET_ON_FORK: a process this one starts (the ground-link
+            # process) begins at SCHED_OTHER, so it can never starve the
+            # loop while it imports, whatever CPU it shares with it.
+            os.sched_setscheduler(0, os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0),
+                                  os.sched_param(sched_fifo_priority))
             lines.append((True, f"SCHED_FIFO {sched_fifo_priority} applied"))
         except AttributeError:
             lines.append((False, f"SCHED_FIFO {sched_fifo_priority} not supported on this platform"))

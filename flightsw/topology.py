@@ -176,7 +176,13 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
     groups.append(RateGroup("health", base_hz, health_tasks, phase=base_hz // 2))
     # Lockstep intervals are the simulator's, not ours: count only real slips there.
     slip = float("inf") if cfg.clock.source == "gyro" else None
-    executive = Executive(clock, groups, slip_threshold_s=slip)
+    try:
+        executive = Executive(clock, groups, slip_threshold_s=slip)
+    except BaseException:
+        for part in (ground, flight_log, link):
+            if part is not None:
+                part.close()
+        raise
     if access is not None:
         access.executive = executive
     return FlightSoftware(cfg, link, loop, executive, flight_log, ground)

@@ -467,6 +467,25 @@ def test_apply_realtime_reports_lines_and_never_raises_in_a_real_process():
     assert lines[2].startswith("mlockall")
 
 
+def test_processes_started_from_the_realtime_loop_run_at_normal_priority():
+    """SCHED_RESET_ON_FORK: a child (the ground-link process) must not inherit SCHED_FIFO."""
+    code = (
+        "import os, subprocess, sys\n"
+        "from flightsw.realtime import apply_realtime\n"
+        "line = apply_realtime(10, None, False)[0]\n"
+        "if 'applied' not in line: print('refused'); sys.exit(0)\n"
+        "child = subprocess.run([sys.executable, '-c', 'import os; print(os.sched_getscheduler(0))'],\n"
+        "                       capture_output=True, text=True, check=True)\n"
+        "print(os.sched_getscheduler(0) & 0xFF, child.stdout.strip())\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    if result.stdout.strip() == "refused":
+        pytest.skip("SCHED_FIFO not permitted here")
+    parent, child = map(int, result.stdout.split())
+    assert (parent, child) == (os.SCHED_FIFO, os.SCHED_OTHER)
+
+
 def test_apply_realtime_refusals_are_reported_not_raised(monkeypatch, caplog):
     def refuse(*args):
         raise PermissionError(1, "Operation not permitted")

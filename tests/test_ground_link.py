@@ -429,6 +429,13 @@ def test_parameter_protocol_and_commands(link):
     assert fs.loop.mode_state.mode == Mode.ACTIVE
     (a,) = ack(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Mode.FAILSAFE)
     assert (a.result, a.result_param2) == (mavlink.MAV_RESULT_DENIED, gv.DENY_MODE)
+    # Nonsense numbers are answered too (not a handler error without an ACK).
+    for base, custom, reason in ((math.nan, 1.0, gv.DENY_BAD_PARAM), (1e12, 1.0, gv.DENY_BAD_PARAM),
+                                 (1.0, math.nan, gv.DENY_MODE), (1.0, 3e9, gv.DENY_MODE),
+                                 (1.0, 1.5, gv.DENY_MODE)):
+        (a,) = ack(mavlink.MAV_CMD_DO_SET_MODE, base, custom)
+        assert (a.result, a.result_param2) == (mavlink.MAV_RESULT_DENIED, reason), (base, custom)
+    assert fs.ground_link.handler_errors == 0
     (a,) = ack(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Mode.STANDBY)
     assert a.result == mavlink.MAV_RESULT_ACCEPTED
     assert fs.loop.mode_state.mode == Mode.STANDBY and not fs.loop.mode_state.armed

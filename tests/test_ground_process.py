@@ -24,10 +24,11 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from flightsw import ground_vehicle as gv  # noqa: E402
 from flightsw.config_schema import ConfigError  # noqa: E402
 from flightsw.flight_config import load_flight  # noqa: E402
-from flightsw.ground_process import GroundPort  # noqa: E402
+from flightsw.ground_process import GroundPort, RemoteVehicle  # noqa: E402
+from flightsw.mavlink_signing import install_signing, write_signing_key  # noqa: E402
 from flightsw.modes import Mode  # noqa: E402
 from flightsw.topology import build_flight_software  # noqa: E402
-from test_ground_link import START_TIMEOUT_S, GroundStation, GyroPlayer, _text  # noqa: E402
+from test_ground_link import KEY, START_TIMEOUT_S, GroundStation, GyroPlayer, _text  # noqa: E402
 
 
 def _flight_software(name: str, url: str, **overrides):
@@ -37,18 +38,24 @@ def _flight_software(name: str, url: str, **overrides):
 
 
 def _fly_until(fs, gs, predicate, timeout_s=5.0, gyro=None, seen=None):
-    """Control cycle + GroundPort call every ~10 ms until a message satisfies ``predicate``."""
+    """Control cycle + GroundPort call every ~10 ms until a message satisfies ``predicate``
+    (looked for in ``seen`` first; everything received is added to it)."""
+    if seen:  # it may have come with an earlier message
+        found = next((m for m in seen if predicate(m)), None)
+        if found is not None:
+            return found
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         if gyro is not None:
             gyro.sample()
         fs.loop(None)
         fs.ground_link(None)
-        for msg in gs.poll(0.01):
-            if seen is not None:
-                seen.append(msg)
-            if predicate(msg):
-                return msg
+        batch = gs.poll(0.01)
+        if seen is not None:
+            seen.extend(batch)
+        found = next((m for m in batch if predicate(m)), None)
+        if found is not None:
+            return found
     return None
 
 
@@ -249,3 +256,94 @@ def test_ground_link_process_keeps_off_the_flight_cpu(port):
         assert os.sched_getaffinity(g.pid) == everywhere - {0}
     finally:
         os.sched_setaffinity(0, before)
+
+
+def test_a_stalled_flight_software_stops_the_telemetry(tmp_path):
+    """No new snapshot for STATE_STALE_S: no state (so no HEARTBEAT), and a STATUSTEXT says why."""
+    fs = _flight_software(f"gp-stale-{os.getpid()}", "udpout:127.0.0.1:9", mavlink={"process": "inline"})
+    try:
+        access = gv.VehicleAccess(fs.config, fs.loop)
+        shm = mmap.mmap(-1, gv.SHM_SIZE)
+        now = [0]
+        a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        vehicle = RemoteVehicle(shm, a, stale_s=1.0, clock_ns=lambda: now[0])
+        assert vehicle.state is None  # nothing published yet
+        gv.write_crc_region(shm, gv.STATE_OFFSET, gv.pack_state(1, access.flat()))
+        assert vehicle.state == access.state()
+        now[0] = 900_000_000
+        assert vehicle.state is not None and vehicle.take_event() is None
+        now[0] = 1_500_000_000  # 1.5 s without a new seq
+        assert vehicle.state is None
+        severity, text = vehicle.take_event()
+        assert severity == 2 and "flight software not responding" in text
+        gv.write_crc_region(shm, gv.STATE_OFFSET, gv.pack_state(2, access.flat()))
+        assert vehicle.state is not None
+        assert vehicle.take_event() == (5, "flight software responding again")
+        a.close()
+        b.close()
+    finally:
+        fs.close()
+
+
+def test_a_burst_of_parameter_sets_is_served_over_several_calls(port):
+    fs, gs, gyro = port
+    assert _fly_until(fs, gs, _is("HEARTBEAT"), START_TIMEOUT_S) is not None
+    values = [0.001 * k for k in range(1, 13)]
+    for v in values:
+        gs.mav.param_set_send(1, 1, b"PITCH_REF_RAD", v, mavlink.MAV_PARAM_TYPE_REAL32)
+    seen = []
+    _fly_until(fs, gs, lambda m: sum(x.get_type() == "PARAM_VALUE" and _text(x.param_id) == "PITCH_REF_RAD"
+                                     for x in seen) >= len(values), seen=seen)
+    answers = [m.param_value for m in seen
+               if m.get_type() == "PARAM_VALUE" and _text(m.param_id) == "PITCH_REF_RAD"]
+    assert answers == pytest.approx(values, abs=1e-7)  # every set answered, in order
+    assert fs.loop.reference_override == pytest.approx(values[-1])
+
+
+def test_a_restarted_link_refuses_a_replay_of_what_the_old_one_accepted(tmp_path, request):
+    key_file = tmp_path / "fcc.key"
+    write_signing_key(key_file, KEY)
+    gs = GroundStation(key=KEY)
+    name = f"gp-replay-{os.getpid()}"
+    fs = _flight_software(name, gs.url, mavlink={"signing_key_file": str(key_file)})
+    gyro = GyroPlayer(name)
+
+    class Capture:
+        data = b""
+
+        def write(self, data):
+            Capture.data = data
+
+    signer = mavlink.MAVLink(Capture(), 255, 190)
+    install_signing(signer, KEY)
+    signer.param_set_send(1, 1, b"PITCH_REF_RAD", 0.03, mavlink.MAV_PARAM_TYPE_REAL32)
+    signed_set = Capture.data
+    try:
+        g = fs.ground_link
+        assert _fly_until(fs, gs, _is("HEARTBEAT"), START_TIMEOUT_S) is not None
+        gs.send_raw(signed_set)
+        assert _fly_until(fs, gs, _is("PARAM_VALUE", lambda m: _text(m.param_id) == "PITCH_REF_RAD"))
+        assert fs.loop.reference_override == pytest.approx(0.03)
+        fs.loop.reference_override = None  # so that an accepted replay would show
+        time.sleep(0.3)  # the ground side publishes its signed streams 10 times a second
+        first = g.pid
+        os.kill(first, signal.SIGKILL)
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while (g.pid == first or g._starting) and time.monotonic() < deadline:
+            fs.loop(None)
+            g(None)
+            g.check()
+            time.sleep(0.02)
+        assert _fly_until(fs, gs, _is("HEARTBEAT"), START_TIMEOUT_S) is not None
+        gs.send_raw(signed_set)  # the same bytes again, to the new process
+        for _ in range(100):
+            fs.loop(None)
+            g(None)
+            gs.poll(0.01)
+        time.sleep(0.2)
+        assert fs.loop.reference_override is None
+        assert g.counters()["bad_signature_rejected"] >= 1
+    finally:
+        gyro.close()
+        fs.close()
+        gs.close()

@@ -314,6 +314,7 @@ def main(argv: list[str] | None = None) -> int:
                                   float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
                                   1.0 if args.mode == "standby" else 2.0)
         if args.once:
+            monitor.pump(0.2)  # texts that explain the answers (STATUSTEXT) may trail them
             monitor.wait_for(lambda m: m.get_type() == "ATTITUDE", 2.0)
             print(monitor.view.block())
         else:
