@@ -10,6 +10,10 @@ from typing import Any, Mapping
 from flightsw.airframe_config import AirframeConfig, load_airframe
 from flightsw.config_schema import ConfigError, build_section, load_toml, merged, spec
 
+#: The control laws the flight software flies: the paper's DMPFC and its
+#: reference compensator (Eq. 29-30). Their order is CTRL_LAW's numbering.
+CONTROL_LAWS = ("dmpfc", "compensator")
+
 DEFAULT_FLIGHT_PATH = Path(__file__).resolve().parent.parent / "configs" / "flight.toml"
 
 
@@ -54,7 +58,7 @@ class RealtimeSection:
 
 @dataclass(frozen=True)
 class ControlSection:
-    law: str = spec(choices=("dmpfc", "compensator"))
+    law: str = spec(choices=CONTROL_LAWS)
     fin_limit_rad: float = spec(gt=0.0, le=0.2047)  # 0.2047: FIN_CMD 12-bit range (ICD)
 
 

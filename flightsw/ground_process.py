@@ -49,7 +49,7 @@ from flightsw.ground_vehicle import (COUNTER_NAMES, COUNTERS_OFFSET, COUNTERS_SI
 
 _log = logging.getLogger("flightsw.ground_link")
 
-START_TIMEOUT_S = 20.0     # its imports (scipy, pymavlink) take ~1 s on the reference machine
+START_TIMEOUT_S = 20.0     # it is up in ~0.1 s on the reference machine; a loaded one is slower
 RESTART_BACKOFF_S = 5.0    # between restarts of a ground-link process that died
 STOP_TIMEOUT_S = 2.0
 MAX_WAITING = 64           # requests the ground side waits for a reply to

@@ -14,7 +14,7 @@ snapshot into shared memory and serves requests from a socket pair, so the
 control process makes no syscall for telemetry at all. Why: a syscall or a
 pymavlink call woken with cold caches after the 10 ms sleep costs 20-90 us
 on the reference machine; done in the flight process they put the ground
-link's cost at 60-120 us p99 (tools/bench_ground_link.py), against a budget
+link's cost at 60-130 us p99 (tools/bench_ground_link.py), against a budget
 of 100 us. ``process = "inline"`` runs the same `GroundLink` in the
 telemetry group through `LocalVehicle` (one process: a single-core target,
 the in-process tests).
@@ -192,7 +192,7 @@ class VehicleAccess:
                  build: Callable | None = None) -> None:
         self.loop = loop
         self.link = loop.link
-        self.params = FlightParameters(cfg, loop) if build is None else FlightParameters(cfg, loop, build)
+        self.params = FlightParameters(cfg, loop, build)
         self.executive = None
         self._clock_ns = clock_ns
         self._groups = None

@@ -31,8 +31,7 @@ from __future__ import annotations
 import math
 from typing import Callable, NamedTuple
 
-from flightsw.control_law import CONTROL_LAWS, build_controller
-from flightsw.design import DesignError
+from flightsw.flight_config import CONTROL_LAWS
 from flightsw.modes import Mode
 
 # MAV_PARAM_TYPE values (MAVLink common.xml).
@@ -103,10 +102,15 @@ class FlightParameters:
 
     specs = SPECS
 
-    def __init__(self, cfg, loop, build: Callable = build_controller) -> None:
+    def __init__(self, cfg, loop, build: Callable | None = None) -> None:
+        # The design stack (scipy, python-control) only where parameters are
+        # set: the ground-link process reads this table without it.
+        from flightsw.control_law import build_controller
+        from flightsw.design import DesignError
+        self._design_error = DesignError
         self.loop = loop
         self._airframe = cfg.airframe
-        self._build = build
+        self._build = build_controller if build is None else build
         self._law = cfg.control.law
         self._tuning = cfg.airframe.tuning
         self._ground_reference_rad = 0.0
@@ -146,7 +150,7 @@ class FlightParameters:
             return ParamSetResult(True, old, "", SEVERITY_INFO)
         try:
             note = self._setters[index](value)
-        except DesignError as exc:
+        except self._design_error as exc:
             return self._refuse(spec, old, f"no controller for {value:g}: {exc}")
         new = self.value(index)
         message = f"{spec.name} = {new:g}{_unit(spec)}" + (f" ({note})" if note else "")
