@@ -516,7 +516,7 @@ def main(argv: list[str] | None = None) -> int:
             next_ns = max(next_ns + period_ns, time.monotonic_ns())
     finally:
         vehicle.publish_counters(link.counters(), link.signing_streams())
-        link.close()
+        link.transport.close()  # the flight software logs the counters, with its own
     return 0
 
 
