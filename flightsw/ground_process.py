@@ -101,6 +101,7 @@ class GroundPort:
         self._proc = None
         self._sock = None
         self._shm = None
+        self._starting = False     # spawned, its start record not taken yet
         self._final = None
         self._spawn()
         self._await_start_record()
