@@ -22,9 +22,7 @@ from flightsw.compensator import (CompensatorDesign, compensator_initial_state,
                                   compensator_step, design_compensator)
 from flightsw.design import DmpfcDesign, design_dmpfc
 from flightsw.dmpfc import dmpfc_initial_state, dmpfc_step
-from flightsw.flight_config import CONTROL_LAWS as FLIGHT_CONTROL_LAWS
-
-CONTROL_LAWS = FLIGHT_CONTROL_LAWS  # the names [control].law allows
+from flightsw.flight_config import CONTROL_LAWS  # the names [control].law allows
 
 
 class ControllerState(NamedTuple):

@@ -38,14 +38,15 @@ from collections import deque
 from typing import Callable
 
 from flightsw.config_schema import ConfigError
-from flightsw.ground_vehicle import (COUNTER_NAMES, COUNTERS_OFFSET, COUNTERS_SIZE, REPLY_SIZE,
-                                     STREAMS_OFFSET, STREAMS_SIZE, pack_streams, unpack_streams, RECORD_MAX, REQUEST_SIZE,
-                                     REQUESTS_OFFSET, SHM_SIZE, STATE_OFFSET, STATE_SIZE,
+from flightsw.ground_vehicle import (COUNTER_NAMES, COUNTERS_OFFSET, COUNTERS_SIZE, RECORD_MAX,
+                                     REPLY_SIZE, REQUEST_SIZE, RESULT_FAILED, SHM_SIZE,
+                                     STATE_OFFSET, STATE_SIZE, STREAMS_OFFSET, STREAMS_SIZE,
                                      TAG_EVENT, TAG_FAILED, TAG_READY, TAG_REPLY, TAG_REQUEST,
-                                     RESULT_FAILED, Reply, VehicleAccess, pack_counters, pack_event, pack_reply,
-                                     pack_request, pack_state, read_crc_region, unpack_counters,
-                                     unpack_event, unpack_reply, unpack_request, unpack_state,
-                                     write_crc_region)
+                                     Reply, VehicleAccess, pack_counters, pack_event, pack_reply,
+                                     pack_request, pack_state, pack_streams, read_crc_region,
+                                     read_request_count, unpack_counters, unpack_event,
+                                     unpack_reply, unpack_request, unpack_state, unpack_streams,
+                                     write_crc_region, write_request_count)
 
 _log = logging.getLogger("flightsw.ground_link")
 
@@ -242,7 +243,7 @@ class GroundPort:
     def __call__(self, info) -> None:
         if self._sock is None:
             return  # no ground-link process (a restart failed): check() retries
-        if self._requests_sent() != self._requests_seen:
+        if read_request_count(self._shm) != self._requests_seen:
             self._serve()
         # Published after the requests, so the snapshot already holds what they changed.
         self._publish()
@@ -251,14 +252,12 @@ class GroundPort:
             if not events:
                 break
             severity, text = events.popleft()
-            self._send(pack_event(severity, text), "event")
+            if not self._send(pack_event(severity, text)):
+                self.events_dropped += 1
 
     def _publish(self) -> None:
         self._seq += 1
         write_crc_region(self._shm, STATE_OFFSET, pack_state(self._seq, self.access.flat()))
-
-    def _requests_sent(self) -> int:
-        return int.from_bytes(self._shm[REQUESTS_OFFSET:REQUESTS_OFFSET + 4], "little")
 
     def _serve(self) -> None:
         """Up to ``REQUESTS_PER_CALL`` requests; more wait for the next call.
@@ -267,7 +266,7 @@ class GroundPort:
         bump we saw is in the socket already; it is marked seen only once the
         socket is empty.
         """
-        sent = self._requests_sent()
+        sent = read_request_count(self._shm)
         for _ in range(REQUESTS_PER_CALL):
             try:
                 record = self._sock.recv(RECORD_MAX)
@@ -283,7 +282,8 @@ class GroundPort:
                 self.bad_records += 1
                 continue
             request_id, kind, index, value = unpack_request(record)
-            self._send(pack_reply(request_id, self._execute(kind, index, value)), "reply")
+            if not self._send(pack_reply(request_id, self._execute(kind, index, value))):
+                self.replies_dropped += 1
 
     def _execute(self, kind: int, index: int, value: float) -> Reply:
         try:
@@ -295,14 +295,13 @@ class GroundPort:
                            exc_info=exc)
             return Reply(RESULT_FAILED, 0, self.access.param_values)
 
-    def _send(self, record: bytes, what: str) -> None:
+    def _send(self, record: bytes) -> bool:
+        """Send one record; False if it was dropped (full: the ground side stalls; or gone)."""
         try:
             self._sock.send(record)
-        except OSError:  # full (the ground side stalls) or gone: drop, never wait
-            if what == "event":
-                self.events_dropped += 1
-            else:
-                self.replies_dropped += 1
+        except OSError:  # never wait
+            return False
+        return True
 
     # ------------------------------------------------------------ results
     def _signing_streams(self) -> tuple:
@@ -397,7 +396,7 @@ class RemoteVehicle:
             self._waiting.pop(next(iter(self._waiting)))
         self._waiting[self._request_id] = on_reply
         self._requests = (self._requests + 1) & _U32_MASK
-        self._shm[REQUESTS_OFFSET:REQUESTS_OFFSET + 4] = self._requests.to_bytes(4, "little")
+        write_request_count(self._shm, self._requests)
 
     def take_event(self):
         return self._events.popleft() if self._events else None

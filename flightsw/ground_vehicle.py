@@ -373,6 +373,15 @@ EVENT_TEXT_MAX = 1000  # bytes; STATUSTEXT splits long texts into chunks
 RECORD_MAX = 2048
 
 
+def read_request_count(buf) -> int:
+    """The ground side's count of requests sent (offset 0)."""
+    return _U32.unpack_from(buf, REQUESTS_OFFSET)[0]
+
+
+def write_request_count(buf, count: int) -> None:
+    _U32.pack_into(buf, REQUESTS_OFFSET, count & 0xFFFFFFFF)
+
+
 def write_crc_region(buf, offset: int, data: bytes) -> None:
     """``data`` and its CRC-32 at ``offset`` in one slice assignment."""
     end = offset + len(data) + _CRC_SIZE
