@@ -18,6 +18,19 @@ bounded slice of work and never waits; it either
 
 A HEARTBEAT also goes out at once on a change of mode or arming.
 
+That budget is for the link inline in the 100 Hz process. The ground-link
+process also calls `GroundLink.drain` whenever the port is readable: it
+reads everything queued (for up to ``DRAIN_SLICE_NS`` at a time, so
+telemetry keeps its ticks), rejects garbage cheaply and answers the station
+at once, so a flood that filled the kernel buffer is cleared in
+milliseconds (tools/bench_ground_link.py --drain). A `FloodDetector` counts
+datagrams without a frame (bad datagrams) per second; above
+``[mavlink].flood_bad_per_s`` the port is flooded: that is said once in a
+STATUSTEXT and counted, and while it lasts an unsigned link with a known
+station reads only the station's datagrams (the others are dropped unread,
+``rx_flood_dropped``). It ends by itself after a second with at most half
+as many.
+
 Why so spread out (it matters inline): woken from the sleep between cycles
 with cold caches, a syscall costs about 20 us and a pymavlink ``*_send`` or
 ``parse_buffer`` about 50 us per packet on the reference machine (2-core
@@ -84,7 +97,9 @@ Counters (`GroundLink.counters`): rx_bytes, rx_messages (good CRC), rx_bad
 (garbage runs, bad CRC or flags), rx_truncated (a datagram ending inside a
 frame), rx_unknown (ids outside the common dialect), rx_budget_hits (calls
 that stopped reading at the read cap or the time budget, leaving any rest
-for the next), unsigned_rejected, bad_signature_rejected,
+for the next), rx_bad_datagrams (datagrams, or serial reads of garbage,
+without a frame), rx_floods (floods started), rx_flood_dropped (datagrams
+dropped unread while flooded), unsigned_rejected, bad_signature_rejected,
 tx_messages, tx_dropped, link_errors, handler_errors.
 """
 
@@ -118,8 +133,11 @@ _log = logging.getLogger("flightsw.ground_link")
 SYSTEM_ID = 1
 COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
 
-RX_BUDGET_NS = 50_000         # receive work per call, checked after each read
-RX_MAX_READS = 8              # datagrams (UDP) or reads (serial) per call
+RX_BUDGET_NS = 50_000         # inline: receive work per call, checked after each read
+RX_MAX_READS = 8              # inline: datagrams (UDP) or reads (serial) per call
+DRAIN_SLICE_NS = 2_000_000    # ground-link process: reading before telemetry gets a turn
+DRAIN_MAX_READS = 100_000     # (the slice ends it first: ~5 us a garbage datagram)
+FLOOD_WINDOW_NS = 1_000_000_000
 PARAMS_PER_TICK = 2           # PARAM_VALUE of a list being streamed
 FLUSH_PACKETS = 4             # answers queued that are written without waiting for telemetry
 STATUSTEXT_CHUNK = 50         # STATUSTEXT.text bytes
@@ -214,34 +232,31 @@ class FrameReader:
             j = found.start()
             if j > i:
                 self.bad += 1
-            if buf[j] == 0xFD:
-                if n - j < 10:
+            total, head, length, flags, msg_id = _extent(buf, j, n)
+            if total < 0:
+                self.bad += 1
+                i = j + 1
+                continue
+            if total == 0:  # not all there: a frame to wait for, unless a whole one follows
+                k = self._whole_frame_after(buf, j + 1, n)
+                if k is None:
                     i = j
                     break
-                length, flags = buf[j + 1], buf[j + 2]
-                if flags & ~mavlink.MAVLINK_IFLAG_SIGNED:
-                    self.bad += 1
-                    i = j + 1
-                    continue
-                msg_id = buf[j + 7] | buf[j + 8] << 8 | buf[j + 9] << 16
-                head = 10
-                total = 12 + length + (mavlink.MAVLINK_SIGNATURE_BLOCK_LEN if flags else 0)
-            else:
-                if n - j < 6:
-                    i = j
-                    break
-                length, flags, msg_id, head = buf[j + 1], 0, buf[j + 5], 6
-                total = 8 + length
-            if n - j < total:
-                i = j
-                break
+                self.bad += 1  # a false start (noise): the frame after it is not held back
+                i = k
+                continue
             crc_extra = extra.get(msg_id)
-            if crc_extra is None:
-                self.unknown += 1
-                i = j + total
+            if crc_extra is None:  # no CRC extra to check it by: skipped, unless it is noise
+                k = self._whole_frame_after(buf, j + 1, n, before=j + total)  # hiding a frame
+                if k is None:
+                    self.unknown += 1
+                    i = j + total
+                else:
+                    self.bad += 1
+                    i = k
                 continue
             end = j + head + length
-            if _crc16(buf[j + 1:end] + crc_extra, 0xFFFF) != buf[end] | buf[end + 1] << 8:
+            if not _crc_ok(buf, j, end, crc_extra):
                 self.bad += 1
                 i = j + 1
                 continue
@@ -285,6 +300,52 @@ class FrameReader:
         return out
 
 
+    def _whole_frame_after(self, buf: bytes, start: int, n: int, before: int | None = None
+                           ) -> int | None:
+        """Where the first whole frame with a good CRC starts at or after ``start``
+        (and before ``before``), if any."""
+        extra = self._extra
+        while (found := _MAGIC.search(buf, start, n if before is None else before)) is not None:
+            k = found.start()
+            total, head, length, _, msg_id = _extent(buf, k, n)
+            crc_extra = extra.get(msg_id) if total > 0 else None
+            if crc_extra is not None and _crc_ok(buf, k, k + head + length, crc_extra):
+                return k
+            start = k + 1
+        return None
+
+
+_NOT_YET = (0, 0, 0, 0, 0)
+_NOT_A_HEADER = (-1, 0, 0, 0, 0)
+
+
+def _extent(buf: bytes, j: int, n: int) -> tuple[int, int, int, int, int]:
+    """(total, header, payload length, incompat flags, id) of the frame whose start
+    byte is at ``j``; total 0 while it is not all in ``buf[:n]``, -1 for flags no
+    MAVLink 2 frame has."""
+    if buf[j] == 0xFD:
+        if n - j < 10:
+            return _NOT_YET
+        length, flags = buf[j + 1], buf[j + 2]
+        if flags & ~mavlink.MAVLINK_IFLAG_SIGNED:
+            return _NOT_A_HEADER
+        msg_id = buf[j + 7] | buf[j + 8] << 8 | buf[j + 9] << 16
+        head = 10
+        total = 12 + length + (mavlink.MAVLINK_SIGNATURE_BLOCK_LEN if flags else 0)
+    else:
+        if n - j < 6:
+            return _NOT_YET
+        length, flags, msg_id, head = buf[j + 1], 0, buf[j + 5], 6
+        total = 8 + length
+    return (total if n - j >= total else 0), head, length, flags, msg_id
+
+
+def _crc_ok(buf: bytes, j: int, end: int, crc_extra: bytes) -> bool:
+    """CRC-16/MCRF4XX over the frame at ``j`` (header after the start byte and
+    payload, up to ``end``) with the message's CRC extra."""
+    return _crc16(buf[j + 1:end] + crc_extra, 0xFFFF) == buf[end] | buf[end + 1] << 8
+
+
 class TelemetryFramer:
     """MAVLink 2 frames built in a few C calls.
 
@@ -326,6 +387,63 @@ class TelemetryFramer:
         return frame
 
 
+# ------------------------------------------------------------------ floods
+class FloodDetector:
+    """Bad datagrams per one-second window: a flood above ``limit_per_s``.
+
+    It starts as soon as the window's count passes the limit and ends at the
+    end of a window with at most half of it; each start and end is said once
+    (``report``), not every second while it lasts.
+
+    Attributes
+    ----------
+    active : bool
+    floods : int
+        Floods started.
+    dropped : int
+        Datagrams dropped unread while flooded (the caller counts them here).
+    """
+
+    def __init__(self, limit_per_s: int, report: Callable[[int, str], None], now_ns: int) -> None:
+        self.limit = limit_per_s
+        self._report = report
+        self.active = False
+        self.floods = 0
+        self.dropped = 0
+        self._bad = 0
+        self._window_ns = now_ns
+        self._since_ns = 0
+        self._bad_in_flood = 0
+        self._dropped_at_start = 0
+
+    def bad(self, now_ns: int) -> None:
+        """One bad datagram (or dropped unread)."""
+        self._bad += 1
+        if not self.active and self._bad > self.limit:
+            self.active = True
+            self.floods += 1
+            self._since_ns = now_ns
+            self._bad_in_flood = 0
+            self._dropped_at_start = self.dropped
+            self._report(4, f"ground rx: flood: over {self.limit} bad datagrams in 1 s; "
+                            f"the station is read first, others are dropped unread")
+
+    def roll(self, now_ns: int) -> None:
+        """Close the window when its second is over (called every tick)."""
+        if now_ns - self._window_ns < FLOOD_WINDOW_NS:
+            return
+        if self.active:
+            self._bad_in_flood += self._bad
+            if self._bad <= self.limit // 2:
+                self.active = False
+                self._report(5, f"ground rx: flood over after "
+                                f"{(now_ns - self._since_ns) / 1e9:.1f} s: {self._bad_in_flood} "
+                                f"bad datagrams, {self.dropped - self._dropped_at_start} "
+                                f"dropped unread")
+        self._bad = 0
+        self._window_ns = now_ns
+
+
 # ------------------------------------------------------------------ the link
 class GroundLink:
     """MAVLink ground link (module docstring).
@@ -354,7 +472,8 @@ class GroundLink:
         self._state = None
         self._clock_ns = clock_ns
         self._start_ns = settings.start_ns
-        self.transport = open_transport(settings.url, settings.baud, settings.local_port)
+        self.transport = open_transport(settings.url, settings.baud, settings.local_port,
+                                        settings.rx_buffer_bytes)
         # Sequence number, ids and signing state; framing is TelemetryFramer's.
         self.mav = mavlink.MAVLink(None, SYSTEM_ID, COMPONENT_ID)
         self._pack = TelemetryFramer(self.mav).pack
@@ -387,6 +506,8 @@ class GroundLink:
         }
         self._slots, self._serve = self._build_schedule()
         self.reader = FrameReader(self._handlers, self.transport.datagram, self.signing)
+        self.flood = FloodDetector(settings.flood_bad_per_s, self._report, clock_ns())
+        self.rx_bad_datagrams = 0
         _log.info("ground link %s: %d Hz task, %d Hz streams, signing %s",
                   self.transport.description, self.rate_hz, self.stream_hz,
                   "on" if self.signing else "off")
@@ -433,8 +554,9 @@ class GroundLink:
             if self._send_heartbeat not in sends:  # a mode change is told at once, not within 1 s
                 self._send_heartbeat()
                 sends = True
+        self.flood.roll(self._clock_ns())
         if self._serve[tick]:
-            self._receive(self._clock_ns() + RX_BUDGET_NS)
+            self._receive(self._clock_ns() + RX_BUDGET_NS, RX_MAX_READS)
             if self._param_cursor >= 0 and state is not None:
                 self._stream_params()
             self._send_statustext()
@@ -448,7 +570,8 @@ class GroundLink:
         r = self.reader
         return {"rx_bytes": self.rx_bytes, "rx_messages": r.messages, "rx_bad": r.bad,
                 "rx_truncated": r.truncated, "rx_unknown": r.unknown,
-                "rx_budget_hits": self.rx_budget_hits,
+                "rx_budget_hits": self.rx_budget_hits, "rx_bad_datagrams": self.rx_bad_datagrams,
+                "rx_floods": self.flood.floods, "rx_flood_dropped": self.flood.dropped,
                 "unsigned_rejected": s.unsigned_rejected if s else 0,
                 "bad_signature_rejected": s.bad_signature_rejected if s else 0,
                 "tx_messages": self.mav.total_packets_sent, "tx_dropped": self.transport.tx_dropped,
@@ -470,21 +593,48 @@ class GroundLink:
         _log.log(logging.WARNING if severity <= 4 else logging.INFO, text)
 
     # --------------------------------------------------------------- receive
-    def _receive(self, deadline_ns: int) -> None:
+    def drain(self, slice_ns: int = DRAIN_SLICE_NS) -> None:
+        """Read everything queued on the port, for up to ``slice_ns`` (the
+        ground-link process, each time the port is readable): a flood is
+        cleared in milliseconds, and what the station asks is answered as soon
+        as it is read, not with the next telemetry."""
+        self._receive(self._clock_ns() + slice_ns, DRAIN_MAX_READS, answer_now=True)
+
+    def _receive(self, deadline_ns: int, max_reads: int, answer_now: bool = False) -> None:
         transport = self.transport
         reader = self.reader
-        for _ in range(RX_MAX_READS):
+        flood = self.flood
+        clock_ns = self._clock_ns
+        # Flooded, an unsigned link with a known station reads only the station's
+        # datagrams; with signing, a good signature from anywhere counts.
+        strangers_unread = flood.active and self.signing is None and transport.station_known
+        for _ in range(max_reads):
             data = transport.read()
             if not data:
                 return
             self.rx_bytes += len(data)
-            trusted = reader.trusted
-            messages = reader.feed(data)
-            if reader.trusted != trusted:
-                transport.heard_from_sender()
-            for msg in messages:
-                self._dispatch(msg)
-            if self._clock_ns() >= deadline_ns:
+            station = transport.from_station()
+            if strangers_unread and not station:
+                flood.dropped += 1
+                flood.bad(clock_ns())
+            else:
+                good, junk, trusted = reader.messages, reader.bad + reader.truncated, reader.trusted
+                messages = reader.feed(data)
+                if reader.trusted != trusted:
+                    transport.heard_from_sender()
+                # No frame with a good CRC in it (on serial: and garbage, since a read
+                # may hold just part of a frame).
+                if reader.messages == good and (reader.datagram
+                                                or reader.bad + reader.truncated != junk):
+                    self.rx_bad_datagrams += 1
+                    flood.bad(clock_ns())
+                    strangers_unread = (flood.active and self.signing is None
+                                        and transport.station_known)
+                for msg in messages:
+                    self._dispatch(msg)
+                if answer_now and transport.queue:
+                    transport.flush()
+            if clock_ns() >= deadline_ns:
                 break
         self.rx_budget_hits += 1  # stopped with data perhaps left: it waits for the next call
 
@@ -714,7 +864,7 @@ class GroundLink:
                           ("unsigned_rejected", "unsigned command(s)/set(s) ignored"),
                           ("bad_signature_rejected", "badly signed command(s)/set(s) ignored")):
             new = c[key] - self._reported.get(key, 0)
-            if new > 0:
+            if new > 0 and not self.flood.active:  # a flood is told at its start and end
                 self._report(4, f"ground rx: {new} {what} (total {c[key]})")
             self._reported[key] = c[key]
 

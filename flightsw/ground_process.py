@@ -10,7 +10,8 @@ one end of a socket pair, and waits for it to report its link up or why it
 could not start.
 
 The ground-link process (`main`) runs :class:`flightsw.ground_link.GroundLink`
-at ``link_rate_hz`` on `RemoteVehicle`, at normal priority (the flight
+at ``link_rate_hz`` on `RemoteVehicle`, and drains the ground port each time
+it is readable (`GroundLink.drain`), at normal priority (the flight
 software's SCHED_FIFO carries SCHED_RESET_ON_FORK, and `main` drops it too),
 on the CPUs the flight software is not pinned to. It sends no telemetry while
 the snapshot stands still for ``STATE_STALE_S`` (the flight software hangs).
@@ -491,15 +492,20 @@ def main(argv: list[str] | None = None) -> int:
     affinity_due = link.rate_hz
     try:
         while True:
+            # Woken by the flight side, by the ground port, or by the next tick.
+            port = link.transport.fileno()  # -1 while a serial port is closed
+            waiting = [sock, port] if port >= 0 else [sock]
             now = time.monotonic_ns()
-            if now < next_ns:
-                ready, _, _ = select.select([sock], [], [], (next_ns - now) / 1e9)
-                if ready:
-                    if not vehicle.poll():
-                        break
-                    link.send_texts(TEXTS_PER_WAKE)  # a mode change or refusal is told at once
-                    link.transport.flush()  # with the answers to requests
-                    continue
+            ready, _, _ = select.select(waiting, [], [], max(next_ns - now, 0) / 1e9)
+            if port in ready:
+                link.drain()  # everything queued: a flood clears in milliseconds
+            if sock in ready:
+                if not vehicle.poll():
+                    break
+                link.send_texts(TEXTS_PER_WAKE)  # a mode change or refusal is told at once
+            if time.monotonic_ns() < next_ns:
+                link.transport.flush()  # with the answers to requests
+                continue
             if not vehicle.poll():
                 break
             link(None)

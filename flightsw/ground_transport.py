@@ -17,7 +17,7 @@ from flightsw.config_schema import ConfigError
 _log = logging.getLogger("flightsw.ground_link")
 
 RX_DATAGRAM_MAX = 1024        # bytes: a few whole MAVLink packets (<= 280 B each)
-SERIAL_READ_BYTES = 512       # per read; 57600 baud brings ~115 B per 20 ms
+SERIAL_READ_BYTES = 4096      # per read: what a tty buffer holds; 57600 baud brings ~115 B per 20 ms
 SERIAL_REOPEN_S = 2.0
 
 
@@ -33,10 +33,16 @@ class UdpTransport:
 
     datagram = True
 
-    def __init__(self, mode: str, host: str, port: int, local_port: int = 0) -> None:
+    def __init__(self, mode: str, host: str, port: int, local_port: int = 0,
+                 rx_buffer_bytes: int = 0) -> None:
         self.description = f"{mode}:{host}:{port}"
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
+        if rx_buffer_bytes:
+            # The kernel caps SO_RCVBUF at net.core.rmem_max and doubles it for
+            # its bookkeeping; rx_buffer_granted says what it gave.
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rx_buffer_bytes)
+        self.rx_buffer_granted = self.sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
         self.listen = mode == "udpin"
         if self.listen:
             self.sock.bind((host, port))
@@ -65,6 +71,17 @@ class UdpTransport:
         """The last datagram proved its sender: ``udpin`` answers it from now on."""
         if self.listen:
             self.peer = self.sender
+
+    def from_station(self) -> bool:
+        """The last datagram came from the station's address (the one answered)."""
+        return self.sender == self.peer
+
+    @property
+    def station_known(self) -> bool:
+        return self.peer is not None
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
 
     def write(self, packet: bytes) -> None:
         self.queue.append(packet)
@@ -154,6 +171,14 @@ class SerialTransport:
     def heard_from_sender(self) -> None:
         pass
 
+    def from_station(self) -> bool:
+        return True  # a serial link has one other end
+
+    station_known = True
+
+    def fileno(self) -> int:
+        return self.fd
+
     def read(self) -> bytes:
         if self.fd < 0:
             return b""
@@ -225,12 +250,13 @@ def parse_ground_url(url: str, baud: int) -> GroundEndpoint:
                       f"/dev/DEVICE[,BAUD] or serial:/dev/DEVICE[,BAUD]")
 
 
-def open_transport(url: str, baud: int, local_port: int = 0):
-    """The transport for a ground URL (`parse_ground_url`); ``local_port``: udpout's own port."""
+def open_transport(url: str, baud: int, local_port: int = 0, rx_buffer_bytes: int = 0):
+    """The transport for a ground URL (`parse_ground_url`); ``local_port``: udpout's own
+    port; ``rx_buffer_bytes``: UDP receive buffer asked of the kernel (0: its default)."""
     end = parse_ground_url(url, baud)
     if end.kind == "serial":
         return SerialTransport(end.host, end.port)
     try:
-        return UdpTransport(end.kind, end.host, end.port, local_port)
+        return UdpTransport(end.kind, end.host, end.port, local_port, rx_buffer_bytes)
     except OSError as exc:  # a port in use, an unknown host
         raise ConfigError(f"ground link {url!r}: {exc}") from exc

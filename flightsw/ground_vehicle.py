@@ -146,6 +146,8 @@ class GroundSettings(NamedTuple):
     # a restarted ground-link process starts from them, so no packet it has
     # accepted before can be replayed to it.
     signing_streams: tuple = ()
+    rx_buffer_bytes: int = 0   # UDP SO_RCVBUF asked of the kernel (0: its default)
+    flood_bad_per_s: int = 50  # bad datagrams a second that make a flood
 
 
 def ground_settings(cfg, url: str, start_ns: int) -> GroundSettings:
@@ -153,7 +155,8 @@ def ground_settings(cfg, url: str, start_ns: int) -> GroundSettings:
     m = cfg.mavlink
     base_hz = round(1.0 / cfg.airframe.timing.sample_time_s)
     settings = GroundSettings(url, int(m.baud), int(m.link_rate_hz), int(m.stream_rate_hz),
-                              m.signing_key_file, start_ns)
+                              m.signing_key_file, start_ns, rx_buffer_bytes=int(m.rx_buffer_bytes),
+                              flood_bad_per_s=int(m.flood_bad_per_s))
     if base_hz % settings.rate_hz:
         raise ConfigError(f"[mavlink].link_rate_hz = {settings.rate_hz} must divide the "
                           f"{base_hz} Hz control rate")
@@ -349,7 +352,8 @@ STREAMS_OFFSET = 2048
 _U32 = struct.Struct("<I")
 _CRC_SIZE = 4
 COUNTER_NAMES = ("rx_bytes", "rx_messages", "rx_bad", "rx_truncated", "rx_unknown",
-                 "rx_budget_hits", "unsigned_rejected", "bad_signature_rejected",
+                 "rx_budget_hits", "rx_bad_datagrams", "rx_floods", "rx_flood_dropped",
+                 "unsigned_rejected", "bad_signature_rejected",
                  "tx_messages", "tx_dropped", "link_errors", "handler_errors",
                  "state_torn_reads", "requests_dropped")
 _COUNTERS = struct.Struct("<" + "Q" * len(COUNTER_NAMES))

@@ -10,7 +10,6 @@ in plain words, logs it and carries on.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import logging
 import os
 
@@ -39,8 +38,9 @@ def _policy_name() -> str:
 
 def _mlockall(flags: int) -> None:
     """mlockall(2) through libc; raises OSError with the kernel's errno."""
-    libc_name = ctypes.util.find_library("c")
-    libc = ctypes.CDLL(libc_name, use_errno=True)
+    # The process's own symbols hold libc's. Not ctypes.util.find_library: it runs
+    # ldconfig (and gcc) as child processes, seconds of them on a loaded machine.
+    libc = ctypes.CDLL(None, use_errno=True)
     if libc.mlockall(ctypes.c_int(flags)) != 0:
         errno = ctypes.get_errno()
         raise OSError(errno, os.strerror(errno))

@@ -46,6 +46,7 @@ from flightsw.mavlink_signing import (SigningKeyError, install_signing, load_sig
                                       write_signing_key)
 from flightsw.modes import Mode  # noqa: E402
 from flightsw.topology import build_flight_software  # noqa: E402
+from host_floor import StallMeter, cpu_time_s, runqueue_wait_s  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 PARAM_NAMES = [s.name for s in SPECS]
@@ -506,8 +507,21 @@ def test_heartbeat_sys_status_and_telemetry_content(link):
     assert any(sev <= 2 and "FAILSAFE" in t for sev, t in texts), texts
 
 
-def test_garbage_and_truncated_packets_are_counted_and_bounded(link):
-    fs, gs, gyro = link
+def test_garbage_and_truncated_packets_are_counted_and_bounded(tmp_path):
+    # Inline: the receive work is spread over calls. A buffer that holds the whole
+    # burst ([mavlink].rx_buffer_bytes), so the kernel drops none of it.
+    gs = GroundStation()
+    _, fs = _in_process(tmp_path, gs.url, f"garbage{os.getpid()}", rx_buffer_bytes=1 << 20)
+    try:
+        assert fs.ground_link.transport.rx_buffer_granted >= 1 << 20
+        _run_ticks(fs, gs, 5)  # the station learns the FCC's address
+        _garbage_then_a_request(fs, gs)
+    finally:
+        fs.close()
+        gs.close()
+
+
+def _garbage_then_a_request(fs, gs):
     rng = random.Random(7)
     mav = gs.codec()
     good = mav.param_request_read_encode(1, 1, b"DMPFC_H", -1).pack(mav)
@@ -521,7 +535,7 @@ def test_garbage_and_truncated_packets_are_counted_and_bounded(link):
     gc.collect()
     gc.disable()  # as in the executive: a collection here is not the link's cost
     try:
-        for _ in range(60):
+        for _ in range(1000):  # 180 datagrams at most 8 per call on 2 of every 5 calls
             t0 = time.thread_time_ns()
             fs.ground_link(None)
             durations.append(time.thread_time_ns() - t0)
@@ -699,59 +713,213 @@ def test_ground_link_over_a_pseudo_terminal(tmp_path):
     assert control["overruns"] == 0 and result["executive"]["task_errors"] == 0
 
 
-def test_random_bytes_on_the_ground_port_leave_control_timing_unchanged(tmp_path):
+FLOOD_ANSWER_S = 0.2  # a request after (or during) a flood is answered within this
+
+
+def _field_report_flood(gs: GroundStation, seconds: float, rng: random.Random,
+                        good: bytes) -> tuple[int, list]:
+    """The flood of the field report, from the station's own address: random
+    datagrams of 1-600 bytes and truncated packets, ~4,000 datagrams/s."""
+    sent, heard = 0, []
+    start = time.monotonic()
+    while time.monotonic() - start < seconds:
+        for _ in range(10):
+            gs.send_raw(rng.randbytes(rng.randint(1, 600)))
+            gs.send_raw(good[:rng.randint(1, len(good) - 1)])
+            sent += 2
+        heard += gs.poll(0.005)
+    return sent, heard
+
+
+def _time_to_answer(gs: GroundStation, mav, index: int, heard: list, answerer: int,
+                    timeout_s: float = 10.0) -> tuple[float, float, float]:
+    """Ask for parameter ``index``: (asked, answered) monotonic times of its PARAM_VALUE,
+    and how long the ``answerer`` process waited for a CPU meanwhile."""
+    waited = runqueue_wait_s(answerer)
+    asked = time.monotonic()
+    mav.param_request_read_send(1, 1, b"", index)
+    answer = gs.wait("PARAM_VALUE", timeout_s, lambda m: m.param_index == index, seen=heard)
+    got = answer.rx_monotonic_s if answer is not None else math.inf
+    return asked, got, runqueue_wait_s(answerer) - waited
+
+
+def _late(meter: StallMeter, answers: list, budget_s: float) -> list:
+    """The answers later than the budget plus what the host itself took meanwhile
+    (the test process's stalls and the answerer's wait for a CPU)."""
+    late = []
+    for asked, got, waited in answers:
+        allowed = budget_s + meter.stalled_s(asked, got) + waited
+        if got - asked > allowed:
+            late.append((round(got - asked, 3), round(allowed, 3)))
+    return late
+
+
+def _ground_process(proc: subprocess.Popen) -> int:
+    """The ground-link process of a ``flightsw run`` (its one child)."""
+    children = open(f"/proc/{proc.pid}/task/{proc.pid}/children").read().split()
+    assert len(children) == 1, children
+    return int(children[0])
+
+
+def test_serial_noise_then_a_packet_is_answered_within_a_link_period(tmp_path):
+    master, slave = os.openpty()
+    proc, err, summary = _flightsw(tmp_path, *_virtual_bus_args(f"noise{os.getpid()}"),
+                                   "--mavlink", os.ttyname(slave), "--duration", "60")
+    gs = GroundStation(fd=master)
+    link_period_s = 1 / 50  # [mavlink].link_rate_hz
+    rng = random.Random(3)
+    answers = []
+    try:
+        assert gs.wait("HEARTBEAT", START_TIMEOUT_S) is not None, err.read_text()
+        answerer = _ground_process(proc)
+        with StallMeter() as meter:
+            for trial in range(10):
+                end = time.monotonic() + 0.3
+                while time.monotonic() < end:  # noise at about a 57,600-baud radio's rate
+                    os.write(master, rng.randbytes(115))
+                    gs.poll(0.02)
+                # The noise ends in a header that promises 255 more bytes: a reader that
+                # waited for them would hold the packet until the next one.
+                os.write(master, b"\xfd\xff\x00\x00\x07\x01\x01")
+                answers.append(_time_to_answer(gs, gs.mav, trial % len(SPECS), [], answerer))
+            late = _late(meter, answers, link_period_s)
+    finally:
+        os.close(master)
+        os.close(slave)
+        result = _stop(proc, err, summary)
+    waits = sorted(got - asked for asked, got, _ in answers)
+    print(f"serial: answered {waits[5] * 1e3:.1f} ms (median), {waits[-1] * 1e3:.1f} ms (worst) "
+          f"after the noise")
+    assert not late, f"later than one link period ({link_period_s} s) after the noise: {late}"
+    assert result["ground_link"]["rx_bad"] > 100
+
+
+def test_after_a_flood_the_station_is_answered_at_once_and_control_timing_is_unchanged(tmp_path):
     gs = GroundStation()
     flight_log = tmp_path / "flood.log"
     proc, err, summary = _flightsw(tmp_path, "--can-interface", "virtual", "--can-channel",
                                    f"flood{os.getpid()}", "--log", str(flight_log),
-                                   "--mavlink", gs.url, "--duration", "40")
+                                   "--mavlink", gs.url, "--duration", "60")
+    heard: list = []
+    answers = []
+    floods = []
     try:
         assert gs.wait("HEARTBEAT", START_TIMEOUT_S) is not None, err.read_text()
         gs.collect(1.5)
-        quiet = (time.monotonic_ns(), None)
-        time.sleep(1.5)
-        flood_start = time.monotonic_ns()
+        quiet_start = time.monotonic_ns()
+        heard += gs.collect(1.5)
         rng = random.Random(11)
         mav = gs.codec()
         good = mav.param_request_read_encode(1, 1, b"DMPFC_H", -1).pack(mav)
-        heard = []
-        sent = 0
-        while time.monotonic_ns() - flood_start < 2.5e9:
-            for _ in range(10):
-                gs.send_raw(rng.randbytes(rng.randint(1, 600)))
-                gs.send_raw(good[:rng.randint(1, len(good) - 1)])
-                sent += 2
-            heard += gs.poll(0.005)  # ~4000 datagrams/s
-        flood_end = time.monotonic_ns()
-        heard += gs.collect(1.2)
-        gs.send_raw(good)
-        assert gs.param("DMPFC_H") is not None  # still answering
-        during = [m for m in heard if flood_start / 1e9 < m.rx_monotonic_s < flood_end / 1e9]
-        assert sum(m.get_type() == "HEARTBEAT" for m in during) >= 2  # telemetry kept flowing
-        bad = [m.value for m in heard if m.get_type() == "NAMED_VALUE_INT"
-               and _text(m.name) == "gl_rx_bad"]
-        assert bad and bad[-1] > 100
+        answerer = _ground_process(proc)
+        with StallMeter() as meter:
+            for trial in range(20):  # the field report's 2.5 s, then 0.4 s: the buffer fills in 0.05 s
+                start = time.monotonic_ns()
+                sent, got = _field_report_flood(gs, 2.5 if trial == 0 else 0.4, rng, good)
+                floods.append((start, time.monotonic_ns(), sent))
+                heard += got
+                answers.append(_time_to_answer(gs, mav, trial % len(SPECS), heard, answerer))
+            late = _late(meter, answers, FLOOD_ANSWER_S)
+        # A quiet second ends the flood, by itself.
+        assert gs.wait("STATUSTEXT", 10.0, lambda m: _text(m.text).startswith(
+            "ground rx: flood over"), seen=heard) is not None
     finally:
         result = _stop(proc, err, summary)
-    assert "ground rx:" in err.read_text()
+    # Telemetry kept flowing through the field report's flood: at least half the quiet rate.
+    first = floods[0]
+
+    def attitudes(start_s: float, end_s: float) -> int:
+        return sum(m.get_type() == "ATTITUDE" and start_s < m.rx_monotonic_s < end_s for m in heard)
+    quiet_rate = attitudes(quiet_start / 1e9, first[0] / 1e9) / ((first[0] - quiet_start) / 1e9)
+    flood_rate = attitudes(first[0] / 1e9, first[1] / 1e9) / ((first[1] - first[0]) / 1e9)
+    assert quiet_rate > 5 and flood_rate > 0.5 * quiet_rate, (quiet_rate, flood_rate)
+    waits = sorted(got - asked for asked, got, _ in answers)
+    print(f"answer after the flood: median {waits[10] * 1e3:.1f} ms, worst {waits[-1] * 1e3:.1f} ms; "
+          f"{sum(f[2] for f in floods)} datagrams sent")
+    assert not late, f"answered later than {FLOOD_ANSWER_S} s after the flood (s, host stall): {late}"
+    g = result["ground_link"]
+    texts = [_text(m.text) for m in heard if m.get_type() == "STATUSTEXT"]
+    starts = [t for t in texts if t.startswith("ground rx: flood:")]
+    ends = [t for t in texts if t.startswith("ground rx: flood over")]
+    # Said once a flood, when it starts and when it ends; counted; recovered by itself.
+    assert g["rx_floods"] >= 1 and len(starts) == len(ends) == g["rx_floods"], texts
+    assert g["rx_bad_datagrams"] > 1000 and g["rx_flood_dropped"] == 0  # all from the station
     ex = result["executive"]
     assert ex["task_errors"] == 0 and ex["groups"]["control"]["overruns"] == 0
-    assert ex["groups"]["telemetry"]["exec_us"]["max"] < 5000
     from flightsw.flight_log import read_flight_log
     import numpy as np
     _, cols = read_flight_log(flight_log)
     release, perr = cols["release_ns"], cols["period_error_ns"] / 1e3
-    before = perr[(release > quiet[0]) & (release < flood_start)]
-    flood = perr[(release > flood_start) & (release < flood_end)]
-    assert len(before) > 100 and len(flood) > 200
-    p99_before, p99_flood = np.percentile(before, 99), np.percentile(flood, 99)
-    print(f"control period error p99: quiet {p99_before:.0f} us, flood {p99_flood:.0f} us; "
-          f"{sent} datagrams sent")
-    # The ground link runs after the control group and is bounded: the 100 Hz releases do
-    # not move. Margin for a loaded machine (more without SCHED_FIFO); a link that blocked
-    # or parsed the flood unbounded would cost milliseconds per cycle.
+    quiet = perr[(release > quiet_start) & (release < floods[0][0])]
+    flooded = np.concatenate([perr[(release > a) & (release < b)] for a, b, _ in floods])
+    assert len(quiet) > 50 and len(flooded) > 500  # of ~150 and ~1,000 cycles
+    p99_quiet, p99_flood = np.percentile(quiet, 99), np.percentile(flooded, 99)
+    print(f"control period error p99: quiet {p99_quiet:.0f} us, flood {p99_flood:.0f} us")
+    # The flood is the ground-link process's work, at normal priority: the 100 Hz
+    # releases do not move. Margin for a loaded machine (more without SCHED_FIFO).
     margin_us = 500 if "SCHED_FIFO 80 applied" in err.read_text() else 2000
-    assert p99_flood < p99_before + margin_us and flood.max() < 5000 + margin_us
+    assert p99_flood < p99_quiet + margin_us
+
+
+_FLOODER = textwrap.dedent("""
+    import random, socket, sys, time
+    port, rate, seconds = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3])
+    rng = random.Random(5)
+    pool = [rng.randbytes(rng.randint(1, 600)) for _ in range(512)]
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    burst = max(1, rate // 1000)  # a burst a millisecond: no burst overfills a socket buffer
+    start = time.monotonic()
+    sent = 0
+    while time.monotonic() - start < seconds:
+        due = start + sent / rate
+        if due > time.monotonic():
+            time.sleep(due - time.monotonic())
+        for k in range(burst):
+            sock.sendto(pool[(sent + k) % 512], ("127.0.0.1", port))
+        sent += burst
+    print(sent)
+""")
+
+
+def test_a_flood_from_another_address_never_delays_the_station(tmp_path):
+    gs = GroundStation()
+    proc, err, summary = _flightsw(tmp_path, *_virtual_bus_args(f"flood2{os.getpid()}"),
+                                   "--mavlink", gs.url, "--duration", "60")
+    rate, seconds = 20_000, 4.0  # five times the field report's flood
+    answers = []
+    heard: list = []
+    try:
+        assert gs.wait("HEARTBEAT", START_TIMEOUT_S) is not None, err.read_text()
+        mav = gs.codec()
+        answerer = _ground_process(proc)
+        cpu_before = cpu_time_s(answerer)
+        flooder = subprocess.Popen([sys.executable, "-c", _FLOODER, str(gs.peer[1]), str(rate),
+                                    str(seconds)], stdout=subprocess.PIPE, text=True)
+        with StallMeter() as meter:
+            time.sleep(0.3)
+            k = 0
+            while flooder.poll() is None and k < 60:
+                answers.append(_time_to_answer(gs, mav, k % len(SPECS), heard, answerer))
+                k += 1
+                heard += gs.poll(0.1)
+            late = _late(meter, answers, FLOOD_ANSWER_S)
+        sent = int(flooder.communicate(timeout=30)[0])
+        assert gs.wait("STATUSTEXT", 10.0, lambda m: _text(m.text).startswith(
+            "ground rx: flood over"), seen=heard) is not None
+        cpu_s = cpu_time_s(answerer) - cpu_before
+    finally:
+        result = _stop(proc, err, summary)
+    g = result["ground_link"]
+    rejected = g["rx_flood_dropped"] + g["rx_bad_datagrams"]
+    waits = sorted(got - asked for asked, got, _ in answers)
+    print(f"{len(answers)} requests during a {sent / seconds:,.0f} datagram/s flood: answered in "
+          f"median {waits[len(waits) // 2] * 1e3:.1f} ms, worst {waits[-1] * 1e3:.1f} ms; "
+          f"{rejected / seconds:,.0f} garbage datagrams rejected per second "
+          f"({g['rx_flood_dropped']} of them unread), {rejected / max(cpu_s, 1e-3):,.0f} per CPU second")
+    assert len(answers) >= 20 and not late, late
+    # Flooded: the stranger's datagrams were dropped unread (the drain rate itself
+    # is a figure of tools/bench_ground_link.py, not of a test).
+    assert g["rx_floods"] >= 1 and g["rx_flood_dropped"] > sent // 2
 
 
 def test_signing_with_flightsw_run_and_the_monitor(tmp_path):

@@ -8,8 +8,10 @@ is a real OS process; the ground station is pymavlink on a loopback socket.
 from __future__ import annotations
 
 import gc
+import json
 import mmap
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -217,9 +219,9 @@ def test_ground_link_process_ends_with_the_flight_software(tmp_path):
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp_path)
     try:
         assert gs.wait("HEARTBEAT", START_TIMEOUT_S) is not None
-        children = open(f"/proc/{proc.pid}/task/{proc.pid}/children").read().split()
+        children = _children(proc.pid)
         assert len(children) == 1
-        child = int(children[0])
+        child = children[0]
         assert "flightsw.ground_process" in open(f"/proc/{child}/cmdline").read()
         proc.kill()  # no clean shutdown: the socket pair's end of file stops the child
         proc.wait()
@@ -238,6 +240,72 @@ def test_ground_link_process_ends_with_the_flight_software(tmp_path):
             proc.kill()
             proc.wait()
         gs.close()
+
+
+def _children(pid: int) -> list[int]:
+    """The child processes of every thread of ``pid``."""
+    out = []
+    for task in os.listdir(f"/proc/{pid}/task"):
+        try:
+            out += open(f"/proc/{pid}/task/{task}/children").read().split()
+        except FileNotFoundError:  # the thread ended
+            pass
+    return [int(c) for c in out]
+
+
+def _cpu_load() -> subprocess.Popen:
+    """Every CPU busy at normal priority: stress-ng where installed, else Python loops."""
+    n = os.cpu_count() or 1
+    if shutil.which("stress-ng"):
+        cmd = ["stress-ng", "--cpu", str(n), "--timeout", "120s", "--quiet"]
+    else:
+        cmd = [sys.executable, "-c", f"import multiprocessing as m, itertools as i\n"
+               f"[m.Process(target=lambda: [0 for _ in i.count()]).start() for _ in range({n})]"]
+    return subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL)
+
+
+def test_one_ground_link_process_under_load_and_a_slow_one_is_not_restarted(tmp_path):
+    gs = GroundStation()
+    load = _cpu_load()
+    summary = tmp_path / "s.json"
+    proc = subprocess.Popen([sys.executable, "-m", "flightsw", "run", "--can-interface", "virtual",
+                             "--can-channel", f"gp-load-{os.getpid()}", "--log", "",
+                             "--mavlink", gs.url, "--duration", "60", "--summary-json",
+                             str(summary)], stdout=subprocess.DEVNULL,
+                            stderr=(tmp_path / "err").open("w"), cwd=tmp_path)
+    seen = []  # every sample of the children, from the start (lock_memory is on as shipped)
+
+    def sample_for(seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and proc.poll() is None:
+            seen.append(tuple(_children(proc.pid)))
+            time.sleep(0.01)
+
+    try:
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while time.monotonic() < deadline and not gs.poll(0.0):
+            seen.append(tuple(_children(proc.pid)))
+            time.sleep(0.005)
+        sample_for(4.0)
+        ground = {c for sample in seen for c in sample}
+        assert len(ground) == 1 and max(map(len, seen)) == 1, set(seen)
+        child = ground.pop()
+        os.kill(child, signal.SIGSTOP)  # slow, not dead: 3 health checks pass
+        sample_for(3.0)
+        os.kill(child, signal.SIGCONT)
+        gs.collect(0.3)  # what it sent before it stopped
+        assert gs.wait("HEARTBEAT", 5.0) is not None  # the same process serves again
+        sample_for(1.0)
+    finally:
+        os.killpg(load.pid, signal.SIGKILL)
+        load.wait()
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=30)
+        gs.close()
+    first = next(k for k, sample in enumerate(seen) if sample)  # none until it is spawned
+    assert set(seen[first:]) == {(child,)}, set(seen)
+    assert proc.returncode == 0 and json.loads(summary.read_text())["ground_link"]["restarts"] == 0
 
 
 @pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="needs 2 CPUs to keep the link off the flight's")

@@ -243,6 +243,94 @@ def run_scenario(name: str, pairs: int, phase_s: float, process: str) -> list[di
     return rows
 
 
+def drain_rates(repeats: int, backlog: int) -> list[dict]:
+    """How fast the ground link clears a full receive buffer of garbage (one core).
+
+    The link's own `GroundLink.drain`, as the ground-link process calls it, on
+    a backlog of ``backlog`` datagrams queued while nobody read (random 1-600
+    bytes and truncated packets, as in the field report), from the station's
+    address (parsed and rejected) and, once flooded, from another address
+    (dropped unread). The reference in the same run: a bare ``recvfrom`` loop
+    emptying the same backlog, the floor of any reader in Python.
+    """
+    import socket
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink.dialects.v20 import common as mavlink
+    station = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    station.bind(("127.0.0.1", 0))
+    stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    cfg = load_flight(overrides={"bus": {"interface": "virtual", "channel": f"drain{os.getpid()}"},
+                                 "log": {"path": ""},
+                                 "mavlink": {"process": "inline", "rx_buffer_bytes": 16 << 20}})
+    fs = build_flight_software(cfg, ground_url=f"udpout:127.0.0.1:{station.getsockname()[1]}")
+    link = fs.ground_link
+    sock = link.transport.sock
+    dest = sock.getsockname()
+    rng = random.Random(2)
+    mav = mavlink.MAVLink(None, 255, 190)
+    packet = mav.param_request_read_encode(1, 1, b"DMPFC_H", -1).pack(mav)
+    pool = [rng.randbytes(rng.randint(1, 600)) if k % 2 else packet[:rng.randint(1, len(packet) - 1)]
+            for k in range(1024)]
+
+    def fill(sender) -> None:
+        for k in range(backlog):
+            sender.sendto(pool[k % len(pool)], dest)
+
+    def bare() -> float:
+        fill(station)
+        t0 = time.perf_counter_ns()
+        try:
+            while True:
+                sock.recvfrom(2048)
+        except BlockingIOError:
+            pass
+        return backlog / ((time.perf_counter_ns() - t0) / 1e9)
+
+    def by_link(sender) -> float:
+        fill(sender)
+        before = link.rx_bad_datagrams + link.flood.dropped
+        t0 = time.perf_counter_ns()
+        link.drain(10**9)
+        dt = time.perf_counter_ns() - t0
+        try:
+            sock.recvfrom(2048, socket.MSG_PEEK)
+            raise RuntimeError("the drain left datagrams in the buffer")
+        except BlockingIOError:
+            pass
+        rejected = link.rx_bad_datagrams + link.flood.dropped - before
+        if rejected < 0.99 * backlog:  # the kernel dropped them: the buffer was too small
+            raise RuntimeError(f"{rejected} of {backlog} datagrams reached the link")
+        return rejected / (dt / 1e9)
+
+    rows = []
+    try:
+        for name, sender in (("station", station), ("stranger", stranger)):
+            link_rates, bare_rates = [], []
+            for _ in range(repeats):  # interleaved, so a drift in load falls on both
+                bare_rates.append(bare())
+                link_rates.append(by_link(sender))
+            rows.append({"source": name, "flooded": link.flood.active,
+                         "link": statistics.median(link_rates), "bare": statistics.median(bare_rates),
+                         "link_min": min(link_rates)})
+    finally:
+        fs.close()
+        station.close()
+        stranger.close()
+    return rows
+
+
+def format_drain(rows: list[dict], backlog: int) -> str:
+    head = (f"{'garbage from':<12} {'handled as':<22} {'link drain /s':>13} {'(worst)':>9} "
+            f"{'bare recvfrom /s':>16} {'link / bare':>11}")
+    lines = [f"Draining a backlog of {backlog} garbage datagrams (one core; medians):", head,
+             "-" * len(head)]
+    for r in rows:
+        how = "parsed, rejected" if r["source"] == "station" else "flooded: dropped unread"
+        lines.append(f"{r['source']:<12} {how:<22} {r['link']:>13,.0f} {r['link_min']:>9,.0f} "
+                     f"{r['bare']:>16,.0f} {r['link'] / r['bare']:>11.2f}")
+    return "\n".join(lines)
+
+
 def format_rows(rows: list[dict]) -> str:
     head = (f"{'scenario':<8} {'process':<8} {'link':<4} {'cycles':>6} {'mode':<8} "
             f"{'perr p50':>8} {'p99':>7} {'max':>7}  {'ctl p50':>7} {'p99':>7}  "
@@ -305,8 +393,15 @@ def main(argv: list[str] | None = None) -> int:
                         "the ground-link process then keeps to the others")
     p.add_argument("--priority", type=int, default=80,
                    help="SCHED_FIFO priority as configs/flight.toml (0: stay SCHED_OTHER)")
+    p.add_argument("--drain", action="store_true",
+                   help="only the drain rate of a full receive buffer of garbage (a few seconds)")
+    p.add_argument("--backlog", type=int, default=3000, help="datagrams per drain (default 3000)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
+    print(format_drain(drain_rates(15, args.backlog), args.backlog))
+    print()
+    if args.drain:
+        return 0
     print("; ".join(apply_realtime(args.priority or None, args.cpu, True)))
     random.seed(0)
     names = SCENARIOS if args.scenario == "all" else (args.scenario,)

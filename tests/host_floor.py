@@ -1,0 +1,78 @@
+"""The host's own stalls, measured beside a timed test.
+
+A deadline in a test ("answered within 200 ms") judges the software only if
+the machine was running it. Two floors, measured in the same window as the
+assertion, say how much the host itself took:
+
+- `StallMeter`: a bare 1 ms sleep loop in a thread of the test process; how
+  late its wake-ups come is what the host added there (preempted,
+  descheduled, a stalled VM).
+- `runqueue_wait_s`: how long another process (the one that answers) was
+  ready to run and waited for a CPU, from the kernel's schedstat.
+
+A timed assertion allows their sum on top of its budget. A software
+regression still fails: the allowance grows only with what the floors saw.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+#: Late wake-ups below this are noise (the GIL's 5 ms switch interval aside).
+NOTED_S = 0.001
+
+
+class StallMeter:
+    """A sleep loop in a daemon thread, noting each wake-up later than ``NOTED_S``.
+
+    Use as a context manager; `stalled_s` gives the lateness seen between two
+    ``time.monotonic()`` readings.
+    """
+
+    def __init__(self, period_s: float = 0.001) -> None:
+        self.period_s = period_s
+        self._late: list[tuple[float, float]] = []  # (wake-up time, lateness), appended only
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="stall-meter", daemon=True)
+
+    def _run(self) -> None:
+        period = self.period_s
+        while not self._stop.is_set():
+            due = time.monotonic() + period
+            time.sleep(period)
+            now = time.monotonic()
+            if now - due > NOTED_S:
+                self._late.append((now, now - due))
+
+    def __enter__(self) -> StallMeter:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def stalled_s(self, start: float, end: float | None = None) -> float:
+        """The lateness of the wake-ups whose stall overlaps [start, end] (end: now), summed."""
+        end = time.monotonic() if end is None else end
+        # A wake-up at t that came ``late`` late stood still over [t - late, t].
+        return sum(late for t, late in list(self._late) if start <= t and t - late <= end)
+
+
+def runqueue_wait_s(pid: int) -> float:
+    """Seconds process ``pid`` has spent runnable but waiting for a CPU (its main
+    thread; /proc/PID/schedstat), 0 if it is gone or the kernel does not say."""
+    try:
+        with open(f"/proc/{pid}/schedstat") as f:
+            return int(f.read().split()[1]) / 1e9
+    except (OSError, IndexError, ValueError):
+        return 0.0
+
+
+def cpu_time_s(pid: int) -> float:
+    """User plus system CPU seconds of process ``pid`` so far (/proc/PID/stat)."""
+    import os
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
