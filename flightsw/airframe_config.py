@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from flightsw.config_schema import ConfigError, build_section, load_toml, merged, spec
 
@@ -129,7 +130,7 @@ class AirframeConfig:
     def tuning(self) -> DmpfcTuning:
         return self.tunings[self.tuning_name]
 
-    def with_tuning(self, name: str) -> "AirframeConfig":
+    def with_tuning(self, name: str) -> AirframeConfig:
         if name not in self.tunings:
             raise ConfigError(f"{self.source}: [dmpfc.tuning] has no tuning {name!r} "
                               f"(known: {', '.join(self.tunings)})")

@@ -20,13 +20,23 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import can
 
-from flightsw.can_frames import (CODEC, FIN_CMD_ID, FIN_POS_ID, GYRO_PITCH_RATE_ID, FinFrame,
-                                 FrameCodec, FrameReceiver, GyroSample, NodeId, NodeStatus,
-                                 node_status_id)
+from flightsw.can_frames import (
+    CODEC,
+    FIN_CMD_ID,
+    FIN_POS_ID,
+    GYRO_PITCH_RATE_ID,
+    FinFrame,
+    FrameCodec,
+    FrameReceiver,
+    GyroSample,
+    NodeId,
+    NodeStatus,
+    node_status_id,
+)
 
 _log = logging.getLogger(__name__)
 

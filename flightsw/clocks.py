@@ -21,7 +21,8 @@ from __future__ import annotations
 import logging
 import math
 import time
-from typing import Callable, Protocol
+from collections.abc import Callable
+from typing import Protocol
 
 __all__ = ["CycleInfo", "Clock", "WallClock", "TriggerClock"]
 
@@ -29,6 +30,10 @@ _log = logging.getLogger(__name__)
 
 _monotonic_ns = time.monotonic_ns
 _sleep = time.sleep
+
+#: TriggerClock: longest single wait for the trigger, so a stop request (SIGTERM)
+#: is seen within it even while the watchdog is long (lockstep simulation).
+STOP_POLL_NS = 100_000_000
 
 
 class CycleInfo:
@@ -218,6 +223,9 @@ class TriggerClock:
 
     Notes
     -----
+    `interrupt` (the executive's stop request) ends a wait within
+    ``STOP_POLL_NS`` as a watchdog release, which the executive does not run.
+
     An exception from `wait_for_trigger` is counted in `trigger_errors`,
     logged once per exception type, and treated as "no event": the clock
     sleeps to the watchdog deadline and makes a watchdog release. A failing
@@ -246,12 +254,18 @@ class TriggerClock:
         self._last_release_ns = None
         self._index = 0
         self._first = True
+        self._interrupted = False
 
     def start(self) -> None:
         """Start the watchdog from now; the first event releases index 0."""
         self._last_release_ns = _monotonic_ns()
         self._index = 0
         self._first = True
+        self._interrupted = False
+
+    def interrupt(self) -> None:
+        """End the current or next wait soon (a flag: safe from a signal handler)."""
+        self._interrupted = True
 
     def wait(self, info: CycleInfo) -> None:
         """Block until the trigger or the watchdog releases a cycle; fill `info`.
@@ -270,6 +284,8 @@ class TriggerClock:
         now_ns = _monotonic_ns()
         while True:
             remaining_ns = watchdog_deadline_ns - now_ns
+            if remaining_ns > STOP_POLL_NS:
+                remaining_ns = STOP_POLL_NS
             try:
                 triggered = bool(wait_for_trigger(remaining_ns * 1e-9 if remaining_ns > 0 else 0.0))
             except Exception as exc:  # a driver fault must not kill the loop
@@ -280,7 +296,7 @@ class TriggerClock:
                 now_ns = _monotonic_ns()
                 break
             now_ns = _monotonic_ns()
-            if triggered or now_ns >= watchdog_deadline_ns:
+            if triggered or now_ns >= watchdog_deadline_ns or self._interrupted:
                 break
         info.index = self._index
         info.release_ns = now_ns

@@ -18,8 +18,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from flightsw.airframe_config import AirframeConfig, DmpfcTuning
-from flightsw.compensator import (CompensatorDesign, compensator_initial_state,
-                                  compensator_step, design_compensator)
+from flightsw.compensator import CompensatorDesign, compensator_initial_state, compensator_step, design_compensator
 from flightsw.design import DmpfcDesign, design_dmpfc
 from flightsw.dmpfc import dmpfc_initial_state, dmpfc_step
 from flightsw.flight_config import CONTROL_LAWS  # the names [control].law allows

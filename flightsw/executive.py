@@ -22,7 +22,7 @@ import gc
 import logging
 import math
 import time
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 from flightsw.clocks import CycleInfo
 from flightsw.timing_stats import TimingStats
@@ -243,8 +243,13 @@ class Executive:
 
         Only sets a flag, so it is safe from a signal handler or another
         thread. A request made before `run` starts makes it return at once.
+        A clock waiting for a trigger is told too (``interrupt``), so the run
+        ends within a fraction of a second however long its watchdog.
         """
         self._stop_requested = True
+        interrupt = getattr(self.clock, "interrupt", None)
+        if interrupt is not None:
+            interrupt()
 
     def run(self, should_stop: Callable[[], bool] | None = None, duration_s: float | None = None) -> int:
         """Run cycles until stopped.

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from flightsw.airframe_config import AirframeConfig, load_airframe
 from flightsw.config_schema import ConfigError, build_section, load_toml, merged, spec

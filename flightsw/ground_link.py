@@ -113,19 +113,24 @@ import re
 import struct
 import time
 from collections import deque
-from typing import Callable
+from collections.abc import Callable
 
 os.environ.setdefault("MAVLINK20", "1")  # for any mavutil user in this process
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from flightsw.ground_transport import open_transport  # noqa: E402
-from flightsw.ground_vehicle import (DENY_BAD_PARAM, DENY_MODE, REQ_ARM,  # noqa: E402
-                                     REQ_DISARM, REQ_PARAM_SET, REQ_SET_MODE,
-                                     GroundSettings)
+from flightsw.ground_vehicle import (  # noqa: E402
+    DENY_BAD_PARAM,
+    DENY_MODE,
+    REQ_ARM,
+    REQ_DISARM,
+    REQ_PARAM_SET,
+    REQ_SET_MODE,
+    GroundSettings,
+)
 from flightsw.mavlink_params import SPECS  # noqa: E402
-from flightsw.mavlink_signing import (install_signing, load_signing_key,  # noqa: E402
-                                      refresh_timestamp, verify_signature)
+from flightsw.mavlink_signing import install_signing, load_signing_key, refresh_timestamp, verify_signature  # noqa: E402
 from flightsw.modes import Mode  # noqa: E402
 
 _log = logging.getLogger("flightsw.ground_link")

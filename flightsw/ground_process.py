@@ -36,18 +36,46 @@ import subprocess
 import sys
 import time
 from collections import deque
-from typing import Callable
+from collections.abc import Callable
 
 from flightsw.config_schema import ConfigError
-from flightsw.ground_vehicle import (COUNTER_NAMES, COUNTERS_OFFSET, COUNTERS_SIZE, RECORD_MAX,
-                                     REPLY_SIZE, REQUEST_SIZE, RESULT_FAILED, SHM_SIZE,
-                                     STATE_OFFSET, STATE_SIZE, STREAMS_OFFSET, STREAMS_SIZE,
-                                     TAG_EVENT, TAG_FAILED, TAG_READY, TAG_REPLY, TAG_REQUEST,
-                                     Reply, VehicleAccess, pack_counters, pack_event, pack_reply,
-                                     pack_request, pack_state, pack_streams, read_crc_region,
-                                     read_request_count, unpack_counters, unpack_event,
-                                     unpack_reply, unpack_request, unpack_state, unpack_streams,
-                                     write_crc_region, write_request_count)
+from flightsw.ground_vehicle import (
+    COUNTER_NAMES,
+    COUNTERS_OFFSET,
+    COUNTERS_SIZE,
+    RECORD_MAX,
+    REPLY_SIZE,
+    REQUEST_SIZE,
+    RESULT_FAILED,
+    SHM_SIZE,
+    STATE_OFFSET,
+    STATE_SIZE,
+    STREAMS_OFFSET,
+    STREAMS_SIZE,
+    TAG_EVENT,
+    TAG_FAILED,
+    TAG_READY,
+    TAG_REPLY,
+    TAG_REQUEST,
+    Reply,
+    VehicleAccess,
+    pack_counters,
+    pack_event,
+    pack_reply,
+    pack_request,
+    pack_state,
+    pack_streams,
+    read_crc_region,
+    read_request_count,
+    unpack_counters,
+    unpack_event,
+    unpack_reply,
+    unpack_request,
+    unpack_state,
+    unpack_streams,
+    write_crc_region,
+    write_request_count,
+)
 
 _log = logging.getLogger("flightsw.ground_link")
 

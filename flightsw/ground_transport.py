@@ -10,7 +10,8 @@ import logging
 import os
 import socket
 import time
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 from flightsw.config_schema import ConfigError
 

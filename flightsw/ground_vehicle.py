@@ -43,7 +43,8 @@ from __future__ import annotations
 import struct
 import time
 import zlib
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 from flightsw.config_schema import ConfigError
 from flightsw.ground_transport import parse_ground_url

@@ -29,7 +29,8 @@ framing; :mod:`flightsw.ground_link` carries it.
 from __future__ import annotations
 
 import math
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 from flightsw.flight_config import CONTROL_LAWS
 from flightsw.modes import Mode

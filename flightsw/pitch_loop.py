@@ -20,7 +20,7 @@ import logging
 import math
 import time
 from collections import deque
-from typing import Callable
+from collections.abc import Callable
 
 from flightsw.control_law import ControllerState, PitchController
 from flightsw.flight_config import reference_at

@@ -21,8 +21,8 @@ import control
 import numpy as np
 
 from flightsw.airframe_config import AirframeConfig
-from flightsw.design import DmpfcDesign
 from flightsw.control_law import build_controller
+from flightsw.design import DmpfcDesign
 from flightsw.linear_model import actuator_tf, body_coefficients, body_rate_tf, delay_tf, gyro_tf
 
 

@@ -16,7 +16,7 @@ import os
 import shutil
 import subprocess
 import sys
-from typing import Sequence
+from collections.abc import Sequence
 
 from flightsw.can_bus import private_network_namespace
 

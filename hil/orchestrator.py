@@ -52,8 +52,12 @@ from typing import Any
 
 import numpy as np
 
-from flightsw.can_bus import (DEFAULT_UDP_MULTICAST_GROUP, BusUnavailableError, choose_default_bus,
-                              private_network_namespace)
+from flightsw.can_bus import (
+    DEFAULT_UDP_MULTICAST_GROUP,
+    BusUnavailableError,
+    choose_default_bus,
+    private_network_namespace,
+)
 from flightsw.config_schema import ConfigError
 from hil.scenario import Scenario, evaluate_acceptance, first_step, flatten_overrides, load_scenario
 

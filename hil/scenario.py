@@ -44,9 +44,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from flightsw.config_schema import ConfigError, build_section, load_toml, spec
 
@@ -141,7 +142,7 @@ class Scenario:
     flight_overrides: Mapping[str, Any]
     airframe_overrides: Mapping[str, Any]
 
-    def with_changes(self, **changes) -> "Scenario":
+    def with_changes(self, **changes) -> Scenario:
         """A copy with fields replaced (``--duration`` and friends of ``hil run``), re-checked."""
         new = dataclasses.replace(self, **changes)
         _check_consistency(new, new.source)

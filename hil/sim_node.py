@@ -59,8 +59,16 @@ import numpy as np
 
 from flightsw.airframe_config import AirframeConfig, load_airframe
 from flightsw.can_bus import BusUnavailableError, choose_default_bus, open_bus
-from flightsw.can_frames import (CODEC, FIN_CMD_ID, FIN_POS_ID, GYRO_PITCH_RATE_ID, FrameReceiver,
-                                 NodeId, NodeState, node_status_id)
+from flightsw.can_frames import (
+    CODEC,
+    FIN_CMD_ID,
+    FIN_POS_ID,
+    GYRO_PITCH_RATE_ID,
+    FrameReceiver,
+    NodeId,
+    NodeState,
+    node_status_id,
+)
 from flightsw.config_schema import ConfigError
 from sim.plant import Plant
 

@@ -25,9 +25,9 @@ import numpy as np
 
 from flightsw.airframe_config import AirframeConfig, load_airframe
 from flightsw.config_schema import ConfigError
+from hil.linear_analysis import case_stability
 from hil.metrics import VIBRATION_CUTOFF_HZ, VIBRATION_WINDOW_S, json_safe, step_metrics
 from hil.offline import StepScenario, Trace, open_loop_step, run_closed_loop
-from hil.linear_analysis import case_stability
 from sim.dispersion import case_fractions, grid_case_name
 
 LAWS = ("dmpfc", "compensator")

@@ -45,7 +45,7 @@ class ActuatorParams:
     fin_limit_rad: float
 
     @classmethod
-    def from_config(cls, cfg: dict) -> "ActuatorParams":
+    def from_config(cls, cfg: dict) -> ActuatorParams:
         """Pick [actuator] from the whole parsed TOML; corners in Hz become tau = 1/(2 pi f)."""
         act = cfg["actuator"]
         return cls(

@@ -23,8 +23,8 @@ C_Ma is taken from the config (Eq. 4), not recomputed from Eq. 5.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 State = tuple[float, float, float, float]
 FastDerivatives = Callable[[float, float, float, float, float], tuple[float, float, float]]
@@ -72,7 +72,7 @@ class AirframeParams:
     drag_coefficient: float
 
     @classmethod
-    def from_config(cls, cfg: dict) -> "AirframeParams":
+    def from_config(cls, cfg: dict) -> AirframeParams:
         """Pick [environment] and [airframe] from the whole parsed airframe TOML."""
         env = cfg["environment"]
         air = cfg["airframe"]

@@ -52,7 +52,7 @@ class GyroParams:
     range_rad_s: float = math.inf
 
     @classmethod
-    def from_config(cls, cfg: dict) -> "GyroParams":
+    def from_config(cls, cfg: dict) -> GyroParams:
         """Pick [gyro] from the whole parsed TOML; Hz becomes rad/s.
 
         The optional keys noise_density_rad_s_sqrt_hz, noise_std_rad_s,

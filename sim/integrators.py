@@ -143,7 +143,7 @@ class DiscreteThirdOrder:
         self.x0 = self.x1 = self.x2 = 0.0
 
     @classmethod
-    def zoh(cls, a, b, c, sample_time_s: float) -> "DiscreteThirdOrder":
+    def zoh(cls, a, b, c, sample_time_s: float) -> DiscreteThirdOrder:
         """Discretise continuous (A, B, C) with a zero-order hold at sample_time_s."""
         ad, bd = zoh_discretise(a, b, sample_time_s)
         return cls(ad, bd, c)

@@ -95,7 +95,7 @@ class Plant:
         dispersion_case: str = "nominal",
         with_delay: bool = False,
         **options,
-    ) -> "Plant":
+    ) -> Plant:
         """Build from the whole parsed airframe TOML.
 
         Parameters

@@ -11,8 +11,7 @@ from pathlib import Path
 import can
 
 from flightsw.can_bus import open_bus
-from flightsw.can_frames import (CODEC, FIN_CMD_ID, FrameReceiver, GYRO_PITCH_RATE_ID, NodeId,
-                                 node_status_id)
+from flightsw.can_frames import CODEC, FIN_CMD_ID, GYRO_PITCH_RATE_ID, FrameReceiver, NodeId, node_status_id
 
 REPO = Path(__file__).resolve().parent.parent
 SIL_SETS = ("realtime.sched_fifo_priority=0", "realtime.lock_memory=false")
@@ -104,6 +103,14 @@ class FlightSoftwareUnderTest:
             if msg is not None and msg.arbitration_id == FIN_CMD_ID:
                 out.append((time.monotonic(), CODEC.decode_fin_frame(msg.data)))
         return out
+
+    def drain_until_exit(self, timeout_s: float = 20.0) -> list:
+        """Collect FIN_CMD frames until the process has exited, and a little after."""
+        out = []
+        end = time.monotonic() + timeout_s
+        while self.proc.poll() is None and time.monotonic() < end:
+            out += self.drain(0.05)
+        return out + self.drain(0.1)
 
     def stop(self, sig=signal.SIGTERM, timeout_s: float = 20.0) -> tuple[int, str, str]:
         if self.proc.poll() is None:

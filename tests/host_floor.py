@@ -76,3 +76,37 @@ def cpu_time_s(pid: int) -> float:
     with open(f"/proc/{pid}/stat") as f:
         fields = f.read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+class MachineFloor:
+    """`flightsw.sleep_floor` on every CPU at once, beside a run of the flight
+    software: the machine's own stalls in that window, whichever CPU they hit.
+
+    Use as a context manager around the run; `result` sums the CPUs' slips
+    and stalls and takes the worst percentiles.
+    """
+
+    def __init__(self, duration_s: float, priority: int = 80) -> None:
+        import os
+        import subprocess
+        import sys
+        self._procs = [subprocess.Popen(
+            [sys.executable, "-m", "flightsw.sleep_floor", "--duration", str(duration_s),
+             "--priority", str(priority), "--cpu", str(cpu), "--json"],
+            stdout=subprocess.PIPE, text=True) for cpu in sorted(os.sched_getaffinity(0))]
+        self._result: dict | None = None
+
+    def __enter__(self) -> MachineFloor:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import json
+        results = [json.loads(p.communicate(timeout=600)[0]) for p in self._procs]
+        self._result = {key: (sum if key in ("cycles", "slips", "stalls", "long_stalls") else max)(
+            r[key] for r in results) for key in results[0] if key != "policy"}
+        self._result["policy"] = results[0]["policy"]
+
+    @property
+    def result(self) -> dict:
+        assert self._result is not None, "the floor is read after its window"
+        return self._result

@@ -367,7 +367,8 @@ def test_receiver_accepts_and_counts_each_rejection_kind():
 
     # Only accepted frames advance the counter: seq 11 was dropped, 12 is a gap of one.
     assert rx.accept(0x100, cf.encode_gyro_pitch_rate(-0.5, 12)).seq == 12
-    _expect(rx.counters(), accepted=2, unknown_id=3, length=2, crc=1, stale_counter=1, range=1, seq_gap=1, frames_lost=1)
+    _expect(rx.counters(), accepted=2, unknown_id=3, length=2, crc=1, stale_counter=1, range=1, seq_gap=1,
+            frames_lost=1)
 
 
 def test_receiver_range_checks_fins_and_node_state():

@@ -8,8 +8,17 @@ import pytest
 
 from flightsw.airframe_config import DmpfcTuning, load_airframe
 from flightsw.config_schema import ConfigError
-from flightsw.design import (PAPER_K_XM1, DesignError, DiscreteModel, decompose, design_dmpfc,
-                             discretise, dmpfc_gains, gains_in_basis, ss_zoh_basis_transform)
+from flightsw.design import (
+    PAPER_K_XM1,
+    DesignError,
+    DiscreteModel,
+    decompose,
+    design_dmpfc,
+    discretise,
+    dmpfc_gains,
+    gains_in_basis,
+    ss_zoh_basis_transform,
+)
 from flightsw.design_report import design_report
 from flightsw.linear_model import design_model_polynomials
 

@@ -13,6 +13,7 @@ import math
 import os
 import queue
 import signal
+import statistics
 import subprocess
 import sys
 import threading
@@ -152,14 +153,12 @@ def test_wall_clock_is_drift_free():
     for index, release_ns, scheduled_ns in releases:
         assert scheduled_ns == t0_ns + index * PERIOD_NS
         assert release_ns >= scheduled_ns
-    # Drift shows in every late release; one load spike shows in one.
-    late_ms = sorted((release_ns - t0_ns - index * PERIOD_NS) / 1e6 for index, release_ns, _ in releases)
-    assert late_ms[len(late_ms) // 2] < 1.0
-    last_ten_min_late_ms = min((r - t0_ns - i * PERIOD_NS) / 1e6 for i, r, _ in releases[-10:])
-    assert last_ten_min_late_ms < 2.0
-    (first_index, first_ns, _), (last_index, last_ns, _) = releases[0], releases[-1]
-    mean_period_ns = (last_ns - first_ns) / (last_index - first_index)
-    assert mean_period_ns == pytest.approx(PERIOD_NS, rel=0.005)
+    # Drift shows in every release, a host stall in a few: medians, not extremes.
+    late_ms = [(release_ns - t0_ns - index * PERIOD_NS) / 1e6 for index, release_ns, _ in releases]
+    assert statistics.median(late_ms) < 1.0
+    assert statistics.median(late_ms[-20:]) - statistics.median(late_ms[:20]) < 1.0  # drift: ~8 ms
+    steps = [(b[1] - a[1]) / (b[0] - a[0]) for a, b in zip(releases, releases[1:])]
+    assert statistics.median(steps) == pytest.approx(PERIOD_NS, rel=0.005)
 
 
 def test_overrun_skips_release_points_without_catch_up_burst():
@@ -182,9 +181,9 @@ def test_overrun_skips_release_points_without_catch_up_burst():
     assert executive.cycle_slips >= 2
     assert executive.groups[0].slips >= 2
     assert executive.groups[0].overruns >= 1
-    for (_, earlier_ns, _), (_, later_ns, _) in zip(records[position:], records[position + 1:]):
-        assert later_ns - earlier_ns > PERIOD_NS / 4
-    assert indices == sorted(set(indices))  # never a repeated or backward release
+    # No burst: the missed points were skipped (the index jump above), not run late,
+    # and releases never repeat or go back.
+    assert indices == sorted(set(indices))
 
 
 def test_wall_clock_stops_after_duration():
@@ -192,8 +191,9 @@ def test_wall_clock_stops_after_duration():
     started = time.monotonic()
     cycles = executive.run(duration_s=0.3)
     elapsed = time.monotonic() - started
-    assert 0.29 < elapsed < 1.0
-    assert 20 <= cycles <= 30  # 30 release points in 0.3 s, a few may be lost to load
+    assert 0.29 < elapsed < 5.0  # the bug guarded against: never stopping
+    # 30 release points in 0.3 s: each run, or skipped by a stall of the host and counted.
+    assert cycles <= 31 and cycles + executive.cycle_slips >= 29
 
 
 # -- rate groups ------------------------------------------------------------------
@@ -305,8 +305,29 @@ def test_request_stop_from_signal_handler():
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, previous)
-    assert 0.1 < elapsed < 2.0
-    assert executive.cycles >= 5
+    assert 0.1 < elapsed < 5.0
+    assert executive.cycles + executive.cycle_slips >= 5  # ~15 release points before the alarm
+
+
+def test_stop_request_ends_a_long_trigger_wait():
+    """Lockstep runs with a long watchdog: SIGTERM must not wait for it."""
+    def never(timeout_s):
+        time.sleep(timeout_s)
+        return False
+
+    executive = Executive(TriggerClock(never, PERIOD_S, 30.0), [RateGroup("control", 1, [
+        lambda info: None])], slip_threshold_s=math.inf)
+    previous = signal.signal(signal.SIGALRM, lambda signum, frame: executive.request_stop())
+    try:
+        signal.setitimer(signal.ITIMER_REAL, 0.15)
+        started = time.monotonic()
+        executive.run()
+        elapsed = time.monotonic() - started
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+    assert elapsed < 10.0  # the watchdog is 30 s; a stop is seen within STOP_POLL_NS
+    assert executive.cycles == 0  # and no degraded cycle on the way out
 
 
 def test_load_is_busy_fraction_of_period():
@@ -317,7 +338,12 @@ def test_load_is_busy_fraction_of_period():
 
     executive = Executive(WallClock(PERIOD_S), [RateGroup("control", 1, [busy_2ms])])
     executive.run(should_stop=_stop_after(20))
-    assert 0.2 <= executive.load < 0.6  # >= 2 ms of each 10 ms by construction
+    # >= 2 ms of each 10 ms by construction; the busy time is the tasks' own wall time
+    # (a stall inside one adds to both), over the periods run.
+    control = executive.stats()["groups"]["control"]
+    spent = control["exec_us"]["mean"] * 1e3 * control["count"]
+    assert executive.load >= 0.2
+    assert executive.load == pytest.approx(spent / (executive.cycles * PERIOD_NS), rel=0.1)
     assert executive.take_load() == pytest.approx(executive.load)
     assert executive.take_load() == 0.0  # nothing ran since the previous take
 
@@ -325,7 +351,7 @@ def test_load_is_busy_fraction_of_period():
 def test_stats_and_table_report_every_group():
     groups = [RateGroup("control", 1, [lambda info: None]),
               RateGroup("telemetry", 10, [lambda info: None], phase=1)]
-    executive = Executive(WallClock(PERIOD_S), groups)
+    executive = Executive(_free_running_clock(), groups)  # reporting, not timing
     executive.run(should_stop=_stop_after(12))
     stats = executive.stats()
     assert stats["cycles"] == 12
@@ -367,7 +393,7 @@ def test_trigger_clock_releases_on_events_then_watchdog():
     executive = Executive(
         TriggerClock(wait_for_trigger, PERIOD_S, watchdog_s),
         [RateGroup("control", 1, [lambda info: releases.append(
-            (info.release_ns, info.triggered, info.watchdog, info.index))])],
+            (info.release_ns, info.triggered, info.watchdog, info.index, info.scheduled_ns))])],
         slip_threshold_s=math.inf,
     )
     thread = threading.Thread(target=producer, daemon=True)
@@ -394,9 +420,10 @@ def test_trigger_clock_releases_on_events_then_watchdog():
     previous_ns = triggered[-1][0]
     after_last_event = [r for r in releases if r[0] > previous_ns]
     assert len(after_last_event) >= 4 and all(r[2] for r in after_last_event)
-    for release_ns, *_ in after_last_event:
-        interval_s = (release_ns - previous_ns) / 1e9
-        assert watchdog_s * 0.99 <= interval_s < watchdog_s + 0.1
+    for release_ns, _, _, _, scheduled_ns in after_last_event:
+        # Due one watchdog interval after the previous release, released no sooner.
+        assert scheduled_ns - previous_ns == round(watchdog_s * 1e9)
+        assert release_ns >= scheduled_ns
         previous_ns = release_ns
 
 

@@ -22,6 +22,7 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from test_ground_link import KEY, START_TIMEOUT_S, GroundStation, GyroPlayer, _text  # noqa: E402
 
 from flightsw import ground_vehicle as gv  # noqa: E402
 from flightsw.config_schema import ConfigError  # noqa: E402
@@ -30,7 +31,6 @@ from flightsw.ground_process import GroundPort, RemoteVehicle  # noqa: E402
 from flightsw.mavlink_signing import install_signing, write_signing_key  # noqa: E402
 from flightsw.modes import Mode  # noqa: E402
 from flightsw.topology import build_flight_software  # noqa: E402
-from test_ground_link import KEY, START_TIMEOUT_S, GroundStation, GyroPlayer, _text  # noqa: E402
 
 
 def _flight_software(name: str, url: str, **overrides):
@@ -59,6 +59,13 @@ def _fly_until(fs, gs, predicate, timeout_s=5.0, gyro=None, seen=None):
         if found is not None:
             return found
     return None
+
+
+def _wait_until(predicate, what: str, timeout_s: float = 10.0, poll_s: float = 0.02) -> None:
+    end = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < end, f"timed out after {timeout_s} s waiting for {what}"
+        time.sleep(poll_s)
 
 
 def _is(kind, where=lambda m: True):
@@ -170,22 +177,19 @@ def test_ground_link_process_is_restarted_after_a_crash(port):
     assert _fly_until(fs, gs, _is("HEARTBEAT"), START_TIMEOUT_S) is not None
     first = g.pid
     old_port = g.local_port
-    time.sleep(0.2)  # the ground side publishes its counters 10 times a second
+    # The ground side publishes its counters 10 times a second.
+    _wait_until(lambda: g.counters()["tx_messages"] > 0, "counters published")
     sent_before = g.counters()["tx_messages"]
-    assert sent_before > 0
     os.kill(first, signal.SIGKILL)
     deadline = time.monotonic() + 5
-    slowest_check_s = 0.0
     while g.pid == first and time.monotonic() < deadline:
         fs.loop(None)
         g(None)  # publishing into memory nobody reads: nothing breaks
-        t0 = time.monotonic()
         g.check()
-        slowest_check_s = max(slowest_check_s, time.monotonic() - t0)
         time.sleep(0.01)
     assert g.pid not in (None, first) and g.restarts == 1
-    # The restart does not wait for the new process (its start takes ~1 s): the loop keeps its period.
-    assert slowest_check_s < 0.3, slowest_check_s
+    # The restart does not wait for the new process: check() returned before its start record.
+    assert g._starting
     assert any("ground link process exited" in text for _, text in fs.loop.events)
     # Telemetry flows again from the new process, from the same port, and it still answers.
     while g._starting and time.monotonic() < deadline + START_TIMEOUT_S:
@@ -393,7 +397,8 @@ def test_a_restarted_link_refuses_a_replay_of_what_the_old_one_accepted(tmp_path
         assert _fly_until(fs, gs, _is("PARAM_VALUE", lambda m: _text(m.param_id) == "PITCH_REF_RAD"))
         assert fs.loop.reference_override == pytest.approx(0.03)
         fs.loop.reference_override = None  # so that an accepted replay would show
-        time.sleep(0.3)  # the ground side publishes its signed streams 10 times a second
+        # The ground side publishes its signed streams 10 times a second.
+        _wait_until(lambda: g._signing_streams(), "signed streams published")
         first = g.pid
         os.kill(first, signal.SIGKILL)
         deadline = time.monotonic() + START_TIMEOUT_S
@@ -404,13 +409,18 @@ def test_a_restarted_link_refuses_a_replay_of_what_the_old_one_accepted(tmp_path
             time.sleep(0.02)
         assert _fly_until(fs, gs, _is("HEARTBEAT"), START_TIMEOUT_S) is not None
         gs.send_raw(signed_set)  # the same bytes again, to the new process
-        for _ in range(100):
+
+        def refused() -> bool:
             fs.loop(None)
             g(None)
             gs.poll(0.01)
-        time.sleep(0.2)
+            return g.counters()["bad_signature_rejected"] >= 1
+        _wait_until(refused, "the replay refused", poll_s=0.0)
+        for _ in range(20):  # a request it let through would be served within these calls
+            fs.loop(None)
+            g(None)
+            gs.poll(0.01)
         assert fs.loop.reference_override is None
-        assert g.counters()["bad_signature_rejected"] >= 1
     finally:
         gyro.close()
         fs.close()

@@ -8,11 +8,11 @@ is right and disagree exactly where it is misprinted.
 import dataclasses
 
 import pytest
+from test_sim_models import _rate_transfer_function
 
 from flightsw.airframe_config import load_airframe
 from flightsw.linear_model import body_coefficients
 from sim.airframe import AirframeParams
-from test_sim_models import _rate_transfer_function
 
 
 @pytest.fixture(scope="module")

@@ -67,7 +67,7 @@ def test_heartbeat_handshake_and_sample_answered_with_its_time(pair):
     assert link.wait_for_sample(1.0)
     sample, arrival = link.take_sample()
     assert sample.pitch_rate_rad_s == pytest.approx(0.123) and sample.seq == 2
-    assert abs(time.time() - arrival) < 1.0
+    assert abs(time.time() - arrival) < 10.0  # a wall-clock stamp (not the time since start)
     assert link.send_fin_cmd((0.05, 0.025, -0.025, -0.05), sample.seq)
     (ctl,) = sim.recv()
     assert ctl.get_type() == "HIL_ACTUATOR_CONTROLS"

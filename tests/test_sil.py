@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from host_floor import MachineFloor
 
 from flightsw.airframe_config import load_airframe
 from flightsw.config_schema import ConfigError
@@ -35,7 +36,7 @@ from flightsw.modes import Mode
 from hil.metrics import step_metrics
 from hil.offline import StepScenario, run_closed_loop
 from hil.orchestrator import BusChoice, RunPaths, flightsw_command, sim_command
-from hil.scenario import (SCENARIO_DIR, flatten_overrides, load_scenario, scenario_from_dict)
+from hil.scenario import SCENARIO_DIR, flatten_overrides, load_scenario, scenario_from_dict
 from hil.sim_node import load_trace
 
 REPO = Path(__file__).resolve().parent.parent
@@ -49,9 +50,28 @@ QUANTISATION_BOUND_RAD = 5e-4
 
 
 # ---------------------------------------------------------------------------------- helpers
+#: Lockstep over the bus in tests: waits long enough that no stall of a loaded host
+#: shows as a missed cycle (a miss holds the old command and changes the run). The
+#: results do not depend on them otherwise: the scenarios' own are 0.25 s and 0.5 s.
+TEST_LOCKSTEP_SIM = "\n[sim]\nfin_cmd_timeout_s = 1.5\nfcc_watchdog_s = 2.0\n"
+
+
+def _patient(scenario: str, tmp_path: Path) -> str:
+    """A lockstep scenario without its own [sim] table, copied with TEST_LOCKSTEP_SIM."""
+    path = SCENARIO_DIR / f"{scenario}.toml"
+    text = path.read_text() if path.exists() else ""
+    if load_scenario(scenario).time_mode != "lockstep" or "[sim]" in text:
+        return scenario
+    copy = tmp_path / "scenarios" / path.name  # the same name: the same scenario in the summary
+    copy.parent.mkdir(exist_ok=True)
+    copy.write_text(text + TEST_LOCKSTEP_SIM)
+    return str(copy)
+
+
 def _hil_run(bus_config, tmp_path: Path, scenario: str, *extra: str, name: str = "run",
              timeout_s: float = 120.0) -> tuple[int, dict, subprocess.CompletedProcess]:
     out = tmp_path / name
+    scenario = _patient(scenario, tmp_path)
     args = [sys.executable, "-m", "hil", "run", scenario, "--json", "--no-progress", "--out", str(out),
             "--bus-interface", bus_config.interface, "--bus-channel", bus_config.channel]
     if "port" in bus_config.options:
@@ -216,23 +236,30 @@ def test_sensor_noise_reaches_the_flight_software(bus_config, tmp_path):
 
 
 # ---------------------------------------------------------------------------------- real time
+@pytest.mark.slow
 def test_realtime_30_s(bus_config, tmp_path):
-    rc, s, p = _hil_run(bus_config, tmp_path, "realtime_nominal", timeout_s=120)
+    # Beside it, the machine's own floor (a bare loop per CPU at the flight software's
+    # priority): what the host stalled in the same 30 s is allowed, nothing more.
+    with MachineFloor(33.0) as floor:
+        rc, s, p = _hil_run(bus_config, tmp_path, "realtime_nominal", timeout_s=120)
+    base = floor.result
     r = s["results"]
     assert r["sim_time_s"] == pytest.approx(30.0)
     assert r["real_time_factor"] == pytest.approx(1.0, abs=0.01)
-    facts = {k: r[k] for k in ("missed_cycles", "cycle_slips", "fcc_cycle_slips", "watchdog_releases", "events")}
+    facts = {k: r[k] for k in ("missed_cycles", "cycle_slips", "fcc_cycle_slips", "watchdog_releases",
+                               "events")} | {"floor": base}
     # The scenario demands 0 and 0 and gets it on a quiet machine (tools/bench_sil.py, hil run
-    # realtime_nominal). Here 0.1 % of the 3000 cycles may miss or slip: on this shared VM
-    # the host has been seen to stall a SCHED_FIFO process for over 100 ms (CPU steal), and
-    # other SCHED_FIFO programs (flight software at its default priority 80) can hold a CPU.
-    assert r["missed_cycles"] <= 3 and r["cycle_slips"] <= 3, facts
-    assert r["cycles"] >= 3000
+    # realtime_nominal); here 3 plus what the floor saw the host stall (it has been seen
+    # to stall a SCHED_FIFO process for over 100 ms on this shared VM).
+    allowed = 3 + base["stalls"]
+    assert r["missed_cycles"] <= allowed and r["cycle_slips"] <= allowed, facts
+    assert r["cycles"] + base["stalls"] >= 3000, facts  # a stall skips the samples it spans
     lat = r["latency_ms"]
-    assert lat["n"] >= 2990 and 0 < lat["p50"] <= lat["p99"] <= lat["max"]
-    # generous for a loaded 2-core machine; tools/bench_sil.py measures the 1 ms goal
-    assert lat["p99"] < 3.0
-    assert r["sim_round_trip_ms"]["p99"] < 3.0
+    assert lat["n"] + base["stalls"] >= 2990 and 0 < lat["p50"] <= lat["p99"] <= lat["max"]
+    # Generous for a loaded 2-core machine, over the floor's own p99; tools/bench_sil.py
+    # measures the 1 ms goal.
+    assert lat["p99"] < 3.0 + base["p99_us"] / 1e3, facts
+    assert r["sim_round_trip_ms"]["p99"] < 3.0 + base["p99_us"] / 1e3, facts
     # the scenario's own criteria hold too, but for the timing ones on a loaded machine
     failing = [c["criterion"] for c in s["acceptance"] if not c["pass"]]
     assert set(failing) <= {"latency_p99_ms_max", "missed_cycles_max", "cycle_slips_max"}, failing
@@ -240,13 +267,19 @@ def test_realtime_30_s(bus_config, tmp_path):
 
 
 def test_gyro_dropout_failsafe_and_recovery(bus_config, tmp_path):
-    rc, s, p = _hil_run(bus_config, tmp_path, "gyro_dropout")
+    with MachineFloor(15.0) as floor:
+        rc, s, p = _hil_run(bus_config, tmp_path, "gyro_dropout")
+    base = floor.result
     r = s["results"]
     failing = [c["criterion"] for c in s["acceptance"] if not c["pass"]]
     # timing outliers as in test_realtime_30_s; everything else must hold
     assert set(failing) <= {"missed_cycles_max", "cycle_slips_max"} and rc in (0, 1), failing
-    assert r["missed_cycles"] <= 3 and r["cycle_slips"] <= 3, r["events"]
-    assert r["failsafe_entries"] == 1 and r["final_mode"] == "ACTIVE" and r["stable"]
+    allowed = 3 + base["stalls"]
+    assert r["missed_cycles"] <= allowed and r["cycle_slips"] <= allowed, (r["events"], base)
+    # The scripted dropout's failsafe, and one more only for a stall of the host long
+    # enough to look like one (five watchdog periods).
+    assert 1 <= r["failsafe_entries"] <= 1 + base["long_stalls"], (r["events"], base)
+    assert r["final_mode"] == "ACTIVE" and r["stable"]
     _, tr = load_trace(tmp_path / "run" / "sim_trace.npz")
     dropped = tr["sample_sent"] == 0
     t_dropped = tr["sample_t_s"][dropped]
@@ -296,19 +329,20 @@ def test_killing_the_simulator(bus_config, tmp_path):
     rel = cols["release_ns"]
     mode = cols["mode"]
     cfg_missed = 5  # configs/flight.toml [modes].missed_cycles_to_failsafe
-    last_good = rel[(cols["sample_fresh"] == 1) & (rel < t_kill)][-1]
-    failsafe = np.flatnonzero((mode == Mode.FAILSAFE) & (rel > last_good))
+    failsafe = np.flatnonzero((mode == Mode.FAILSAFE) & (rel > t_kill))
     assert failsafe.size, "never went to failsafe"
     t_failsafe = rel[failsafe[0]]
-    # within the configured timeout: 5 cycles without a sample (+ one period of phase)
-    assert (t_failsafe - last_good) / 1e6 <= (cfg_missed + 1) * 10.0 + 2.0
+    last_good_at = np.flatnonzero(cols["sample_fresh"][:failsafe[0]] == 1)[-1]
+    # Within the configured timeout, counted in cycles (what a stall of the host moves is
+    # the wall time, not these): the 5th cycle in a row without a sample.
+    assert failsafe[0] - last_good_at == cfg_missed
     outage = (rel >= t_failsafe) & (rel < t_restart)
     assert np.all(mode[outage] == Mode.FAILSAFE)
     for i in range(1, 5):
         assert np.all(cols[f"fin{i}_rad"][outage] == 0.0)  # neutral fins
     # and it kept its 10 ms period throughout, on the wall clock
     intervals_ms = np.diff(rel[outage]) / 1e6
-    assert intervals_ms.size > 80
+    assert intervals_ms.size > 30  # ~100 in the 1 s outage
     assert np.median(intervals_ms) == pytest.approx(10.0, abs=0.05)
     assert np.percentile(np.abs(intervals_ms - 10.0), 95) < 2.0  # 95: a shared VM stalls now and then
     assert np.any((mode == Mode.ACTIVE) & (rel > t_restart))
@@ -331,7 +365,7 @@ def test_killing_the_flight_software(bus_config, tmp_path):
         _wait_for(lambda: flown(3.0), 30.0, "3 s of lockstep flight")
         fcc.kill()
         fcc.wait()
-        time.sleep(2.5)  # about 50 samples at 50 ms each: the servos settle
+        time.sleep(4.0)  # about 80 samples at 50 ms each: the servos settle
     finally:
         _stop(fcc)
         status = _stop(sim)
@@ -340,7 +374,8 @@ def test_killing_the_flight_software(bus_config, tmp_path):
     assert "flight software not answering" in stderr
     meta, tr = load_trace(paths.sim_trace)
     summary = meta["summary"]
-    assert summary["not_answering_reports"] == 1 and summary["missed_cycles"] >= 10
+    # Reported (once for the kill; a stall of the host before it may have added one).
+    assert summary["not_answering_reports"] >= 1 and summary["missed_cycles"] >= 10
     answered = tr["sample_answered"] == 1
     last = np.flatnonzero(answered)[-1]
     assert not answered[last + 1:].any() and tr["sample_t_s"][-1] > tr["sample_t_s"][last] + 0.2

@@ -207,7 +207,7 @@ def _piecewise_ivp(rhs, y0, boundaries, inputs, sample_times):
             continue
         inside = [t for t in sample_times if t0 < t <= t1]
         t_eval = sorted(set(inside) | {t1})
-        sol = solve_ivp(lambda t, x: rhs(x, u), (t0, t1), y, method="DOP853",
+        sol = solve_ivp(lambda t, x, u=u: rhs(x, u), (t0, t1), y, method="DOP853",
                         rtol=1e-10, atol=1e-12, t_eval=t_eval)
         assert sol.success, sol.message
         for t, col in zip(sol.t, sol.y.T):

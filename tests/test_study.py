@@ -9,8 +9,8 @@ import pytest
 
 from flightsw.airframe_config import load_airframe
 from hil.linear_analysis import case_stability
-from hil.offline import StepScenario, run_closed_loop
 from hil.metrics import step_metrics
+from hil.offline import StepScenario, run_closed_loop
 
 REQUIRED = ("stable", "settling_time_s", "overshoot_pct", "rise_time_s", "vibration_index",
             "max_fin_rate_rad_s")

@@ -89,7 +89,8 @@ def _cantools_paths(db):
             return None
         last[frame_id] = s["seq"]
         return cf.GyroSample(
-            s["pitch_rate"], s["seq"], bool(s["status_valid"]), bool(s["status_sensor_fault"]), bool(s["status_over_range"])
+            s["pitch_rate"], s["seq"], bool(s["status_valid"]), bool(s["status_sensor_fault"]),
+            bool(s["status_over_range"])
         )
 
     def decode_fins(frame_id, data):

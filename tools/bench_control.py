@@ -63,7 +63,7 @@ def main() -> None:
 
     def float_loop(n):
         x = 0.0
-        for i in range(n):
+        for _ in range(n):
             x = x * 0.5 + 1.0
 
     a = np.array([[0.9, 0.1], [0.0, 0.8]])

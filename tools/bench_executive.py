@@ -9,9 +9,10 @@ in the same table with the ratio executive / cyclictest.
 
 Both measure the same quantity: actual release minus scheduled release on an
 absolute CLOCK_MONOTONIC grid (cyclictest sleeps with clock_nanosleep
-TIMER_ABSTIME; rt-tests before 2.0 needed -n for that, added when required). cyclictest is C with no spin, so it shows what the kernel and
-machine allow; the executive adds Python's overhead and removes most wake-up
-latency by busy-spinning the last ``--spin-us``.
+TIMER_ABSTIME; rt-tests before 2.0 needed -n for that, added when required).
+cyclictest is C with no spin, so it shows what the kernel and machine allow;
+the executive adds Python's overhead and removes most wake-up latency by
+busy-spinning the last ``--spin-us``.
 
 By default the two run one after the other (cyclictest first), not at the
 same time: at the same SCHED_FIFO priority on a 2-core machine each would
