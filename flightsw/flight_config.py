@@ -93,9 +93,9 @@ class MavlinkSection:
     # "separate": the ground link runs in its own process, fed from shared
     # memory (flightsw.ground_process); "inline": in the telemetry group.
     process: str = spec(choices=("separate", "inline"), default="separate")
-    # UDP receive buffer asked of the kernel (SO_RCVBUF; 0: its default, capped
-    # by net.core.rmem_max): what a burst may queue before the port is read.
-    rx_buffer_bytes: int = spec(ge=0, le=64 * 1024 * 1024, default=0)
+    # UDP receive buffer asked of the kernel (0: its default): what a burst,
+    # or a flood while this process waits for a CPU, may queue before it is read.
+    rx_buffer_bytes: int = spec(ge=0, le=64 * 1024 * 1024, default=1024 * 1024)
     # Bad datagrams (serial: reads of garbage without a frame) in one second
     # above which the port is flooded: said once, and while it lasts datagrams
     # from other addresses than the station's are dropped unread (unsigned

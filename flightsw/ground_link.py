@@ -513,9 +513,11 @@ class GroundLink:
         self.reader = FrameReader(self._handlers, self.transport.datagram, self.signing)
         self.flood = FloodDetector(settings.flood_bad_per_s, self._report, clock_ns())
         self.rx_bad_datagrams = 0
-        _log.info("ground link %s: %d Hz task, %d Hz streams, signing %s",
+        granted = getattr(self.transport, "rx_buffer_granted", None)
+        _log.info("ground link %s: %d Hz task, %d Hz streams, signing %s%s",
                   self.transport.description, self.rate_hz, self.stream_hz,
-                  "on" if self.signing else "off")
+                  "on" if self.signing else "off",
+                  f", receive buffer {granted} bytes" if granted else "")
 
     def _build_schedule(self):
         """One second of ticks: what each sends, and which ticks serve the port.

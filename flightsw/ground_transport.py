@@ -20,6 +20,7 @@ _log = logging.getLogger("flightsw.ground_link")
 RX_DATAGRAM_MAX = 1024        # bytes: a few whole MAVLink packets (<= 280 B each)
 SERIAL_READ_BYTES = 4096      # per read: what a tty buffer holds; 57600 baud brings ~115 B per 20 ms
 SERIAL_REOPEN_S = 2.0
+SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)  # Linux <asm-generic/socket.h>
 
 
 class UdpTransport:
@@ -40,9 +41,13 @@ class UdpTransport:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
         if rx_buffer_bytes:
-            # The kernel caps SO_RCVBUF at net.core.rmem_max and doubles it for
-            # its bookkeeping; rx_buffer_granted says what it gave.
-            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rx_buffer_bytes)
+            # The kernel doubles the size for its bookkeeping and caps SO_RCVBUF at
+            # net.core.rmem_max; SO_RCVBUFFORCE (CAP_NET_ADMIN) is not capped.
+            # rx_buffer_granted says what it gave.
+            try:
+                self.sock.setsockopt(socket.SOL_SOCKET, SO_RCVBUFFORCE, rx_buffer_bytes)
+            except OSError:
+                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rx_buffer_bytes)
         self.rx_buffer_granted = self.sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
         self.listen = mode == "udpin"
         if self.listen:

@@ -147,7 +147,7 @@ class GroundSettings(NamedTuple):
     # a restarted ground-link process starts from them, so no packet it has
     # accepted before can be replayed to it.
     signing_streams: tuple = ()
-    rx_buffer_bytes: int = 0   # UDP SO_RCVBUF asked of the kernel (0: its default)
+    rx_buffer_bytes: int = 0   # UDP receive buffer asked of the kernel (0: its default)
     flood_bad_per_s: int = 50  # bad datagrams a second that make a flood
 
 
