@@ -304,7 +304,6 @@ class FrameReader:
             self._rest = rest[-_MAX_FRAME:]
         return out
 
-
     def _whole_frame_after(self, buf: bytes, start: int, n: int, before: int | None = None
                            ) -> int | None:
         """Where the first whole frame with a good CRC starts at or after ``start``
@@ -409,9 +408,11 @@ class FloodDetector:
         Datagrams dropped unread while flooded (the caller counts them here).
     """
 
-    def __init__(self, limit_per_s: int, report: Callable[[int, str], None], now_ns: int) -> None:
+    def __init__(self, limit_per_s: int, report: Callable[[int, str], None], now_ns: int,
+                 meanwhile: str = "") -> None:
         self.limit = limit_per_s
         self._report = report
+        self._meanwhile = meanwhile  # what the link does while it lasts, for the text
         self.active = False
         self.floods = 0
         self.dropped = 0
@@ -430,8 +431,8 @@ class FloodDetector:
             self._since_ns = now_ns
             self._bad_in_flood = 0
             self._dropped_at_start = self.dropped
-            self._report(4, f"ground rx: flood: over {self.limit} bad datagrams in 1 s; "
-                            f"the station is read first, others are dropped unread")
+            self._report(4, f"ground rx: flood: over {self.limit} bad datagrams in 1 s"
+                            f"{self._meanwhile}")
 
     def roll(self, now_ns: int) -> None:
         """Close the window when its second is over (called every tick)."""
@@ -511,7 +512,9 @@ class GroundLink:
         }
         self._slots, self._serve = self._build_schedule()
         self.reader = FrameReader(self._handlers, self.transport.datagram, self.signing)
-        self.flood = FloodDetector(settings.flood_bad_per_s, self._report, clock_ns())
+        self.flood = FloodDetector(settings.flood_bad_per_s, self._report, clock_ns(),
+                                   "" if self.signing else "; other addresses than the station's "
+                                                           "are dropped unread")
         self.rx_bad_datagrams = 0
         granted = getattr(self.transport, "rx_buffer_granted", None)
         _log.info("ground link %s: %d Hz task, %d Hz streams, signing %s%s",

@@ -64,7 +64,6 @@ from hil.scenario import Scenario, evaluate_acceptance, first_step, flatten_over
 __all__ = ["BusChoice", "choose_bus", "sim_command", "flightsw_command", "RunPaths", "run_scenario",
            "score_run", "format_verdict", "add_arguments", "main"]
 
-REPO = Path(__file__).resolve().parent.parent
 #: flightsw overrides for any SIL run: no real-time privileges needed on a desktop or CI box.
 SIL_FLIGHT_SETS = ("realtime.sched_fifo_priority=0", "realtime.lock_memory=false")
 #: Environment marker of a process re-executed by ``--netns fresh`` (loop guard).
@@ -145,7 +144,8 @@ class RunPaths:
     """Files of one run in ``out_dir``."""
 
     def __init__(self, out_dir: Path) -> None:
-        self.out_dir = Path(out_dir)
+        # Absolute: relative to the caller's working directory, whatever the children's.
+        self.out_dir = Path(out_dir).absolute()
         self.flight_log = self.out_dir / "flight.log"
         self.fcc_summary = self.out_dir / "flightsw_summary.json"
         self.fcc_stderr = self.out_dir / "flightsw.stderr.log"
@@ -345,11 +345,11 @@ def run_scenario(scenario: Scenario, bus: BusChoice, out_dir: Path, *, airframe_
     try:
         # The simulator first: in lockstep it repeats sample 0 until the flight software is up.
         sim = subprocess.Popen(sim_command(scenario, bus, paths, airframe_path, progress_fd=write_fd),
-                               cwd=REPO, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=sim_err,
+                               stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=sim_err,
                                pass_fds=(write_fd,))
         os.close(write_fd)
         write_fd = -1
-        fcc = subprocess.Popen(flightsw_command(scenario, bus, paths, fcc_clock=fcc_clock), cwd=REPO,
+        fcc = subprocess.Popen(flightsw_command(scenario, bus, paths, fcc_clock=fcc_clock),
                                stdin=subprocess.DEVNULL, stdout=fcc_err, stderr=fcc_err)
         try:
             while not progress.ended.wait(0.05):

@@ -385,6 +385,24 @@ def test_killing_the_flight_software(bus_config, tmp_path):
     np.testing.assert_allclose(tr["fins_rad"][-1], held, atol=2e-5)
 
 
+def test_hil_run_from_another_directory_writes_where_the_caller_says(bus_config, tmp_path):
+    """Relative paths on the command line are the caller's, children's too (they ran in
+    the checkout before, and `flightsw run` could not open out/nominal/flight.log)."""
+    args = [sys.executable, "-m", "hil", "run", _patient("nominal", tmp_path), "--duration", "2",
+            "--no-progress", "--out", "rel/out", "--bus-interface", bus_config.interface,
+            "--bus-channel", bus_config.channel]
+    if "port" in bus_config.options:
+        args += ["--bus-port", str(bus_config.options["port"])]
+    caller = tmp_path / "somewhere"
+    caller.mkdir()
+    proc = subprocess.run(args, cwd=caller, capture_output=True, text=True, timeout=120)
+    # Flown and judged (2 s is too short to settle: exit 1); not broken (3).
+    assert proc.returncode in (0, 1), proc.stdout[-2000:] + proc.stderr[-2000:]
+    out = caller / "rel" / "out"
+    assert read_flight_log(out / "flight.log")[1]["cycle"].size > 100
+    assert json.loads((out / "summary.json").read_text())["results"]["cycles"] > 100
+
+
 def test_help_explains_both_commands():
     for cmd in (["sim", "--help"], ["run", "--help"]):
         out = subprocess.run([sys.executable, "-m", "hil", *cmd], cwd=REPO, capture_output=True, text=True,
