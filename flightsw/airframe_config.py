@@ -167,7 +167,7 @@ def airframe_from_dict(raw: Mapping[str, Any], source: str = "<memory>") -> Airf
     tables = dmpfc.get("tunings")
     if not isinstance(tables, Mapping) or not tables:
         raise ConfigError(f"{source}: [dmpfc.tunings.NAME]: at least one tuning table needed")
-    tunings = {name: build_section(DmpfcTuning, table, f"{source}: [dmpfc.tunings.{name}]")
+    tunings: dict[str, DmpfcTuning] = {name: build_section(DmpfcTuning, table, f"{source}: [dmpfc.tunings.{name}]")
                for name, table in tables.items()}
     choice = dmpfc.get("tuning")
     if choice not in tunings:

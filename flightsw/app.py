@@ -63,7 +63,7 @@ def parse_sets(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+def _overrides(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any] | None]:
     ov = parse_sets(args.set)
     if args.can_interface:
         ov.setdefault("bus", {})["interface"] = args.can_interface

@@ -25,10 +25,10 @@ from __future__ import annotations
 
 import math
 import operator
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from enum import IntEnum
 from pathlib import Path
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import cantools
 
@@ -127,9 +127,9 @@ class FinFrame(NamedTuple):
 class NodeStatus(NamedTuple):
     """One NODE_STATUS frame."""
 
-    node: NodeId
+    node: NodeId | int      # a NodeId when decoded; the HIL link fills in plain ints
     uptime_s: int
-    state: NodeState
+    state: NodeState | int  # likewise
     seq: int
 
 
@@ -456,7 +456,8 @@ class FrameCodec:
     def decode_gyro_pitch_rate(self, data: bytes | bytearray) -> GyroSample:
         """Unpack GYRO_PITCH_RATE without integrity checks (see `FrameReceiver`)."""
         self._check_length(data, "GYRO_PITCH_RATE")
-        return self._decode_gyro_u(int.from_bytes(data, "little"), self._g_rate.mask)
+        # raw_limit = the field mask: no raw value is beyond it, so never None
+        return cast(GyroSample, self._decode_gyro_u(int.from_bytes(data, "little"), self._g_rate.mask))
 
     # -- FIN_CMD / FIN_POS ---------------------------------------------------
     def _encode_fins(self, layout: _Layout, fins_rad: Sequence[float], seq: int, fin_limit_rad: float | None) -> bytes:
@@ -525,12 +526,14 @@ class FrameCodec:
             if raw > raw_limit or raw < -raw_limit:
                 return None
             fins.append(raw * scale + offset)
-        return FinFrame(tuple(fins), (u >> self._fin_seq) & 0xFF)
+        # four fin shifts, so four values; no cast on this per-frame path
+        return FinFrame(tuple(fins), (u >> self._fin_seq) & 0xFF)  # type: ignore[arg-type]
 
     def decode_fin_frame(self, data: bytes | bytearray) -> FinFrame:
         """Unpack FIN_CMD or FIN_POS without integrity checks (see `FrameReceiver`)."""
         self._check_length(data, "FIN_CMD/FIN_POS")
-        return self._decode_fins_u(int.from_bytes(data, "little"), self._fin_mask)
+        # raw_limit = the field mask: no raw value is beyond it, so never None
+        return cast(FinFrame, self._decode_fins_u(int.from_bytes(data, "little"), self._fin_mask))
 
     # -- NODE_STATUS -----------------------------------------------------------
     def encode_node_status(self, node: int, uptime_s: int, state: int, seq: int) -> bytes:
@@ -659,7 +662,7 @@ class FrameReceiver:
         self._codec = codec
         self._rate_raw_limit = _raw_limit(self.max_pitch_rate_rad_s, codec._g_rate)
         self._fin_raw_limit = _raw_limit(self.fin_limit_rad, codec._fins[0])
-        decoders = {
+        decoders: dict[int, tuple[int, int, Callable[[int, int], GyroSample | FinFrame | NodeStatus | None]]] = {
             GYRO_PITCH_RATE_ID: (codec._gyro.crc_seed, codec._g_seq, self._checked_gyro),
             FIN_CMD_ID: (codec._fin_cmd.crc_seed, codec._fin_seq, self._checked_fins),
             FIN_POS_ID: (codec._fin_pos.crc_seed, codec._fin_seq, self._checked_fins),

@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
+from typing import cast
 
 import can
 
@@ -81,14 +82,15 @@ class CanDeviceLink:
         if value is None:
             return False
         if msg.arbitration_id == self._gyro_id:
-            self.sample = value
+            self.sample = cast(GyroSample, value)  # the receiver's type for this id
             self.sample_timestamp_s = msg.timestamp
             self._fresh = True
             return True
         if msg.arbitration_id == self._fin_pos_id:
-            self.fin_position = value
+            self.fin_position = cast(FinFrame, value)
             self.fin_position_rx_ns = now_ns
         else:
+            value = cast(NodeStatus, value)
             self.node_status[value.node] = (value, now_ns)
         return False
 
@@ -131,7 +133,7 @@ class CanDeviceLink:
     def send_fin_cmd(self, fins_rad, seq: int) -> bool:
         """Send FIN_CMD; False (counted, logged once) if the bus refused it."""
         msg = self._msg
-        msg.data = self._encode_fin_cmd(fins_rad, seq)
+        msg.data = self._encode_fin_cmd(fins_rad, seq)  # type: ignore[assignment]  # python-can takes bytes too
         return self._send(msg)
 
     def send_fcc_status(self, uptime_s: int, state: int) -> bool:

@@ -149,7 +149,7 @@ class WallClock:
         self.spin_s = float(spin_s)
         self.period_ns = round(period_s * 1e9)
         self.spin_ns = round(spin_s * 1e9)
-        self.t0_ns = None
+        self.t0_ns: int | None = None
         self._next_index = 0
         self._started = False
 
@@ -250,8 +250,8 @@ class TriggerClock:
         self.period_ns = round(period_s * 1e9)
         self.watchdog_ns = round(watchdog_s * 1e9)
         self.trigger_errors = 0
-        self._logged_error_kinds = set()
-        self._last_release_ns = None
+        self._logged_error_kinds: set[str] = set()
+        self._last_release_ns: int | None = None
         self._index = 0
         self._first = True
         self._interrupted = False

@@ -32,7 +32,8 @@ def spec(*, gt=None, ge=None, lt=None, le=None, choices=None, default=dataclasse
     if default is dataclasses.MISSING:
         return dataclasses.field(metadata=meta)
     if isinstance(default, (list, dict)):
-        return dataclasses.field(default_factory=lambda d=default: type(d)(d), metadata=meta)
+        # mypy cannot type a lambda with a default argument against default_factory's Callable[[], T]
+        return dataclasses.field(default_factory=lambda d=default: type(d)(d), metadata=meta)  # type: ignore[misc]
     return dataclasses.field(default=default, metadata=meta)
 
 
@@ -122,7 +123,7 @@ def build_section(cls: type, table: Any, where: str) -> Any:
             continue
         annotation = hints[name]
         if dataclasses.is_dataclass(annotation):
-            values[name] = build_section(annotation, table[name], key_where)
+            values[name] = build_section(typing.cast(type, annotation), table[name], key_where)
             continue
         value = _check_type(table[name], annotation, key_where)
         _check_bounds(value, f.metadata, key_where)

@@ -15,18 +15,25 @@ design model takes of the same integrator.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 from flightsw.airframe_config import AirframeConfig, DmpfcTuning
-from flightsw.compensator import CompensatorDesign, compensator_initial_state, compensator_step, design_compensator
+from flightsw.compensator import (
+    CompensatorDesign,
+    CompensatorOutput,
+    CompensatorState,
+    compensator_initial_state,
+    compensator_step,
+    design_compensator,
+)
 from flightsw.design import DmpfcDesign, design_dmpfc
-from flightsw.dmpfc import dmpfc_initial_state, dmpfc_step
+from flightsw.dmpfc import DmpfcOutput, DmpfcState, dmpfc_initial_state, dmpfc_step
 from flightsw.flight_config import CONTROL_LAWS  # the names [control].law allows
 
 
 class ControllerState(NamedTuple):
     pitch_rad: float      # Theta_s, the integrated gyro
-    law_state: tuple      # DmpfcState or CompensatorState
+    law_state: DmpfcState | CompensatorState
 
 
 class ControllerOutput(NamedTuple):
@@ -46,6 +53,7 @@ class PitchController:
 
     def initial_state(self, pitch_rad: float = 0.0) -> ControllerState:
         if self.law == "dmpfc":
+            assert self.dmpfc is not None
             return ControllerState(pitch_rad, dmpfc_initial_state(self.dmpfc))
         return ControllerState(pitch_rad, compensator_initial_state())
 
@@ -54,13 +62,17 @@ class PitchController:
         """One control cycle. ``sample_periods``: how many gyro sample periods this
         sample stands for (more than 1 when samples were lost or superseded)."""
         pitch = state.pitch_rad + self.sample_time_s * sample_periods * rate_rad_s
+        law_state: DmpfcState | CompensatorState  # which one: self.law
+        out: DmpfcOutput | CompensatorOutput
         if self.law == "dmpfc":
-            law_state, out = dmpfc_step(self.dmpfc, state.law_state, reference_rad, pitch, limit_rad)
+            assert self.dmpfc is not None
+            law_state, out = dmpfc_step(self.dmpfc, cast(DmpfcState, state.law_state), reference_rad, pitch, limit_rad)
             flat = law_state.x_m1 + (law_state.x_m2,)
             return (ControllerState(pitch, law_state),
                     ControllerOutput(out.command_rad, out.limited_command_rad, pitch,
                                      out.estimated_pitch_rad, flat))
-        law_state, out = compensator_step(self.compensator, state.law_state, reference_rad,
+        assert self.compensator is not None
+        law_state, out = compensator_step(self.compensator, cast(CompensatorState, state.law_state), reference_rad,
                                           pitch, rate_rad_s, limit_rad)
         return (ControllerState(pitch, law_state),
                 ControllerOutput(out.command_rad, out.limited_command_rad, pitch, pitch,
@@ -78,7 +90,8 @@ class PitchController:
                  else state.pitch_rad + self.sample_time_s * sample_periods * rate_rad_s)
         if self.law == "dmpfc":
             d = self.dmpfc
-            s = state.law_state
+            assert d is not None
+            s = cast(DmpfcState, state.law_state)
             x1 = s.x_m1
             y_m = sum(c * x for c, x in zip(d.c_m1, x1)) + d.c_m2 * s.x_m2
             new_x1 = tuple(sum(a * x for a, x in zip(row, x1)) + b * applied_rad

@@ -39,7 +39,7 @@ def design_report(cfg: AirframeConfig) -> dict[str, Any]:
     paper = cfg.tunings.get("paper")
     # K_d for the published tuning under both a_r conventions: the paper does
     # not say which, and neither reproduces its K_d at a standard density.
-    paper_kd = {}
+    paper_kd: dict[str, dict[str, float | None]] = {}
     paper_kd_factor = float("nan")
     if paper is not None:
         for convention in ("time_constant", "response_time"):

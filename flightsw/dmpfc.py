@@ -56,7 +56,7 @@ def dmpfc_step(design: DmpfcDesign, state: DmpfcState, reference_rad: float,
         u_c = limit_rad if u > limit_rad else (-limit_rad if u < -limit_rad else u)
         (a00, a01), (a10, a11) = design.a_m1
         b = design.b_m1
-        new_x1 = (a00 * x1a + a01 * x1b + b[0] * u_c, a10 * x1a + a11 * x1b + b[1] * u_c)
+        new_x1: tuple[float, ...] = (a00 * x1a + a01 * x1b + b[0] * u_c, a10 * x1a + a11 * x1b + b[1] * u_c)
     else:
         c = design.c_m1
         y_m = sum(ci * xi for ci, xi in zip(c, x1)) + design.c_m2 * state.x_m2

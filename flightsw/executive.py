@@ -116,7 +116,7 @@ class RateGroup:
         self._task_names = tuple(_task_name(t) for t in tasks)
         self.period_error = TimingStats(stats_capacity)
         self.exec_time = TimingStats(stats_capacity)
-        self.errors_by_kind = {}
+        self.errors_by_kind: dict[tuple[str, str], int] = {}
         self.count = 0
         self.overruns = 0
         self.slips = 0
@@ -125,7 +125,7 @@ class RateGroup:
 
     def _reset_schedule(self) -> None:
         self._next_due = self.phase
-        self._last_start_ns = None
+        self._last_start_ns: int | None = None
 
     def _advance_due(self, index: int) -> int:
         """Set the next due tick after `index` (>= the current due tick).

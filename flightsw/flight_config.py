@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -126,7 +126,7 @@ _SECTIONS = {"bus": BusSection, "device_link": DeviceLinkSection, "clock": Clock
 def _schedule(raw: Any, where: str) -> tuple[tuple[float, float], ...]:
     if not isinstance(raw, list) or not raw:
         raise ConfigError(f"{where}: expected a non-empty list of [time_s, pitch_rad] pairs")
-    out = []
+    out: list[tuple[float, float]] = []
     for i, item in enumerate(raw):
         if (not isinstance(item, list) or len(item) != 2
                 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in item)):
@@ -179,7 +179,7 @@ def load_flight(path: str | Path | None = None, overrides: Mapping[str, Any] | N
     return flight_from_dict(raw, str(path), path.resolve().parent, airframe_overrides)
 
 
-def reference_at(schedule: tuple[tuple[float, float], ...], time_s: float) -> float:
+def reference_at(schedule: Sequence[Sequence[float]], time_s: float) -> float:
     """The scheduled pitch reference at ``time_s`` (last step at or before it)."""
     value = 0.0
     for t, p in schedule:

@@ -128,6 +128,7 @@ from flightsw.ground_vehicle import (  # noqa: E402
     REQ_PARAM_SET,
     REQ_SET_MODE,
     GroundSettings,
+    VehicleState,
 )
 from flightsw.mavlink_params import SPECS  # noqa: E402
 from flightsw.mavlink_signing import install_signing, load_signing_key, refresh_timestamp, verify_signature  # noqa: E402
@@ -147,8 +148,8 @@ PARAMS_PER_TICK = 2           # PARAM_VALUE of a list being streamed
 FLUSH_PACKETS = 4             # answers queued that are written without waiting for telemetry
 STATUSTEXT_CHUNK = 50         # STATUSTEXT.text bytes
 
-_SYSTEM_STATUS = {Mode.BOOT: mavlink.MAV_STATE_BOOT, Mode.STANDBY: mavlink.MAV_STATE_STANDBY,
-                  Mode.ACTIVE: mavlink.MAV_STATE_ACTIVE, Mode.FAILSAFE: mavlink.MAV_STATE_CRITICAL}
+_SYSTEM_STATUS: dict[int, int] = {Mode.BOOT: mavlink.MAV_STATE_BOOT, Mode.STANDBY: mavlink.MAV_STATE_STANDBY,
+                                  Mode.ACTIVE: mavlink.MAV_STATE_ACTIVE, Mode.FAILSAFE: mavlink.MAV_STATE_CRITICAL}
 _GYRO = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
 _FINS = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
 
@@ -366,7 +367,7 @@ class TelemetryFramer:
 
     def __init__(self, mav) -> None:
         self.mav = mav
-        self._extra = {}
+        self._extra: dict[int, bytes] = {}
 
     def pack(self, cls, *wire_fields) -> bytes:
         """One frame of message class ``cls`` (a pymavlink ``MAVLink_*_message``)."""
@@ -475,7 +476,7 @@ class GroundLink:
         self.stream_hz = settings.stream_hz
         key = load_signing_key(settings.signing_key_file) if settings.signing_key_file else None
         self.vehicle = vehicle
-        self._state = None
+        self._state: VehicleState | None = None
         self._clock_ns = clock_ns
         self._start_ns = settings.start_ns
         self.transport = open_transport(settings.url, settings.baud, settings.local_port,
@@ -500,8 +501,8 @@ class GroundLink:
         self._chunks: deque[tuple[int, bytes, int, int]] = deque()
         self._statustext_id = 0
         self._load_mark = (0, 0)
-        self._reported = {}
-        self._announced = None     # (mode, armed) of the last HEARTBEAT
+        self._reported: dict[str, int] = {}
+        self._announced: tuple[int, bool] | None = None     # (mode, armed) of the last HEARTBEAT
         self._handlers = {
             mavlink.MAVLINK_MSG_ID_TIMESYNC: self._on_timesync,
             mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: self._on_param_request_list,
@@ -707,6 +708,7 @@ class GroundLink:
 
     def _stream_params(self) -> None:
         n = len(SPECS)
+        assert self._state is not None  # called only with a state (__call__)
         values = self._state.params
         for _ in range(PARAMS_PER_TICK):
             self._send_param(self._param_cursor, values)
@@ -771,6 +773,7 @@ class GroundLink:
 
     def _send_heartbeat(self) -> None:
         s = self._state
+        assert s is not None
         self._announced = (s.mode, s.armed)
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if s.armed:
@@ -783,6 +786,7 @@ class GroundLink:
 
     def _send_sys_status(self) -> None:
         s = self._state
+        assert s is not None
         health = (_GYRO if s.gyro_healthy else 0) | (_FINS if s.fins_fresh else 0)
         load = 0
         d_cycles = s.cycles - self._load_mark[0]
@@ -797,11 +801,13 @@ class GroundLink:
 
     def _send_attitude(self) -> None:
         s = self._state
+        assert s is not None
         self._write(self._pack(_ATTITUDE, self._boot_ms(), 0.0, s.pitch_rad,
                                0.0, 0.0, s.pitch_rate_rad_s, 0.0))
 
     def _send_actuators(self) -> None:
         s = self._state
+        assert s is not None
         f1, f2, f3, f4 = s.fins
         m1, m2, m3, m4 = s.fin_positions
         usec = (self._clock_ns() - self._start_ns) // 1000
@@ -810,6 +816,7 @@ class GroundLink:
 
     def _send_servo_raw(self) -> None:
         s = self._state
+        assert s is not None
         scale = 500.0 / s.fin_limit_rad
         f1, f2, f3, f4 = s.fins
         m1 = m2 = m3 = m4 = 0
@@ -822,28 +829,33 @@ class GroundLink:
 
     def _send_reference(self) -> None:
         s = self._state
+        assert s is not None
         ms = self._boot_ms()
         self._write(self._pack(_NAMED_VALUE_FLOAT, ms, s.reference_rad, b"pitch_ref"))
         self._write(self._pack(_NAMED_VALUE_FLOAT, ms, s.reference_rad - s.pitch_rad,
                                b"pitch_err"))
 
     def _send_control_exec(self) -> None:
+        assert self._state is not None
         last, most, count = self._state.ctl_exec
         if count:
             self._named_floats(b"ctl_exec", last / 1e3, b"ctl_exmax", most / 1e3)
 
     def _send_control_period_error(self) -> None:
+        assert self._state is not None
         last, most, count = self._state.ctl_period_error
         if count:
             self._named_floats(b"ctl_perr", last / 1e3, b"ctl_pemax", most / 1e3)
 
     def _send_own_exec(self) -> None:
+        assert self._state is not None
         last, most, count = self._state.link_exec
         if count:
             self._named_floats(b"gl_exec", last / 1e3, b"gl_exmax", most / 1e3)
 
     def _send_executive_counters(self) -> None:
         s = self._state
+        assert s is not None
         self._named_ints(b"slips", s.cycle_slips, b"overruns", s.overruns)
 
     def _send_rx_counters(self) -> None:

@@ -127,12 +127,12 @@ class GroundPort:
         self._counters_seen = dict.fromkeys(COUNTER_NAMES, 0)
         self._next_restart_ns = 0
         self.description = ""
-        self.local_port = None     # UDP: the ground-link process's own port
-        self._proc = None
-        self._sock = None
-        self._shm = None
+        self.local_port: int | None = None     # UDP: the ground-link process's own port
+        self._proc: subprocess.Popen[bytes] | None = None
+        self._sock: socket.socket | None = None
+        self._shm: mmap.mmap | None = None
         self._starting = False     # spawned, its start record not taken yet
-        self._final = None
+        self._final: dict[str, int] | None = None
         self._spawn()
         self._await_start_record()
 
@@ -171,6 +171,7 @@ class GroundPort:
 
     def _await_start_record(self) -> None:
         """At start-up: wait for the ground-link process to say it is up, or why not."""
+        assert self._sock is not None and self._proc is not None and self._shm is not None  # _spawn set them
         ready, _, _ = select.select([self._sock], [], [], START_TIMEOUT_S)
         record = b""
         if ready:
@@ -202,6 +203,7 @@ class GroundPort:
         except (ValueError, KeyError, TypeError):
             self.bad_records += 1
         if self._starting and self.restarts:
+            assert self._proc is not None  # spawned
             _log.info("ground link process %d up again: %s", self._proc.pid, self.description)
         self._starting = False
         return True
@@ -261,6 +263,7 @@ class GroundPort:
             _log.error("ground link restart failed: %s", exc)
 
     def _poll_start_record(self) -> None:
+        assert self._sock is not None  # only while starting: spawned
         try:
             record = self._sock.recv(RECORD_MAX)
         except OSError:  # nothing yet
@@ -296,6 +299,7 @@ class GroundPort:
         socket is empty.
         """
         sent = read_request_count(self._shm)
+        assert self._sock is not None  # __call__ checked it
         for _ in range(REQUESTS_PER_CALL):
             try:
                 record = self._sock.recv(RECORD_MAX)
@@ -326,6 +330,7 @@ class GroundPort:
 
     def _send(self, record: bytes) -> bool:
         """Send one record; False if it was dropped (full: the ground side stalls; or gone)."""
+        assert self._sock is not None  # __call__ checked it
         try:
             self._sock.send(record)
         except OSError:  # never wait

@@ -11,9 +11,12 @@ import os
 import socket
 import time
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 from flightsw.config_schema import ConfigError
+
+if TYPE_CHECKING:
+    import serial
 
 _log = logging.getLogger("flightsw.ground_link")
 
@@ -127,7 +130,7 @@ class SerialTransport:
         self.device = device
         self.baud = baud
         self._clock_ns = clock_ns
-        self._port = None
+        self._port: serial.Serial | None = None
         self.fd = -1
         self._pending = b""
         self.queue: list[bytes] = []
@@ -154,6 +157,7 @@ class SerialTransport:
         _log.warning("ground link: %s failed (%s); closed, retrying every %.0f s",
                      self.device, exc, SERIAL_REOPEN_S)
         try:
+            assert self._port is not None  # _fail is only reached with the port open
             self._port.close()
         except Exception:  # noqa: BLE001 - the port is gone either way
             pass

@@ -125,7 +125,8 @@ del _k, _f, _n
 
 def state_from_flat(flat) -> VehicleState:
     """A VehicleState from the flat field sequence (`STATE_WIRE` order)."""
-    return VehicleState(*[flat[s] if isinstance(s, int) else tuple(flat[s]) for s in _SLICES])
+    # a scalar or a tuple per field, as _SLICES says: beyond what mypy can follow
+    return VehicleState(*[flat[s] if isinstance(s, int) else tuple(flat[s]) for s in _SLICES])  # type: ignore[arg-type]
 
 
 def _u32(value: int) -> int:

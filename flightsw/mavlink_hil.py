@@ -85,7 +85,7 @@ class MavlinkHilLink:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.sock.bind((host, port))
         self.sock.setblocking(False)
-        self._peer = None
+        self._peer: tuple[str, int] | None = None
         self._mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._mav.robust_parsing = True
         self.max_pitch_rate_rad_s = max_pitch_rate_rad_s
@@ -207,6 +207,7 @@ class MavlinkHilLink:
                                                      mavlink.MAV_STATE_ACTIVE))
 
     def _send(self, msg) -> bool:
+        assert self._peer is not None  # the callers check it
         try:
             self.sock.sendto(msg.pack(self._mav), self._peer)
             return True

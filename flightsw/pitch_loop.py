@@ -20,9 +20,11 @@ import logging
 import math
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from typing import cast
 
 from flightsw.control_law import ControllerState, PitchController
+from flightsw.dmpfc import DmpfcState
 from flightsw.flight_config import reference_at
 from flightsw.mixer import NEUTRAL_FINS, mix
 from flightsw.modes import Mode, ModeRules, initial_mode_state, mode_step
@@ -38,7 +40,7 @@ class PitchLoop:
     """The control group's task; see the module docstring."""
 
     def __init__(self, controller: PitchController, link, *, fin_limit_rad: float,
-                 schedule: tuple[tuple[float, float], ...], rules: ModeRules, auto_arm: bool,
+                 schedule: Sequence[Sequence[float]], rules: ModeRules, auto_arm: bool,
                  poll_bus: bool, flight_log=None,
                  clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
         self.controller = controller
@@ -182,6 +184,7 @@ class PitchLoop:
 def _flat_states(cs: ControllerState) -> tuple[float, float, float]:
     law = cs.law_state
     if hasattr(law, "x_m1"):
+        law = cast(DmpfcState, law)  # mypy does not narrow the union by hasattr
         x = law.x_m1
         return (x[0] if len(x) > 0 else _NAN, x[1] if len(x) > 1 else _NAN, law.x_m2)
     f = law.filter_state

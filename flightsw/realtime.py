@@ -125,7 +125,7 @@ def apply_realtime(sched_fifo_priority: int | None, cpu_affinity: list[int] | No
             lines.append((False, f"CPU affinity {cpus} not supported on this platform"))
         except OSError as exc:
             try:
-                current = sorted(os.sched_getaffinity(0))
+                current: list[int] | str = sorted(os.sched_getaffinity(0))
             except OSError:
                 current = "unknown"
             lines.append((False, f"CPU affinity {cpus} refused: {exc}; running on CPUs {current}"))

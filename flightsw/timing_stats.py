@@ -79,9 +79,9 @@ class TimingStats:
         self._capacity = capacity
         self._next = 0
         self.count = 0
-        self.max_ns = None
-        self.min_ns = None
-        self.last_ns = None
+        self.max_ns: int | None = None
+        self.min_ns: int | None = None
+        self.last_ns: int | None = None
 
     @property
     def capacity(self) -> int:
@@ -112,7 +112,7 @@ class TimingStats:
             self.min_ns = value_ns
         elif value_ns > self.max_ns:
             self.max_ns = value_ns
-        elif value_ns < self.min_ns:
+        elif value_ns < self.min_ns:  # type: ignore[operator]  # set together with max_ns
             self.min_ns = value_ns
 
     def window_ns(self) -> array:
@@ -141,6 +141,7 @@ class TimingStats:
         """
         if self.count == 0:
             return dict(count=0, mean=None, p50=None, p99=None, p999=None, max=None, min=None)
+        assert self.max_ns is not None and self.min_ns is not None
         window = sorted(self.window_ns())
         n = len(window)
         return dict(

@@ -16,12 +16,12 @@ import json
 import logging
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 from flightsw.can_bus import open_bus
-from flightsw.can_frames import NodeId, NodeState
+from flightsw.can_frames import NodeId, NodeState, NodeStatus
 from flightsw.can_link import CanDeviceLink
-from flightsw.clocks import TriggerClock, WallClock
+from flightsw.clocks import Clock, TriggerClock, WallClock
 from flightsw.control_law import build_controller
 from flightsw.executive import Executive, RateGroup
 from flightsw.flight_config import FlightConfig
@@ -35,10 +35,23 @@ _log = logging.getLogger("flightsw")
 NODE_STATUS_TIMEOUT_S = 3.0
 
 
+class DeviceLink(Protocol):
+    """What the wiring needs of a device link: `CanDeviceLink` or `MavlinkHilLink`."""
+
+    provides_fin_position: bool
+    fin_position_rx_ns: int
+    node_status: dict[int, tuple[NodeStatus, int]]
+
+    def wait_for_sample(self, timeout_s: float) -> bool: ...
+    def send_fcc_status(self, uptime_s: int, state: int) -> bool: ...
+    def counters(self) -> dict[str, int]: ...
+    def close(self) -> None: ...
+
+
 class HealthMonitor:
     """1 Hz: the FCC's own NODE_STATUS, device NODE_STATUS/FIN_POS freshness, counters."""
 
-    def __init__(self, loop: PitchLoop, link: CanDeviceLink, started_ns: int) -> None:
+    def __init__(self, loop: PitchLoop, link: DeviceLink, started_ns: int) -> None:
         self.loop = loop
         self.link = link
         self.started_ns = started_ns
@@ -66,6 +79,7 @@ class HealthMonitor:
                 self.loop.report(4, f"{name}: no NODE_STATUS for {NODE_STATUS_TIMEOUT_S:.0f} s")
             elif not stale and name in self._missing:
                 self._missing.discard(name)
+                assert entry is not None  # missing and no longer stale: a NODE_STATUS came
                 self.loop.report(6, f"{name}: NODE_STATUS back (state {entry[0].state})")
         # FIN_POS: the servos' measured positions, 100 Hz by the ICD
         pos_ns = self.link.fin_position_rx_ns or self.started_ns
@@ -92,7 +106,7 @@ class FlightSoftware:
     """The assembled program; ``run`` flies until stopped."""
 
     config: FlightConfig
-    link: CanDeviceLink  # or MavlinkHilLink: the same interface
+    link: DeviceLink  # CanDeviceLink or MavlinkHilLink
     loop: PitchLoop
     executive: Executive
     flight_log: FlightLogWriter | None
@@ -121,6 +135,7 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
     """Wire the components for ``cfg``; nothing runs until ``executive.run``."""
     af = cfg.airframe
     controller = build_controller(af, cfg.control.law)
+    link: DeviceLink
     if cfg.device_link.transport == "mavlink":
         from flightsw.mavlink_hil import MavlinkHilLink  # pymavlink only when asked for
         link = MavlinkHilLink(cfg.device_link.mavlink_url,
@@ -143,7 +158,7 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
 
     period_s = af.timing.sample_time_s
     if cfg.clock.source == "gyro":
-        clock = TriggerClock(link.wait_for_sample, period_s, max(cfg.clock.watchdog_s, period_s))
+        clock: Clock = TriggerClock(link.wait_for_sample, period_s, max(cfg.clock.watchdog_s, period_s))
     else:
         clock = WallClock(period_s, cfg.clock.spin_s)
 
