@@ -295,18 +295,23 @@ def test_gc_restored_when_base_exception_ends_run():
 
 
 def test_request_stop_from_signal_handler():
-    executive = Executive(WallClock(PERIOD_S), [RateGroup("control", 1, [lambda info: None])])
+    first_ns = []
+
+    def control(info):
+        if not first_ns:  # the alarm counts from the first cycle, not from before run()'s gc pass
+            first_ns.append(time.monotonic_ns())
+            signal.setitimer(signal.ITIMER_REAL, 0.15)
+
+    executive = Executive(WallClock(PERIOD_S), [RateGroup("control", 1, [control])])
     previous = signal.signal(signal.SIGALRM, lambda signum, frame: executive.request_stop())
     try:
-        signal.setitimer(signal.ITIMER_REAL, 0.15)
-        started = time.monotonic()
         executive.run(duration_s=10.0)
-        elapsed = time.monotonic() - started
+        elapsed = (time.monotonic_ns() - first_ns[0]) / 1e9
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, previous)
-    assert 0.1 < elapsed < 5.0
-    assert executive.cycles + executive.cycle_slips >= 5  # ~15 release points before the alarm
+    assert 0.1 < elapsed < 5.0  # stopped by the alarm, long before the 10 s
+    assert executive.cycles + executive.cycle_slips >= 14  # 15 release points before the alarm
 
 
 def test_stop_request_ends_a_long_trigger_wait():
