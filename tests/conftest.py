@@ -43,6 +43,14 @@ def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", f"vcan: needs SocketCAN {DEFAULT_VCAN_CHANNEL} (skipped where absent)")
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Every test that takes a real bus is marked ``bus`` (``-m "not bus"`` leaves them out),
+    whether or not its author remembered the marker."""
+    for item in items:
+        if "bus_config" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.bus)
+
+
 def pytest_runtest_setup(item: pytest.Item) -> None:
     if item.get_closest_marker("vcan") is not None and not vcan_available(DEFAULT_VCAN_CHANNEL):
         pytest.skip(NO_VCAN_REASON)

@@ -12,9 +12,9 @@ import can
 
 from flightsw.can_bus import open_bus
 from flightsw.can_frames import CODEC, FIN_CMD_ID, GYRO_PITCH_RATE_ID, FrameReceiver, NodeId, node_status_id
+from hil.orchestrator import SIL_FLIGHT_SETS  # the same overrides as hil run's
 
 REPO = Path(__file__).resolve().parent.parent
-SIL_SETS = ("realtime.sched_fifo_priority=0", "realtime.lock_memory=false")
 
 
 class FlightSoftwareUnderTest:
@@ -29,7 +29,7 @@ class FlightSoftwareUnderTest:
                 "--clock", clock, "--log", str(self.log_path), "--summary-json", str(self.summary_path)]
         if "port" in bus_config.options:
             args += ["--set", f"bus.udp_port={bus_config.options['port']}"]
-        for s in (*SIL_SETS, *sets):
+        for s in (*SIL_FLIGHT_SETS, *sets):
             args += ["--set", s]
         if duration_s is not None:
             args += ["--duration", str(duration_s)]
