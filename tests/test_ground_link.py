@@ -1123,7 +1123,7 @@ def test_sil_ground_station_against_flightsw_run(tmp_path, bus_config):
     refs = [m.value for m in msgs if m.get_type() == "NAMED_VALUE_FLOAT" and _text(m.name) == "pitch_ref"]
     assert refs and set(np.round(refs, 6)) == {0.05}
     # ATTITUDE follows the simulated pitch (both on CLOCK_MONOTONIC: one machine): each
-    # is what the plant flew at some time up to AGE_S before it arrived (telemetry age,
+    # is what the plant flew at some time up to age_s before it arrived (telemetry age,
     # and the host's stalls, are not the error measured).
     trace = np.array(json.loads(out.strip().splitlines()[-1])["trace"])
     age_s = 0.5
