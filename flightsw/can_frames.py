@@ -588,10 +588,6 @@ class FrameCodec:
             (u >> self._n_seq) & 0xFF,
         )
 
-    def node_status_ids(self) -> tuple[int, ...]:
-        """Identifiers of all NODE_STATUS messages in the DBC."""
-        return tuple(self._node_status)
-
 
 def load_codec(dbc_path: str | Path = DBC_PATH) -> FrameCodec:
     """Load a DBC with cantools and compile a `FrameCodec` (startup only)."""

@@ -30,6 +30,7 @@ from flightsw.can_frames import (
     FIN_CMD_ID,
     FIN_POS_ID,
     GYRO_PITCH_RATE_ID,
+    REJECTION_KINDS,
     FinFrame,
     FrameCodec,
     FrameReceiver,
@@ -44,6 +45,11 @@ _log = logging.getLogger(__name__)
 
 class CanDeviceLink:
     """CAN side of the flight computer (see module docstring)."""
+
+    #: Counters that are rejected frames (seq_gap, frames_lost and send_errors are not).
+    rejection_kinds: tuple[str, ...] = REJECTION_KINDS
+    #: Name of the link in the health texts.
+    kind: str = "CAN"
 
     provides_fin_position = True  # FIN_POS from the servo node (ICD)
 

@@ -41,7 +41,6 @@ class ControllerOutput(NamedTuple):
     limited_command_rad: float  # after it: what the fins get
     pitch_rad: float            # Theta_s(k)
     estimated_pitch_rad: float  # y^_p (DMPFC, Eq. 23) or Theta_s (compensator)
-    law_states: tuple           # flat controller states, for the flight log
 
 
 @dataclass(frozen=True)
@@ -67,16 +66,14 @@ class PitchController:
         if self.law == "dmpfc":
             assert self.dmpfc is not None
             law_state, out = dmpfc_step(self.dmpfc, cast(DmpfcState, state.law_state), reference_rad, pitch, limit_rad)
-            flat = law_state.x_m1 + (law_state.x_m2,)
             return (ControllerState(pitch, law_state),
                     ControllerOutput(out.command_rad, out.limited_command_rad, pitch,
-                                     out.estimated_pitch_rad, flat))
+                                     out.estimated_pitch_rad))
         assert self.compensator is not None
         law_state, out = compensator_step(self.compensator, cast(CompensatorState, state.law_state), reference_rad,
                                           pitch, rate_rad_s, limit_rad)
         return (ControllerState(pitch, law_state),
-                ControllerOutput(out.command_rad, out.limited_command_rad, pitch, pitch,
-                                 law_state.filter_state))
+                ControllerOutput(out.command_rad, out.limited_command_rad, pitch, pitch))
 
     def hold(self, state: ControllerState, rate_rad_s: float | None,
              applied_rad: float, sample_periods: int = 1) -> ControllerState:

@@ -102,7 +102,7 @@ class VehicleState(NamedTuple):
     period_ns: int
     cycle_slips: int
     overruns: int
-    can_rejected: int          # device-link frames rejected, all kinds
+    can_rejected: int          # device-link input rejected (the link's rejection_kinds)
     ctl_exec: tuple            # control group exec time (last, max, count)
     ctl_period_error: tuple    # control group period error (last, max |.|, count)
     link_exec: tuple           # telemetry group exec time (last, max, count)
@@ -247,7 +247,8 @@ class VehicleAccess:
         self._counter_calls -= 1
         if self._counter_calls < 0:
             self._counter_calls = 49
-            self._can_rejected = sum(v for k, v in link.counters().items() if k != "accepted")
+            counters = link.counters()
+            self._can_rejected = sum(counters[k] for k in link.rejection_kinds)
         ex = self.executive
         if ex is None:
             timing = (0, 0, 1, 0, 0, _u32(self._can_rejected), 0, 0, 0, 0, 0, 0, 0, 0, 0)

@@ -75,6 +75,11 @@ def parse_hil_url(url: str) -> tuple[str, int]:
 class MavlinkHilLink:
     """HIL_SENSOR in, HIL_ACTUATOR_CONTROLS out, on one UDP socket."""
 
+    #: Counters that are rejected input (seq_gap, send_errors and other_messages are not).
+    rejection_kinds: tuple[str, ...] = ("garbage", "nan", "range", "not_updated", "stale_counter")
+    #: Name of the link in the health texts.
+    kind: str = "HIL"
+
     provides_fin_position = False  # PX4's HIL convention has no servo feedback
 
     def __init__(self, url: str, *, max_pitch_rate_rad_s: float, fin_limit_rad: float,
@@ -100,8 +105,9 @@ class MavlinkHilLink:
         self.fin_position = None          # no FIN_POS over this transport
         self.fin_position_rx_ns = 0
         self.node_status: dict[int, tuple[NodeStatus, int]] = {}
-        self._counts = dict.fromkeys(("accepted", "garbage", "nan", "range", "not_updated",
-                                      "stale_counter", "seq_gap", "send_errors", "other_messages"), 0)
+        self._counts = dict.fromkeys(("accepted", *self.rejection_kinds, "seq_gap", "send_errors",
+                                      "other_messages"), 0)
+        self.datagrams_read = 0
 
     # -- receive ---------------------------------------------------------------
     def _read_datagrams(self) -> bool:
@@ -116,6 +122,7 @@ class MavlinkHilLink:
                 if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
                     return new
                 raise
+            self.datagrams_read += 1
             arrival = time.time()
             messages, errors = parse_datagram(self._mav, data)
             self._counts["garbage"] += errors
@@ -163,8 +170,10 @@ class MavlinkHilLink:
         return True
 
     def poll(self) -> int:
+        """Read everything queued without blocking; returns datagrams read."""
+        before = self.datagrams_read
         self._read_datagrams()
-        return 0
+        return self.datagrams_read - before
 
     def wait_for_sample(self, timeout_s: float) -> bool:
         if self._fresh:

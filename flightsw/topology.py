@@ -41,6 +41,8 @@ class DeviceLink(Protocol):
     provides_fin_position: bool
     fin_position_rx_ns: int
     node_status: dict[int, tuple[NodeStatus, int]]
+    rejection_kinds: tuple[str, ...]  # the counters that are rejected input
+    kind: str                         # "CAN" or "HIL", in the health texts
 
     def wait_for_sample(self, timeout_s: float) -> bool: ...
     def send_fcc_status(self, uptime_s: int, state: int) -> bool: ...
@@ -92,12 +94,19 @@ class HealthMonitor:
             self._missing.discard("fin positions")
             self.loop.report(6, "fin servos: FIN_POS back")
         counters = self.link.counters()
+        rejected = self.link.rejection_kinds
         for kind, count in counters.items():
-            if kind in ("accepted",):
+            new = count - self._last_counters.get(kind, 0)
+            if kind == "accepted" or new <= 0:
                 continue
-            before = self._last_counters.get(kind, 0)
-            if count > before:
-                self.loop.report(4, f"CAN rx: {count - before} frame(s) {kind} (total {count})")
+            if kind == "send_errors":
+                text = f"{new} send error(s)"
+            elif kind in rejected:
+                text = f"{new} rejected: {kind}"
+            else:  # lost or superseded samples, other traffic: noted, not rejections
+                text = f"{new} {kind}"
+            self.loop.report(4, f"{self.link.kind} {'tx' if kind == 'send_errors' else 'rx'}: "
+                                f"{text} (total {count})")
         self._last_counters = counters
 
 

@@ -506,6 +506,32 @@ def test_heartbeat_sys_status_and_telemetry_content(link):
     assert any(sev <= 2 and "FAILSAFE" in t for sev, t in texts), texts
 
 
+def test_sys_status_counts_rejected_frames_only_and_health_texts_name_the_kind(link):
+    """errors_count1 is rejected input: a lost sample (seq_gap, frames_lost) is no
+    rejection, and a send error is told as tx, not rx."""
+    fs, gs, gyro = link
+    for _ in range(3):
+        gyro.sample()
+        fs.loop(None)
+    gyro.seq += 4  # four samples lost: seq_gap 1, frames_lost 4
+    gyro.sample()
+    good = CODEC.encode_gyro_pitch_rate(0.0, gyro.seq & 0xFF)
+    gyro.bus.send(can.Message(arbitration_id=GYRO_PITCH_RATE_ID, is_extended_id=False,
+                              data=bytes(good[:7]) + bytes([good[7] ^ 0x5A])))  # a bad CRC
+    fs.loop(None)
+    fs.link.send_errors += 2  # as a full bus's send() would count them
+    counters = fs.link.counters()
+    assert counters["seq_gap"] == 1 and counters["frames_lost"] == 4 and counters["crc"] == 1
+    health = next(t for g in fs.executive.groups if g.name == "health" for t in g.tasks
+                  if type(t).__name__ == "HealthMonitor")
+    health(None)
+    texts = [text for _, text in fs.loop.events]
+    assert "CAN rx: 1 rejected: crc (total 1)" in texts, texts
+    assert "CAN rx: 4 frames_lost (total 4)" in texts and "CAN tx: 2 send error(s) (total 2)" in texts
+    st = [m for m in _run_ticks(fs, gs, 110) if m.get_type() == "SYS_STATUS"][-1]
+    assert st.errors_count1 == 1  # the bad CRC only
+
+
 def test_garbage_and_truncated_packets_are_counted_and_bounded(tmp_path):
     # Inline: the receive work is spread over calls. A buffer that holds the whole
     # burst ([mavlink].rx_buffer_bytes), so the kernel drops none of it.

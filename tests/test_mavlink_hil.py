@@ -75,6 +75,18 @@ def test_heartbeat_handshake_and_sample_answered_with_its_time(pair):
     assert list(ctl.controls[:4]) == pytest.approx([1.0, 0.5, -0.5, -1.0])
 
 
+def test_poll_reads_without_blocking_and_says_how_many(pair):
+    link, sim = pair
+    assert link.poll() == 0
+    sim.send(sim.mav.heartbeat_encode(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+    sim.sensor(20_000, 0.1)
+    deadline = time.monotonic() + 5
+    read = 0
+    while read < 2 and time.monotonic() < deadline:
+        read += link.poll()
+    assert read == 2 and link.take_sample()[0].pitch_rate_rad_s == pytest.approx(0.1)
+
+
 def test_bad_samples_are_counted_and_never_taken(pair):
     link, sim = pair
     sim.sensor(10_000, 0.01)
