@@ -29,6 +29,7 @@ from flightsw.can_frames import (
     CODEC,
     FIN_CMD_ID,
     FIN_POS_ID,
+    FIN_QUANTUM_RAD,
     GYRO_PITCH_RATE_ID,
     REJECTION_KINDS,
     FinFrame,
@@ -50,6 +51,8 @@ class CanDeviceLink:
     rejection_kinds: tuple[str, ...] = REJECTION_KINDS
     #: Name of the link in the health texts.
     kind: str = "CAN"
+    #: FIN_CMD's resolution (ICD): what the servos get of a command.
+    fin_quantum_rad: float = FIN_QUANTUM_RAD
 
     provides_fin_position = True  # FIN_POS from the servo node (ICD)
 

@@ -79,6 +79,8 @@ class MavlinkHilLink:
     rejection_kinds: tuple[str, ...] = ("garbage", "nan", "range", "not_updated", "stale_counter")
     #: Name of the link in the health texts.
     kind: str = "HIL"
+    #: HIL_ACTUATOR_CONTROLS carries floats: the command goes out as computed.
+    fin_quantum_rad: float = 0.0
 
     provides_fin_position = False  # PX4's HIL convention has no servo feedback
 

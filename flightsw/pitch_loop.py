@@ -52,6 +52,8 @@ class PitchLoop:
         self.flight_log = flight_log
         self._clock_ns = clock_ns
         self.sample_time_s = controller.sample_time_s
+        # What the link does to a fin command on the wire: FIN_CMD's 1e-4 rad, or none.
+        self._fin_quantum_rad = link.fin_quantum_rad
         self.mode_state = initial_mode_state(auto_arm)
         self.ctrl_state: ControllerState = controller.initial_state()
         self.reference_override: float | None = None  # set by the ground station
@@ -61,7 +63,7 @@ class PitchLoop:
         self.last_pitch_command_rad = 0.0
         self.last_seq = 0
         self.flight_time_s = 0.0
-        self._sample_time_s = 0.0      # flight time of the newest sample
+        self._sample_flight_time_s = 0.0  # flight time of the newest sample
         self._started = False          # a first sample arrived
         self._prev_exec_ns = 0
         self.events: deque[tuple[int, str]] = deque(maxlen=64)  # (severity, text) for STATUSTEXT
@@ -91,10 +93,10 @@ class PitchLoop:
         if sample is not None:
             if self._started:
                 gap = (sample.seq - self.last_seq) & 0xFF
-                self._sample_time_s += self.sample_time_s * (gap if gap else 1)
+                self._sample_flight_time_s += self.sample_time_s * (gap if gap else 1)
                 periods = min(max(gap, 1), MAX_INTEGRATED_GAP)
             self._started = True
-            self.flight_time_s = self._sample_time_s
+            self.flight_time_s = self._sample_flight_time_s
         elif self._started:
             self.flight_time_s += self.sample_time_s
         return periods
@@ -162,7 +164,9 @@ class PitchLoop:
             cs = self.ctrl_state
             states = _flat_states(cs)
             f1, f2, f3, f4 = self.fins
-            q = 1e-4  # FIN_CMD quantum (ICD): log what was sent
+            q = self._fin_quantum_rad  # log what was sent
+            if q:
+                f1, f2, f3, f4 = round(f1 / q) * q, round(f2 / q) * q, round(f3 / q) * q, round(f4 / q) * q
             log.write(info.index, self.flight_time_s, info.release_ns, info.period_error_ns,
                       rate if rate is not None else (sample.pitch_rate_rad_s if sample else _NAN),
                       sample.seq if sample is not None else -1, 1 if good else 0,
@@ -170,8 +174,7 @@ class PitchLoop:
                       out.estimated_pitch_rad if out is not None else cs.pitch_rad,
                       states[0], states[1], states[2], command,
                       self.last_pitch_command_rad,
-                      round(f1 / q) * q, round(f2 / q) * q, round(f3 / q) * q, round(f4 / q) * q,
-                      self.latency_ns, self._prev_exec_ns)
+                      f1, f2, f3, f4, self.latency_ns, self._prev_exec_ns)
         self._prev_exec_ns = self._clock_ns() - t0
 
     def send_neutral(self, repeats: int = 3) -> None:

@@ -42,6 +42,7 @@ class DeviceLink(Protocol):
     fin_position_rx_ns: int
     node_status: dict[int, tuple[NodeStatus, int]]
     rejection_kinds: tuple[str, ...]  # the counters that are rejected input
+    fin_quantum_rad: float            # resolution of a fin command on the wire (0: none)
     kind: str                         # "CAN" or "HIL", in the health texts
 
     def wait_for_sample(self, timeout_s: float) -> bool: ...

@@ -192,6 +192,11 @@ def test_nominal_lockstep_matches_offline_and_repeats(bus_config, tmp_path):
     assert abs(r1["overshoot_pct"] - m["overshoot_pct"]) <= 0.5
     assert r1["vibration_index"] == pytest.approx(m["vibration_index"], rel=0.02)
 
+    # Over CAN the log holds FIN_CMD's 1e-4 rad steps, as sent.
+    _, cols = read_flight_log(tmp_path / "a" / "flight.log")
+    steps = cols["fin1_rad"] / 1e-4
+    assert np.all(np.abs(steps - np.round(steps)) < 1e-6)
+
     # The bus recorder saw the whole exchange.
     text = (tmp_path / "bus.asc").read_text()
     assert text.count(" 100 ") >= 2000 and text.count(" 101 ") >= 2000
@@ -452,6 +457,9 @@ def test_mavlink_transport_lockstep_matches_offline(tmp_path):
     assert np.max(np.abs(theta - can_like.theta)) <= QUANTISATION_BOUND_RAD
     header, cols = read_flight_log(out / "flight.log")
     assert header["meta"]["bus"].startswith("mavlink-hil:")
+    # The log holds the fins as sent: floats here (HIL_ACTUATOR_CONTROLS), not FIN_CMD's 1e-4 rad.
+    steps = cols["fin1_rad"] / 1e-4
+    assert np.any(np.abs(steps - np.round(steps)) > 1e-3)
 
 
 def test_mavlink_and_can_transports_agree(bus_config, tmp_path):
