@@ -280,6 +280,17 @@ def load_trace(path: str | Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]
 
 
 # ---------------------------------------------------------------------------------- the node
+@dataclass(slots=True)
+class _Pending:
+    """Real time: the last sample sent, until its period ends."""
+
+    k: int          # sample index
+    seq: int        # its GYRO_PITCH_RATE seq
+    sent_ns: int    # when it went out (0: not sent)
+    row: int        # its row in the truth recorder's samples
+    answered: bool = False
+
+
 @dataclass
 class _Counters:
     samples_sent: int = 0
@@ -560,7 +571,7 @@ class SimNode:
         t0 = mono() + 1_000_000
         loop_start = time.perf_counter()
         k = 0
-        pending = None  # the last sample sent: [k, seq, sent_ns, row index, answered]
+        pending: _Pending | None = None  # the last sample sent, until its period ends
         nan = math.nan
         nfields = len(TruthRecorder.SAMPLE_FIELDS)
         while not self._stop:
@@ -577,22 +588,22 @@ class SimNode:
                 if target > plant.step_count:
                     self._step(target - plant.step_count)
                 self._apply(value)
-                if pending is not None and value.seq == pending[1] and not pending[4]:
-                    pending[4] = True
-                    c.latency_ns.append(rx_ns - pending[2])
-                    row = pending[3] * nfields
+                if pending is not None and value.seq == pending.seq and not pending.answered:
+                    pending.answered = True
+                    c.latency_ns.append(rx_ns - pending.sent_ns)
+                    row = pending.row * nfields
                     rec.samples[row + _ANSWERED] = 1.0
                     rec.samples[row + _ANSWER_RX_NS] = rx_ns
                     for i, fin in enumerate(value.fins_rad):
                         rec.samples[row + _CMD_FIN1 + i] = fin
-                    self._answered(pending[0] * ts)
+                    self._answered(pending.k * ts)
                 else:
                     c.late_answers += 1
             now = mono()
             while now < deadline:
                 now = mono()
-            if pending is not None and not pending[4] and pending[2]:
-                self._miss(pending[0] * ts)
+            if pending is not None and not pending.answered and pending.sent_ns:
+                self._miss(pending.k * ts)
             pending = None
             if n_samples is not None and k >= n_samples:
                 break
@@ -615,7 +626,7 @@ class SimNode:
             rate, sent, sent_ns = self._send_sample(k, t_s)
             self._device_frames(k, t_s)
             if sent:
-                pending = [k, self._seq(k), sent_ns, len(rec.samples) // nfields, False]
+                pending = _Pending(k, self._seq(k), sent_ns, len(rec.samples) // nfields)
             rec.sample_row(t_s, k, self._seq(k), rate, 1.0 if sent else 0.0, sent_ns, 0.0, 0, nan, nan, nan, nan, 0)
             k += 1
             self._report_progress(t_s)
