@@ -523,7 +523,7 @@ class GroundLink:
                   "on" if self.signing else "off",
                   f", receive buffer {granted} bytes" if granted else "")
 
-    def _build_schedule(self):
+    def _build_schedule(self) -> tuple[tuple[tuple[Callable[[], None], ...], ...], tuple[bool, ...]]:
         """One second of ticks: what each sends, and which ticks serve the port.
 
         Inline in the flight process, right after the sleep between cycles,
@@ -561,10 +561,11 @@ class GroundLink:
         sends = self._slots[tick] if state is not None else ()
         for send in sends:
             send()
+        wrote = bool(sends)
         if state is not None and (state.mode, state.armed) != self._announced:
             if self._send_heartbeat not in sends:  # a mode change is told at once, not within 1 s
                 self._send_heartbeat()
-                sends = True
+                wrote = True
         self.flood.roll(self._clock_ns())
         if self._serve[tick]:
             self._receive(self._clock_ns() + RX_BUDGET_NS, RX_MAX_READS)
@@ -572,7 +573,7 @@ class GroundLink:
                 self._stream_params()
             self._send_statustext()
         # Answers ride with the next telemetry write: one syscall per call.
-        if sends or len(self.transport.queue) >= FLUSH_PACKETS:
+        if wrote or len(self.transport.queue) >= FLUSH_PACKETS:
             self.transport.flush()
 
     def counters(self) -> dict[str, int]:
