@@ -53,8 +53,8 @@ def measure(duration_s: float, period_s: float = 0.01, priority: int = 0,
         SCHED_FIFO priority to take for the measurement (0: stay as is);
         refused (no permission) is reported in ``policy``, not raised.
     spin_s : float, default 0
-        The clock's busy-spin before each deadline. None by default: a floor
-        on the flight software's CPU must not hold it while the flight
+        The clock's busy-spin before each deadline. No spin by default: a
+        floor on the flight software's CPU must not hold it while the flight
         software's own deadline is due.
     """
     policy = "SCHED_OTHER"

@@ -196,6 +196,29 @@ def test_wall_clock_stops_after_duration():
     assert cycles <= 31 and cycles + executive.cycle_slips >= 29
 
 
+# -- the machine's floor ----------------------------------------------------------
+
+
+def test_sleep_floor_counts_a_stall_as_the_executive_would(monkeypatch):
+    """flightsw.sleep_floor on a simulated clock: one 65 ms stall (the 10th sleep made
+    long) is one long stall, and its release points are counted as the executive
+    counts them: the late release a slip, then the points it spanned, skipped."""
+    from flightsw import clocks, sleep_floor
+    now_ns = [10**9]
+    sleeps = [0]
+
+    def sleep(seconds):
+        sleeps[0] += 1
+        now_ns[0] += round(seconds * 1e9) + (65_000_000 if sleeps[0] == 10 else 0)
+
+    monkeypatch.setattr(clocks, "_monotonic_ns", lambda: now_ns[0])
+    monkeypatch.setattr(clocks, "_sleep", sleep)
+    result = sleep_floor.measure(0.4)
+    # 40 release points after the origin: the late one (65 ms) and the 6 it spanned.
+    assert (result.cycles, result.slips, result.stalls, result.long_stalls) == (34, 7, 7, 1)
+    assert result.max_us == 65_000.0 and result.p50_us == 0.0
+
+
 # -- rate groups ------------------------------------------------------------------
 
 
