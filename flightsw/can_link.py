@@ -21,7 +21,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from typing import cast
+from typing import Any
 
 import can
 
@@ -87,19 +87,20 @@ class CanDeviceLink:
     # -- receive ---------------------------------------------------------------
     def _dispatch(self, msg: can.Message, now_ns: int) -> bool:
         """Handle one frame; True if it was a new accepted gyro sample."""
-        value = self.receiver.accept(msg.arbitration_id, msg.data, msg.is_extended_id)
+        # The receiver's type for this id: GyroSample, FinFrame or NodeStatus (per
+        # frame: told apart by the id below, not by cast() calls).
+        value: Any = self.receiver.accept(msg.arbitration_id, msg.data, msg.is_extended_id)
         if value is None:
             return False
         if msg.arbitration_id == self._gyro_id:
-            self.sample = cast(GyroSample, value)  # the receiver's type for this id
+            self.sample = value
             self.sample_timestamp_s = msg.timestamp
             self._fresh = True
             return True
         if msg.arbitration_id == self._fin_pos_id:
-            self.fin_position = cast(FinFrame, value)
+            self.fin_position = value
             self.fin_position_rx_ns = now_ns
         else:
-            value = cast(NodeStatus, value)
             self.node_status[value.node] = (value, now_ns)
         return False
 

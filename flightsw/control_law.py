@@ -15,7 +15,7 @@ design model takes of the same integrator.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple, cast
+from typing import NamedTuple
 
 from flightsw.airframe_config import AirframeConfig, DmpfcTuning
 from flightsw.compensator import (
@@ -65,13 +65,15 @@ class PitchController:
         out: DmpfcOutput | CompensatorOutput
         if self.law == "dmpfc":
             assert self.dmpfc is not None
-            law_state, out = dmpfc_step(self.dmpfc, cast(DmpfcState, state.law_state), reference_rad, pitch, limit_rad)
+            # self.law says which state it is (per cycle: a comment, not a cast() call).
+            law_state, out = dmpfc_step(self.dmpfc, state.law_state,  # type: ignore[arg-type]
+                                        reference_rad, pitch, limit_rad)
             return (ControllerState(pitch, law_state),
                     ControllerOutput(out.command_rad, out.limited_command_rad, pitch,
                                      out.estimated_pitch_rad))
         assert self.compensator is not None
-        law_state, out = compensator_step(self.compensator, cast(CompensatorState, state.law_state), reference_rad,
-                                          pitch, rate_rad_s, limit_rad)
+        law_state, out = compensator_step(self.compensator, state.law_state,  # type: ignore[arg-type]
+                                          reference_rad, pitch, rate_rad_s, limit_rad)
         return (ControllerState(pitch, law_state),
                 ControllerOutput(out.command_rad, out.limited_command_rad, pitch, pitch))
 
@@ -88,7 +90,7 @@ class PitchController:
         if self.law == "dmpfc":
             d = self.dmpfc
             assert d is not None
-            s = cast(DmpfcState, state.law_state)
+            s: DmpfcState = state.law_state  # type: ignore[assignment]
             x1 = s.x_m1
             y_m = sum(c * x for c, x in zip(d.c_m1, x1)) + d.c_m2 * s.x_m2
             new_x1 = tuple(sum(a * x for a, x in zip(row, x1)) + b * applied_rad

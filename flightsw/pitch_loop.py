@@ -21,10 +21,9 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from typing import cast
+from typing import Any
 
 from flightsw.control_law import ControllerState, PitchController
-from flightsw.dmpfc import DmpfcState
 from flightsw.flight_config import reference_at
 from flightsw.mixer import NEUTRAL_FINS, mix
 from flightsw.modes import Mode, ModeRules, initial_mode_state, mode_step
@@ -185,9 +184,9 @@ class PitchLoop:
 
 
 def _flat_states(cs: ControllerState) -> tuple[float, float, float]:
-    law = cs.law_state
+    # DmpfcState or CompensatorState, told apart by hasattr (no cast() call per cycle).
+    law: Any = cs.law_state
     if hasattr(law, "x_m1"):
-        law = cast(DmpfcState, law)  # mypy does not narrow the union by hasattr
         x = law.x_m1
         return (x[0] if len(x) > 0 else _NAN, x[1] if len(x) > 1 else _NAN, law.x_m2)
     f = law.filter_state
