@@ -617,9 +617,7 @@ class GroundLink:
         reader = self.reader
         flood = self.flood
         clock_ns = self._clock_ns
-        # Flooded, an unsigned link with a known station reads only the station's
-        # datagrams; with signing, a good signature from anywhere counts.
-        strangers_unread = flood.active and self.signing is None and transport.station_known
+        strangers_unread = self._strangers_unread()
         for _ in range(max_reads):
             data = transport.read()
             if not data:
@@ -640,8 +638,7 @@ class GroundLink:
                                                 or reader.bad + reader.truncated != junk):
                     self.rx_bad_datagrams += 1
                     flood.bad(clock_ns())
-                    strangers_unread = (flood.active and self.signing is None
-                                        and transport.station_known)
+                    strangers_unread = self._strangers_unread()
                 for msg in messages:
                     self._dispatch(msg)
                 if answer_now and transport.queue:
@@ -649,6 +646,11 @@ class GroundLink:
             if clock_ns() >= deadline_ns:
                 break
         self.rx_budget_hits += 1  # stopped with data perhaps left: it waits for the next call
+
+    def _strangers_unread(self) -> bool:
+        """Flooded, an unsigned link with a known station reads only the station's
+        datagrams; with signing, a good signature from anywhere counts."""
+        return self.flood.active and self.signing is None and self.transport.station_known
 
     def _dispatch(self, msg) -> None:
         try:

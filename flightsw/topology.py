@@ -101,13 +101,12 @@ class HealthMonitor:
             if kind == "accepted" or new <= 0:
                 continue
             if kind == "send_errors":
-                text = f"{new} send error(s)"
+                text = f"tx: {new} send error(s)"
             elif kind in rejected:
-                text = f"{new} rejected: {kind}"
+                text = f"rx: {new} rejected: {kind}"
             else:  # lost or superseded samples, other traffic: noted, not rejections
-                text = f"{new} {kind}"
-            self.loop.report(4, f"{self.link.kind} {'tx' if kind == 'send_errors' else 'rx'}: "
-                                f"{text} (total {count})")
+                text = f"rx: {new} {kind}"
+            self.loop.report(4, f"{self.link.kind} {text} (total {count})")
         self._last_counters = counters
 
 

@@ -16,6 +16,10 @@ regression still fails: the allowance grows only with what the floors saw.
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
 import threading
 import time
 
@@ -72,7 +76,6 @@ def runqueue_wait_s(pid: int) -> float:
 
 def cpu_time_s(pid: int) -> float:
     """User plus system CPU seconds of process ``pid`` so far (/proc/PID/stat)."""
-    import os
     with open(f"/proc/{pid}/stat") as f:
         fields = f.read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
@@ -87,9 +90,6 @@ class MachineFloor:
     """
 
     def __init__(self, duration_s: float, priority: int = 80) -> None:
-        import os
-        import subprocess
-        import sys
         self._procs = [subprocess.Popen(
             [sys.executable, "-m", "flightsw.sleep_floor", "--duration", str(duration_s),
              "--priority", str(priority), "--cpu", str(cpu), "--json"],
@@ -100,7 +100,6 @@ class MachineFloor:
         return self
 
     def __exit__(self, *exc) -> None:
-        import json
         results = [json.loads(p.communicate(timeout=600)[0]) for p in self._procs]
         self._result = {key: (sum if key in ("cycles", "slips", "stalls", "long_stalls") else max)(
             r[key] for r in results) for key in results[0] if key != "policy"}
