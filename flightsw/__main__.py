@@ -1,5 +1,5 @@
 import sys
 
-from flightsw.cli import main
+from flightsw.app.cli import main
 
 sys.exit(main())

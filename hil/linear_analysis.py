@@ -20,10 +20,10 @@ import math
 import control
 import numpy as np
 
-from flightsw.airframe_config import AirframeConfig
-from flightsw.control_law import build_controller
-from flightsw.design import DmpfcDesign
-from flightsw.linear_model import actuator_tf, body_coefficients, body_rate_tf, delay_tf, gyro_tf
+from flightsw.control.airframe import AirframeConfig
+from flightsw.control.design import DmpfcDesign
+from flightsw.control.law import build_controller
+from flightsw.control.linear_model import actuator_tf, body_coefficients, body_rate_tf, delay_tf, gyro_tf
 
 
 def dmpfc_as_lti(design: DmpfcDesign) -> control.StateSpace:

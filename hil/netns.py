@@ -18,7 +18,7 @@ import subprocess
 import sys
 from collections.abc import Sequence
 
-from flightsw.can_bus import private_network_namespace
+from flightsw.devices.can_bus import private_network_namespace
 
 __all__ = ["NETNS_ENV_VAR", "SETUP_SCRIPT", "isolated_command", "reexec_in_private_netns"]
 

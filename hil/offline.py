@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flightsw.airframe_config import AirframeConfig
-from flightsw.control_law import build_controller
-from flightsw.mixer import mix
+from flightsw.control.airframe import AirframeConfig
+from flightsw.control.law import build_controller
+from flightsw.control.mixer import mix
 from sim.plant import Plant
 
 

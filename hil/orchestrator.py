@@ -26,7 +26,7 @@ Scoring (summary.json in the output directory):
   age of the sample used); the simulator's round trip (gyro sent -> FIN_CMD
   received) beside it;
 - real-time factor: simulated time / wall time of the simulator's loop;
-- flight-log digest: :func:`flightsw.flight_log.deterministic_digest`, equal
+- flight-log digest: :func:`flightsw.app.flight_log.deterministic_digest`, equal
   for two lockstep runs of one scenario.
 
 Examples::
@@ -52,13 +52,13 @@ from typing import Any
 
 import numpy as np
 
-from flightsw.can_bus import (
+from flightsw.base.schema import ConfigError
+from flightsw.devices.can_bus import (
     DEFAULT_UDP_MULTICAST_GROUP,
     BusUnavailableError,
     choose_default_bus,
     private_network_namespace,
 )
-from flightsw.config_schema import ConfigError
 from hil.scenario import Scenario, evaluate_acceptance, first_step, flatten_overrides, load_scenario
 
 __all__ = ["BusChoice", "choose_bus", "sim_command", "flightsw_command", "RunPaths", "run_scenario",
@@ -210,8 +210,8 @@ def _link_sets(bus: BusChoice) -> list[str]:
 
 def validate_flight_config(scenario: Scenario, bus: BusChoice, fcc_clock: str | None):
     """Load the flight config with the run's overrides here, so errors show before anything starts."""
-    from flightsw.app import parse_sets
-    from flightsw.flight_config import load_flight
+    from flightsw.app.config import load_flight
+    from flightsw.app.run import parse_sets
 
     overrides = parse_sets(flight_sets(scenario) + _link_sets(bus))
     airframe = overrides.pop("airframe_overrides", None)
@@ -290,7 +290,7 @@ def _stop(proc: subprocess.Popen | None, timeout_s: float, name: str, errors: li
 def _start_recorder(bus: BusChoice, path: str):
     import can
 
-    from flightsw.can_bus import open_bus
+    from flightsw.devices.can_bus import open_bus
 
     kwargs = {"port": bus.port} if bus.port and bus.interface == "udp_multicast" else {}
     rec_bus = open_bus(bus.interface, bus.channel, **kwargs)
@@ -424,8 +424,8 @@ def _percentiles_ms(values_ns: np.ndarray) -> dict[str, float] | None:
 
 def score_run(scenario: Scenario, paths: RunPaths, fin_limit_rad: float) -> dict[str, Any]:
     """Figures of merit of a finished run from the truth trace, the flight log and both summaries."""
-    from flightsw.flight_log import deterministic_digest, read_flight_log
-    from flightsw.modes import Mode
+    from flightsw.app.flight_log import deterministic_digest, read_flight_log
+    from flightsw.control.modes import Mode
     from hil.metrics import step_metrics
     from hil.sim_node import load_trace
 

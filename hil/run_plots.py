@@ -51,8 +51,8 @@ def write_run_plots(scenario, paths, out_dir: str | Path) -> list[str]:
         Where the run's trace and flight log are.
     out_dir : path
     """
-    from flightsw.flight_log import read_flight_log
-    from flightsw.modes import Mode
+    from flightsw.app.flight_log import read_flight_log
+    from flightsw.control.modes import Mode
     from hil.sim_node import load_trace
 
     plt = _mpl()

@@ -4,7 +4,7 @@ A scenario names the time mode (lockstep or real time), the controller law,
 the dispersion case, the reference schedule, sensor imperfections, faults,
 config overrides for both sides and the acceptance criteria that decide the
 exit status of ``hil run``. Every table is validated with
-:func:`flightsw.config_schema.build_section`, so an unknown or out-of-range
+:func:`flightsw.base.schema.build_section`, so an unknown or out-of-range
 key fails with a message naming the file and the key.
 
 Layout (every key but ``schema`` and ``duration_s`` optional)::
@@ -49,7 +49,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from flightsw.config_schema import ConfigError, build_section, load_toml, spec
+from flightsw.base.schema import ConfigError, build_section, load_toml, spec
 
 __all__ = ["Scenario", "SensorSection", "SimSection", "AcceptanceSection", "load_scenario",
            "scenario_from_dict", "first_step", "flatten_overrides", "toml_value",

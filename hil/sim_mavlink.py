@@ -27,8 +27,8 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from flightsw.can_frames import FinFrame, NodeState, NodeStatus  # noqa: E402
-from flightsw.mavlink_hil import YGYRO_UPDATED, parse_datagram  # noqa: E402
+from flightsw.devices.can_frames import FinFrame, NodeState, NodeStatus  # noqa: E402
+from flightsw.devices.mavlink_hil import YGYRO_UPDATED, parse_datagram  # noqa: E402
 
 DEFAULT_SIM_URL = "udpout:127.0.0.1:4560"
 SIM_SYSTEM_ID = 2

@@ -57,9 +57,10 @@ from typing import Any
 import can
 import numpy as np
 
-from flightsw.airframe_config import AirframeConfig, load_airframe
-from flightsw.can_bus import BusUnavailableError, choose_default_bus, open_bus
-from flightsw.can_frames import (
+from flightsw.base.schema import ConfigError
+from flightsw.control.airframe import AirframeConfig, load_airframe
+from flightsw.devices.can_bus import BusUnavailableError, choose_default_bus, open_bus
+from flightsw.devices.can_frames import (
     CODEC,
     FIN_CMD_ID,
     FIN_POS_ID,
@@ -69,7 +70,6 @@ from flightsw.can_frames import (
     NodeState,
     node_status_id,
 )
-from flightsw.config_schema import ConfigError
 from sim.plant import Plant
 
 __all__ = ["SimOptions", "SimNode", "DeviceFrames", "TruthRecorder", "StartupTimeout",
@@ -141,7 +141,7 @@ class DeviceFrames:
 
     Sends GYRO_PITCH_RATE (node 2), FIN_POS (node 3) and NODE_STATUS of both;
     receives FIN_CMD and the FCC's NODE_STATUS through the ICD's checked
-    receive path (:class:`flightsw.can_frames.FrameReceiver`), whose counters
+    receive path (:class:`flightsw.devices.can_frames.FrameReceiver`), whose counters
     say what was dropped. Message objects are reused (no allocation per frame).
     """
 
@@ -731,7 +731,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def options_from_args(args: argparse.Namespace) -> tuple[AirframeConfig, SimOptions]:
     """Airframe config and SimOptions from a scenario plus command-line overrides."""
-    from flightsw.app import parse_sets
+    from flightsw.app.run import parse_sets
 
     airframe_overrides: dict[str, Any] = {}
     opts = SimOptions()
@@ -747,7 +747,7 @@ def options_from_args(args: argparse.Namespace) -> tuple[AirframeConfig, SimOpti
             startup_timeout_s=sc.sim.startup_timeout_s, computational_delay_s=sc.sim.computational_delay_s,
             sched_fifo_priority=sc.sim.sched_fifo_priority)
     if args.set:
-        from flightsw.config_schema import merged
+        from flightsw.base.schema import merged
         airframe_overrides = merged(airframe_overrides, parse_sets(args.set))
     changes = {"time_mode": args.time_mode, "duration_s": args.duration, "dispersion_case": args.case,
                "gyro_noise_std_rad_s": args.gyro_noise_std, "gyro_bias_rad_s": args.gyro_bias,
@@ -856,7 +856,7 @@ def main(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     if opts.sched_fifo_priority:
-        from flightsw.realtime import apply_realtime
+        from flightsw.timing.realtime import apply_realtime
         apply_realtime(opts.sched_fifo_priority, None, False)  # logs what it got; a refusal is no error
     _log.info("%s, case %s, T_s %g s, physics step %g s, T_d in the plant %g s, %s",
               opts.time_mode, opts.dispersion_case, node.sample_time_s, node.physics_step_s,

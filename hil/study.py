@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from flightsw.airframe_config import AirframeConfig, load_airframe
-from flightsw.config_schema import ConfigError
+from flightsw.base.schema import ConfigError
+from flightsw.control.airframe import AirframeConfig, load_airframe
 from hil.linear_analysis import case_stability
 from hil.metrics import VIBRATION_CUTOFF_HZ, VIBRATION_WINDOW_S, json_safe, step_metrics
 from hil.offline import StepScenario, Trace, open_loop_step, run_closed_loop
@@ -157,7 +157,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from flightsw.app import parse_sets
+    from flightsw.app.run import parse_sets
     t_start = time.perf_counter()
     try:
         cfg = load_airframe(args.config, parse_sets(args.set) or None)

@@ -13,8 +13,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from flightsw.airframe_config import AirframeConfig  # noqa: E402
-from flightsw.linear_model import body_coefficients, body_rate_tf, process_rate_tf  # noqa: E402
+from flightsw.control.airframe import AirframeConfig  # noqa: E402
+from flightsw.control.linear_model import body_coefficients, body_rate_tf, process_rate_tf  # noqa: E402
 from hil.offline import StepScenario, open_loop_step  # noqa: E402
 
 COLORS = {"dmpfc": "tab:blue", "compensator": "tab:red"}

@@ -18,7 +18,7 @@ from typing import Any, NamedTuple
 
 import pytest
 
-from flightsw.can_bus import DEFAULT_VCAN_CHANNEL, private_network_namespace, vcan_available
+from flightsw.devices.can_bus import DEFAULT_VCAN_CHANNEL, private_network_namespace, vcan_available
 
 NO_BUS_REASON = (
     "needs a real multi-process CAN bus: run the suite through tools/netns-run "
@@ -32,7 +32,7 @@ NO_VCAN_REASON = (
 
 
 class BusConfig(NamedTuple):
-    """Arguments for ``flightsw.can_bus.open_bus(interface, channel, **options)``."""
+    """Arguments for ``flightsw.devices.can_bus.open_bus(interface, channel, **options)``."""
 
     interface: str
     channel: str

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import can
 
-from flightsw.can_bus import open_bus
-from flightsw.can_frames import CODEC, FIN_CMD_ID, GYRO_PITCH_RATE_ID, FrameReceiver, NodeId, node_status_id
+from flightsw.devices.can_bus import open_bus
+from flightsw.devices.can_frames import CODEC, FIN_CMD_ID, GYRO_PITCH_RATE_ID, FrameReceiver, NodeId, node_status_id
 from hil.orchestrator import SIL_FLIGHT_SETS  # the same overrides as hil run's
 
 REPO = Path(__file__).resolve().parent.parent

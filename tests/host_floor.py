@@ -82,7 +82,7 @@ def cpu_time_s(pid: int) -> float:
 
 
 class MachineFloor:
-    """`flightsw.sleep_floor` on every CPU at once, beside a run of the flight
+    """`flightsw.timing.sleep_floor` on every CPU at once, beside a run of the flight
     software: the machine's own stalls in that window, whichever CPU they hit.
 
     Use as a context manager around the run; `result` sums the CPUs' slips
@@ -91,7 +91,7 @@ class MachineFloor:
 
     def __init__(self, duration_s: float, priority: int = 80) -> None:
         self._procs = [subprocess.Popen(
-            [sys.executable, "-m", "flightsw.sleep_floor", "--duration", str(duration_s),
+            [sys.executable, "-m", "flightsw.timing.sleep_floor", "--duration", str(duration_s),
              "--priority", str(priority), "--cpu", str(cpu), "--json"],
             stdout=subprocess.PIPE, text=True) for cpu in sorted(os.sched_getaffinity(0))]
         self._result: dict | None = None

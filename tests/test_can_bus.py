@@ -23,8 +23,8 @@ from pathlib import Path
 import can
 import pytest
 
-from flightsw import can_bus
-from flightsw import can_frames as cf
+from flightsw.devices import can_bus
+from flightsw.devices import can_frames as cf
 from hil import netns
 
 REPO = Path(__file__).resolve().parent.parent
@@ -164,7 +164,8 @@ GYRO_NODE = textwrap.dedent(
     """
     import json, sys, time
     import can
-    from flightsw import can_bus, can_frames as cf
+    from flightsw.devices import can_bus
+    from flightsw.devices import can_frames as cf
 
     cfg = json.loads(sys.argv[1])
     n = cfg["samples"]
@@ -338,7 +339,7 @@ def test_reexec_in_private_netns(tmp_path):
     script.write_text(
         "import json, os, sys\n"
         "from hil.netns import reexec_in_private_netns, NETNS_ENV_VAR\n"
-        "from flightsw.can_bus import private_network_namespace\n"
+        "from flightsw.devices.can_bus import private_network_namespace\n"
         "reexec_in_private_netns()\n"
         "print(json.dumps({'private': private_network_namespace(), 'argv': sys.argv[1:]}))\n"
     )

@@ -8,7 +8,7 @@ import random
 import cantools
 import pytest
 
-from flightsw import can_frames as cf
+from flightsw.devices import can_frames as cf
 
 N_RANDOM = 3000
 

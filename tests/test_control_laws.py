@@ -4,12 +4,12 @@ import control
 import numpy as np
 import pytest
 
-from flightsw.airframe_config import load_airframe
-from flightsw.compensator import rate_filter_tf
-from flightsw.control_law import build_controller
-from flightsw.design import design_dmpfc
-from flightsw.dmpfc import dmpfc_initial_state, dmpfc_step
-from flightsw.linear_model import design_model_polynomials
+from flightsw.control.airframe import load_airframe
+from flightsw.control.compensator import rate_filter_tf
+from flightsw.control.design import design_dmpfc
+from flightsw.control.dmpfc import dmpfc_initial_state, dmpfc_step
+from flightsw.control.law import build_controller
+from flightsw.control.linear_model import design_model_polynomials
 from hil.linear_analysis import dmpfc_as_lti
 
 rng = np.random.default_rng(7)

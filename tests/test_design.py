@@ -6,9 +6,9 @@ import control
 import numpy as np
 import pytest
 
-from flightsw.airframe_config import DmpfcTuning, load_airframe
-from flightsw.config_schema import ConfigError
-from flightsw.design import (
+from flightsw.base.schema import ConfigError
+from flightsw.control.airframe import DmpfcTuning, load_airframe
+from flightsw.control.design import (
     PAPER_K_XM1,
     DesignError,
     DiscreteModel,
@@ -19,8 +19,8 @@ from flightsw.design import (
     gains_in_basis,
     ss_zoh_basis_transform,
 )
-from flightsw.design_report import design_report
-from flightsw.linear_model import design_model_polynomials
+from flightsw.control.design_report import design_report
+from flightsw.control.linear_model import design_model_polynomials
 
 rng = np.random.default_rng(20061201)
 

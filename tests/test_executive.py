@@ -23,11 +23,11 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from flightsw import realtime
-from flightsw.clocks import CycleInfo, TriggerClock, WallClock
-from flightsw.executive import Executive, RateGroup
-from flightsw.realtime import apply_realtime
-from flightsw.timing_stats import TimingStats
+from flightsw.timing import realtime
+from flightsw.timing.clocks import CycleInfo, TriggerClock, WallClock
+from flightsw.timing.executive import Executive, RateGroup
+from flightsw.timing.realtime import apply_realtime
+from flightsw.timing.stats import TimingStats
 
 PERIOD_S = 0.01
 PERIOD_NS = 10_000_000
@@ -200,10 +200,10 @@ def test_wall_clock_stops_after_duration():
 
 
 def test_sleep_floor_counts_a_stall_as_the_executive_would(monkeypatch):
-    """flightsw.sleep_floor on a simulated clock: one 65 ms stall (the 10th sleep made
+    """flightsw.timing.sleep_floor on a simulated clock: one 65 ms stall (the 10th sleep made
     long) is one long stall, and its release points are counted as the executive
     counts them: the late release a slip, then the points it spanned, skipped."""
-    from flightsw import clocks, sleep_floor
+    from flightsw.timing import clocks, sleep_floor
     now_ns = [10**9]
     sleeps = [0]
 
@@ -277,14 +277,14 @@ def test_task_exception_is_counted_logged_once_and_loop_keeps_running(caplog):
 
     groups = [RateGroup("control", 1, [lambda info: None, failing, lambda info: after.append(info.index)])]
     executive = Executive(_free_running_clock(), groups)
-    with caplog.at_level(logging.ERROR, logger="flightsw.executive"):
+    with caplog.at_level(logging.ERROR, logger="flightsw.timing.executive"):
         cycles = executive.run(should_stop=_stop_after(40))
     assert cycles == 40
     assert after == list(range(40))  # tasks after the failing one still ran
     assert groups[0].errors == 40
     kinds = {kind: n for (_, kind), n in groups[0].errors_by_kind.items()}
     assert kinds == {"ValueError": 20, "KeyError": 20}
-    assert len([r for r in caplog.records if r.name == "flightsw.executive"]) == 2
+    assert len([r for r in caplog.records if r.name == "flightsw.timing.executive"]) == 2
     assert executive.stats()["task_errors"] == 40
 
 
@@ -462,7 +462,7 @@ def test_trigger_clock_survives_a_failing_driver(caplog):
     clock = TriggerClock(broken, PERIOD_S, 0.015)
     flags = []
     executive = Executive(clock, [RateGroup("control", 1, [lambda info: flags.append(info.watchdog)])])
-    with caplog.at_level(logging.ERROR, logger="flightsw.clocks"):
+    with caplog.at_level(logging.ERROR, logger="flightsw.timing.clocks"):
         started = time.monotonic()
         executive.run(should_stop=_stop_after(4))
         elapsed = time.monotonic() - started
@@ -509,7 +509,7 @@ def test_invalid_configuration_is_rejected_with_messages():
 def test_apply_realtime_reports_lines_and_never_raises_in_a_real_process():
     # Its own process: SCHED_FIFO and mlockall must not leak into the test run.
     code = (
-        "from flightsw.realtime import apply_realtime\n"
+        "from flightsw.timing.realtime import apply_realtime\n"
         "lines = apply_realtime(10, [0], True)\n"
         "print(len(lines)); print('\\n'.join(lines))\n"
     )
@@ -526,7 +526,7 @@ def test_processes_started_from_the_realtime_loop_run_at_normal_priority():
     """SCHED_RESET_ON_FORK: a child (the ground-link process) must not inherit SCHED_FIFO."""
     code = (
         "import os, subprocess, sys\n"
-        "from flightsw.realtime import apply_realtime\n"
+        "from flightsw.timing.realtime import apply_realtime\n"
         "line = apply_realtime(10, None, False)[0]\n"
         "if 'applied' not in line: print('refused'); sys.exit(0)\n"
         "child = subprocess.run([sys.executable, '-c', 'import os; print(os.sched_getscheduler(0))'],\n"
@@ -548,7 +548,7 @@ def test_apply_realtime_refusals_are_reported_not_raised(monkeypatch, caplog):
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
     monkeypatch.setattr(os, "sched_setaffinity", refuse)
     monkeypatch.setattr(realtime, "_mlockall", refuse)
-    with caplog.at_level(logging.WARNING, logger="flightsw.realtime"):
+    with caplog.at_level(logging.WARNING, logger="flightsw.timing.realtime"):
         lines = apply_realtime(80, [0], True)
     assert len(lines) == 3
     assert lines[0].startswith("SCHED_FIFO 80 refused: [Errno 1] Operation not permitted; running SCHED_")

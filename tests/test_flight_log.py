@@ -4,7 +4,7 @@ import sys
 
 import numpy as np
 
-from flightsw.flight_log import FIELD_NAMES, FlightLogWriter, deterministic_digest, read_flight_log
+from flightsw.app.flight_log import FIELD_NAMES, FlightLogWriter, deterministic_digest, read_flight_log
 
 REPO = __import__("pathlib").Path(__file__).resolve().parent.parent
 

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 from fcc_harness import REPO, FlightSoftwareUnderTest
 
-from flightsw.airframe_config import load_airframe
-from flightsw.can_frames import CODEC, FIN_QUANTUM_RAD, GYRO_PITCH_RATE_ID
-from flightsw.control_law import build_controller
-from flightsw.flight_log import read_flight_log
-from flightsw.mixer import mix
+from flightsw.app.flight_log import read_flight_log
+from flightsw.control.airframe import load_airframe
+from flightsw.control.law import build_controller
+from flightsw.control.mixer import mix
+from flightsw.devices.can_frames import CODEC, FIN_QUANTUM_RAD, GYRO_PITCH_RATE_ID
 
 GOOD_TO_ACTIVATE = 3
 MISSED_TO_FAILSAFE = 4
@@ -44,7 +44,7 @@ def test_flightsw_never_imports_sim_or_hil():
             offenders += [f"{path.name}: {n}" for n in names if n.split(".")[0] in ("sim", "hil")]
     assert not offenders
     # and at run time, nothing pulls them in indirectly
-    code = ("import sys, flightsw.app, flightsw.topology, flightsw.cli; "
+    code = ("import sys, flightsw.app.run, flightsw.app.topology, flightsw.app.cli; "
             "bad = [m for m in sys.modules if m.split('.')[0] in ('sim', 'hil')]; print(bad); "
             "sys.exit(1 if bad else 0)")
     assert subprocess.run([sys.executable, "-c", code], cwd=REPO).returncode == 0
@@ -217,11 +217,11 @@ def test_sigkill_loses_at_most_the_last_cycles(bus_config, tmp_path):
 def test_wall_clock_30_s_no_slips_p99_under_1_ms(tmp_path):
     """30 s on the wall clock (no gyro: standby), judged against the machine's own floor:
     a bare loop on the same clock, CPU and priority in the same 30 s
-    (flightsw.sleep_floor). A stall of the host (a 5.8 ms one broke an absolute
+    (flightsw.timing.sleep_floor). A stall of the host (a 5.8 ms one broke an absolute
     "no slip" here) shows in both; slips of the software's own do not."""
     summary = tmp_path / "s.json"
     cpu = max(os.sched_getaffinity(0))
-    floor = subprocess.Popen([sys.executable, "-m", "flightsw.sleep_floor", "--duration", "31",
+    floor = subprocess.Popen([sys.executable, "-m", "flightsw.timing.sleep_floor", "--duration", "31",
                               "--priority", "80", "--cpu", str(cpu), "--json"],
                              cwd=REPO, stdout=subprocess.PIPE, text=True)
     out = subprocess.run([sys.executable, "-m", "flightsw", "run", "--can-interface", "virtual",

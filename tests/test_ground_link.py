@@ -1,4 +1,4 @@
-"""The ground link (flightsw.ground_link): a pymavlink ground station against the flight software.
+"""The ground link (flightsw.ground.link): a pymavlink ground station against the flight software.
 
 Two kinds of test, both over real loopback sockets and real pseudo-terminals:
 
@@ -36,16 +36,16 @@ os.environ["MAVLINK20"] = "1"
 from host_floor import MachineFloor, StallMeter, cpu_time_s, runqueue_wait_s  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from flightsw import ground_link as gl  # noqa: E402
-from flightsw import ground_transport as gt  # noqa: E402
-from flightsw import ground_vehicle as gv  # noqa: E402
-from flightsw.can_frames import CODEC, GYRO_PITCH_RATE_ID  # noqa: E402
-from flightsw.design import DesignError  # noqa: E402
-from flightsw.flight_config import load_flight  # noqa: E402
-from flightsw.mavlink_params import SPECS, FlightParameters  # noqa: E402
-from flightsw.mavlink_signing import SigningKeyError, install_signing, load_signing_key, write_signing_key  # noqa: E402
-from flightsw.modes import Mode  # noqa: E402
-from flightsw.topology import build_flight_software  # noqa: E402
+from flightsw.app.config import load_flight  # noqa: E402
+from flightsw.app.topology import build_flight_software  # noqa: E402
+from flightsw.control.design import DesignError  # noqa: E402
+from flightsw.control.modes import Mode  # noqa: E402
+from flightsw.devices.can_frames import CODEC, GYRO_PITCH_RATE_ID  # noqa: E402
+from flightsw.ground import link as gl  # noqa: E402
+from flightsw.ground import transport as gt  # noqa: E402
+from flightsw.ground import vehicle as gv  # noqa: E402
+from flightsw.ground.params import SPECS, FlightParameters  # noqa: E402
+from flightsw.ground.signing import SigningKeyError, install_signing, load_signing_key, write_signing_key  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 PARAM_NAMES = [s.name for s in SPECS]
@@ -890,7 +890,7 @@ def test_after_a_flood_the_station_is_answered_at_once_and_control_timing_is_unc
     assert ex["task_errors"] == 0
     import numpy as np
 
-    from flightsw.flight_log import read_flight_log
+    from flightsw.app.flight_log import read_flight_log
     _, cols = read_flight_log(flight_log)
     release, perr = cols["release_ns"], cols["period_error_ns"] / 1e3
     quiet = perr[(release > quiet_start) & (release < floods[0][0])]
@@ -1046,7 +1046,8 @@ PLANT_NODE = textwrap.dedent(
     """
     import json, signal, sys, time, tomllib
     import can
-    from flightsw import can_bus, can_frames as cf
+    from flightsw.devices import can_bus
+    from flightsw.devices import can_frames as cf
     from sim.plant import Plant
 
     cfg = json.loads(sys.argv[1])
@@ -1170,8 +1171,8 @@ def test_sil_ground_station_against_flightsw_run(tmp_path, bus_config):
 
 def test_every_allowed_link_rate_builds_a_schedule():
     """Each [mavlink].link_rate_hz the schema allows must wire into the executive (100 Hz too)."""
-    from flightsw.flight_config import load_flight
-    from flightsw.topology import build_flight_software
+    from flightsw.app.config import load_flight
+    from flightsw.app.topology import build_flight_software
     for rate, stream in ((10, 10), (20, 10), (25, 5), (50, 10), (100, 10)):
         cfg = load_flight(overrides={"bus": {"interface": "virtual", "channel": f"rate{rate}"},
                                      "mavlink": {"link_rate_hz": rate, "stream_rate_hz": stream}})

@@ -1,4 +1,4 @@
-"""The ground link in its own process (flightsw.ground_process, ground_vehicle).
+"""The ground link in its own process (flightsw.ground.process, ground_vehicle).
 
 The flight side (`GroundPort`, the real topology on python-can's virtual
 bus) runs in the test process, driven tick by tick; the ground-link process
@@ -24,13 +24,13 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from test_ground_link import KEY, START_TIMEOUT_S, GroundStation, GyroPlayer, _text  # noqa: E402
 
-from flightsw import ground_vehicle as gv  # noqa: E402
-from flightsw.config_schema import ConfigError  # noqa: E402
-from flightsw.flight_config import load_flight  # noqa: E402
-from flightsw.ground_process import GroundPort, RemoteVehicle  # noqa: E402
-from flightsw.mavlink_signing import install_signing, write_signing_key  # noqa: E402
-from flightsw.modes import Mode  # noqa: E402
-from flightsw.topology import build_flight_software  # noqa: E402
+from flightsw.app.config import load_flight  # noqa: E402
+from flightsw.app.topology import build_flight_software  # noqa: E402
+from flightsw.base.schema import ConfigError  # noqa: E402
+from flightsw.control.modes import Mode  # noqa: E402
+from flightsw.ground import vehicle as gv  # noqa: E402
+from flightsw.ground.process import GroundPort, RemoteVehicle  # noqa: E402
+from flightsw.ground.signing import install_signing, write_signing_key  # noqa: E402
 
 
 def _flight_software(name: str, url: str, **overrides):
@@ -226,7 +226,7 @@ def test_ground_link_process_ends_with_the_flight_software(tmp_path):
         children = _children(proc.pid)
         assert len(children) == 1
         child = children[0]
-        assert "flightsw.ground_process" in open(f"/proc/{child}/cmdline").read()
+        assert "flightsw.ground.process" in open(f"/proc/{child}/cmdline").read()
         proc.kill()  # no clean shutdown: the socket pair's end of file stops the child
         proc.wait()
         deadline = time.monotonic() + 5

@@ -1,6 +1,6 @@
 """The flight software's own linear model (Eq. 9-10) against sim's nonlinear Eq. 1-8.
 
-Two independent codes: flightsw.linear_model implements Eq. 10's closed-form
+Two independent codes: flightsw.control.linear_model implements Eq. 10's closed-form
 coefficients; sim.airframe integrates Eq. 1-8. They must agree where the paper
 is right and disagree exactly where it is misprinted.
 """
@@ -10,8 +10,8 @@ import dataclasses
 import pytest
 from test_sim_models import _rate_transfer_function
 
-from flightsw.airframe_config import load_airframe
-from flightsw.linear_model import body_coefficients
+from flightsw.control.airframe import load_airframe
+from flightsw.control.linear_model import body_coefficients
 from sim.airframe import AirframeParams
 
 

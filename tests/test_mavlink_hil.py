@@ -10,7 +10,7 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from flightsw.mavlink_hil import YGYRO_UPDATED, MavlinkHilLink, parse_hil_url  # noqa: E402
+from flightsw.devices.mavlink_hil import YGYRO_UPDATED, MavlinkHilLink, parse_hil_url  # noqa: E402
 
 
 def free_port() -> int:

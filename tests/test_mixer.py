@@ -2,7 +2,7 @@ import itertools
 
 import pytest
 
-from flightsw.mixer import PITCH_SIGNS, ROLL_SIGNS, YAW_SIGNS, mix, pitch_from_fins
+from flightsw.control.mixer import PITCH_SIGNS, ROLL_SIGNS, YAW_SIGNS, mix, pitch_from_fins
 
 
 def test_pure_pitch_deflects_all_fins_by_delta_with_pitch_signs():

@@ -1,4 +1,4 @@
-from flightsw.modes import Mode, ModeRules, initial_mode_state, mode_step
+from flightsw.control.modes import Mode, ModeRules, initial_mode_state, mode_step
 
 RULES = ModeRules(good_samples_to_activate=3, missed_cycles_to_failsafe=2)
 

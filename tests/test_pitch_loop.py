@@ -3,13 +3,13 @@
 import can
 import pytest
 
-from flightsw.airframe_config import load_airframe
-from flightsw.can_frames import CODEC, GYRO_PITCH_RATE_ID
-from flightsw.can_link import CanDeviceLink
-from flightsw.clocks import CycleInfo
-from flightsw.control_law import build_controller
-from flightsw.modes import Mode, ModeRules
-from flightsw.pitch_loop import MAX_INTEGRATED_GAP, PitchLoop
+from flightsw.control.airframe import load_airframe
+from flightsw.control.law import build_controller
+from flightsw.control.modes import Mode, ModeRules
+from flightsw.control.pitch_loop import MAX_INTEGRATED_GAP, PitchLoop
+from flightsw.devices.can_frames import CODEC, GYRO_PITCH_RATE_ID
+from flightsw.devices.can_link import CanDeviceLink
+from flightsw.timing.clocks import CycleInfo
 
 
 @pytest.fixture

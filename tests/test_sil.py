@@ -29,10 +29,10 @@ import numpy as np
 import pytest
 from host_floor import MachineFloor
 
-from flightsw.airframe_config import load_airframe
-from flightsw.config_schema import ConfigError
-from flightsw.flight_log import read_flight_log
-from flightsw.modes import Mode
+from flightsw.app.flight_log import read_flight_log
+from flightsw.base.schema import ConfigError
+from flightsw.control.airframe import load_airframe
+from flightsw.control.modes import Mode
 from hil.metrics import step_metrics
 from hil.offline import StepScenario, run_closed_loop
 from hil.orchestrator import BusChoice, RunPaths, flightsw_command, sim_command
@@ -141,7 +141,7 @@ def test_scenario_errors_name_the_key(change, key):
 
 
 def test_overrides_become_flightsw_sets_that_parse_back():
-    from flightsw.app import parse_sets
+    from flightsw.app.run import parse_sets
 
     table = {"modes": {"auto_arm": False, "missed_cycles_to_failsafe": 7},
              "reference": {"schedule": [[0.0, 0.0], [1.5, -0.01]]}, "environment": {"air_density_kg_m3": 1.007},
@@ -290,7 +290,7 @@ def test_gyro_dropout_failsafe_and_recovery(bus_config, tmp_path):
     t_dropped = tr["sample_t_s"][dropped]
     assert t_dropped.min() == pytest.approx(3.0) and t_dropped.max() == pytest.approx(3.29)
     # The failsafe's neutral FIN_CMD repeats the last sample's seq; FIN_CMD's seq is an
-    # echo, not an alive counter (flightsw.can_frames.ECHO_SEQ_IDS), so the servos apply
+    # echo, not an alive counter (flightsw.devices.can_frames.ECHO_SEQ_IDS), so the servos apply
     # it, and the fins move to neutral once failsafe is in (5 cycles after 3.0 s).
     assert r["sim"]["can"]["stale_counter"] == 0
     at = lambda t: np.abs(tr["fins_rad"][np.searchsorted(tr["t_s"], t)]).max()  # noqa: E731

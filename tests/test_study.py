@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from flightsw.airframe_config import load_airframe
+from flightsw.control.airframe import load_airframe
 from hil.linear_analysis import case_stability
 from hil.metrics import step_metrics
 from hil.offline import StepScenario, run_closed_loop

@@ -24,7 +24,7 @@ import time
 
 import cantools
 
-from flightsw import can_frames as cf
+from flightsw.devices import can_frames as cf
 
 
 def _time_each(call, args_list) -> list[float]:

@@ -19,11 +19,11 @@ import time
 
 import numpy as np
 
-from flightsw.airframe_config import load_airframe
-from flightsw.control_law import build_controller
-from flightsw.design import design_dmpfc
-from flightsw.dmpfc import dmpfc_initial_state, dmpfc_step
-from flightsw.mixer import mix
+from flightsw.control.airframe import load_airframe
+from flightsw.control.design import design_dmpfc
+from flightsw.control.dmpfc import dmpfc_initial_state, dmpfc_step
+from flightsw.control.law import build_controller
+from flightsw.control.mixer import mix
 
 
 def per_call_ns(fn, calls: int, repeats: int) -> list[float]:

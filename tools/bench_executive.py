@@ -35,10 +35,10 @@ import shutil
 import subprocess
 import sys
 
-from flightsw.clocks import WallClock
-from flightsw.executive import Executive, RateGroup
-from flightsw.realtime import apply_realtime
-from flightsw.timing_stats import TimingStats
+from flightsw.timing.clocks import WallClock
+from flightsw.timing.executive import Executive, RateGroup
+from flightsw.timing.realtime import apply_realtime
+from flightsw.timing.stats import TimingStats
 
 PERIOD_S = 0.01  # the paper's sampling time T_s = 10 ms
 HISTOGRAM_US = 2000

@@ -36,13 +36,13 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from flightsw.can_bus import choose_default_bus, open_bus, vcan_available  # noqa: E402
-from flightsw.can_frames import CODEC, FIN_CMD_ID, GYRO_PITCH_RATE_ID  # noqa: E402
-from flightsw.flight_log import read_flight_log  # noqa: E402
+from flightsw.app.flight_log import read_flight_log  # noqa: E402
+from flightsw.devices.can_bus import choose_default_bus, open_bus, vcan_available  # noqa: E402
+from flightsw.devices.can_frames import CODEC, FIN_CMD_ID, GYRO_PITCH_RATE_ID  # noqa: E402
 
 ECHO = r"""
 import sys, can
-from flightsw.can_bus import open_bus
+from flightsw.devices.can_bus import open_bus
 bus = open_bus(sys.argv[1], sys.argv[2], **({"port": int(sys.argv[3])} if sys.argv[3] != "0" else {}))
 print("ready", flush=True)
 while True:

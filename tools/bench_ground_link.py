@@ -1,6 +1,6 @@
 """Benchmark what the MAVLink ground link costs the 100 Hz flight software.
 
-Builds the real flight software (flightsw.topology) in this process on
+Builds the real flight software (flightsw.app.topology) in this process on
 python-can's virtual bus, with a gyro playing one good sample before every
 control cycle, so the loop flies in active control, and runs the executive in
 alternating phases, ground link on / off (ABAB..., ``--pairs`` of each, so a
@@ -50,11 +50,11 @@ from pathlib import Path
 import can
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from flightsw.can_frames import CODEC, GYRO_PITCH_RATE_ID  # noqa: E402
-from flightsw.flight_config import load_flight  # noqa: E402
-from flightsw.realtime import apply_realtime  # noqa: E402
-from flightsw.timing_stats import percentile_sorted  # noqa: E402
-from flightsw.topology import build_flight_software  # noqa: E402
+from flightsw.app.config import load_flight  # noqa: E402
+from flightsw.app.topology import build_flight_software  # noqa: E402
+from flightsw.devices.can_frames import CODEC, GYRO_PITCH_RATE_ID  # noqa: E402
+from flightsw.timing.realtime import apply_realtime  # noqa: E402
+from flightsw.timing.stats import percentile_sorted  # noqa: E402
 
 BUDGET_US = 100.0
 SCENARIOS = ("gcs", "dead", "flood", "serial")

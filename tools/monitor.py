@@ -34,7 +34,7 @@ os.environ["MAVLINK20"] = "1"  # before pymavlink is imported: MAVLink 2 framing
 from pymavlink import mavutil  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from flightsw.mavlink_signing import install_signing, load_signing_key  # noqa: E402
+from flightsw.ground.signing import install_signing, load_signing_key  # noqa: E402
 
 mavlink = mavutil.mavlink
 MODES = {0: "BOOT", 1: "STANDBY", 2: "ACTIVE", 3: "FAILSAFE"}

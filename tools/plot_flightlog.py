@@ -5,7 +5,7 @@
     python tools/plot_flightlog.py flight.log --plot out.png  # pitch, rate, fins, mode, timing
     python tools/plot_flightlog.py flight.log --csv out.csv   # every column, one row per cycle
 
-The format is described in flightsw/flight_log.py: a JSON header (field names,
+The format is described in flightsw/app/flight_log.py: a JSON header (field names,
 units, run metadata) and one fixed-size record per control cycle. A log cut off
 by a SIGKILL or a power loss reads up to its last whole record.
 """
@@ -20,7 +20,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from flightsw.flight_log import read_flight_log  # noqa: E402
+from flightsw.app.flight_log import read_flight_log  # noqa: E402
 
 MODE_NAMES = {0: "boot", 1: "standby", 2: "active", 3: "failsafe"}
 

@@ -3,7 +3,7 @@
 #
 #   sudo tools/vcan-up.sh [NAME]      # default NAME = vcan0
 #
-# With vcan0 present, flightsw.can_bus.choose_default_bus() and the tests use
+# With vcan0 present, flightsw.devices.can_bus.choose_default_bus() and the tests use
 # socketcan on it instead of udp_multicast in a private namespace.
 set -euo pipefail
 

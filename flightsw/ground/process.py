@@ -5,11 +5,11 @@ Each call carries out requests (at most ``REQUESTS_PER_CALL``, and only when
 the ground side's request counter moved), publishes the `VehicleState` into
 shared memory (a few C calls, no syscall) and forwards up to
 ``EVENTS_PER_CALL`` operator texts. Its ``__init__`` starts the ground-link
-process (``python -m flightsw.ground_process``) with the shared memory and
+process (``python -m flightsw.ground.process``) with the shared memory and
 one end of a socket pair, and waits for it to report its link up or why it
 could not start.
 
-The ground-link process (`main`) runs :class:`flightsw.ground_link.GroundLink`
+The ground-link process (`main`) runs :class:`flightsw.ground.link.GroundLink`
 at ``link_rate_hz`` on `RemoteVehicle`, and drains the ground port each time
 it is readable (`GroundLink.drain`), at normal priority (the flight
 software's SCHED_FIFO carries SCHED_RESET_ON_FORK, and `main` drops it too),
@@ -19,7 +19,7 @@ It ends when the flight software closes its end of the socket pair, dies, or
 is killed; SIGINT and SIGTERM, which a terminal or a service manager sends to
 the whole group, it leaves to the flight software. The flight software
 restarts it if it dies (1 Hz health task, `GroundPort.check`, which never
-waits for it). Layout and records: :mod:`flightsw.ground_vehicle`.
+waits for it). Layout and records: :mod:`flightsw.ground.vehicle`.
 """
 
 from __future__ import annotations
@@ -38,8 +38,8 @@ import time
 from collections import deque
 from collections.abc import Callable
 
-from flightsw.config_schema import ConfigError
-from flightsw.ground_vehicle import (
+from flightsw.base.schema import ConfigError
+from flightsw.ground.vehicle import (
     COUNTER_NAMES,
     COUNTERS_OFFSET,
     COUNTERS_SIZE,
@@ -77,7 +77,7 @@ from flightsw.ground_vehicle import (
     write_request_count,
 )
 
-_log = logging.getLogger("flightsw.ground_link")
+_log = logging.getLogger("flightsw.ground.link")
 
 START_TIMEOUT_S = 20.0     # it is up in ~0.1 s on the reference machine; a loaded one is slower
 RESTART_BACKOFF_S = 5.0    # between restarts of a ground-link process that died
@@ -96,7 +96,7 @@ class GroundPort:
 
     Parameters
     ----------
-    settings : flightsw.ground_vehicle.GroundSettings
+    settings : flightsw.ground.vehicle.GroundSettings
     access : VehicleAccess
     clock_ns : callable, default time.monotonic_ns
 
@@ -148,7 +148,7 @@ class GroundPort:
             mine, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
             self._requests_seen = 0
             self._publish()
-            cmd = [sys.executable, "-m", "flightsw.ground_process", "--shm-fd", str(fd),
+            cmd = [sys.executable, "-m", "flightsw.ground.process", "--shm-fd", str(fd),
                    "--ctl-fd", str(theirs.fileno()),
                    "--settings", json.dumps(self.settings._asdict()),
                    "--log-level", str(logging.getLogger("flightsw").getEffectiveLevel())]
@@ -508,8 +508,8 @@ def main(argv: list[str] | None = None) -> int:
     os.close(args.shm_fd)
     vehicle = RemoteVehicle(shm, sock)
 
-    from flightsw.ground_link import GroundLink  # pymavlink: here only
-    from flightsw.ground_vehicle import GroundSettings
+    from flightsw.ground.link import GroundLink  # pymavlink: here only
+    from flightsw.ground.vehicle import GroundSettings
     try:
         link = GroundLink(GroundSettings(**json.loads(args.settings)), vehicle)
     except Exception as exc:  # noqa: BLE001 - reported to the flight software, which raises it

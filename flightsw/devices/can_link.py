@@ -1,7 +1,7 @@
 """The flight computer's CAN devices: gyro in, fin servos out, node health.
 
 One object per bus. It turns received frames into typed values through the
-checked :class:`~flightsw.can_frames.FrameReceiver` (bad frames are counted
+checked :class:`~flightsw.devices.can_frames.FrameReceiver` (bad frames are counted
 there, never seen here) and typed commands into frames. It keeps the newest
 good gyro sample and its arrival time, the newest FIN_POS, and the last
 NODE_STATUS of every device.
@@ -25,7 +25,7 @@ from typing import Any
 
 import can
 
-from flightsw.can_frames import (
+from flightsw.devices.can_frames import (
     CODEC,
     FIN_CMD_ID,
     FIN_POS_ID,

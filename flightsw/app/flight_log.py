@@ -34,7 +34,7 @@ FIELDS: tuple[tuple[str, str, str], ...] = (
     ("gyro_seq", "h", "seq of that sample, -1 if none"),
     ("sample_fresh", "B", "1 if a new good sample arrived for this cycle"),
     ("watchdog", "B", "1 if the watchdog released the cycle (gyro clock)"),
-    ("mode", "B", "flightsw.modes.Mode"),
+    ("mode", "B", "flightsw.control.modes.Mode"),
     ("reference_rad", "d", "pitch reference w(k)"),
     ("pitch_rad", "d", "Theta_s, integrated gyro"),
     ("estimated_pitch_rad", "d", "y^_p(k) of Eq. 23 (DMPFC) or Theta_s"),

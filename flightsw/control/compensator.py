@@ -25,7 +25,7 @@ from typing import NamedTuple
 import control
 import numpy as np
 
-from flightsw.airframe_config import Compensator
+from flightsw.control.airframe import Compensator
 
 
 @dataclass(frozen=True)

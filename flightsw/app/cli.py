@@ -1,7 +1,7 @@
 """``flightsw``: the flight software's command line.
 
 Subcommands: ``design`` (print the DMPFC design), ``run`` (fly: the 100 Hz
-executive on the bus; see :mod:`flightsw.app`).
+executive on the bus; see :mod:`flightsw.app.run`).
 """
 
 from __future__ import annotations
@@ -10,13 +10,13 @@ import argparse
 import json
 import sys
 
-from flightsw.config_schema import ConfigError
+from flightsw.base.schema import ConfigError
 
 
 def _cmd_design(args: argparse.Namespace) -> int:
-    from flightsw.airframe_config import load_airframe
-    from flightsw.design import DesignError
-    from flightsw.design_report import design_report, format_design_report
+    from flightsw.control.airframe import load_airframe
+    from flightsw.control.design import DesignError
+    from flightsw.control.design_report import design_report, format_design_report
     try:
         cfg = load_airframe(args.config)
         if args.tuning:
@@ -30,7 +30,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from flightsw.app import run_from_args
+    from flightsw.app.run import run_from_args
     return run_from_args(args)
 
 
@@ -48,7 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     p.set_defaults(func=_cmd_design)
 
-    from flightsw.app import add_run_arguments
+    from flightsw.app.run import add_run_arguments
     p = sub.add_parser("run", help="fly: run the 100 Hz pitch loop on the bus",
                        description="Run the flight software: the deterministic 100 Hz executive, "
                                    "gyro in and fin commands out over CAN (or MAVLink HIL in "

@@ -2,8 +2,8 @@
 
 The FCC is system 1, component 1 (MAV_COMP_ID_AUTOPILOT1). `GroundLink`
 reads the vehicle only through a `VehicleState` snapshot and asks things of
-it only through requests (:mod:`flightsw.ground_vehicle`), so the same link
-runs in the ground-link process (default, :mod:`flightsw.ground_process`) or
+it only through requests (:mod:`flightsw.ground.vehicle`), so the same link
+runs in the ground-link process (default, :mod:`flightsw.ground.process`) or
 inline as the telemetry group's task. Either way it is called ``rate_hz``
 times a second (``[mavlink].link_rate_hz``, default 50); a call does a
 bounded slice of work and never waits; it either
@@ -51,7 +51,7 @@ Messages sent (rates at stream_rate_hz = 10):
 message                  rate     content
 =======================  =======  ==================================================
 HEARTBEAT                1 Hz     MAV_TYPE_FIXED_WING, MAV_AUTOPILOT_GENERIC;
-                                  custom_mode = flightsw.modes.Mode (0 boot,
+                                  custom_mode = flightsw.control.modes.Mode (0 boot,
                                   1 standby, 2 active, 3 failsafe); base_mode
                                   CUSTOM_MODE_ENABLED | SAFETY_ARMED if armed |
                                   STABILIZE_ENABLED if active; system_status BOOT,
@@ -83,7 +83,7 @@ PARAM_VALUE, COMMAND_ACK, TIMESYNC   answers
 =======================  =======  ==================================================
 
 Acted on: TIMESYNC (answered when tc1 = 0), PARAM_REQUEST_LIST /
-PARAM_REQUEST_READ / PARAM_SET (:mod:`flightsw.mavlink_params`), COMMAND_LONG:
+PARAM_REQUEST_READ / PARAM_SET (:mod:`flightsw.ground.params`), COMMAND_LONG:
 MAV_CMD_COMPONENT_ARM_DISARM (param1 1 arm / 0 disarm) and MAV_CMD_DO_SET_MODE
 (param1 with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 = 1 standby / 2 active)
 answered with COMMAND_ACK ACCEPTED, DENIED or TEMPORARILY_REJECTED (reason in
@@ -91,7 +91,7 @@ answered with COMMAND_ACK ACCEPTED, DENIED or TEMPORARILY_REJECTED (reason in
 UNSUPPORTED; COMMAND_INT is answered UNSUPPORTED. Everything else (the ground
 station's HEARTBEAT, ...) is CRC-checked, counted and not decoded. Messages
 addressed to another system or component are ignored. With a signing key:
-:mod:`flightsw.mavlink_signing`.
+:mod:`flightsw.ground.signing`.
 
 Counters (`GroundLink.counters`): rx_bytes, rx_messages (good CRC), rx_bad
 (garbage runs, bad CRC or flags), rx_truncated (a datagram ending inside a
@@ -119,8 +119,11 @@ os.environ.setdefault("MAVLINK20", "1")  # for any mavutil user in this process
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from flightsw.ground_transport import open_transport  # noqa: E402
-from flightsw.ground_vehicle import (  # noqa: E402
+from flightsw.control.modes import Mode  # noqa: E402
+from flightsw.ground.params import SPECS  # noqa: E402
+from flightsw.ground.signing import install_signing, load_signing_key, refresh_timestamp, verify_signature  # noqa: E402
+from flightsw.ground.transport import open_transport  # noqa: E402
+from flightsw.ground.vehicle import (  # noqa: E402
     DENY_BAD_PARAM,
     DENY_MODE,
     REQ_ARM,
@@ -130,11 +133,8 @@ from flightsw.ground_vehicle import (  # noqa: E402
     GroundSettings,
     VehicleState,
 )
-from flightsw.mavlink_params import SPECS  # noqa: E402
-from flightsw.mavlink_signing import install_signing, load_signing_key, refresh_timestamp, verify_signature  # noqa: E402
-from flightsw.modes import Mode  # noqa: E402
 
-_log = logging.getLogger("flightsw.ground_link")
+_log = logging.getLogger("flightsw.ground.link")
 
 SYSTEM_ID = 1
 COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
@@ -460,7 +460,7 @@ class GroundLink:
     settings : GroundSettings
     vehicle : LocalVehicle or ground_process.RemoteVehicle
         ``state`` (a `VehicleState` or None before the first one), ``request``
-        and ``take_event`` (:mod:`flightsw.ground_vehicle`).
+        and ``take_event`` (:mod:`flightsw.ground.vehicle`).
     clock_ns : callable, default time.monotonic_ns
 
     Attributes

@@ -1,6 +1,6 @@
 """What the ground link sees of the vehicle, and what it may ask of it.
 
-The MAVLink ground link (:mod:`flightsw.ground_link`) never touches the
+The MAVLink ground link (:mod:`flightsw.ground.link`) never touches the
 flight software's objects. It reads a `VehicleState` (a flat snapshot:
 mode, pitch, fins, loop timing, parameter values) and sends requests (arm,
 disarm, mode, parameter set) that `VehicleAccess`, on the flight side,
@@ -8,7 +8,7 @@ carries out on the `PitchLoop` and answers. Operator texts (mode changes,
 faults, parameter changes) come back as events for STATUSTEXT.
 
 By default the ground link runs in its own process
-(:mod:`flightsw.ground_process`, ``[mavlink].process = "separate"``):
+(:mod:`flightsw.ground.process`, ``[mavlink].process = "separate"``):
 `GroundPort`, the flight software's telemetry-group task, publishes the
 snapshot into shared memory and serves requests from a socket pair, so the
 control process makes no syscall for telemetry at all. Why: a syscall or a
@@ -46,11 +46,11 @@ import zlib
 from collections.abc import Callable
 from typing import NamedTuple
 
-from flightsw.config_schema import ConfigError
-from flightsw.ground_transport import parse_ground_url
-from flightsw.mavlink_params import SPECS, FlightParameters
-from flightsw.mavlink_signing import load_signing_key
-from flightsw.modes import Mode
+from flightsw.base.schema import ConfigError
+from flightsw.control.modes import Mode
+from flightsw.ground.params import SPECS, FlightParameters
+from flightsw.ground.signing import load_signing_key
+from flightsw.ground.transport import parse_ground_url
 
 # Requests (ground -> flight).
 REQ_ARM = 1
@@ -86,7 +86,7 @@ class Reply(NamedTuple):
 class VehicleState(NamedTuple):
     """The snapshot the ground link reads (times in ns, angles in rad)."""
 
-    mode: int                  # flightsw.modes.Mode
+    mode: int                  # flightsw.control.modes.Mode
     armed: bool
     gyro_healthy: bool         # good samples flow (arming is allowed)
     fins_fresh: bool           # FIN_POS newer than FIN_POS_STALE_NS

@@ -17,8 +17,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from flightsw.airframe_config import AirframeConfig, DmpfcTuning
-from flightsw.compensator import (
+from flightsw.control.airframe import AirframeConfig, DmpfcTuning
+from flightsw.control.compensator import (
     CompensatorDesign,
     CompensatorOutput,
     CompensatorState,
@@ -26,9 +26,9 @@ from flightsw.compensator import (
     compensator_step,
     design_compensator,
 )
-from flightsw.design import DmpfcDesign, design_dmpfc
-from flightsw.dmpfc import DmpfcOutput, DmpfcState, dmpfc_initial_state, dmpfc_step
-from flightsw.flight_config import CONTROL_LAWS  # the names [control].law allows
+from flightsw.control.design import DmpfcDesign, design_dmpfc
+from flightsw.control.dmpfc import DmpfcOutput, DmpfcState, dmpfc_initial_state, dmpfc_step
+from flightsw.control.settings import CONTROL_LAWS  # the names [control].law allows
 
 
 class ControllerState(NamedTuple):

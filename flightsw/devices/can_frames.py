@@ -65,7 +65,7 @@ __all__ = [
 ]
 
 #: The machine-readable ICD; configs/ sits next to the flightsw package.
-DBC_PATH = Path(__file__).resolve().parent.parent / "configs" / "pitch_axis.dbc"
+DBC_PATH = Path(__file__).resolve().parents[2] / "configs" / "pitch_axis.dbc"
 
 FRAME_LENGTH_BYTES = 8  # icd.md: classic CAN, 8 data bytes
 GYRO_PITCH_RATE_ID = 0x100

@@ -7,7 +7,7 @@ HIL_ACTUATOR_CONTROLS (``controls[0..3]`` = fin deflections / fin limit,
 (default ``udpin:127.0.0.1:4560``), never the ground link (icd.md).
 
 :class:`MavlinkHilLink` has the same face as
-:class:`~flightsw.can_link.CanDeviceLink` (``poll``, ``wait_for_sample``,
+:class:`~flightsw.devices.can_link.CanDeviceLink` (``poll``, ``wait_for_sample``,
 ``take_sample``, ``send_fin_cmd``, ``counters`` ...), so the pitch loop, the
 clocks and the control core do not know which transport they fly on.
 
@@ -30,7 +30,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from flightsw.can_frames import GyroSample, NodeId, NodeState, NodeStatus  # noqa: E402
+from flightsw.devices.can_frames import GyroSample, NodeId, NodeState, NodeStatus  # noqa: E402
 
 _log = logging.getLogger(__name__)
 

@@ -17,7 +17,7 @@ import sys
 import tomllib
 from typing import Any
 
-from flightsw.config_schema import ConfigError
+from flightsw.base.schema import ConfigError
 
 _log = logging.getLogger("flightsw")
 
@@ -80,11 +80,11 @@ def _overrides(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any]
 def run_from_args(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s flightsw %(levelname)s %(message)s", stream=sys.stderr)
-    from flightsw.can_bus import BusUnavailableError
-    from flightsw.design import DesignError
-    from flightsw.flight_config import load_flight
-    from flightsw.realtime import apply_realtime
-    from flightsw.topology import build_flight_software, describe
+    from flightsw.app.config import load_flight
+    from flightsw.app.topology import build_flight_software, describe
+    from flightsw.control.design import DesignError
+    from flightsw.devices.can_bus import BusUnavailableError
+    from flightsw.timing.realtime import apply_realtime
 
     try:
         overrides, airframe_overrides = _overrides(args)
@@ -111,7 +111,7 @@ def run_from_args(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     # Announce at once (the 1 Hz health group may be far away on a gyro clock
     # still waiting for its first sample): a lockstep simulator waits for this.
-    from flightsw.can_frames import NodeState
+    from flightsw.devices.can_frames import NodeState
     fs.link.send_fcc_status(0, int(NodeState.BOOT))
     try:
         fs.executive.run(duration_s=args.duration)

@@ -23,7 +23,7 @@ Gains are redesigned when a set arrives (about 0.5 ms, off the control
 group), so an impossible design (``DesignError``) is refused right away with
 the unchanged value; the new controller waits in ``PitchLoop.pending_controller``
 until the loop is outside closed loop. This module knows nothing of MAVLink
-framing; :mod:`flightsw.ground_link` carries it.
+framing; :mod:`flightsw.ground.link` carries it.
 """
 
 from __future__ import annotations
@@ -32,8 +32,8 @@ import math
 from collections.abc import Callable
 from typing import NamedTuple
 
-from flightsw.flight_config import CONTROL_LAWS
-from flightsw.modes import Mode
+from flightsw.control.modes import Mode
+from flightsw.control.settings import CONTROL_LAWS
 
 # MAV_PARAM_TYPE values (MAVLink common.xml).
 MAV_PARAM_TYPE_INT32 = 6
@@ -98,7 +98,7 @@ class FlightParameters:
         Where values are read from and written to.
     build : callable, optional
         ``build(airframe_cfg, law, tuning) -> PitchController``; default
-        `flightsw.control_law.build_controller`.
+        `flightsw.control.law.build_controller`.
     """
 
     specs = SPECS
@@ -106,8 +106,8 @@ class FlightParameters:
     def __init__(self, cfg, loop, build: Callable | None = None) -> None:
         # The design stack (scipy, python-control) only where parameters are
         # set: the ground-link process reads this table without it.
-        from flightsw.control_law import build_controller
-        from flightsw.design import DesignError
+        from flightsw.control.design import DesignError
+        from flightsw.control.law import build_controller
         self._design_error = DesignError
         self.loop = loop
         self._airframe = cfg.airframe

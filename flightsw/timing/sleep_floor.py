@@ -2,7 +2,7 @@
 
 A timing figure of the flight software means something only next to what
 the machine itself gives, measured in the same window: `measure` runs the
-same `flightsw.clocks.WallClock` the executive runs (absolute deadlines on
+same `flightsw.timing.clocks.WallClock` the executive runs (absolute deadlines on
 CLOCK_MONOTONIC, the same spin, no catch-up), at the same period and
 SCHED_FIFO priority, and counts its slips the way the executive does
 (release points skipped, plus releases later than half a period). What the
@@ -10,7 +10,7 @@ flight software shows beyond that is its own.
 
 Run beside a flight-software process (tests, benchmarks, the timing suite)::
 
-    python -m flightsw.sleep_floor --duration 30 --priority 80 --json
+    python -m flightsw.timing.sleep_floor --duration 30 --priority 80 --json
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ import os
 import sys
 from typing import NamedTuple
 
-from flightsw.clocks import CycleInfo, WallClock
-from flightsw.timing_stats import percentile_sorted
+from flightsw.timing.clocks import CycleInfo, WallClock
+from flightsw.timing.stats import percentile_sorted
 
 
 class FloorResult(NamedTuple):

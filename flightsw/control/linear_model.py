@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import control
 import numpy as np
 
-from flightsw.airframe_config import Actuator, Airframe, AirframeConfig, Environment, Gyro
+from flightsw.control.airframe import Actuator, Airframe, AirframeConfig, Environment, Gyro
 
 TWO_PI = 2.0 * math.pi
 

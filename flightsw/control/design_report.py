@@ -8,9 +8,9 @@ from typing import Any
 
 import scipy.optimize
 
-from flightsw.airframe_config import AirframeConfig
-from flightsw.design import PAPER_K_D, PAPER_K_XM1, design_dmpfc, gains_in_basis, ss_zoh_basis_transform
-from flightsw.linear_model import body_coefficients
+from flightsw.control.airframe import AirframeConfig
+from flightsw.control.design import PAPER_K_D, PAPER_K_XM1, design_dmpfc, gains_in_basis, ss_zoh_basis_transform
+from flightsw.control.linear_model import body_coefficients
 
 
 def _rel(value: float, reference: float) -> float:

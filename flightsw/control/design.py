@@ -11,7 +11,7 @@ Steps, each a function so it can be tested on its own:
    realisability check H >= relative order.
 
 The result, :class:`DmpfcDesign`, holds plain Python floats and tuples so the
-100 Hz step (:mod:`flightsw.dmpfc`) never touches numpy.
+100 Hz step (:mod:`flightsw.control.dmpfc`) never touches numpy.
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import control
 import numpy as np
 
-from flightsw.airframe_config import AirframeConfig, DmpfcTuning
-from flightsw.linear_model import design_model_polynomials
+from flightsw.control.airframe import AirframeConfig, DmpfcTuning
+from flightsw.control.linear_model import design_model_polynomials
 
 #: Gains the paper publishes for T_r = 7 s, H = 5, T_s = 0.01 s (Sec. 4).
 PAPER_K_D = -0.9297

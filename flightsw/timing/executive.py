@@ -24,8 +24,8 @@ import math
 import time
 from collections.abc import Callable, Sequence
 
-from flightsw.clocks import CycleInfo
-from flightsw.timing_stats import TimingStats
+from flightsw.timing.clocks import CycleInfo
+from flightsw.timing.stats import TimingStats
 
 __all__ = ["RateGroup", "Executive"]
 
@@ -170,7 +170,7 @@ class Executive:
     Parameters
     ----------
     clock : WallClock or TriggerClock
-        Release source (see `flightsw.clocks`).
+        Release source (see `flightsw.timing.clocks`).
     groups : sequence of RateGroup
         Run in this order each cycle. The first must be the base group
         (divisor 1); names must be unique.

@@ -1,6 +1,6 @@
 """Ground-link transports: a non-blocking UDP socket or serial port.
 
-Used by :mod:`flightsw.ground_link`; knows nothing of MAVLink, so the flight
+Used by :mod:`flightsw.ground.link`; knows nothing of MAVLink, so the flight
 process can check a ground URL (`parse_ground_url`) without pymavlink.
 """
 
@@ -13,12 +13,12 @@ import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, NamedTuple
 
-from flightsw.config_schema import ConfigError
+from flightsw.base.schema import ConfigError
 
 if TYPE_CHECKING:
     import serial
 
-_log = logging.getLogger("flightsw.ground_link")
+_log = logging.getLogger("flightsw.ground.link")
 
 RX_DATAGRAM_MAX = 1024        # bytes: a few whole MAVLink packets (<= 280 B each)
 SERIAL_READ_BYTES = 4096      # per read: what a tty buffer holds; 57600 baud brings ~115 B per 20 ms

@@ -6,7 +6,7 @@ device link and the log are handed in by the topology.
 
 Per cycle, in this order:
  1. take the newest good gyro sample (wall clock: drain the bus first);
- 2. advance flight time and the mode machine (:mod:`flightsw.modes`);
+ 2. advance flight time and the mode machine (:mod:`flightsw.control.modes`);
  3. active: control step and mix; a cycle without a sample repeats the last
     command. Otherwise: neutral fins, the internal model fed the neutral
     command it really gets (Eq. 25);
@@ -23,12 +23,12 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from flightsw.control_law import ControllerState, PitchController
-from flightsw.flight_config import reference_at
-from flightsw.mixer import NEUTRAL_FINS, mix
-from flightsw.modes import Mode, ModeRules, initial_mode_state, mode_step
+from flightsw.control.law import ControllerState, PitchController
+from flightsw.control.mixer import NEUTRAL_FINS, mix
+from flightsw.control.modes import Mode, ModeRules, initial_mode_state, mode_step
+from flightsw.control.settings import reference_at
 
-_log = logging.getLogger("flightsw.pitch_loop")
+_log = logging.getLogger("flightsw.control.pitch_loop")
 _NAN = math.nan
 #: Most gyro sample periods one sample's rate is integrated over (see _advance_time).
 MAX_INTEGRATED_GAP = 5

@@ -14,9 +14,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from flightsw.config_schema import ConfigError, build_section, load_toml, merged, spec
+from flightsw.base.schema import ConfigError, build_section, load_toml, merged, spec
 
-DEFAULT_AIRFRAME_PATH = Path(__file__).resolve().parent.parent / "configs" / "airframe.toml"
+DEFAULT_AIRFRAME_PATH = Path(__file__).resolve().parents[2] / "configs" / "airframe.toml"
 
 
 @dataclass(frozen=True)

@@ -18,16 +18,16 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from flightsw.can_bus import open_bus
-from flightsw.can_frames import NodeId, NodeState, NodeStatus
-from flightsw.can_link import CanDeviceLink
-from flightsw.clocks import Clock, TriggerClock, WallClock
-from flightsw.control_law import build_controller
-from flightsw.executive import Executive, RateGroup
-from flightsw.flight_config import FlightConfig
-from flightsw.flight_log import FlightLogWriter
-from flightsw.modes import Mode, ModeRules
-from flightsw.pitch_loop import PitchLoop
+from flightsw.app.config import FlightConfig
+from flightsw.app.flight_log import FlightLogWriter
+from flightsw.control.law import build_controller
+from flightsw.control.modes import Mode, ModeRules
+from flightsw.control.pitch_loop import PitchLoop
+from flightsw.devices.can_bus import open_bus
+from flightsw.devices.can_frames import NodeId, NodeState, NodeStatus
+from flightsw.devices.can_link import CanDeviceLink
+from flightsw.timing.clocks import Clock, TriggerClock, WallClock
+from flightsw.timing.executive import Executive, RateGroup
 
 _log = logging.getLogger("flightsw")
 
@@ -146,7 +146,7 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
     controller = build_controller(af, cfg.control.law)
     link: DeviceLink
     if cfg.device_link.transport == "mavlink":
-        from flightsw.mavlink_hil import MavlinkHilLink  # pymavlink only when asked for
+        from flightsw.devices.mavlink_hil import MavlinkHilLink  # pymavlink only when asked for
         link = MavlinkHilLink(cfg.device_link.mavlink_url,
                               max_pitch_rate_rad_s=cfg.bus.max_pitch_rate_rad_s,
                               fin_limit_rad=cfg.control.fin_limit_rad,
@@ -215,13 +215,13 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
 def _ground_link(cfg: FlightConfig, url: str, loop: PitchLoop):
     """The telemetry group's task: a `GroundPort` to a ground-link process
     (``[mavlink].process = "separate"``) or the `GroundLink` itself ("inline")."""
-    from flightsw.ground_vehicle import LocalVehicle, VehicleAccess, ground_settings
+    from flightsw.ground.vehicle import LocalVehicle, VehicleAccess, ground_settings
     settings = ground_settings(cfg, url, time.monotonic_ns())
     access = VehicleAccess(cfg, loop)
     if cfg.mavlink.process == "separate":
-        from flightsw.ground_process import GroundPort
+        from flightsw.ground.process import GroundPort
         return GroundPort(settings, access), access
-    from flightsw.ground_link import GroundLink  # pymavlink in this process only when inline
+    from flightsw.ground.link import GroundLink  # pymavlink in this process only when inline
     return GroundLink(settings, LocalVehicle(access)), access
 
 

@@ -1,0 +1,30 @@
+"""The ground layer's config section: [mavlink]."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from flightsw.base.schema import spec
+
+
+@dataclass(frozen=True)
+class MavlinkSection:
+    ground_url: str = spec(default="")
+    baud: int = spec(gt=0, default=57600)
+    # Ground link (flightsw.ground.link): how often its task serves the port,
+    # how often the fast telemetry streams go out, the signing key (see
+    # flightsw.ground.signing; "" = no signing).
+    link_rate_hz: int = spec(choices=(10, 20, 25, 50, 100), default=50)
+    stream_rate_hz: int = spec(choices=(1, 2, 5, 10, 25, 50), default=10)
+    signing_key_file: str = spec(default="")
+    # "separate": the ground link runs in its own process, fed from shared
+    # memory (flightsw.ground.process); "inline": in the telemetry group.
+    process: str = spec(choices=("separate", "inline"), default="separate")
+    # UDP receive buffer asked of the kernel (0: its default): what a burst,
+    # or a flood while this process waits for a CPU, may queue before it is read.
+    rx_buffer_bytes: int = spec(ge=0, le=64 * 1024 * 1024, default=1024 * 1024)
+    # Bad datagrams (serial: reads of garbage without a frame) in one second
+    # above which the port is flooded: said once, and while it lasts datagrams
+    # from other addresses than the station's are dropped unread (unsigned
+    # links with a known station).
+    flood_bad_per_s: int = spec(ge=1, le=1_000_000, default=50)
