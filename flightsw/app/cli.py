@@ -10,21 +10,20 @@ import argparse
 import json
 import sys
 
-from flightsw.base.schema import ConfigError
+from flightsw.base.errors import FlightSwError
 
 
 def _cmd_design(args: argparse.Namespace) -> int:
     from flightsw.control.airframe import load_airframe
-    from flightsw.control.design import DesignError
     from flightsw.control.design_report import design_report, format_design_report
     try:
         cfg = load_airframe(args.config)
         if args.tuning:
             cfg = cfg.with_tuning(args.tuning)
         rep = design_report(cfg)
-    except (ConfigError, DesignError) as exc:
+    except FlightSwError as exc:
         print(f"flightsw design: {exc}", file=sys.stderr)
-        return 2
+        return exc.exit_status
     print(json.dumps(rep, indent=2) if args.json else format_design_report(rep))
     return 0
 

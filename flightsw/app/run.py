@@ -17,7 +17,7 @@ import sys
 import tomllib
 from typing import Any
 
-from flightsw.base.schema import ConfigError
+from flightsw.base.errors import EXIT_CANNOT_START, ConfigError, FlightSwError
 
 _log = logging.getLogger("flightsw")
 
@@ -82,8 +82,6 @@ def run_from_args(args: argparse.Namespace) -> int:
                         format="%(asctime)s flightsw %(levelname)s %(message)s", stream=sys.stderr)
     from flightsw.app.config import load_flight
     from flightsw.app.topology import build_flight_software, describe
-    from flightsw.control.design import DesignError
-    from flightsw.devices.can_bus import BusUnavailableError
     from flightsw.timing.realtime import apply_realtime
 
     try:
@@ -92,12 +90,12 @@ def run_from_args(args: argparse.Namespace) -> int:
         if args.duration is not None and not args.duration > 0:
             raise ConfigError(f"--duration must be > 0 s, got {args.duration}")
         fs = build_flight_software(cfg, log_path=args.log, ground_url=args.mavlink)
-    except (ConfigError, DesignError) as exc:
-        print(f"flightsw run: config error: {exc}", file=sys.stderr)
-        return 2
-    except (BusUnavailableError, ValueError, OSError) as exc:
+    except FlightSwError as exc:  # its class says which exit status (flightsw.base.errors)
+        print(f"flightsw run: {exc.label}: {exc}", file=sys.stderr)
+        return exc.exit_status
+    except (ValueError, OSError) as exc:  # a driver refused its arguments; a device, a file, a permission
         print(f"flightsw run: cannot start: {exc}", file=sys.stderr)
-        return 3
+        return EXIT_CANNOT_START
 
     rt = cfg.realtime
     fs.realtime_report = apply_realtime(rt.sched_fifo_priority or None,

@@ -20,9 +20,9 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from flightsw.base.errors import ConfigError
 
-class ConfigError(ValueError):
-    """A configuration file or value is invalid; the message names the key."""
+__all__ = ["ConfigError", "build_section", "load_toml", "merged", "spec"]
 
 
 def spec(*, gt=None, ge=None, lt=None, le=None, choices=None, default=dataclasses.MISSING,

@@ -21,16 +21,13 @@ from dataclasses import dataclass
 import control
 import numpy as np
 
+from flightsw.base.errors import DesignError
 from flightsw.control.airframe import AirframeConfig, DmpfcTuning
 from flightsw.control.linear_model import design_model_polynomials
 
 #: Gains the paper publishes for T_r = 7 s, H = 5, T_s = 0.01 s (Sec. 4).
 PAPER_K_D = -0.9297
 PAPER_K_XM1 = (-0.3959, 0.3967)
-
-
-class DesignError(ValueError):
-    """The requested DMPFC design cannot be realised; the message says why."""
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,8 @@ import can
 from can.interfaces.udp_multicast import UdpMulticastBus
 from can.interfaces.udp_multicast.utils import pack_message, unpack_message
 
+from flightsw.base.errors import BusUnavailableError
+
 __all__ = [
     "BusUnavailableError",
     "DEFAULT_UDP_MULTICAST_GROUP",
@@ -57,10 +59,6 @@ NETNS_RUN_HINT = (
     "or call hil.netns.reexec_in_private_netns() at startup; "
     "or bring up vcan0 (tools/vcan-up.sh) and use socketcan"
 )
-
-
-class BusUnavailableError(RuntimeError):
-    """The requested bus cannot or must not be opened here; the message says why and what to do."""
 
 
 def network_interface_names() -> tuple[str, ...]:

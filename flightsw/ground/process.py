@@ -38,11 +38,13 @@ import time
 from collections import deque
 from collections.abc import Callable
 
-from flightsw.base.schema import ConfigError
+from flightsw.base.errors import ConfigError, FlightSwError, GroundLinkStartError
 from flightsw.ground.vehicle import (
     COUNTER_NAMES,
     COUNTERS_OFFSET,
     COUNTERS_SIZE,
+    FAILED_CONFIG,
+    FAILED_SYSTEM,
     RECORD_MAX,
     REPLY_SIZE,
     REQUEST_SIZE,
@@ -181,8 +183,13 @@ class GroundPort:
                 pass
         if self._take_start_record(record):
             return
+        error: type[FlightSwError] = GroundLinkStartError
         if record[:1] == TAG_FAILED:
-            why = record[1:].decode("utf-8", "replace")
+            # The child says whether its settings were refused (a config error)
+            # or the port could not be opened (the system's).
+            if record[1:2] == FAILED_CONFIG:
+                error = ConfigError
+            why = record[2:].decode("utf-8", "replace")
         else:
             try:
                 why = f"it exited with status {self._proc.wait(timeout=1.0 if ready else 0)}"
@@ -191,7 +198,7 @@ class GroundPort:
         self._stop_process()
         self._shm.close()
         self._shm = None
-        raise ConfigError(f"ground link {self.settings.url!r}: {why}")
+        raise error(f"ground link {self.settings.url!r}: {why}")
 
     def _take_start_record(self, record: bytes) -> bool:
         """A READY record: note what the process reports (its link, its UDP port)."""
@@ -269,7 +276,7 @@ class GroundPort:
         except OSError:  # nothing yet
             return
         if not self._take_start_record(record) and record[:1] == TAG_FAILED:
-            _log.error("ground link restart failed: %s", record[1:].decode("utf-8", "replace"))
+            _log.error("ground link restart failed: %s", record[2:].decode("utf-8", "replace"))
 
     # ----------------------------------------------------------- the task
     def __call__(self, info) -> None:
@@ -513,7 +520,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         link = GroundLink(GroundSettings(**json.loads(args.settings)), vehicle)
     except Exception as exc:  # noqa: BLE001 - reported to the flight software, which raises it
-        sock.send(TAG_FAILED + str(exc).encode("utf-8", "replace")[:RECORD_MAX - 1])
+        kind = FAILED_CONFIG if isinstance(exc, ConfigError) else FAILED_SYSTEM
+        sock.send(TAG_FAILED + kind + str(exc).encode("utf-8", "replace")[:RECORD_MAX - 2])
         return 2
     udp = getattr(link.transport, "sock", None)
     sock.send(TAG_READY + json.dumps({"description": link.transport.description,

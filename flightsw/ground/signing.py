@@ -38,6 +38,8 @@ import struct
 import time
 from pathlib import Path
 
+from flightsw.base.errors import SigningKeyError
+
 KEY_BYTES = 32
 
 #: 1 January 2015 00:00 UTC: the epoch of MAVLink signing timestamps.
@@ -55,10 +57,6 @@ HARMLESS_UNSIGNED_IDS = frozenset({MSG_HEARTBEAT, MSG_PARAM_REQUEST_READ, MSG_PA
                                    MSG_RADIO_STATUS, MSG_TIMESYNC})
 
 _SIGNATURE_TIMESTAMP = struct.Struct("<IH")
-
-
-class SigningKeyError(ValueError):
-    """The signing key file is missing, too open, or not a 32-byte key."""
 
 
 def load_signing_key(path: str | Path) -> bytes:
