@@ -1,3 +1,5 @@
+"""``python -m flightsw``: the same command line as ``flightsw``."""
+
 import sys
 
 from flightsw.app.cli import main

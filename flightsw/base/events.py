@@ -71,7 +71,19 @@ class Throttle:
         self.suppressed: dict[Hashable, int] = {}
 
     def allow(self, kind: Hashable = None) -> bool:
-        """True when this occurrence of ``kind`` is to be told (logged, sent)."""
+        """Whether this occurrence of ``kind`` is to be told (logged, sent).
+
+        Parameters
+        ----------
+        kind : hashable, optional
+            What occurred ("crc", an exception's type name, ...).
+
+        Returns
+        -------
+        bool
+            True for the first occurrence, and after ``interval_s`` since the
+            last told one; False otherwise (counted in `suppressed`).
+        """
         last = self._last_ns.get(kind)
         if last is not None:
             if self._interval_ns is None or self._clock_ns() - last < self._interval_ns:
@@ -82,17 +94,43 @@ class Throttle:
         return True
 
     def reset(self, kind: Hashable = None) -> None:
-        """Forget ``kind`` (the condition cleared): its next occurrence is told again."""
+        """Forget ``kind`` (the condition cleared): its next occurrence is told again.
+
+        Parameters
+        ----------
+        kind : hashable, optional
+            The kind to forget.
+        """
         self._last_ns.pop(kind, None)
         self.suppressed.pop(kind, None)
 
 
 def log_throttled(logger: logging.Logger, throttle: Throttle, kind: Hashable, severity: Severity,
                   message: str, *args: object, exc_info: BaseException | None = None) -> bool:
-    """Log ``message % args`` at ``severity`` if ``throttle`` allows ``kind``; True when logged.
+    """Log ``message % args`` at ``severity`` if ``throttle`` allows ``kind``.
 
-    The once-only throttle's note "(logged once per kind, counted after)" is the
-    caller's to write in ``message``, since only it knows where the count is.
+    Parameters
+    ----------
+    logger : logging.Logger
+        Where to log.
+    throttle : Throttle
+        The gate, owned by the caller (one per component).
+    kind : hashable
+        What occurred.
+    severity : Severity
+        Its severity; the log level follows (`Severity.log_level`).
+    message : str
+        A %-format; the note "(logged once per kind, counted after)" is the
+        caller's to write, since only it knows where the count is.
+    *args : object
+        The format's arguments.
+    exc_info : BaseException, optional
+        An exception whose traceback to log.
+
+    Returns
+    -------
+    bool
+        True when it was logged.
     """
     if not throttle.allow(kind):
         return False

@@ -27,7 +27,27 @@ __all__ = ["ConfigError", "build_section", "load_toml", "merged", "spec"]
 
 def spec(*, gt=None, ge=None, lt=None, le=None, choices=None, default=dataclasses.MISSING,
          doc: str = ""):
-    """A dataclass field with validation bounds (see module docstring)."""
+    """A dataclass field with validation bounds, read by :func:`build_section`.
+
+    Parameters
+    ----------
+    gt, ge, lt, le : float, optional
+        Bounds on a number (or on each number of a list): greater than,
+        greater or equal, less than, less or equal.
+    choices : sequence, optional
+        The values a string (or other scalar) may take.
+    default : object, optional
+        The value when the key is absent; without one the key is required.
+        A list or dict default is copied for each instance.
+    doc : str, optional
+        What the key means, for the reader and for derived tables (the
+        MAVLink parameters take theirs from here).
+
+    Returns
+    -------
+    dataclasses.Field
+        The field, its bounds in ``metadata``.
+    """
     meta = {"gt": gt, "ge": ge, "lt": lt, "le": le, "choices": choices, "doc": doc}
     if default is dataclasses.MISSING:
         return dataclasses.field(metadata=meta)
@@ -38,7 +58,18 @@ def spec(*, gt=None, ge=None, lt=None, le=None, choices=None, default=dataclasse
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:
-    """Parse a TOML file, turning I/O and syntax errors into :class:`ConfigError`."""
+    """Parse a TOML file, turning I/O and syntax errors into :class:`ConfigError`.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file, relative to the caller's working directory.
+
+    Returns
+    -------
+    dict
+        The parsed tables.
+    """
     path = Path(path)
     try:
         with path.open("rb") as fh:
@@ -105,7 +136,28 @@ def _check_bounds(value: Any, meta: Mapping[str, Any], where: str) -> None:
 
 
 def build_section(cls: type, table: Any, where: str) -> Any:
-    """Build dataclass ``cls`` from TOML table ``table``; ``where`` prefixes errors."""
+    """Build the section dataclass ``cls`` from one TOML table, validating every key.
+
+    Parameters
+    ----------
+    cls : type
+        A dataclass whose fields are made with :func:`spec` (nested dataclass
+        fields are built from nested tables).
+    table : mapping
+        The TOML table.
+    where : str
+        Prefix of error messages: file and table, e.g. ``"flight.toml: [bus]"``.
+
+    Returns
+    -------
+    object
+        An instance of ``cls``.
+
+    Raises
+    ------
+    ConfigError
+        On an unknown or missing key, a wrong type or a value out of bounds.
+    """
     if not isinstance(table, Mapping):
         raise ConfigError(f"{where}: expected a table, got {table!r}")
     hints = typing.get_type_hints(cls)
@@ -132,7 +184,20 @@ def build_section(cls: type, table: Any, where: str) -> Any:
 
 
 def merged(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:
-    """Deep-merge ``override`` into a copy of ``base`` (tables merge, values replace)."""
+    """Deep-merge ``override`` into a copy of ``base`` (tables merge, values replace).
+
+    Parameters
+    ----------
+    base : mapping
+        The tables as read.
+    override : mapping
+        The same tables, partially (``--set`` values, scenario overrides).
+
+    Returns
+    -------
+    dict
+        A new mapping; neither argument is changed.
+    """
     out = dict(base)
     for key, value in override.items():
         if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
