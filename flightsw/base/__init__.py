@@ -2,7 +2,8 @@
 
 Config-field specs and TOML loading (:mod:`~flightsw.base.schema`), the error
 family (:mod:`~flightsw.base.errors`) and named events with their severities
-(:mod:`~flightsw.base.events`). Nothing here knows the pitch axis.
+(:mod:`~flightsw.base.events`), and the interface contract's numbers that
+several layers share (:mod:`~flightsw.base.icd`).
 
 Allowed imports: none from flightsw.
 """

@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from flightsw.base.icd import FIN_CMD_LIMIT_RAD
 from flightsw.base.schema import ConfigError, spec
 
 #: The control laws the flight software flies: the paper's DMPFC and its
@@ -22,7 +23,7 @@ PITCH_REFERENCE_LIMIT_RAD = 1.5
 @dataclass(frozen=True)
 class ControlSection:
     law: str = spec(choices=CONTROL_LAWS)
-    fin_limit_rad: float = spec(gt=0.0, le=0.2047)  # 0.2047: FIN_CMD 12-bit range (ICD)
+    fin_limit_rad: float = spec(gt=0.0, le=FIN_CMD_LIMIT_RAD)  # what FIN_CMD can carry
 
 
 @dataclass(frozen=True)
