@@ -3,7 +3,8 @@
 * ``study``  the paper's simulation study, offline, in-process (no bus);
 * ``sim``    the simulator process: gyro and fin-servo nodes on a CAN bus;
 * ``run``    a scenario end to end: ``hil sim`` and ``flightsw run`` as two
-  processes on one bus, recorded, scored and plotted.
+  processes on one bus, recorded, scored and plotted;
+* ``inject`` a faulty node on that bus (babble, masquerade, replay).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ SUBCOMMANDS = (
     ("study", "hil.study", "the paper's simulation study offline (Fig. 3-7, the +-40 %% grid)"),
     ("sim", "hil.sim_node", "the simulator process: gyro and fin servos on the bus"),
     ("run", "hil.orchestrator", "run a scenario: simulator + flight software over the bus"),
+    ("inject", "hil.inject", "a faulty node on the bus: babble, masquerade or replay on the gyro's frame"),
 )
 
 

@@ -1,0 +1,226 @@
+"""End-to-end protection of a periodic stream: the counter rule and the stream state machine.
+
+After AUTOSAR's E2E library (profiles 1 and 2 on CAN, and its state machine
+E2E_SM), for the ICD's alive-counter frames. Two parts, both pure:
+
+- :func:`check_counter` judges one frame's 8-bit alive counter against the
+  last accepted one: advanced by 1 (``OK``), by 2 up to ``max_delta`` (``OK_SOME_LOST``),
+  not at all (``REPEATED``), or by more, which includes every counter "from the
+  past" in modulo-256 arithmetic (``WRONG_SEQUENCE``).
+- :class:`StreamStateMachine` turns one result per receive cycle (``OK``,
+  ``ERROR``, ``NO_NEW_DATA``) into the stream's state ``NODATA``, ``INIT``,
+  ``VALID`` or ``INVALID`` from the counts of good and bad cycles in a sliding
+  window. The consumer uses the stream's data only while it is ``VALID``.
+
+Transitions (evaluated once per cycle, after the cycle's result enters the window):
+
+============  ==========================================================  ==========
+from          condition                                                   to
+============  ==========================================================  ==========
+NODATA        a cycle that is neither NO_NEW_DATA nor ERROR               INIT
+INIT          errors <= max_error_init and oks >= min_ok_init             VALID
+INIT          errors > max_error_init                                     INVALID
+VALID         errors > max_error_valid or oks < min_ok_valid              INVALID
+INVALID       errors <= max_error_invalid and oks >= min_ok_invalid       VALID
+any           a whole window of NO_NEW_DATA (the stream is gone)          NODATA
+============  ==========================================================  ==========
+
+"oks" and "errors" are the OK and ERROR cycles among the last ``window_size``.
+Leaving INVALID thus needs a clean window, not one good frame. Unlike AUTOSAR,
+the last rule returns a silent stream to NODATA, so that a stream that stops
+is told apart from one that is corrupt; the flight software's mode machine
+handles a silent gyro on its own (``[modes].missed_cycles_to_failsafe``).
+
+References
+----------
+AUTOSAR, "Specification of SW-C End-to-End Communication Protection Library"
+(E2E_P01/P02 counter check, E2E_SM state machine), R4.x.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+
+class CounterCheck(IntEnum):
+    """What one frame's alive counter says, against the last accepted counter."""
+
+    INITIAL = 0          # no counter accepted yet: nothing to compare with
+    OK = 1               # advanced by 1
+    OK_SOME_LOST = 2     # advanced by 2 .. max_delta: frames were lost
+    REPEATED = 3         # did not advance: a repeated (replayed, stuck or inserted) frame
+    WRONG_SEQUENCE = 4   # jumped by more than max_delta, or went back
+
+
+def check_counter(last_seq: int | None, seq: int, max_delta: int) -> CounterCheck:
+    """Judge an 8-bit alive counter.
+
+    Parameters
+    ----------
+    last_seq : int or None
+        Counter of the last accepted frame of the stream; None before the first.
+    seq : int
+        This frame's counter, 0..255.
+    max_delta : int
+        Largest advance accepted as "frames lost" (1..255); a bigger one is a
+        wrong sequence.
+
+    Returns
+    -------
+    CounterCheck
+        The verdict. A counter one behind the last (delta 255) is a counter
+        from the past, ``WRONG_SEQUENCE`` unless ``max_delta`` is 255.
+    """
+    if last_seq is None:
+        return CounterCheck.INITIAL
+    delta = (seq - last_seq) & 0xFF
+    if delta == 1:
+        return CounterCheck.OK
+    if delta == 0:
+        return CounterCheck.REPEATED
+    if delta <= max_delta:
+        return CounterCheck.OK_SOME_LOST
+    return CounterCheck.WRONG_SEQUENCE
+
+
+class CycleStatus(IntEnum):
+    """One receive cycle's verdict on a stream, the state machine's input."""
+
+    OK = 0           # new data, every frame of the cycle passed every check
+    ERROR = 1        # at least one frame of the stream was rejected in this cycle
+    NO_NEW_DATA = 2  # nothing arrived
+
+
+class StreamState(IntEnum):
+    """E2E_SM's states of a stream."""
+
+    NODATA = 0   # nothing received yet, or nothing for a whole window
+    INIT = 1     # receiving, not enough good cycles yet to trust it
+    VALID = 2    # trusted: its data may be used
+    INVALID = 3  # too many errors, or too few good cycles: its data must not be used
+
+
+class StreamStateMachine:
+    """The stream state machine of the module docstring; one instance per stream.
+
+    Parameters
+    ----------
+    window_size : int
+        Cycles the counts are taken over (1..255).
+    min_ok_init, max_error_init : int
+        INIT -> VALID needs at least ``min_ok_init`` OK cycles and at most
+        ``max_error_init`` ERROR cycles in the window; more errors -> INVALID.
+    min_ok_valid, max_error_valid : int
+        VALID stays VALID while at least ``min_ok_valid`` OK and at most
+        ``max_error_valid`` ERROR cycles are in the window.
+    min_ok_invalid, max_error_invalid : int
+        INVALID -> VALID needs at least ``min_ok_invalid`` OK and at most
+        ``max_error_invalid`` ERROR cycles in the window: a clean window.
+
+    Attributes
+    ----------
+    state : StreamState
+        The state after the last :meth:`step`.
+    transitions : int
+        How many times the state changed.
+    """
+
+    __slots__ = ("window_size", "min_ok_init", "max_error_init", "min_ok_valid", "max_error_valid",
+                 "min_ok_invalid", "max_error_invalid", "state", "transitions",
+                 "_window", "_next", "_oks", "_errors", "_silent")
+
+    def __init__(self, window_size: int, min_ok_init: int, max_error_init: int, min_ok_valid: int,
+                 max_error_valid: int, min_ok_invalid: int, max_error_invalid: int) -> None:
+        if not 1 <= window_size <= 255:
+            raise ValueError(f"window_size = {window_size!r} must be 1..255")
+        for name, value in (("min_ok_init", min_ok_init), ("min_ok_valid", min_ok_valid),
+                            ("min_ok_invalid", min_ok_invalid), ("max_error_init", max_error_init),
+                            ("max_error_valid", max_error_valid), ("max_error_invalid", max_error_invalid)):
+            if not 0 <= value <= window_size:
+                raise ValueError(f"{name} = {value!r} must be 0..window_size ({window_size})")
+        if min_ok_init < 1 or min_ok_invalid < 1:
+            raise ValueError("min_ok_init and min_ok_invalid must be >= 1: VALID needs good data")
+        self.window_size = window_size
+        self.min_ok_init, self.max_error_init = min_ok_init, max_error_init
+        self.min_ok_valid, self.max_error_valid = min_ok_valid, max_error_valid
+        self.min_ok_invalid, self.max_error_invalid = min_ok_invalid, max_error_invalid
+        self.state = StreamState.NODATA
+        self.transitions = 0
+        self._window = [CycleStatus.NO_NEW_DATA] * window_size
+        self._next = 0
+        self._oks = 0
+        self._errors = 0
+        self._silent = window_size  # NO_NEW_DATA cycles in the window
+
+    def reset(self) -> None:
+        """Back to NODATA with an empty window (as after boot)."""
+        self._window = [CycleStatus.NO_NEW_DATA] * self.window_size
+        self._next = 0
+        self._oks = self._errors = 0
+        self._silent = self.window_size
+        self.state = StreamState.NODATA
+
+    def step(self, status: CycleStatus) -> StreamState:
+        """Take one cycle's result and return the stream's new state.
+
+        Parameters
+        ----------
+        status : CycleStatus
+            This cycle's verdict on the stream.
+
+        Returns
+        -------
+        StreamState
+            The state after this cycle (also in `state`).
+        """
+        window = self._window
+        i = self._next
+        old = window[i]
+        if old != status:
+            if old == CycleStatus.OK:
+                self._oks -= 1
+            elif old == CycleStatus.ERROR:
+                self._errors -= 1
+            else:
+                self._silent -= 1
+            if status == CycleStatus.OK:
+                self._oks += 1
+            elif status == CycleStatus.ERROR:
+                self._errors += 1
+            else:
+                self._silent += 1
+            window[i] = status
+        self._next = i + 1 if i + 1 < self.window_size else 0
+        state = self.state
+        new = state
+        oks, errors = self._oks, self._errors
+        if self._silent == self.window_size:
+            new = StreamState.NODATA
+        elif state == StreamState.NODATA:
+            if status == CycleStatus.OK:
+                new = StreamState.INIT
+        if new == StreamState.INIT:
+            if errors > self.max_error_init:
+                new = StreamState.INVALID
+            elif oks >= self.min_ok_init:
+                new = StreamState.VALID
+        elif new == StreamState.VALID:
+            if errors > self.max_error_valid or oks < self.min_ok_valid:
+                new = StreamState.INVALID
+        elif new == StreamState.INVALID:
+            if errors <= self.max_error_invalid and oks >= self.min_ok_invalid:
+                new = StreamState.VALID
+        if new != state:
+            self.state = new
+            self.transitions += 1
+        return new
+
+    def counts(self) -> tuple[int, int, int]:
+        """The window's counts.
+
+        Returns
+        -------
+        tuple of int
+            (OK cycles, ERROR cycles, NO_NEW_DATA cycles) among the last ``window_size``.
+        """
+        return self._oks, self._errors, self._silent

@@ -1,0 +1,278 @@
+"""``hil inject``: a faulty node on the bus, as a third process beside the simulator and the flight software.
+
+It plays one of the bus-side faults of ISO 26262's communication fault models
+on GYRO_PITCH_RATE (0x100), the frame the pitch integral is built from:
+
+- ``babble``: random 8-byte frames with the gyro's identifier (corruption,
+  insertion): what a node with a broken transmitter puts on the bus;
+- ``masquerade``: well-formed frames, CRC correct, with a wrong rate
+  (``--value-rad-s``) and the injector's own alive counter (masquerade,
+  insertion);
+- ``replay``: each genuine gyro frame sent again ``--delay-s`` later (repetition,
+  delay, wrong sequence).
+
+Pacing: ``wall`` sends ``--rate-hz`` frames per wall-clock second, spread
+evenly; ``samples`` ties the injector to simulated time for lockstep runs, where
+a simulated second can take any wall time: after each genuine gyro frame it
+sends ``--rate-hz`` x T_s frames (the fraction carried to the next). Either way
+the fault starts at simulated time ``--start-s`` (the genuine gyro's sample
+count x T_s, so lockstep and real time agree) and lasts ``--duration-s``.
+
+At the end it prints, and with ``--json`` writes, what it sent: frames per
+kind, the first and last simulated time, and (masquerade, replay) the counters
+it used, so the run's scoring can tell its frames from the gyro's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import random
+import signal
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+
+from flightsw.base.schema import ConfigError
+
+KINDS = ("babble", "masquerade", "replay")
+PACINGS = ("wall", "samples")
+
+
+@dataclass
+class InjectionReport:
+    """What the injector did, for the run's summary."""
+
+    kind: str
+    rate_hz: float
+    frames_sent: int = 0
+    send_errors: int = 0
+    gyro_frames_seen: int = 0
+    first_sent_sim_s: float | None = None
+    last_sent_sim_s: float | None = None
+    wall_s: float = 0.0
+    counters_used: list[int] = field(default_factory=list)
+
+
+class Injector:
+    """The fault generator on an open bus; see the module docstring.
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        The run's bus (the injector's own handle).
+    kind : str
+        One of `KINDS`.
+    rate_hz : float
+        Frames per second of flight (babble, masquerade); replay repeats every frame.
+    start_s, duration_s : float
+        When the fault is active, in simulated seconds.
+    pacing : str
+        ``wall`` or ``samples`` (see the module docstring).
+    sample_time_s : float
+        T_s: one genuine gyro frame per sample.
+    value_rad_s : float
+        Masquerade: the rate its frames carry.
+    delay_s : float
+        Replay: how long after the genuine frame its copy goes out.
+    seed : int
+        Seed of the random data (babble) and of the masquerader's first counter.
+    """
+
+    def __init__(self, bus, kind: str, rate_hz: float, start_s: float, duration_s: float, pacing: str,
+                 sample_time_s: float, value_rad_s: float = 0.5, delay_s: float = 0.02, seed: int = 0) -> None:
+        import can
+
+        from flightsw.devices import can_frames as cf
+        self._can = can
+        self._cf = cf
+        self.bus = bus
+        self.kind, self.rate_hz, self.pacing = kind, rate_hz, pacing
+        self.start_s, self.end_s = start_s, start_s + duration_s
+        self.sample_time_s = sample_time_s
+        self.value_rad_s, self.delay_s = value_rad_s, delay_s
+        self._rng = random.Random(seed)
+        self._own_seq = self._rng.randrange(256)
+        self._replays: list[tuple[float, bytes]] = []
+        self._carry = 0.0
+        self._stop = False
+        self.gyro_samples = 0          # genuine gyro frames seen: simulated time = samples x T_s
+        self._last_genuine: int | None = None
+        self.report = InjectionReport(kind, rate_hz)
+
+    def stop(self) -> None:
+        """Ask :meth:`run` to return (safe from a signal handler)."""
+        self._stop = True
+
+    @property
+    def sim_time_s(self) -> float:
+        """Simulated time as the genuine gyro's sample count tells it."""
+        return self.gyro_samples * self.sample_time_s
+
+    def _active(self) -> bool:
+        return self.start_s <= self.sim_time_s < self.end_s
+
+    def _frame(self) -> bytes:
+        if self.kind == "babble":
+            return self._rng.randbytes(8)
+        seq = self._own_seq
+        self._own_seq = (seq + 1) & 0xFF
+        if len(self.report.counters_used) < 4096:
+            self.report.counters_used.append(seq)
+        return self._cf.encode_gyro_pitch_rate(self.value_rad_s, seq)
+
+    def _send(self, data: bytes) -> None:
+        msg = self._can.Message(arbitration_id=self._cf.GYRO_PITCH_RATE_ID, data=data, is_extended_id=False)
+        try:
+            self.bus.send(msg)
+        except self._can.CanError:
+            self.report.send_errors += 1
+            return
+        r = self.report
+        r.frames_sent += 1
+        if r.first_sent_sim_s is None:
+            r.first_sent_sim_s = self.sim_time_s
+        r.last_sent_sim_s = self.sim_time_s
+
+    def _is_genuine(self, msg) -> bool:
+        """A gyro frame from the gyro: CRC right and its counter one past the last genuine one."""
+        if msg.arbitration_id != self._cf.GYRO_PITCH_RATE_ID or msg.dlc != 8:
+            return False
+        data = bytes(msg.data)
+        if self._cf.frame_crc(msg.arbitration_id, data) != data[7]:
+            return False
+        seq = data[4]
+        if self.kind == "masquerade" and seq in self.report.counters_used[-8:]:
+            return False
+        ok = self._last_genuine is None or seq == (self._last_genuine + 1) & 0xFF
+        if ok or self._last_genuine is None:
+            self._last_genuine = seq
+        return ok
+
+    def run(self, timeout_s: float) -> InjectionReport:
+        """Inject until stopped, the fault's end, or ``timeout_s`` of wall time.
+
+        Parameters
+        ----------
+        timeout_s : float
+            Wall-time limit, whatever the simulated time does.
+
+        Returns
+        -------
+        InjectionReport
+            What was sent.
+        """
+        t0 = time.monotonic()
+        period = 1.0 / self.rate_hz if self.rate_hz > 0 else None
+        next_wall = None
+        while not self._stop and time.monotonic() - t0 < timeout_s and self.sim_time_s < self.end_s:
+            now = time.monotonic()
+            wait = 0.05
+            if self.pacing == "wall" and period is not None and self._active() and self.kind != "replay":
+                if next_wall is None:
+                    next_wall = now
+                while next_wall <= now:
+                    self._send(self._frame())
+                    next_wall += period
+                wait = max(0.0, next_wall - time.monotonic())
+            if self._replays:
+                wait = min(wait, max(0.0, self._replays[0][0] - now))
+            msg = self.bus.recv(timeout=wait)
+            if msg is not None and self._is_genuine(msg):
+                self.gyro_samples += 1
+                self.report.gyro_frames_seen += 1
+                if self._active():
+                    if self.kind == "replay":
+                        self._replays.append((time.monotonic() + self.delay_s, bytes(msg.data)))
+                    elif self.pacing == "samples":
+                        self._carry += self.rate_hz * self.sample_time_s
+                        while self._carry >= 1.0:
+                            self._carry -= 1.0
+                            self._send(self._frame())
+            now = time.monotonic()
+            while self._replays and self._replays[0][0] <= now:
+                self._send(self._replays.pop(0)[1])
+        self.report.wall_s = time.monotonic() - t0
+        return self.report
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Fill the ``hil inject`` (sub)parser.
+
+    Parameters
+    ----------
+    p : argparse.ArgumentParser
+        The parser.
+    """
+    p.add_argument("--kind", choices=KINDS, required=True, help="the fault (see above)")
+    p.add_argument("--rate-hz", type=float, default=200.0, metavar="HZ",
+                   help="frames per second of flight (babble, masquerade; default 200)")
+    p.add_argument("--start-s", type=float, default=2.0, metavar="S", help="simulated start (default 2)")
+    p.add_argument("--duration-s", type=float, default=5.0, metavar="S", help="how long (default 5)")
+    p.add_argument("--pacing", choices=PACINGS, default="wall",
+                   help="wall: rate per wall second; samples: per simulated second (lockstep)")
+    p.add_argument("--value-rad-s", type=float, default=0.5, metavar="R", help="masquerade: the rate sent")
+    p.add_argument("--delay-s", type=float, default=0.02, metavar="S", help="replay: the delay (default 0.02)")
+    p.add_argument("--sample-time-s", type=float, default=0.01, metavar="S", help="T_s (default 0.01)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--timeout-s", type=float, default=600.0, metavar="S", help="wall-time limit (default 600)")
+    p.add_argument("--bus-interface", required=True, metavar="NAME", help="python-can interface of the run")
+    p.add_argument("--bus-channel", required=True, metavar="CH", help="its channel")
+    p.add_argument("--bus-port", type=int, default=0, metavar="N", help="udp_multicast port (0: default)")
+    p.add_argument("--json", metavar="PATH", help="write the injection report here")
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run ``hil inject``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        As parsed by :func:`add_arguments`'s parser.
+
+    Returns
+    -------
+    int
+        0, 2 on bad arguments, 3 when the bus cannot be opened.
+    """
+    try:
+        if not (args.rate_hz >= 0 and args.duration_s > 0 and args.start_s >= 0 and args.delay_s >= 0
+                and args.sample_time_s > 0):
+            raise ConfigError("rates, times and delays must be >= 0 (duration and T_s > 0)")
+        if args.kind != "replay" and not args.rate_hz > 0:
+            raise ConfigError(f"--rate-hz must be > 0 for {args.kind}")
+    except ConfigError as exc:
+        print(f"hil inject: {exc}", file=sys.stderr)
+        return 2
+    from flightsw.base.errors import FlightSwError
+    from flightsw.devices.can_bus import open_bus
+    options = {"port": args.bus_port} if args.bus_interface == "udp_multicast" and args.bus_port else {}
+    try:
+        bus = open_bus(args.bus_interface, args.bus_channel, **options)
+    except (FlightSwError, OSError, ValueError) as exc:
+        print(f"hil inject: cannot open the bus: {exc}", file=sys.stderr)
+        return 3
+    inj = Injector(bus, args.kind, args.rate_hz, args.start_s, args.duration_s, args.pacing,
+                   args.sample_time_s, args.value_rad_s, args.delay_s, args.seed)
+    signal.signal(signal.SIGTERM, lambda *_: inj.stop())
+    signal.signal(signal.SIGINT, lambda *_: inj.stop())
+    try:
+        report = inj.run(args.timeout_s)
+    finally:
+        bus.shutdown()
+    text = asdict(report)
+    text["counters_used"] = sorted(set(report.counters_used))
+    print(f"hil inject: {report.kind}: {report.frames_sent} frames sent "
+          f"(sim {report.first_sent_sim_s} .. {report.last_sent_sim_s} s), {report.send_errors} send errors, "
+          f"{report.gyro_frames_seen} gyro frames seen", file=sys.stderr)
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(text, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    _parser = argparse.ArgumentParser(prog="hil inject", description=__doc__,
+                                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(_parser)
+    sys.exit(main(_parser.parse_args()))
