@@ -36,6 +36,10 @@ from dataclasses import asdict, dataclass, field
 from flightsw.base.schema import ConfigError
 
 KINDS = ("babble", "masquerade", "replay")
+#: Most genuine gyro frames the injector may miss in a row and still keep simulated time.
+GENUINE_WINDOW = 8
+#: Wall time without a genuine gyro frame after which the run is over.
+GYRO_GONE_S = 2.0
 PACINGS = ("wall", "samples")
 
 
@@ -135,19 +139,24 @@ class Injector:
         r.last_sent_sim_s = self.sim_time_s
 
     def _is_genuine(self, msg) -> bool:
-        """A gyro frame from the gyro: CRC right and its counter one past the last genuine one."""
+        """A frame from the gyro: CRC right, reserved byte 0, its counter 1..8 past the last genuine one.
+
+        The window of 8 lets a genuine frame the injector missed (its socket
+        overflowed) not stop its clock; a random frame passes all three tests
+        about once in 2 million.
+        """
         if msg.arbitration_id != self._cf.GYRO_PITCH_RATE_ID or msg.dlc != 8:
             return False
         data = bytes(msg.data)
-        if self._cf.frame_crc(msg.arbitration_id, data) != data[7]:
+        if data[6] != 0 or self._cf.frame_crc(msg.arbitration_id, data) != data[7]:
             return False
         seq = data[4]
         if self.kind == "masquerade" and seq in self.report.counters_used[-8:]:
+            return False  # our own frame, looped back
+        if self._last_genuine is not None and not 1 <= (seq - self._last_genuine) & 0xFF <= GENUINE_WINDOW:
             return False
-        ok = self._last_genuine is None or seq == (self._last_genuine + 1) & 0xFF
-        if ok or self._last_genuine is None:
-            self._last_genuine = seq
-        return ok
+        self._last_genuine = seq
+        return True
 
     def run(self, timeout_s: float) -> InjectionReport:
         """Inject until stopped, the fault's end, or ``timeout_s`` of wall time.
@@ -165,12 +174,17 @@ class Injector:
         t0 = time.monotonic()
         period = 1.0 / self.rate_hz if self.rate_hz > 0 else None
         next_wall = None
+        last_gyro = t0
         while not self._stop and time.monotonic() - t0 < timeout_s and self.sim_time_s < self.end_s:
             now = time.monotonic()
+            if self.gyro_samples and now - last_gyro > GYRO_GONE_S:
+                break  # the gyro stopped: the run is over
             wait = 0.05
             if self.pacing == "wall" and period is not None and self._active() and self.kind != "replay":
                 if next_wall is None:
                     next_wall = now
+                if now - next_wall > 10 * period:
+                    next_wall = now  # fell behind (descheduled): no burst to catch up
                 while next_wall <= now:
                     self._send(self._frame())
                     next_wall += period
@@ -179,6 +193,7 @@ class Injector:
                 wait = min(wait, max(0.0, self._replays[0][0] - now))
             msg = self.bus.recv(timeout=wait)
             if msg is not None and self._is_genuine(msg):
+                last_gyro = time.monotonic()
                 self.gyro_samples += 1
                 self.report.gyro_frames_seen += 1
                 if self._active():
