@@ -41,6 +41,7 @@ from flightsw.app.topology import build_flight_software  # noqa: E402
 from flightsw.control.design import DesignError  # noqa: E402
 from flightsw.control.modes import Mode  # noqa: E402
 from flightsw.devices.can_frames import CODEC, GYRO_PITCH_RATE_ID  # noqa: E402
+from flightsw.ground import framing as gf  # noqa: E402
 from flightsw.ground import link as gl  # noqa: E402
 from flightsw.ground import transport as gt  # noqa: E402
 from flightsw.ground import vehicle as gv  # noqa: E402
@@ -264,7 +265,7 @@ def test_flightsw_refuses_an_open_key_file(tmp_path):
 def test_telemetry_framer_is_what_pymavlink_parses():
     sink = []
     mav = mavlink.MAVLink(None, 1, 1)
-    framer = gl.TelemetryFramer(mav)
+    framer = gf.TelemetryFramer(mav)
     fields = {
         gl._HEARTBEAT: (2, 1, 0, 129, 4, 3),
         gl._SYS_STATUS: (32769, 32769, 1, 17, 0xFFFF, -1, 0, 3, 4, 5, 0, 0, -1, 0, 0, 0),
@@ -301,7 +302,7 @@ def test_telemetry_framer_is_what_pymavlink_parses():
     parser = mavlink.MAVLink(None, 255, 190)
     parser.robust_parsing = True
     install_signing(parser, KEY, accept_unsigned_ids=())
-    bad = parser.parse_char(gl.TelemetryFramer(other).pack(gl._ATTITUDE, *fields[gl._ATTITUDE]))
+    bad = parser.parse_char(gf.TelemetryFramer(other).pack(gl._ATTITUDE, *fields[gl._ATTITUDE]))
     assert bad.get_type() == "BAD_DATA" and bad.reason == "Invalid signature"
 
 
@@ -314,26 +315,26 @@ def test_frame_reader_streams_datagrams_mavlink1_and_resync():
     # A byte stream cut anywhere: every frame once, decoded as pymavlink would.
     stream = hb + ps + ts
     for cut in range(1, len(stream)):
-        reader = gl.FrameReader(wanted, datagram=False)
+        reader = gf.FrameReader(wanted, datagram=False)
         got = reader.feed(stream[:cut]) + reader.feed(stream[cut:])
         assert [m.get_type() for m in got] == ["PARAM_SET", "TIMESYNC"], cut
         assert reader.messages == 3 and reader.bad == 0
-    (m,) = gl.FrameReader(wanted, datagram=False).feed(ps)
+    (m,) = gf.FrameReader(wanted, datagram=False).feed(ps)
     assert (_text(m.param_id), m.param_value, m.target_system, m.get_srcSystem()) == ("DMPFC_H", 7.0, 1, 255)
     # A datagram ends what it carries.
-    reader = gl.FrameReader(wanted, datagram=True)
+    reader = gf.FrameReader(wanted, datagram=True)
     assert reader.feed(ps[:-3]) == [] and reader.truncated == 1
     assert [x.get_type() for x in reader.feed(ts)] == ["TIMESYNC"]
     # A corrupt frame right before a good one: the good one survives.
     bad = bytearray(ps)
     bad[12] ^= 0xFF
-    reader = gl.FrameReader(wanted, datagram=True)
+    reader = gf.FrameReader(wanted, datagram=True)
     assert [x.get_type() for x in reader.feed(bytes(bad) + ts)] == ["TIMESYNC"] and reader.bad >= 1
     # MAVLink 1 framing is understood too.
     mav1 = mavlink.MAVLink(None, 255, 190)
     v1 = mav1.timesync_encode(0, 42).pack(mav1, force_mavlink1=True)
     assert v1[0] == 0xFE
-    (m,) = gl.FrameReader(wanted, datagram=True).feed(v1)
+    (m,) = gf.FrameReader(wanted, datagram=True).feed(v1)
     assert m.ts1 == 42
 
 

@@ -1,4 +1,4 @@
-"""The ground link in its own process (flightsw.ground.process, ground_vehicle).
+"""The ground link in its own process (flightsw.ground.process, flightsw.ground.wire).
 
 The flight side (`GroundPort`, the real topology on python-can's virtual
 bus) runs in the test process, driven tick by tick; the ground-link process
@@ -29,6 +29,7 @@ from flightsw.app.topology import build_flight_software  # noqa: E402
 from flightsw.base.schema import ConfigError  # noqa: E402
 from flightsw.control.modes import Mode  # noqa: E402
 from flightsw.ground import vehicle as gv  # noqa: E402
+from flightsw.ground import wire as gw  # noqa: E402
 from flightsw.ground.process import GroundPort, RemoteVehicle  # noqa: E402
 from flightsw.ground.signing import install_signing, write_signing_key  # noqa: E402
 
@@ -92,23 +93,23 @@ def test_state_snapshot_and_records_round_trip(tmp_path):
         fs.loop.fins = (0.01, -0.02, 0.03, -0.04)
         fs.loop.reference_rad = 0.125
         flat = access.flat()
-        shm = mmap.mmap(-1, gv.SHM_SIZE)
-        gv.write_crc_region(shm, gv.STATE_OFFSET, gv.pack_state(7, flat))
-        body = gv.read_crc_region(shm, gv.STATE_OFFSET, gv.STATE_SIZE)
-        seq, state = gv.unpack_state(body)
+        shm = mmap.mmap(-1, gw.SHM_SIZE)
+        gw.write_crc_region(shm, gw.STATE_OFFSET, gw.pack_state(7, flat))
+        body = gw.read_crc_region(shm, gw.STATE_OFFSET, gw.STATE_SIZE)
+        seq, state = gw.unpack_state(body)
         assert seq == 7 and state == access.state()
         assert state.fins == (0.01, -0.02, 0.03, -0.04) and state.reference_rad == 0.125
         assert state.mode == Mode.BOOT and len(state.params) == gv.N_PARAMS
         # A region caught mid-write (here: one byte changed) is refused, not misread.
-        shm[gv.STATE_OFFSET + 20] ^= 0xFF
-        assert gv.read_crc_region(shm, gv.STATE_OFFSET, gv.STATE_SIZE) is None
+        shm[gw.STATE_OFFSET + 20] ^= 0xFF
+        assert gw.read_crc_region(shm, gw.STATE_OFFSET, gw.STATE_SIZE) is None
         # Requests, replies, events, counters.
-        assert gv.unpack_request(gv.pack_request(5, gv.REQ_PARAM_SET, 2, 0.04)) == (5, 4, 2, 0.04)
+        assert gw.unpack_request(gw.pack_request(5, gv.REQ_PARAM_SET, 2, 0.04)) == (5, 4, 2, 0.04)
         reply = gv.Reply(gv.RESULT_DENIED, 0b11, tuple(float(i) for i in range(gv.N_PARAMS)))
-        assert gv.unpack_reply(gv.pack_reply(9, reply)) == (9, reply)
-        assert gv.unpack_event(gv.pack_event(4, "fin servos: no FIN_POS ä")) == (4, "fin servos: no FIN_POS ä")
-        counters = {name: i * 1000 for i, name in enumerate(gv.COUNTER_NAMES)}
-        assert gv.unpack_counters(gv.pack_counters(counters)) == counters
+        assert gw.unpack_reply(gw.pack_reply(9, reply)) == (9, reply)
+        assert gw.unpack_event(gw.pack_event(4, "fin servos: no FIN_POS ä")) == (4, "fin servos: no FIN_POS ä")
+        counters = {name: i * 1000 for i, name in enumerate(gw.COUNTER_NAMES)}
+        assert gw.unpack_counters(gw.pack_counters(counters)) == counters
         # A parameter set: the reply says what changed (PITCH_REF_RAD also switches REF_SOURCE).
         out = access.execute(gv.REQ_PARAM_SET, 0, 0.04)
         assert out.result == gv.RESULT_ACCEPTED and out.reason == 0b11
@@ -335,12 +336,12 @@ def test_a_stalled_flight_software_stops_the_telemetry(tmp_path):
     fs = _flight_software(f"gp-stale-{os.getpid()}", "udpout:127.0.0.1:9", mavlink={"process": "inline"})
     try:
         access = gv.VehicleAccess(fs.config, fs.loop)
-        shm = mmap.mmap(-1, gv.SHM_SIZE)
+        shm = mmap.mmap(-1, gw.SHM_SIZE)
         now = [0]
         a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         vehicle = RemoteVehicle(shm, a, stale_s=1.0, clock_ns=lambda: now[0])
         assert vehicle.state is None  # nothing published yet
-        gv.write_crc_region(shm, gv.STATE_OFFSET, gv.pack_state(1, access.flat()))
+        gw.write_crc_region(shm, gw.STATE_OFFSET, gw.pack_state(1, access.flat()))
         assert vehicle.state == access.state()
         now[0] = 900_000_000
         assert vehicle.state is not None and vehicle.take_event() is None
@@ -348,7 +349,7 @@ def test_a_stalled_flight_software_stops_the_telemetry(tmp_path):
         assert vehicle.state is None
         severity, text = vehicle.take_event()
         assert severity == 2 and "flight software not responding" in text
-        gv.write_crc_region(shm, gv.STATE_OFFSET, gv.pack_state(2, access.flat()))
+        gw.write_crc_region(shm, gw.STATE_OFFSET, gw.pack_state(2, access.flat()))
         assert vehicle.state is not None
         assert vehicle.take_event() == (5, "flight software responding again")
         a.close()

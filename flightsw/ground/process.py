@@ -19,7 +19,7 @@ It ends when the flight software closes its end of the socket pair, dies, or
 is killed; SIGINT and SIGTERM, which a terminal or a service manager sends to
 the whole group, it leaves to the flight software. The flight software
 restarts it if it dies (1 Hz health task, `GroundPort.check`, which never
-waits for it). Layout and records: :mod:`flightsw.ground.vehicle`.
+waits for it). Layout and records: :mod:`flightsw.ground.wire`.
 """
 
 from __future__ import annotations
@@ -39,7 +39,8 @@ from collections import deque
 from collections.abc import Callable
 
 from flightsw.base.errors import ConfigError, FlightSwError, GroundLinkStartError
-from flightsw.ground.vehicle import (
+from flightsw.ground.vehicle import RESULT_FAILED, Reply, VehicleAccess
+from flightsw.ground.wire import (
     COUNTER_NAMES,
     COUNTERS_OFFSET,
     COUNTERS_SIZE,
@@ -48,7 +49,6 @@ from flightsw.ground.vehicle import (
     RECORD_MAX,
     REPLY_SIZE,
     REQUEST_SIZE,
-    RESULT_FAILED,
     SHM_SIZE,
     STATE_OFFSET,
     STATE_SIZE,
@@ -59,8 +59,6 @@ from flightsw.ground.vehicle import (
     TAG_READY,
     TAG_REPLY,
     TAG_REQUEST,
-    Reply,
-    VehicleAccess,
     pack_counters,
     pack_event,
     pack_reply,

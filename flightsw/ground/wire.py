@@ -1,0 +1,152 @@
+"""The wire between the flight and the ground-link process: shared-memory layout, socket-pair records.
+
+Shared memory (a memfd, both sides map it):
+
+========  ======================================================  ===========
+offset    content                                                 written by
+========  ======================================================  ===========
+0         u32 requests sent (bumped after each request record)    ground
+64        state: u64 seq, the `STATE_WIRE` fields, u32 CRC-32     flight
+1024      ground-link counters (`COUNTER_NAMES`), u32 CRC-32      ground
+2048      signing streams: u8 count, (u8 link id, u8 system,       ground
+          u8 component, u64 timestamp) x ``MAX_STREAMS``, CRC-32
+========  ======================================================  ===========
+
+A reader that catches a region mid-write sees a bad CRC and keeps the last
+good copy; no lock and no memory-ordering assumption is needed. The socket
+pair (AF_UNIX, SOCK_SEQPACKET: one record per send) carries requests one way
+and replies and events the other; the flight side reads it only when the
+request counter moved, and never waits on it.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+
+from flightsw.ground.vehicle import N_PARAMS, STATE_WIRE, Reply, VehicleState, state_from_flat
+
+# Shared memory.
+_STATE = struct.Struct("<Q" + "".join(f * n for f, n in STATE_WIRE))  # seq, then the snapshot
+SHM_SIZE = 4096
+REQUESTS_OFFSET = 0
+STATE_OFFSET = 64
+COUNTERS_OFFSET = 1024
+STREAMS_OFFSET = 2048
+_U32 = struct.Struct("<I")
+_CRC_SIZE = 4
+COUNTER_NAMES = ("rx_bytes", "rx_messages", "rx_bad", "rx_truncated", "rx_unknown",
+                 "rx_budget_hits", "rx_bad_datagrams", "rx_floods", "rx_flood_dropped",
+                 "unsigned_rejected", "bad_signature_rejected",
+                 "tx_messages", "tx_dropped", "link_errors", "handler_errors",
+                 "state_torn_reads", "requests_dropped")
+_COUNTERS = struct.Struct("<" + "Q" * len(COUNTER_NAMES))
+assert STATE_OFFSET + _STATE.size + _CRC_SIZE <= COUNTERS_OFFSET
+MAX_STREAMS = 16
+_STREAM = struct.Struct("<BBBQ")
+STREAMS_SIZE = 1 + MAX_STREAMS * _STREAM.size
+assert COUNTERS_OFFSET + _COUNTERS.size + _CRC_SIZE <= STREAMS_OFFSET
+assert STREAMS_OFFSET + STREAMS_SIZE + _CRC_SIZE <= SHM_SIZE
+
+# Socket-pair records: a tag byte, then the fields.
+TAG_REQUEST = b"R"    # ground -> flight: request id, kind, index, value
+TAG_REPLY = b"A"      # flight -> ground: request id, result, reason, parameter values
+TAG_EVENT = b"S"      # flight -> ground: severity, UTF-8 text
+TAG_READY = b"H"      # ground -> flight, once: the link is up; its description
+TAG_FAILED = b"E"     # ground -> flight, once: the link could not start; a FAILED_* byte, why
+FAILED_CONFIG = b"C"  # its settings were refused (ConfigError)
+FAILED_SYSTEM = b"S"  # the port or the OS refused (GroundLinkStartError)
+_REQUEST = struct.Struct("<cIBid")
+_REPLY = struct.Struct("<cIBI" + "d" * N_PARAMS)
+_EVENT_HEAD = struct.Struct("<cB")
+EVENT_TEXT_MAX = 1000  # bytes; STATUSTEXT splits long texts into chunks
+RECORD_MAX = 2048
+
+
+def read_request_count(buf) -> int:
+    """The ground side's count of requests sent (offset 0)."""
+    return _U32.unpack_from(buf, REQUESTS_OFFSET)[0]
+
+
+def write_request_count(buf, count: int) -> None:
+    _U32.pack_into(buf, REQUESTS_OFFSET, count & 0xFFFFFFFF)
+
+
+def write_crc_region(buf, offset: int, data: bytes) -> None:
+    """``data`` and its CRC-32 at ``offset`` in one slice assignment."""
+    end = offset + len(data) + _CRC_SIZE
+    buf[offset:end] = data + _U32.pack(zlib.crc32(data))
+
+
+def read_crc_region(buf, offset: int, size: int):
+    """The ``size`` bytes at ``offset`` if their CRC-32 holds (not torn), else None."""
+    data = bytes(buf[offset:offset + size + _CRC_SIZE])
+    body = data[:size]
+    if _U32.unpack_from(data, size)[0] != zlib.crc32(body):
+        return None
+    return body
+
+
+def pack_state(seq: int, flat) -> bytes:
+    return _STATE.pack(seq, *flat)
+
+
+def unpack_state(body: bytes) -> tuple[int, VehicleState]:
+    values = _STATE.unpack(body)
+    return values[0], state_from_flat(values[1:])
+
+
+STATE_SIZE = _STATE.size
+
+
+def pack_counters(counters: dict) -> bytes:
+    return _COUNTERS.pack(*(min(int(counters.get(k, 0)), 2**64 - 1) for k in COUNTER_NAMES))
+
+
+def unpack_counters(body: bytes) -> dict:
+    return dict(zip(COUNTER_NAMES, _COUNTERS.unpack(body)))
+
+
+COUNTERS_SIZE = _COUNTERS.size
+
+
+def pack_streams(streams) -> bytes:
+    """The newest ``MAX_STREAMS`` of (link id, system, component, timestamp)."""
+    newest = sorted(streams, key=lambda s: s[3])[-MAX_STREAMS:]
+    body = bytes((len(newest),)) + b"".join(_STREAM.pack(*s) for s in newest)
+    return body.ljust(STREAMS_SIZE, b"\0")
+
+
+def unpack_streams(body: bytes) -> tuple:
+    return tuple(_STREAM.unpack_from(body, 1 + k * _STREAM.size) for k in range(body[0]))
+
+
+def pack_request(request_id: int, kind: int, index: int, value: float) -> bytes:
+    return _REQUEST.pack(TAG_REQUEST, request_id, kind, index, value)
+
+
+def unpack_request(record: bytes):
+    _, request_id, kind, index, value = _REQUEST.unpack(record)
+    return request_id, kind, index, value
+
+
+def pack_reply(request_id: int, reply: Reply) -> bytes:
+    return _REPLY.pack(TAG_REPLY, request_id, reply.result, reply.reason, *reply.params)
+
+
+def unpack_reply(record: bytes) -> tuple[int, Reply]:
+    values = _REPLY.unpack(record)
+    return values[1], Reply(values[2], values[3], tuple(values[4:]))
+
+
+def pack_event(severity: int, text: str) -> bytes:
+    data = text.encode("utf-8", "replace")[:EVENT_TEXT_MAX]
+    return _EVENT_HEAD.pack(TAG_EVENT, severity & 0xFF) + data
+
+
+def unpack_event(record: bytes) -> tuple[int, str]:
+    return record[1], record[_EVENT_HEAD.size:].decode("utf-8", "replace")
+
+
+REQUEST_SIZE = _REQUEST.size
+REPLY_SIZE = _REPLY.size
