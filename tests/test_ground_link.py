@@ -38,6 +38,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from flightsw.app.config import load_flight  # noqa: E402
 from flightsw.app.topology import build_flight_software  # noqa: E402
+from flightsw.base.errors import SigningKeyError  # noqa: E402
 from flightsw.control.design import DesignError  # noqa: E402
 from flightsw.control.modes import Mode  # noqa: E402
 from flightsw.devices.can_frames import CODEC, GYRO_PITCH_RATE_ID  # noqa: E402
@@ -46,7 +47,7 @@ from flightsw.ground import link as gl  # noqa: E402
 from flightsw.ground import transport as gt  # noqa: E402
 from flightsw.ground import vehicle as gv  # noqa: E402
 from flightsw.ground.params import SPECS, FlightParameters  # noqa: E402
-from flightsw.ground.signing import SigningKeyError, install_signing, load_signing_key, write_signing_key  # noqa: E402
+from flightsw.ground.signing import install_signing, load_signing_key, write_signing_key  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 PARAM_NAMES = [s.name for s in SPECS]

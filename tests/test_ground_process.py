@@ -26,7 +26,7 @@ from test_ground_link import KEY, START_TIMEOUT_S, GroundStation, GyroPlayer, _t
 
 from flightsw.app.config import load_flight  # noqa: E402
 from flightsw.app.topology import build_flight_software  # noqa: E402
-from flightsw.base.schema import ConfigError  # noqa: E402
+from flightsw.base.errors import ConfigError  # noqa: E402
 from flightsw.control.modes import Mode  # noqa: E402
 from flightsw.ground import vehicle as gv  # noqa: E402
 from flightsw.ground import wire as gw  # noqa: E402

@@ -117,6 +117,7 @@ os.environ.setdefault("MAVLINK20", "1")  # for any mavutil user in this process
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from flightsw.base.events import Severity, Throttle, log_throttled  # noqa: E402
 from flightsw.control.modes import Mode  # noqa: E402
 from flightsw.ground.framing import FrameReader, TelemetryFramer  # noqa: E402
 from flightsw.ground.params import SPECS  # noqa: E402
@@ -170,7 +171,7 @@ class FloodDetector:
         Datagrams dropped unread while flooded (the caller counts them here).
     """
 
-    def __init__(self, limit_per_s: int, report: Callable[[int, str], None], now_ns: int,
+    def __init__(self, limit_per_s: int, report: Callable[[Severity, str], None], now_ns: int,
                  meanwhile: str = "") -> None:
         self.limit = limit_per_s
         self._report = report
@@ -193,7 +194,7 @@ class FloodDetector:
             self._since_ns = now_ns
             self._bad_in_flood = 0
             self._dropped_at_start = self.dropped
-            self._report(4, f"ground rx: flood: over {self.limit} bad datagrams in 1 s"
+            self._report(Severity.WARNING, f"ground rx: flood: over {self.limit} bad datagrams in 1 s"
                             f"{self._meanwhile}")
 
     def roll(self, now_ns: int) -> None:
@@ -204,7 +205,7 @@ class FloodDetector:
             self._bad_in_flood += self._bad
             if self._bad <= self.limit // 2:
                 self.active = False
-                self._report(5, f"ground rx: flood over after "
+                self._report(Severity.NOTICE, f"ground rx: flood over after "
                                 f"{(now_ns - self._since_ns) / 1e9:.1f} s: {self._bad_in_flood} "
                                 f"bad datagrams, {self.dropped - self._dropped_at_start} "
                                 f"dropped unread")
@@ -255,7 +256,7 @@ class GroundLink:
         self.rx_bytes = 0
         self.rx_budget_hits = 0
         self.handler_errors = 0
-        self._logged_handler_error = False
+        self._tell_once = Throttle()  # a failing handler is logged once, then only counted
         self._tick = 0
         self._param_cursor = -1
         self._events: deque[tuple[int, str]] = deque(maxlen=64)  # the link's own texts
@@ -360,10 +361,10 @@ class GroundLink:
         _log.info("ground link counters: %s", self.counters())
         self.transport.close()
 
-    def _report(self, severity: int, text: str) -> None:
+    def _report(self, severity: Severity, text: str) -> None:
         """A text of the link's own, for STATUSTEXT and the log."""
         self._events.append((severity, text))
-        _log.log(logging.WARNING if severity <= 4 else logging.INFO, text)
+        _log.log(severity.log_level, text)
 
     # --------------------------------------------------------------- receive
     def drain(self, slice_ns: int = DRAIN_SLICE_NS) -> None:
@@ -418,10 +419,9 @@ class GroundLink:
             self._handlers[msg.get_msgId()](msg)
         except Exception as exc:  # noqa: BLE001 - one bad request must not stop the link
             self.handler_errors += 1
-            if not self._logged_handler_error:
-                self._logged_handler_error = True
-                _log.error("ground link: handling %s failed (logged once): %s",
-                           msg.get_type(), exc, exc_info=exc)
+            log_throttled(_log, self._tell_once, "handler", Severity.ERROR,
+                          "ground link: handling %s failed (logged once): %s", msg.get_type(), exc,
+                          exc_info=exc)
 
     @staticmethod
     def _for_us(msg) -> bool:
@@ -452,7 +452,7 @@ class GroundLink:
         name = _text(msg.param_id)
         index = _PARAM_INDEX.get(name, -1)
         if index < 0:
-            self._report(4, f"PARAM_SET {name!r}: no such parameter")
+            self._report(Severity.WARNING, f"PARAM_SET {name!r}: no such parameter")
             return
 
         def answer(reply) -> None:
@@ -519,7 +519,7 @@ class GroundLink:
 
     def _refuse(self, msg, reason: int, text: str) -> None:
         self._ack(msg.command, mavlink.MAV_RESULT_DENIED, reason, msg)
-        self._report(4, text)
+        self._report(Severity.WARNING, text)
 
     def _on_command_int(self, msg) -> None:
         if self._for_us(msg):
@@ -651,7 +651,7 @@ class GroundLink:
                           ("bad_signature_rejected", "badly signed command(s)/set(s) ignored")):
             new = c[key] - self._reported.get(key, 0)
             if new > 0 and not self.flood.active:  # a flood is told at its start and end
-                self._report(4, f"ground rx: {new} {what} (total {c[key]})")
+                self._report(Severity.WARNING, f"ground rx: {new} {what} (total {c[key]})")
             self._reported[key] = c[key]
 
     def send_texts(self, limit: int) -> None:

@@ -32,16 +32,13 @@ import math
 from collections.abc import Callable
 from typing import NamedTuple
 
+from flightsw.base.events import Severity
 from flightsw.control.modes import Mode
 from flightsw.control.settings import CONTROL_LAWS
 
 # MAV_PARAM_TYPE values (MAVLink common.xml).
 MAV_PARAM_TYPE_INT32 = 6
 MAV_PARAM_TYPE_REAL32 = 9
-# MAV_SEVERITY values used for the STATUSTEXT that explains a set.
-SEVERITY_WARNING = 4
-SEVERITY_NOTICE = 5
-SEVERITY_INFO = 6
 
 PITCH_REF_LIMIT_RAD = 1.5      # same bound as [reference].schedule
 FIN_LIMIT_MIN_RAD = 1e-4       # one FIN_CMD quantum (ICD)
@@ -63,7 +60,7 @@ class ParamSetResult(NamedTuple):
     accepted: bool
     value: float               # the value now set (the unchanged one if refused)
     message: str               # for a STATUSTEXT; "" when there is nothing to say
-    severity: int
+    severity: Severity
 
 
 SPECS: tuple[ParamSpec, ...] = (
@@ -148,19 +145,19 @@ class FlightParameters:
             return self._refuse(spec, old, f"{value:g} out of range "
                                            f"[{spec.min_value:g}, {spec.max_value:g}]{_unit(spec)}")
         if value == old:
-            return ParamSetResult(True, old, "", SEVERITY_INFO)
+            return ParamSetResult(True, old, "", Severity.INFO)
         try:
             note = self._setters[index](value)
         except self._design_error as exc:
             return self._refuse(spec, old, f"no controller for {value:g}: {exc}")
         new = self.value(index)
         message = f"{spec.name} = {new:g}{_unit(spec)}" + (f" ({note})" if note else "")
-        return ParamSetResult(True, new, message, SEVERITY_NOTICE if note else SEVERITY_INFO)
+        return ParamSetResult(True, new, message, Severity.NOTICE if note else Severity.INFO)
 
     @staticmethod
     def _refuse(spec: ParamSpec, old: float, why: str) -> ParamSetResult:
         return ParamSetResult(False, old, f"{spec.name} refused: {why}; stays {old:g}{_unit(spec)}",
-                              SEVERITY_WARNING)
+                              Severity.WARNING)
 
     # ---------------------------------------------------------------- values
     def _get_pitch_ref(self):

@@ -39,6 +39,7 @@ from collections import deque
 from collections.abc import Callable
 
 from flightsw.base.errors import ConfigError, FlightSwError, GroundLinkStartError
+from flightsw.base.events import Severity, Throttle, log_throttled
 from flightsw.ground.vehicle import RESULT_FAILED, Reply, VehicleAccess
 from flightsw.ground.wire import (
     COUNTER_NAMES,
@@ -122,6 +123,7 @@ class GroundPort:
         self.replies_dropped = 0
         self.bad_records = 0
         self.handler_errors = 0
+        self._tell_once = Throttle()  # a failing request is logged once, then only counted
         self.restarts = 0
         self._earlier = dict.fromkeys(COUNTER_NAMES, 0)  # of processes that died
         self._counters_seen = dict.fromkeys(COUNTER_NAMES, 0)
@@ -250,7 +252,7 @@ class GroundPort:
                 self._poll_start_record()
                 self.settings = self.settings._replace(local_port=0)
                 self.local_port = None
-            self.access.loop.report(3, f"ground link process exited (status {proc.returncode}); "
+            self.access.loop.report(Severity.ERROR, f"ground link process exited (status {proc.returncode}); "
                                        f"restarting")
         if self._sock is not None:
             self._sock.close()
@@ -328,9 +330,9 @@ class GroundPort:
             return self.access.execute(kind, index, value)
         except Exception as exc:  # noqa: BLE001 - one bad request must not stop the loop
             self.handler_errors += 1
-            if self.handler_errors == 1:
-                _log.error("ground request %d failed (logged once, counted after): %s", kind, exc,
-                           exc_info=exc)
+            log_throttled(_log, self._tell_once, "request", Severity.ERROR,
+                          "ground request %d failed (logged once, counted after): %s", kind, exc,
+                          exc_info=exc)
             return Reply(RESULT_FAILED, 0, self.access.param_values)
 
     def _send(self, record: bytes) -> bool:
@@ -420,8 +422,9 @@ class RemoteVehicle:
         if stale != self._stale:
             self._stale = stale
             self._events.append(
-                (2, f"flight software not responding: no new state for {self._stale_ns / 1e9:g} s; "
-                    f"telemetry stopped") if stale else (5, "flight software responding again"))
+                (Severity.CRITICAL, f"flight software not responding: no new state for "
+                                    f"{self._stale_ns / 1e9:g} s; telemetry stopped") if stale
+                else (Severity.NOTICE, "flight software responding again"))
         return None if stale else self._state
 
     def request(self, kind: int, index: int, value: float, on_reply: Callable) -> None:

@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, NamedTuple
 
-from flightsw.base.schema import ConfigError
+from flightsw.base.errors import ConfigError
 
 if TYPE_CHECKING:
     import serial

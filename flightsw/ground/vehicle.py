@@ -29,7 +29,8 @@ import time
 from collections.abc import Callable
 from typing import NamedTuple
 
-from flightsw.base.schema import ConfigError
+from flightsw.base.errors import ConfigError
+from flightsw.base.events import Severity
 from flightsw.control.modes import Mode
 from flightsw.ground.params import SPECS, FlightParameters
 from flightsw.ground.signing import load_signing_key
@@ -269,7 +270,7 @@ class VehicleAccess:
         else:
             result, reason, text = RESULT_UNSUPPORTED, 0, ""
         if text:
-            self.loop.report(6 if result == RESULT_ACCEPTED else 4, text)
+            self.loop.report(Severity.INFO if result == RESULT_ACCEPTED else Severity.WARNING, text)
         return Reply(result, reason, self._param_values)
 
     def _param_set(self, index: int, value: float) -> Reply:
