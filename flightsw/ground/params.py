@@ -1,85 +1,194 @@
 """The flight software's ground-tunable parameters (MAVLink parameter protocol).
 
 A fixed, ordered table: the index of a parameter is its position here, so
-PARAM_VALUE's index and count are stable for a given build. Each entry has
-the same bounds as the flight-config key it overrides (a ground station can
-set nothing the config file could not), a MAVLink type (INT32 values travel
-C-cast in the float field) and a rule for when a change takes effect:
+PARAM_VALUE's index and count are stable for a given build. Each entry takes
+its bounds from the spec of the config key it overrides (``dataclasses``
+field metadata), so a ground station can set nothing the config file could
+not; ``(`` and ``)`` mark a bound that is itself refused. Each has a MAVLink
+type (INT32 values travel C-cast in the float field) and a rule for when a
+change takes effect ("now", or at the next safe point: outside active control):
 
-=============  =====  ====================  ========  ===========================================
-id             type   range                 unit      effect
-=============  =====  ====================  ========  ===========================================
-PITCH_REF_RAD  REAL32 -1.5 .. 1.5           rad       now; also sets REF_SOURCE = 1
-REF_SOURCE     INT32  0 schedule, 1 ground            now
-FIN_LIMIT_RAD  REAL32 0.0001 .. 0.2047      rad       now (per-fin limit, also the law's constraint)
-CTRL_LAW       INT32  0 dmpfc, 1 compensator          next safe point (not active)
-DMPFC_TR_S     REAL32 0.01 .. 999           s         next safe point; gains recomputed
-DMPFC_H        INT32  1 .. 1000             samples   next safe point; gains recomputed
-FS_MISSED_CYC  INT32  1 .. 100000           cycles    now ([modes].missed_cycles_to_failsafe)
-ACT_GOOD_SMP   INT32  1 .. 100000           samples   now ([modes].good_samples_to_activate)
-=============  =====  ====================  ========  ===========================================
+=============  ======  ======================  =======  ===============  =====================================
+id             type    range                   unit     effect           overrides
+=============  ======  ======================  =======  ===============  =====================================
+PITCH_REF_RAD  REAL32  [-1.5, 1.5]             rad      now              [reference].schedule
+REF_SOURCE     INT32   0 schedule, 1 ground             now
+FIN_LIMIT_RAD  REAL32  [0.0001, 0.2047]        rad      now              [control].fin_limit_rad
+CTRL_LAW       INT32   0 dmpfc, 1 compensator           next safe point  [control].law
+DMPFC_TR_S     REAL32  (0, 1000)               s        next safe point  [dmpfc.tunings.*].reference_time_s
+DMPFC_H        INT32   [1, 1000]               samples  next safe point  [dmpfc.tunings.*].coincidence_horizon
+FS_MISSED_CYC  INT32   [1, 100000]             cycles   now              [modes].missed_cycles_to_failsafe
+ACT_GOOD_SMP   INT32   [1, 100000]             samples  now              [modes].good_samples_to_activate
+=============  ======  ======================  =======  ===============  =====================================
 
-Gains are redesigned when a set arrives (about 0.5 ms, off the control
+Setting PITCH_REF_RAD also sets REF_SOURCE = 1. FIN_LIMIT_RAD is the per-fin
+limit and the law's constraint; its lower bound is one FIN_CMD step (ICD),
+tighter than the config's ``> 0``. A change of CTRL_LAW or the DMPFC tuning
+recomputes the gains when the set arrives (about 0.5 ms, off the control
 group), so an impossible design (``DesignError``) is refused right away with
 the unchanged value; the new controller waits in ``PitchLoop.pending_controller``
 until the loop is outside closed loop. This module knows nothing of MAVLink
-framing; :mod:`flightsw.ground.link` carries it.
+framing; :mod:`flightsw.ground.link` carries it. (tests/test_ground_params.py
+checks this table against `SPECS`.)
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Callable
-from typing import NamedTuple
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, NamedTuple
 
 from flightsw.base.events import Severity
+from flightsw.base.icd import FIN_CMD_QUANTUM_RAD
+from flightsw.control.airframe import DmpfcTuning
 from flightsw.control.modes import Mode
-from flightsw.control.settings import CONTROL_LAWS
+from flightsw.control.settings import PITCH_REFERENCE_LIMIT_RAD, ControlSection, ModesSection
 
 # MAV_PARAM_TYPE values (MAVLink common.xml).
 MAV_PARAM_TYPE_INT32 = 6
 MAV_PARAM_TYPE_REAL32 = 9
-
-PITCH_REF_LIMIT_RAD = 1.5      # same bound as [reference].schedule
-FIN_LIMIT_MIN_RAD = 1e-4       # one FIN_CMD quantum (ICD)
-FIN_LIMIT_MAX_RAD = 0.2047     # FIN_CMD 12-bit range (ICD), as [control].fin_limit_rad
 PARAM_ID_MAX_CHARS = 16        # PARAM_VALUE.param_id
 
 
 class ParamSpec(NamedTuple):
+    """One ground-tunable parameter: its id, MAVLink type, bounds and config key.
+
+    Attributes
+    ----------
+    name : str
+        The MAVLink param_id (at most ``PARAM_ID_MAX_CHARS``).
+    param_type : int
+        ``MAV_PARAM_TYPE_INT32`` or ``MAV_PARAM_TYPE_REAL32``.
+    min_value, max_value : float
+        The bounds, those of `config_key`'s spec.
+    unit : str
+        The unit of the value ("" for a count or an enumeration).
+    deferred : bool
+        True: a change takes effect at the next safe point; False: now.
+    description : str
+        What it sets, for the operator.
+    config_key : str
+        The config key it overrides, as "[table].key" ("" for none).
+    min_exclusive, max_exclusive : bool
+        The bound itself is refused (the spec's ``gt``, ``lt``).
+    choices : tuple of str
+        For an enumeration: the name of each value from 0 (the config key's choices).
+    """
+
     name: str
-    param_type: int            # MAV_PARAM_TYPE_INT32 or MAV_PARAM_TYPE_REAL32
+    param_type: int
     min_value: float
     max_value: float
     unit: str
-    deferred: bool             # True: takes effect at the next safe point
+    deferred: bool
     description: str
+    config_key: str = ""
+    min_exclusive: bool = False
+    max_exclusive: bool = False
+    choices: tuple[str, ...] = ()
+
+    def admits(self, value: float) -> bool:
+        """Whether ``value`` is within the bounds.
+
+        Parameters
+        ----------
+        value : float
+            The value asked for.
+
+        Returns
+        -------
+        bool
+            True when the config key could hold it too.
+        """
+        above = value > self.min_value if self.min_exclusive else value >= self.min_value
+        below = value < self.max_value if self.max_exclusive else value <= self.max_value
+        return above and below
+
+    @property
+    def interval(self) -> str:
+        """The bounds as an interval, ``[a, b]`` closed, ``(a, b)`` open."""
+        return (f"{'(' if self.min_exclusive else '['}{self.min_value:g}, "
+                f"{self.max_value:g}{')' if self.max_exclusive else ']'}")
 
 
 class ParamSetResult(NamedTuple):
+    """What a parameter set did, for PARAM_VALUE and a STATUSTEXT.
+
+    Attributes
+    ----------
+    accepted : bool
+        False when refused; nothing changed then.
+    value : float
+        The value now set (the unchanged one if refused).
+    message : str
+        For a STATUSTEXT; "" when there is nothing to say.
+    severity : Severity
+        The STATUSTEXT's severity.
+    """
+
     accepted: bool
-    value: float               # the value now set (the unchanged one if refused)
-    message: str               # for a STATUSTEXT; "" when there is nothing to say
+    value: float
+    message: str
     severity: Severity
 
 
+def _spec_of(section: type, key: str) -> Mapping[str, Any]:
+    """The `flightsw.base.schema.spec` metadata of config key ``key`` of ``section``."""
+    return next(f.metadata for f in dataclasses.fields(section) if f.name == key)
+
+
+def _overriding(name: str, param_type: int, section: type, key: str, config_key: str, unit: str,
+                deferred: bool, description: str, floor: float | None = None) -> ParamSpec:
+    """A parameter with the bounds of config key ``key`` of ``section``; ``floor``, a
+    lower bound of its own, counts where it is the tighter."""
+    spec = _spec_of(section, key)
+    low, low_open = (spec["ge"], False) if spec["ge"] is not None else (spec["gt"], True)
+    high, high_open = (spec["le"], False) if spec["le"] is not None else (spec["lt"], True)
+    if low is None or high is None:
+        raise TypeError(f"{section.__name__}.{key}: a parameter needs both bounds in the spec")
+    if floor is not None and (floor > low or (floor == low and low_open)):
+        low, low_open = floor, False
+    return ParamSpec(name, param_type, low, high, unit, deferred, description, config_key,
+                     low_open, high_open)
+
+
+def _enumeration(name: str, choices: Sequence[str], config_key: str, deferred: bool,
+                 description: str) -> ParamSpec:
+    """An INT32 parameter numbering ``choices`` from 0."""
+    return ParamSpec(name, MAV_PARAM_TYPE_INT32, 0, len(choices) - 1, "", deferred, description,
+                     config_key, choices=tuple(choices))
+
+
+#: The control laws in CTRL_LAW's numbering: [control].law's choices.
+_LAWS: tuple[str, ...] = tuple(_spec_of(ControlSection, "law")["choices"])
+
 SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec("PITCH_REF_RAD", MAV_PARAM_TYPE_REAL32, -PITCH_REF_LIMIT_RAD, PITCH_REF_LIMIT_RAD,
-              "rad", False, "pitch reference from the ground; setting it selects REF_SOURCE=1"),
-    ParamSpec("REF_SOURCE", MAV_PARAM_TYPE_INT32, 0, 1, "", False,
-              "0: the config's [reference].schedule, 1: PITCH_REF_RAD"),
-    ParamSpec("FIN_LIMIT_RAD", MAV_PARAM_TYPE_REAL32, FIN_LIMIT_MIN_RAD, FIN_LIMIT_MAX_RAD,
-              "rad", False, "per-fin deflection limit"),
-    ParamSpec("CTRL_LAW", MAV_PARAM_TYPE_INT32, 0, len(CONTROL_LAWS) - 1, "", True,
-              "control law: " + ", ".join(f"{i} {law}" for i, law in enumerate(CONTROL_LAWS))),
-    ParamSpec("DMPFC_TR_S", MAV_PARAM_TYPE_REAL32, 0.01, 999.0, "s", True,
-              "DMPFC reference trajectory time T_r (Eq. 18)"),
-    ParamSpec("DMPFC_H", MAV_PARAM_TYPE_INT32, 1, 1000, "samples", True,
-              "DMPFC coincidence horizon H"),
-    ParamSpec("FS_MISSED_CYC", MAV_PARAM_TYPE_INT32, 1, 100000, "cycles", False,
-              "cycles without a good gyro sample before failsafe"),
-    ParamSpec("ACT_GOOD_SMP", MAV_PARAM_TYPE_INT32, 1, 100000, "samples", False,
-              "good gyro samples in a row before control closes"),
+    # [reference].schedule is a list of steps; its pitch bound is checked by parse_schedule.
+    ParamSpec("PITCH_REF_RAD", MAV_PARAM_TYPE_REAL32, -PITCH_REFERENCE_LIMIT_RAD,
+              PITCH_REFERENCE_LIMIT_RAD, "rad", False,
+              "pitch reference from the ground; setting it selects REF_SOURCE=1",
+              "[reference].schedule"),
+    _enumeration("REF_SOURCE", ("schedule", "ground"), "", False,
+                 "0: the config's [reference].schedule, 1: PITCH_REF_RAD"),
+    # Below one FIN_CMD step a limit cannot be commanded (ICD): tighter than the config's > 0.
+    _overriding("FIN_LIMIT_RAD", MAV_PARAM_TYPE_REAL32, ControlSection, "fin_limit_rad",
+                "[control].fin_limit_rad", "rad", False, "per-fin deflection limit",
+                floor=FIN_CMD_QUANTUM_RAD),
+    _enumeration("CTRL_LAW", _LAWS, "[control].law", True,
+                 "control law: " + ", ".join(f"{i} {law}" for i, law in enumerate(_LAWS))),
+    _overriding("DMPFC_TR_S", MAV_PARAM_TYPE_REAL32, DmpfcTuning, "reference_time_s",
+                "[dmpfc.tunings.*].reference_time_s", "s", True,
+                "DMPFC reference trajectory time T_r (Eq. 18)"),
+    _overriding("DMPFC_H", MAV_PARAM_TYPE_INT32, DmpfcTuning, "coincidence_horizon",
+                "[dmpfc.tunings.*].coincidence_horizon", "samples", True,
+                "DMPFC coincidence horizon H"),
+    _overriding("FS_MISSED_CYC", MAV_PARAM_TYPE_INT32, ModesSection, "missed_cycles_to_failsafe",
+                "[modes].missed_cycles_to_failsafe", "cycles", False,
+                "cycles without a good gyro sample before failsafe"),
+    _overriding("ACT_GOOD_SMP", MAV_PARAM_TYPE_INT32, ModesSection, "good_samples_to_activate",
+                "[modes].good_samples_to_activate", "samples", False,
+                "good gyro samples in a row before control closes"),
 )
 assert all(len(s.name) <= PARAM_ID_MAX_CHARS for s in SPECS)
 
@@ -141,9 +250,8 @@ class FlightParameters:
             if value != round(value):
                 return self._refuse(spec, old, f"{value:g} is not an integer")
             value = int(round(value))
-        if not spec.min_value <= value <= spec.max_value:
-            return self._refuse(spec, old, f"{value:g} out of range "
-                                           f"[{spec.min_value:g}, {spec.max_value:g}]{_unit(spec)}")
+        if not spec.admits(value):
+            return self._refuse(spec, old, f"{value:g} out of range {spec.interval}{_unit(spec)}")
         if value == old:
             return ParamSetResult(True, old, "", Severity.INFO)
         try:
@@ -170,7 +278,7 @@ class FlightParameters:
         return self.loop.fin_limit_rad
 
     def _get_law(self):
-        return CONTROL_LAWS.index(self._law)
+        return _LAWS.index(self._law)
 
     def _get_tr(self):
         return self._tuning.reference_time_s
@@ -202,7 +310,7 @@ class FlightParameters:
         return ""
 
     def _set_law(self, value):
-        return self._redesign(CONTROL_LAWS[value], self._tuning)
+        return self._redesign(_LAWS[value], self._tuning)
 
     def _set_tr(self, value):
         return self._redesign(self._law, self._tuning.__class__(
