@@ -7,6 +7,7 @@ is a real OS process; the ground station is pymavlink on a loopback socket.
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import json
 import mmap
@@ -16,6 +17,7 @@ import signal
 import socket
 import subprocess
 import sys
+import textwrap
 import time
 
 import pytest
@@ -30,7 +32,9 @@ from flightsw.base.errors import ConfigError  # noqa: E402
 from flightsw.control.modes import Mode  # noqa: E402
 from flightsw.ground import vehicle as gv  # noqa: E402
 from flightsw.ground import wire as gw  # noqa: E402
+from flightsw.ground.placement import PLACEMENTS  # noqa: E402
 from flightsw.ground.process import GroundPort, RemoteVehicle  # noqa: E402
+from flightsw.ground.settings import MavlinkSection  # noqa: E402
 from flightsw.ground.signing import install_signing, write_signing_key  # noqa: E402
 
 
@@ -214,6 +218,28 @@ def test_a_link_that_cannot_start_is_a_clear_error():
             _flight_software(f"gp-busy-{os.getpid()}", url)
     finally:
         taken.close()
+
+
+def test_each_placement_keeps_pymavlink_where_it_belongs():
+    """"separate" leaves pymavlink to the ground-link process; "inline" brings it into the flight process."""
+    # The placements the config accepts are the table's.
+    process = next(f for f in dataclasses.fields(MavlinkSection) if f.name == "process")
+    assert tuple(process.metadata["choices"]) == tuple(PLACEMENTS) == ("separate", "inline")
+    code = textwrap.dedent("""
+        import sys
+        from flightsw.app.config import load_flight
+        from flightsw.app.topology import build_flight_software
+        cfg = load_flight(overrides={"bus": {"interface": "virtual", "channel": sys.argv[2]},
+                                     "log": {"path": ""}, "mavlink": {"process": sys.argv[1]}})
+        fs = build_flight_software(cfg, ground_url="udpout:127.0.0.1:9")
+        print(sorted({m.split(".")[0] for m in sys.modules} & {"pymavlink"}))
+        fs.close()
+    """)
+    for placement, expected in (("separate", "[]"), ("inline", "['pymavlink']")):
+        out = subprocess.run([sys.executable, "-c", code, placement, f"gp-pl-{os.getpid()}"],
+                             capture_output=True, text=True, timeout=START_TIMEOUT_S + 10)
+        assert out.returncode == 0, out.stderr
+        assert out.stdout.strip() == expected, placement
 
 
 def test_ground_link_process_ends_with_the_flight_software(tmp_path):

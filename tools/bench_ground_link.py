@@ -53,6 +53,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from flightsw.app.config import load_flight  # noqa: E402
 from flightsw.app.topology import build_flight_software  # noqa: E402
 from flightsw.devices.can_frames import CODEC, GYRO_PITCH_RATE_ID  # noqa: E402
+from flightsw.ground.placement import PLACEMENTS  # noqa: E402
 from flightsw.timing.realtime import apply_realtime  # noqa: E402
 from flightsw.timing.stats import percentile_sorted  # noqa: E402
 
@@ -386,7 +387,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scenario", choices=SCENARIOS + ("all",), default="all")
     p.add_argument("--pairs", type=int, default=3, help="on/off phase pairs per scenario (default 3)")
     p.add_argument("--phase-s", type=float, default=2.0, help="seconds per phase (default 2)")
-    p.add_argument("--process", choices=("separate", "inline", "both"), default="both",
+    p.add_argument("--process", choices=(*PLACEMENTS, "both"), default="both",
                    help="where the ground link runs ([mavlink].process); both: one after the other")
     p.add_argument("--cpu", type=int, action="append",
                    help="pin the flight software to this CPU ([realtime].cpu_affinity; repeatable); "
@@ -406,7 +407,7 @@ def main(argv: list[str] | None = None) -> int:
     random.seed(0)
     names = SCENARIOS if args.scenario == "all" else (args.scenario,)
     rows = []
-    processes = ("separate", "inline") if args.process == "both" else (args.process,)
+    processes = tuple(PLACEMENTS) if args.process == "both" else (args.process,)
     for name in names:
         for process in processes:
             print(f"{name} / {process} ...", file=sys.stderr, flush=True)

@@ -213,16 +213,14 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
 
 
 def _ground_link(cfg: FlightConfig, url: str, loop: PitchLoop):
-    """The telemetry group's task: a `GroundPort` to a ground-link process
-    (``[mavlink].process = "separate"``) or the `GroundLink` itself ("inline")."""
-    from flightsw.ground.vehicle import LocalVehicle, VehicleAccess, ground_settings
+    """The telemetry group's task, started by the placement ``[mavlink].process`` names
+    (flightsw.ground.placement: a `GroundPort` to a ground-link process, or the
+    `GroundLink` itself)."""
+    from flightsw.ground.placement import PLACEMENTS
+    from flightsw.ground.vehicle import VehicleAccess, ground_settings
     settings = ground_settings(cfg, url, time.monotonic_ns())
     access = VehicleAccess(cfg, loop)
-    if cfg.mavlink.process == "separate":
-        from flightsw.ground.process import GroundPort
-        return GroundPort(settings, access), access
-    from flightsw.ground.link import GroundLink  # pymavlink in this process only when inline
-    return GroundLink(settings, LocalVehicle(access)), access
+    return PLACEMENTS[cfg.mavlink.process](settings, access), access
 
 
 def _link_name(cfg: FlightConfig) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from flightsw.base.schema import spec
+from flightsw.ground.placement import PLACEMENTS
 
 
 @dataclass(frozen=True)
@@ -17,9 +18,9 @@ class MavlinkSection:
     link_rate_hz: int = spec(choices=(10, 20, 25, 50, 100), default=50)
     stream_rate_hz: int = spec(choices=(1, 2, 5, 10, 25, 50), default=10)
     signing_key_file: str = spec(default="")
-    # "separate": the ground link runs in its own process, fed from shared
-    # memory (flightsw.ground.process); "inline": in the telemetry group.
-    process: str = spec(choices=("separate", "inline"), default="separate")
+    # Where the ground link runs (flightsw.ground.placement): "separate", its own
+    # process fed from shared memory; "inline", in the telemetry group.
+    process: str = spec(choices=tuple(PLACEMENTS), default="separate")
     # UDP receive buffer asked of the kernel (0: its default): what a burst,
     # or a flood while this process waits for a CPU, may queue before it is read.
     rx_buffer_bytes: int = spec(ge=0, le=64 * 1024 * 1024, default=1024 * 1024)

@@ -1,0 +1,98 @@
+"""Where the ground link runs: the placements ``[mavlink].process`` names.
+
+=========  =================================================================================
+name       what starts it
+=========  =================================================================================
+separate   `start_separate`: a `GroundPort` in the telemetry group, feeding the ground-link
+           process (:mod:`flightsw.ground.process`) from shared memory; the default
+inline     `start_inline`: the `GroundLink` itself in the telemetry group, on a `LocalVehicle`
+=========  =================================================================================
+
+Why "separate" is the default: :mod:`flightsw.ground.vehicle`. Each entry
+imports what it starts only when it is called, so this table (which the
+config reads for its choices) costs the flight process nothing, and pymavlink
+is imported in the flight process only by ``inline``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, Protocol
+
+if TYPE_CHECKING:
+    from flightsw.ground.vehicle import GroundSettings, VehicleAccess
+
+
+class GroundTask(Protocol):
+    """The telemetry group's ground-link task, whichever the placement.
+
+    Attributes
+    ----------
+    rate_hz : int
+        Calls per second the telemetry group must make.
+    """
+
+    rate_hz: int
+
+    def __call__(self, info: Any) -> None:
+        ...
+
+    def counters(self) -> dict[str, int]:
+        """The ground link's counters since start.
+
+        Returns
+        -------
+        dict of str to int
+            Counter name -> count.
+        """
+        ...
+
+    def close(self) -> None:
+        """Stop the link and release its port (and process), logging the counters."""
+        ...
+
+
+def start_separate(settings: GroundSettings, access: VehicleAccess) -> GroundTask:
+    """Start the ground-link process and return the flight side's task for it.
+
+    Parameters
+    ----------
+    settings : GroundSettings
+        What the link needs of the config.
+    access : VehicleAccess
+        The vehicle the task publishes and serves requests on.
+
+    Returns
+    -------
+    GroundTask
+        A `flightsw.ground.process.GroundPort`, once the process reports its link up.
+    """
+    from flightsw.ground.process import GroundPort  # no pymavlink: that is in the child
+    return GroundPort(settings, access)
+
+
+def start_inline(settings: GroundSettings, access: VehicleAccess) -> GroundTask:
+    """Open the ground link in this process.
+
+    Parameters
+    ----------
+    settings : GroundSettings
+        What the link needs of the config.
+    access : VehicleAccess
+        The vehicle the link reads and asks things of.
+
+    Returns
+    -------
+    GroundTask
+        A `flightsw.ground.link.GroundLink` on a `flightsw.ground.vehicle.LocalVehicle`.
+    """
+    from flightsw.ground.link import GroundLink  # pymavlink in this process only here
+    from flightsw.ground.vehicle import LocalVehicle
+    return GroundLink(settings, LocalVehicle(access))
+
+
+#: Placement name -> what starts it; ``[mavlink].process`` is one of the names.
+PLACEMENTS: dict[str, Callable[[GroundSettings, VehicleAccess], GroundTask]] = {
+    "separate": start_separate,
+    "inline": start_inline,
+}
