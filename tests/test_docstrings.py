@@ -166,7 +166,6 @@ NOT_YET = {
     "app",
     "control",
     "devices",
-    "ground",
     "timing",
 }
 

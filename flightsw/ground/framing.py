@@ -86,7 +86,19 @@ class FrameReader:
         self.trusted = 0
 
     def feed(self, data: bytes) -> list:
-        """Frames in ``data`` (after what an earlier call left): decoded wanted messages."""
+        """Split ``data`` (after what an earlier call left of a byte stream) into frames.
+
+        Parameters
+        ----------
+        data : bytes
+            One datagram, or what one read of a byte stream gave.
+
+        Returns
+        -------
+        list
+            The frames with a wanted id, good CRC and (with signing) passed by
+            the policy, decoded as pymavlink message objects, in order.
+        """
         buf = self._rest + data if self._rest else data
         n = len(buf)
         i = 0
@@ -227,6 +239,11 @@ class TelemetryFramer:
     signature; sequence number, packet count and signing timestamp are those
     of the pymavlink ``MAVLink`` object it is given. The tests check every
     type sent against pymavlink's parser, signed and unsigned.
+
+    Parameters
+    ----------
+    mav : pymavlink MAVLink
+        Keeps the sequence number, ids and signing state of what is sent.
     """
 
     def __init__(self, mav) -> None:
@@ -234,7 +251,20 @@ class TelemetryFramer:
         self._extra: dict[int, bytes] = {}
 
     def pack(self, cls, *wire_fields) -> bytes:
-        """One frame of message class ``cls`` (a pymavlink ``MAVLink_*_message``)."""
+        """One frame of message class ``cls``; takes the next sequence number.
+
+        Parameters
+        ----------
+        cls : type
+            A pymavlink ``MAVLink_*_message`` class.
+        *wire_fields : object
+            Its fields in wire order (``ordered_fieldnames``), strings as bytes.
+
+        Returns
+        -------
+        bytes
+            The whole MAVLink 2 frame, signed when signing is on.
+        """
         mav = self.mav
         payload = cls.unpacker.pack(*wire_fields).rstrip(b"\0") or b"\0"  # MAVLink 2 truncation
         signing = mav.signing

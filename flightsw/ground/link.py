@@ -88,7 +88,7 @@ PARAM_REQUEST_READ / PARAM_SET (:mod:`flightsw.ground.params`), COMMAND_LONG:
 MAV_CMD_COMPONENT_ARM_DISARM (param1 1 arm / 0 disarm) and MAV_CMD_DO_SET_MODE
 (param1 with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 = 1 standby / 2 active)
 answered with COMMAND_ACK ACCEPTED, DENIED or TEMPORARILY_REJECTED (reason in
-``result_param2``, see ``ground_vehicle.DENY_*``, and in a STATUSTEXT), anything else
+``result_param2``, see ``flightsw.ground.vehicle.DENY_*``, and in a STATUSTEXT), anything else
 UNSUPPORTED; COMMAND_INT is answered UNSUPPORTED. Everything else (the ground
 station's HEARTBEAT, ...) is CRC-checked, counted and not decoded. Messages
 addressed to another system or component are ignored. With a signing key:
@@ -131,6 +131,7 @@ from flightsw.ground.vehicle import (  # noqa: E402
     REQ_PARAM_SET,
     REQ_SET_MODE,
     GroundSettings,
+    Vehicle,
     VehicleState,
 )
 
@@ -160,11 +161,25 @@ class FloodDetector:
 
     It starts as soon as the window's count passes the limit and ends at the
     end of a window with at most half of it; each start and end is said once
-    (``report``), not every second while it lasts.
+    (``report``), not every second while it lasts. (Not a `Throttle`: while
+    it lasts is a state the link acts on, not a text to hold back.)
+
+    Parameters
+    ----------
+    limit_per_s : int
+        Bad datagrams in one second above which the port is flooded
+        (``[mavlink].flood_bad_per_s``).
+    report : callable
+        ``report(severity, text)``: how a start and an end are said.
+    now_ns : int
+        Monotonic time in ns: the first window starts here.
+    meanwhile : str, optional
+        What the link does while a flood lasts, appended to the start's text.
 
     Attributes
     ----------
     active : bool
+        A flood lasts.
     floods : int
         Floods started.
     dropped : int
@@ -186,7 +201,13 @@ class FloodDetector:
         self._dropped_at_start = 0
 
     def bad(self, now_ns: int) -> None:
-        """One bad datagram (or dropped unread)."""
+        """Count one bad datagram (or one dropped unread); a flood starts above the limit.
+
+        Parameters
+        ----------
+        now_ns : int
+            Monotonic time in ns.
+        """
         self._bad += 1
         if not self.active and self._bad > self.limit:
             self.active = True
@@ -194,11 +215,17 @@ class FloodDetector:
             self._since_ns = now_ns
             self._bad_in_flood = 0
             self._dropped_at_start = self.dropped
-            self._report(Severity.WARNING, f"ground rx: flood: over {self.limit} bad datagrams in 1 s"
-                            f"{self._meanwhile}")
+            self._report(Severity.WARNING, f"ground rx: flood: over {self.limit} bad datagrams "
+                                           f"in 1 s{self._meanwhile}")
 
     def roll(self, now_ns: int) -> None:
-        """Close the window when its second is over (called every tick)."""
+        """Close the window when its second is over (called every tick); a flood may end.
+
+        Parameters
+        ----------
+        now_ns : int
+            Monotonic time in ns.
+        """
         if now_ns - self._window_ns < FLOOD_WINDOW_NS:
             return
         if self.active:
@@ -206,24 +233,35 @@ class FloodDetector:
             if self._bad <= self.limit // 2:
                 self.active = False
                 self._report(Severity.NOTICE, f"ground rx: flood over after "
-                                f"{(now_ns - self._since_ns) / 1e9:.1f} s: {self._bad_in_flood} "
-                                f"bad datagrams, {self.dropped - self._dropped_at_start} "
-                                f"dropped unread")
+                                              f"{(now_ns - self._since_ns) / 1e9:.1f} s: "
+                                              f"{self._bad_in_flood} bad datagrams, "
+                                              f"{self.dropped - self._dropped_at_start} "
+                                              f"dropped unread")
         self._bad = 0
         self._window_ns = now_ns
 
 
 # ------------------------------------------------------------------ the link
 class GroundLink:
-    """MAVLink ground link (module docstring).
+    """MAVLink ground link (module docstring): the telemetry group's task, or the ground-link process's.
 
     Parameters
     ----------
     settings : GroundSettings
-    vehicle : LocalVehicle or ground_process.RemoteVehicle
+        What the link needs of the config (port, rates, signing key, flood limit).
+    vehicle : Vehicle
         ``state`` (a `VehicleState` or None before the first one), ``request``
-        and ``take_event`` (:mod:`flightsw.ground.vehicle`).
+        and ``take_event`` (:mod:`flightsw.ground.vehicle`): a `LocalVehicle`
+        inline, a `flightsw.ground.process.RemoteVehicle` in its own process.
     clock_ns : callable, default time.monotonic_ns
+        Monotonic time in ns (telemetry time stamps, the receive budget, floods).
+
+    Raises
+    ------
+    ConfigError
+        The port cannot be opened (a UDP port in use, an unknown host).
+    SigningKeyError
+        The signing key file is refused.
 
     Attributes
     ----------
@@ -231,7 +269,7 @@ class GroundLink:
         Calls per second the caller must make.
     """
 
-    def __init__(self, settings: GroundSettings, vehicle, *,
+    def __init__(self, settings: GroundSettings, vehicle: Vehicle, *,
                  clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
         self.settings = settings
         self.rate_hz = settings.rate_hz
@@ -339,7 +377,13 @@ class GroundLink:
             self.transport.flush()
 
     def counters(self) -> dict[str, int]:
-        """Ground-link counters since start (see the module docstring)."""
+        """The link's counters since start.
+
+        Returns
+        -------
+        dict of str to int
+            The counters the module docstring lists, by name.
+        """
         s = self.signing
         r = self.reader
         return {"rx_bytes": self.rx_bytes, "rx_messages": r.messages, "rx_bad": r.bad,
@@ -352,12 +396,20 @@ class GroundLink:
                 "link_errors": self.transport.link_errors, "handler_errors": self.handler_errors}
 
     def signing_streams(self) -> tuple:
-        """(link id, system, component, newest timestamp) of each signed stream heard."""
+        """The signed streams heard, so that a restarted link refuses their replays.
+
+        Returns
+        -------
+        tuple
+            ``(link id, system, component, newest timestamp)`` per stream; empty
+            without signing.
+        """
         if self.signing is None:
             return ()
         return tuple((*key, ts) for key, ts in self.mav.signing.stream_timestamps.items())
 
     def close(self) -> None:
+        """Log the counters and close the port."""
         _log.info("ground link counters: %s", self.counters())
         self.transport.close()
 
@@ -368,10 +420,18 @@ class GroundLink:
 
     # --------------------------------------------------------------- receive
     def drain(self, slice_ns: int = DRAIN_SLICE_NS) -> None:
-        """Read everything queued on the port, for up to ``slice_ns`` (the
-        ground-link process, each time the port is readable): a flood is
-        cleared in milliseconds, and what the station asks is answered as soon
-        as it is read, not with the next telemetry."""
+        """Read everything queued on the port, for up to ``slice_ns``.
+
+        The ground-link process calls it each time the port is readable: a
+        flood is cleared in milliseconds, and what the station asks is
+        answered as soon as it is read, not with the next telemetry.
+
+        Parameters
+        ----------
+        slice_ns : int, default DRAIN_SLICE_NS
+            Reading time after which the rest waits for the next call, so
+            that telemetry keeps its ticks.
+        """
         self._receive(self._clock_ns() + slice_ns, DRAIN_MAX_READS, answer_now=True)
 
     def _receive(self, deadline_ns: int, max_reads: int, answer_now: bool = False) -> None:
@@ -655,7 +715,13 @@ class GroundLink:
             self._reported[key] = c[key]
 
     def send_texts(self, limit: int) -> None:
-        """Up to ``limit`` STATUSTEXT chunks now (the ground-link process, as events arrive)."""
+        """Send up to ``limit`` STATUSTEXT chunks now (the ground-link process, as events arrive).
+
+        Parameters
+        ----------
+        limit : int
+            Most chunks to send; the rest go out with later calls.
+        """
         for _ in range(limit):
             if not self._send_statustext():
                 return

@@ -233,15 +233,50 @@ class FlightParameters:
         return len(SPECS)
 
     def index_of(self, name: str) -> int:
-        """Index of parameter ``name``, or -1 if there is none."""
+        """Where parameter ``name`` is in the table.
+
+        Parameters
+        ----------
+        name : str
+            The param_id.
+
+        Returns
+        -------
+        int
+            Its index, or -1 if there is none.
+        """
         return self._index.get(name, -1)
 
     def value(self, index: int) -> float:
-        """Current value of parameter ``index`` (pending value for deferred ones)."""
+        """The value of parameter ``index`` now.
+
+        Parameters
+        ----------
+        index : int
+            Its index in `SPECS`.
+
+        Returns
+        -------
+        float
+            The value (for a deferred one, the value waiting for its safe point).
+        """
         return float(self._getters[index]())
 
     def set(self, index: int, value: float) -> ParamSetResult:
-        """Check and apply a new value; a refused set leaves everything unchanged."""
+        """Check and apply a new value; a refused set leaves everything unchanged.
+
+        Parameters
+        ----------
+        index : int
+            The parameter's index in `SPECS`.
+        value : float
+            The value asked for (an INT32 one must be a whole number).
+
+        Returns
+        -------
+        ParamSetResult
+            Whether it was accepted, the value now set, and the operator's text.
+        """
         spec = SPECS[index]
         old = self.value(index)
         if not math.isfinite(value):

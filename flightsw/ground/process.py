@@ -40,7 +40,7 @@ from collections.abc import Callable
 
 from flightsw.base.errors import ConfigError, FlightSwError, GroundLinkStartError
 from flightsw.base.events import Severity, Throttle, log_throttled
-from flightsw.ground.vehicle import RESULT_FAILED, Reply, VehicleAccess
+from flightsw.ground.vehicle import RESULT_FAILED, GroundSettings, Reply, VehicleAccess
 from flightsw.ground.wire import (
     COUNTER_NAMES,
     COUNTERS_OFFSET,
@@ -93,13 +93,27 @@ _U32_MASK = 0xFFFFFFFF
 
 # ------------------------------------------------------------ flight side
 class GroundPort:
-    """The flight software's end of a separate ground-link process.
+    """The flight software's end of a separate ground-link process: the telemetry group's task.
+
+    Starting it starts the process and waits for it to report its link up.
 
     Parameters
     ----------
-    settings : flightsw.ground.vehicle.GroundSettings
+    settings : GroundSettings
+        Handed to the ground-link process (as JSON on its command line).
     access : VehicleAccess
+        The vehicle published to it and the requests it sends carried out on.
     clock_ns : callable, default time.monotonic_ns
+        Monotonic time in ns (the restart back-off).
+
+    Raises
+    ------
+    ConfigError
+        The ground-link process refused its settings (a UDP port in use, an
+        unknown host: its transport reports those as config errors).
+    GroundLinkStartError
+        It did not start: it exited, said why otherwise, or gave no answer in
+        ``START_TIMEOUT_S``.
 
     Attributes
     ----------
@@ -111,7 +125,7 @@ class GroundPort:
         UDP: the port the ground-link process sends from and listens on.
     """
 
-    def __init__(self, settings, access: VehicleAccess, *,
+    def __init__(self, settings: GroundSettings, access: VehicleAccess, *,
                  clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
         self.settings = settings
         self.access = access
@@ -233,6 +247,11 @@ class GroundPort:
         Never waits for it: the new process's start record is taken by a
         later call (or `_serve`), and a start that fails is retried every
         ``RESTART_BACKOFF_S``.
+
+        Parameters
+        ----------
+        info : CycleInfo, optional
+            The executive's cycle information (unused).
         """
         proc = self._proc
         if proc is not None and proc.poll() is None:
@@ -359,8 +378,15 @@ class GroundPort:
         return self._counters_seen
 
     def counters(self) -> dict[str, int]:
-        """The ground-link process's counters (as last published, summed over
-        restarts) and this side's."""
+        """The ground-link process's counters and this side's.
+
+        Returns
+        -------
+        dict of str to int
+            The process's (``COUNTER_NAMES``, as last published, summed over
+            restarts), then events_dropped, replies_dropped, bad_records,
+            request_errors and restarts; after `close`, the final ones.
+        """
         if self._final is not None:
             return dict(self._final)
         current = self._current_counters()
@@ -372,9 +398,11 @@ class GroundPort:
 
     @property
     def pid(self) -> int | None:
+        """The ground-link process's id, or None while there is none."""
         return self._proc.pid if self._proc is not None else None
 
     def close(self) -> None:
+        """Stop the ground-link process (it publishes its counters as it ends) and log the counters."""
         if self._final is not None:
             return
         self._stop_process()  # the ground side publishes its counters as it ends
@@ -386,7 +414,26 @@ class GroundPort:
 
 # ------------------------------------------------------------ ground side
 class RemoteVehicle:
-    """`GroundLink`'s view of the vehicle across the process boundary."""
+    """`GroundLink`'s view of the vehicle across the process boundary: a `Vehicle`.
+
+    Parameters
+    ----------
+    shm : mmap.mmap
+        The shared memory (:mod:`flightsw.ground.wire`).
+    sock : socket.socket
+        This process's end of the socket pair, non-blocking once the link is up.
+    stale_s : float, default STATE_STALE_S
+        No new snapshot for this long: the flight software is not responding.
+    clock_ns : callable, default time.monotonic_ns
+        Monotonic time in ns.
+
+    Attributes
+    ----------
+    torn_reads : int
+        Snapshots caught mid-write (the previous one was kept).
+    requests_dropped : int
+        Requests the socket pair did not take.
+    """
 
     def __init__(self, shm, sock: socket.socket, *, stale_s: float = STATE_STALE_S,
                  clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
@@ -428,6 +475,20 @@ class RemoteVehicle:
         return None if stale else self._state
 
     def request(self, kind: int, index: int, value: float, on_reply: Callable) -> None:
+        """Send a request to the flight side; its reply comes through `poll` (`Vehicle.request`).
+
+        Parameters
+        ----------
+        kind : int
+            The request (``REQ_*``).
+        index : int
+            The custom mode or parameter index.
+        value : float
+            The parameter's new value.
+        on_reply : callable
+            Called with the `Reply` by the `poll` that takes it; never if the
+            request or its reply was dropped (at most ``MAX_WAITING`` wait).
+        """
         self._request_id = (self._request_id + 1) & _U32_MASK
         try:
             self._sock.send(pack_request(self._request_id, kind, index, value))
@@ -440,11 +501,25 @@ class RemoteVehicle:
         self._requests = (self._requests + 1) & _U32_MASK
         write_request_count(self._shm, self._requests)
 
-    def take_event(self):
+    def take_event(self) -> tuple[int, str] | None:
+        """The oldest operator text not yet sent (`Vehicle.take_event`).
+
+        Returns
+        -------
+        tuple of (int, str) or None
+            ``(severity, text)``: the flight side's, and this side's own about
+            a stale snapshot; None when there is none.
+        """
         return self._events.popleft() if self._events else None
 
     def poll(self) -> bool:
-        """Take what the flight side sent; False once it has gone."""
+        """Take what the flight side sent: events, and replies (their callbacks run here).
+
+        Returns
+        -------
+        bool
+            False once the flight side has gone (end of file or a failed socket).
+        """
         while True:
             try:
                 record = self._sock.recv(RECORD_MAX)
@@ -464,7 +539,15 @@ class RemoteVehicle:
                     callback(reply)
 
     def publish_counters(self, counters: dict, signing_streams=()) -> None:
-        """The link's counters with this side's, and the signed streams heard."""
+        """Publish the link's counters with this side's, and the signed streams heard.
+
+        Parameters
+        ----------
+        counters : dict
+            `GroundLink.counters`.
+        signing_streams : tuple, optional
+            `GroundLink.signing_streams`; the region is left as it is when empty.
+        """
         counters = dict(counters, state_torn_reads=self.torn_reads,
                         requests_dropped=self.requests_dropped)
         write_crc_region(self._shm, COUNTERS_OFFSET, pack_counters(counters))
@@ -494,6 +577,20 @@ def _keep_off_flight_cpus(flight_pid: int, everywhere: set[int]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The ground-link process (``python -m flightsw.ground.process``, started by `GroundPort`).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        ``--shm-fd``, ``--ctl-fd``, ``--settings`` (`GroundSettings` as JSON),
+        ``--log-level``; default ``sys.argv[1:]``.
+
+    Returns
+    -------
+    int
+        0 when the flight software has gone, 2 if the link could not start
+        (the start record says why).
+    """
     p = argparse.ArgumentParser(description="The flight software's ground-link process "
                                             "(started by flightsw run; not for direct use).")
     p.add_argument("--shm-fd", type=int, required=True)
@@ -517,7 +614,6 @@ def main(argv: list[str] | None = None) -> int:
     vehicle = RemoteVehicle(shm, sock)
 
     from flightsw.ground.link import GroundLink  # pymavlink: here only
-    from flightsw.ground.vehicle import GroundSettings
     try:
         link = GroundLink(GroundSettings(**json.loads(args.settings)), vehicle)
     except Exception as exc:  # noqa: BLE001 - reported to the flight software, which raises it
@@ -536,7 +632,7 @@ def main(argv: list[str] | None = None) -> int:
         while True:
             # Woken by the flight side, by the ground port, or by the next tick.
             port = link.transport.fileno()  # -1 while a serial port is closed
-            waiting = [sock, port] if port >= 0 else [sock]
+            waiting: list[socket.socket | int] = [sock, port] if port >= 0 else [sock]
             now = time.monotonic_ns()
             ready, _, _ = select.select(waiting, [], [], max(next_ns - now, 0) / 1e9)
             if port in ready:

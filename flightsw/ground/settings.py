@@ -10,6 +10,11 @@ from flightsw.ground.placement import PLACEMENTS
 
 @dataclass(frozen=True)
 class MavlinkSection:
+    """[mavlink]: the ground link's port, rates, signing key, placement and flood limit.
+
+    configs/flight.toml explains each key; an empty ``ground_url`` means no ground link.
+    """
+
     ground_url: str = spec(default="")
     baud: int = spec(gt=0, default=57600)
     # Ground link (flightsw.ground.link): how often its task serves the port,

@@ -114,7 +114,15 @@ def load_signing_key(path: str | Path) -> bytes:
 
 
 def write_signing_key(path: str | Path, key: bytes) -> None:
-    """Write ``key`` as hex to a new file readable by its owner only (mode 0600)."""
+    """Write ``key`` as hex to a new file readable by its owner only (mode 0600).
+
+    Parameters
+    ----------
+    path : str or Path
+        The file; it must not exist yet.
+    key : bytes
+        The 32-byte secret key.
+    """
     if len(key) != KEY_BYTES:
         raise ValueError(f"a signing key is {KEY_BYTES} bytes, got {len(key)}")
     fd = os.open(Path(path), os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
@@ -123,17 +131,36 @@ def write_signing_key(path: str | Path, key: bytes) -> None:
 
 
 def signing_timestamp_now() -> int:
-    """The current MAVLink signing timestamp: 10 us units since 2015-01-01 UTC."""
+    """The current MAVLink signing timestamp.
+
+    Returns
+    -------
+    int
+        10 us units since 2015-01-01 00:00 UTC, from the wall clock.
+    """
     return int((time.time() - SIGNING_EPOCH_UNIX_S) * 100_000)
 
 
 def verify_signature(signing, frame, src_system: int, src_component: int) -> bool:
-    """Check the signature of one signed MAVLink 2 frame (bytes, header to signature).
+    """Check the signature of one signed MAVLink 2 frame.
 
-    ``signing`` is a pymavlink ``MAVLinkSigning`` (key, our timestamp, the
-    newest timestamp seen per stream). A stream's timestamp must increase; a
-    new stream may start at most a minute behind our timestamp. The stream's
-    timestamp is recorded only once the signature is good.
+    A stream's timestamp must increase; a new stream may start at most a
+    minute behind our timestamp. The stream's timestamp is recorded only once
+    the signature is good.
+
+    Parameters
+    ----------
+    signing : pymavlink MAVLinkSigning
+        The key, our timestamp and the newest timestamp seen per stream.
+    frame : bytes-like
+        The whole frame, header to signature.
+    src_system, src_component : int
+        The sender's ids from the header (with the link id: the stream).
+
+    Returns
+    -------
+    bool
+        True for a good signature with a fresh timestamp.
     """
     tlow, thigh = _SIGNATURE_TIMESTAMP.unpack_from(frame, len(frame) - 12)
     timestamp = tlow + (thigh << 32)
@@ -156,9 +183,17 @@ def verify_signature(signing, frame, src_system: int, src_component: int) -> boo
 class SigningPolicy:
     """The accept rule of one link, with counts of what it dropped.
 
+    Parameters
+    ----------
+    signing : pymavlink MAVLinkSigning
+        The link's signing state, whose signatures `verify_signature` checks.
+    accept_unsigned_ids : collection of int, default HARMLESS_UNSIGNED_IDS
+        Message ids let through unsigned or badly signed.
+
     Attributes
     ----------
     unsigned_rejected, bad_signature_rejected, unsigned_accepted : int
+        Frames dropped unsigned, dropped badly signed, let through unsigned.
     """
 
     __slots__ = ("signing", "accept", "unsigned_rejected", "bad_signature_rejected",
@@ -173,7 +208,23 @@ class SigningPolicy:
         self._badsig_seen = 0
 
     def judge(self, msg_id: int, signed: bool, good_signature: bool) -> bool:
-        """True if a received frame may be acted on (its signature checked already)."""
+        """Whether a received frame may be acted on (its signature checked already).
+
+        Parameters
+        ----------
+        msg_id : int
+            The frame's message id.
+        signed : bool
+            It carries a signature.
+        good_signature : bool
+            `verify_signature` passed it.
+
+        Returns
+        -------
+        bool
+            True for a good signature or a harmless id; otherwise False,
+            counted as unsigned or badly signed.
+        """
         if good_signature:
             return True
         return self._unsigned(msg_id, bad_signature=signed)
@@ -241,6 +292,11 @@ def refresh_timestamp(mav) -> None:
 
     pymavlink adds one unit per signed packet, which falls behind real time;
     a receiver refuses a new stream more than a minute behind its own clock.
+
+    Parameters
+    ----------
+    mav : pymavlink MAVLink
+        The codec object whose ``signing.timestamp`` to bring forward.
     """
     now = signing_timestamp_now()
     if now > mav.signing.timestamp:

@@ -1,4 +1,4 @@
-"""Ground-link transports: a non-blocking UDP socket or serial port.
+"""Ground-link transports: a non-blocking UDP socket or serial port, behind one `Transport` interface.
 
 Used by :mod:`flightsw.ground.link`; knows nothing of MAVLink, so the flight
 process can check a ground URL (`parse_ground_url`) without pymavlink.
@@ -11,7 +11,7 @@ import os
 import socket
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 from flightsw.base.errors import ConfigError
 
@@ -26,14 +26,115 @@ SERIAL_REOPEN_S = 2.0
 SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)  # Linux <asm-generic/socket.h>
 
 
-class UdpTransport:
-    """A non-blocking UDP socket: ``udpout`` sends to host:port and hears the
-    answers on its own port; ``udpin`` listens on host:port and answers the
-    last sender.
+class Transport(Protocol):
+    """What the ground link needs of its port; nothing of it ever waits.
 
-    The packets of one call go out as one datagram (`flush`): a syscall costs
-    more than the encoding, and MAVLink over UDP is a byte stream to its
-    parsers (QGroundControl, MAVProxy, pymavlink).
+    Attributes
+    ----------
+    datagram : bool
+        True when a read is one whole datagram (UDP), False for a byte stream.
+    description : str
+        The port, for the log.
+    queue : list of bytes
+        Packets written since the last `flush`.
+    tx_dropped : int
+        Packets dropped whole: no peer yet, a full buffer, a closed port.
+    link_errors : int
+        Reads and writes that failed (a serial port closed and reopened, an
+        ICMP error on UDP).
+    """
+
+    datagram: bool
+    description: str
+    queue: list[bytes]
+    tx_dropped: int
+    link_errors: int
+
+    @property
+    def station_known(self) -> bool:
+        """Whether there is a station to answer (``udpin``: once one was heard)."""
+        ...
+
+    def read(self) -> bytes:
+        """One datagram, or what one read of the stream gives.
+
+        Returns
+        -------
+        bytes
+            b"" when nothing is waiting or the port is closed.
+        """
+        ...
+
+    def heard_from_sender(self) -> None:
+        """Note that the last read proved its sender (a good frame, or a good signature)."""
+        ...
+
+    def from_station(self) -> bool:
+        """Whether the last read came from the station answered.
+
+        Returns
+        -------
+        bool
+            True for the station's address (always, on a serial link).
+        """
+        ...
+
+    def fileno(self) -> int:
+        """The descriptor to wait on for reading.
+
+        Returns
+        -------
+        int
+            The descriptor, -1 while the port is closed.
+        """
+        ...
+
+    def write(self, packet: bytes) -> None:
+        """Queue one packet for the next `flush`.
+
+        Parameters
+        ----------
+        packet : bytes
+            A whole MAVLink frame.
+        """
+        ...
+
+    def flush(self) -> None:
+        """Send the queued packets together; what does not go now is dropped whole and counted."""
+        ...
+
+    def close(self) -> None:
+        """Close the port."""
+        ...
+
+
+class UdpTransport:
+    """A non-blocking UDP socket: a `Transport`.
+
+    ``udpout`` sends to host:port and hears the answers on its own port;
+    ``udpin`` listens on host:port and answers the last sender. The packets
+    of one call go out as one datagram (`flush`): a syscall costs more than
+    the encoding, and MAVLink over UDP is a byte stream to its parsers
+    (QGroundControl, MAVProxy, pymavlink).
+
+    Parameters
+    ----------
+    mode : str
+        "udpout" or "udpin".
+    host : str
+        Where to send (udpout) or the address to listen on (udpin).
+    port : int
+        Its UDP port.
+    local_port : int, optional
+        udpout: the port to send from and hear answers on (0: any).
+    rx_buffer_bytes : int, optional
+        The receive buffer asked of the kernel (0: its default); what it gave
+        is ``rx_buffer_granted``.
+
+    Raises
+    ------
+    OSError
+        The socket cannot be bound (a port in use) or the host is unknown.
     """
 
     datagram = True
@@ -67,6 +168,13 @@ class UdpTransport:
         self.queue: list[bytes] = []
 
     def read(self) -> bytes:
+        """One datagram (up to ``RX_DATAGRAM_MAX`` bytes), noting its sender.
+
+        Returns
+        -------
+        bytes
+            b"" when none is waiting (or the socket reported an error).
+        """
         try:
             data, self.sender = self.sock.recvfrom(RX_DATAGRAM_MAX)
         except BlockingIOError:
@@ -82,20 +190,42 @@ class UdpTransport:
             self.peer = self.sender
 
     def from_station(self) -> bool:
-        """The last datagram came from the station's address (the one answered)."""
+        """Whether the last datagram came from the station's address (the one answered).
+
+        Returns
+        -------
+        bool
+            True when the sender is the peer.
+        """
         return self.sender == self.peer
 
     @property
     def station_known(self) -> bool:
+        """Whether there is a peer to answer: udpout always, udpin once one was heard."""
         return self.peer is not None
 
     def fileno(self) -> int:
+        """The socket's descriptor.
+
+        Returns
+        -------
+        int
+            The descriptor.
+        """
         return self.sock.fileno()
 
     def write(self, packet: bytes) -> None:
+        """Queue one packet for the next `flush`.
+
+        Parameters
+        ----------
+        packet : bytes
+            A whole MAVLink frame.
+        """
         self.queue.append(packet)
 
     def flush(self) -> None:
+        """Send the queued packets as one datagram; without a peer, or refused, they are dropped."""
         batch = self.queue
         if not batch:
             return
@@ -109,18 +239,30 @@ class UdpTransport:
             self.tx_dropped += len(batch)
 
     def close(self) -> None:
+        """Close the socket."""
         self.sock.close()
 
 
 class SerialTransport:
-    """A serial port through pyserial, read and written with non-blocking
-    ``os.read``/``os.write`` on its descriptor (pyserial's own ``write`` with
-    ``write_timeout=0`` spins while the tty buffer is full).
+    """A serial port: a `Transport`.
 
-    The packets of one call are written together (`flush`). What the tty
-    buffer takes only in part is finished before anything else is sent, so
-    the stream never carries a torn packet; packets written while such a
-    remainder is pending are dropped whole.
+    Opened through pyserial, read and written with non-blocking
+    ``os.read``/``os.write`` on its descriptor (pyserial's own ``write`` with
+    ``write_timeout=0`` spins while the tty buffer is full). The packets of
+    one call are written together (`flush`). What the tty buffer takes only
+    in part is finished before anything else is sent, so the stream never
+    carries a torn packet; packets written while such a remainder is pending
+    are dropped whole. A port that cannot be opened or fails is retried every
+    ``SERIAL_REOPEN_S``.
+
+    Parameters
+    ----------
+    device : str
+        The device path (/dev/ttyUSB0, a pty).
+    baud : int
+        Its baud rate.
+    clock_ns : callable, default time.monotonic_ns
+        Monotonic time in ns, for the reopen back-off.
     """
 
     datagram = False
@@ -179,17 +321,38 @@ class SerialTransport:
         return n > 0
 
     def heard_from_sender(self) -> None:
-        pass
+        """Nothing to note: a serial link has one other end."""
 
     def from_station(self) -> bool:
-        return True  # a serial link has one other end
+        """Whether the last read came from the station: always (one other end).
+
+        Returns
+        -------
+        bool
+            True.
+        """
+        return True
 
     station_known = True
 
     def fileno(self) -> int:
+        """The port's descriptor.
+
+        Returns
+        -------
+        int
+            The descriptor, -1 while the port is closed.
+        """
         return self.fd
 
     def read(self) -> bytes:
+        """What the tty holds, up to ``SERIAL_READ_BYTES``; a failed port is closed.
+
+        Returns
+        -------
+        bytes
+            b"" when nothing is waiting or the port is closed.
+        """
         if self.fd < 0:
             return b""
         try:
@@ -204,10 +367,17 @@ class SerialTransport:
         return data
 
     def write(self, packet: bytes) -> None:
+        """Queue one packet for the next `flush`.
+
+        Parameters
+        ----------
+        packet : bytes
+            A whole MAVLink frame.
+        """
         self.queue.append(packet)
 
     def flush(self) -> None:
-        """Write this call's packets; reopen a failed port when due."""
+        """Write this call's packets (dropped whole if the tty cannot take them); reopen a failed port when due."""
         batch = self.queue
         self.queue = []
         if self.fd < 0:
@@ -225,6 +395,7 @@ class SerialTransport:
             self.tx_dropped += len(batch)
 
     def close(self) -> None:
+        """Close the port."""
         if self._port is not None:
             self._port.close()
             self._port = None
@@ -232,17 +403,34 @@ class SerialTransport:
 
 
 class GroundEndpoint(NamedTuple):
+    """A ground URL, parsed."""
+
     kind: str                  # "udpout", "udpin" or "serial"
     host: str                  # UDP host, or the serial device path
     port: int                  # UDP port, or the baud rate
 
 
 def parse_ground_url(url: str, baud: int) -> GroundEndpoint:
-    """Check a ground URL; a clear ConfigError for a malformed one.
+    """Check a ground URL and say what it names.
 
-    ``udpout:HOST:PORT`` (the default kind: QGroundControl listens on 14550),
-    ``udpin:HOST:PORT`` or ``udp:HOST:PORT`` (listen), or a serial device
-    ``/dev/ttyUSB0`` / ``serial:/dev/ttyUSB0``, optionally ``,BAUD``.
+    Parameters
+    ----------
+    url : str
+        ``udpout:HOST:PORT`` (QGroundControl listens on 14550),
+        ``udpin:HOST:PORT`` or ``udp:HOST:PORT`` (listen), or a serial device
+        ``/dev/ttyUSB0`` / ``serial:/dev/ttyUSB0``, optionally ``,BAUD``.
+    baud : int
+        The serial baud rate when the URL gives none.
+
+    Returns
+    -------
+    GroundEndpoint
+        Kind, host (or device) and port (or baud).
+
+    Raises
+    ------
+    ConfigError
+        A malformed URL; the message says what was expected.
     """
     kind, sep, rest = url.partition(":")
     if sep and kind in ("udpout", "udpin", "udp"):
@@ -260,9 +448,32 @@ def parse_ground_url(url: str, baud: int) -> GroundEndpoint:
                       f"/dev/DEVICE[,BAUD] or serial:/dev/DEVICE[,BAUD]")
 
 
-def open_transport(url: str, baud: int, local_port: int = 0, rx_buffer_bytes: int = 0):
-    """The transport for a ground URL (`parse_ground_url`); ``local_port``: udpout's own
-    port; ``rx_buffer_bytes``: UDP receive buffer asked of the kernel (0: its default)."""
+def open_transport(url: str, baud: int, local_port: int = 0, rx_buffer_bytes: int = 0) -> Transport:
+    """Open the transport a ground URL names.
+
+    Parameters
+    ----------
+    url : str
+        The ground URL (`parse_ground_url`).
+    baud : int
+        The serial baud rate when the URL gives none.
+    local_port : int, optional
+        udpout: its own UDP port (0: any).
+    rx_buffer_bytes : int, optional
+        UDP receive buffer asked of the kernel (0: its default).
+
+    Returns
+    -------
+    Transport
+        A `UdpTransport` or a `SerialTransport` (which retries a port that is
+        not there yet rather than fail).
+
+    Raises
+    ------
+    ConfigError
+        A malformed URL, or a UDP socket that cannot be opened (a port in
+        use, an unknown host).
+    """
     end = parse_ground_url(url, baud)
     if end.kind == "serial":
         return SerialTransport(end.host, end.port)

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 from flightsw.base.errors import ConfigError
 from flightsw.base.events import Severity
@@ -62,6 +62,8 @@ N_PARAMS = len(SPECS)
 
 
 class Reply(NamedTuple):
+    """The vehicle's answer to one request."""
+
     result: int                # RESULT_*
     reason: int                # DENY_* for commands; bit i set: parameter i changed (sets)
     params: tuple              # parameter values after the request
@@ -90,7 +92,7 @@ class VehicleState(NamedTuple):
     ctl_exec: tuple            # control group exec time (last, max, count)
     ctl_period_error: tuple    # control group period error (last, max |.|, count)
     link_exec: tuple           # telemetry group exec time (last, max, count)
-    params: tuple              # values, in mavlink_params.SPECS order
+    params: tuple              # values, in flightsw.ground.params.SPECS order
 
 
 #: The flat wire layout of a VehicleState: (format, width) per field.
@@ -107,7 +109,19 @@ del _k, _f, _n
 
 
 def state_from_flat(flat) -> VehicleState:
-    """A VehicleState from the flat field sequence (`STATE_WIRE` order)."""
+    """A `VehicleState` from its flat form.
+
+    Parameters
+    ----------
+    flat : sequence
+        The fields in `STATE_WIRE` order, a tuple field spread over its width
+        (`VehicleAccess.flat`, or the shared memory's state region).
+
+    Returns
+    -------
+    VehicleState
+        The snapshot, tuple fields as tuples.
+    """
     # a scalar or a tuple per field, as _SLICES says: beyond what mypy can follow
     return VehicleState(*[flat[s] if isinstance(s, int) else tuple(flat[s]) for s in _SLICES])  # type: ignore[arg-type]
 
@@ -117,8 +131,10 @@ def _u32(value: int) -> int:
 
 
 class GroundSettings(NamedTuple):
-    """What the ground link needs of the flight config (JSON-able: it is
-    handed to the ground-link process)."""
+    """What the ground link needs of the flight config.
+
+    JSON-able: it is handed to the ground-link process on its command line.
+    """
 
     url: str
     baud: int
@@ -136,7 +152,29 @@ class GroundSettings(NamedTuple):
 
 
 def ground_settings(cfg, url: str, start_ns: int) -> GroundSettings:
-    """The settings for ``cfg``; a clear ConfigError for a bad URL or rates."""
+    """The ground link's settings from the flight config, checked before anything starts.
+
+    Parameters
+    ----------
+    cfg : FlightConfig
+        Its ``[mavlink]`` section and the control rate.
+    url : str
+        The ground URL (`flightsw.ground.transport.parse_ground_url`).
+    start_ns : int
+        CLOCK_MONOTONIC at flight-software start.
+
+    Returns
+    -------
+    GroundSettings
+        The settings.
+
+    Raises
+    ------
+    ConfigError
+        A malformed URL, or rates that do not divide the control rate and each other.
+    SigningKeyError
+        The signing key file is missing, too open or not a key.
+    """
     m = cfg.mavlink
     base_hz = round(1.0 / cfg.airframe.timing.sample_time_s)
     settings = GroundSettings(url, int(m.baud), int(m.link_rate_hz), int(m.stream_rate_hz),
@@ -154,6 +192,43 @@ def ground_settings(cfg, url: str, start_ns: int) -> GroundSettings:
     return settings
 
 
+class Vehicle(Protocol):
+    """What `GroundLink` needs of the vehicle: `LocalVehicle` inline, `RemoteVehicle` across processes."""
+
+    @property
+    def state(self) -> VehicleState | None:
+        """The newest snapshot, or None while there is none (telemetry then stops)."""
+        ...
+
+    def request(self, kind: int, index: int, value: float, on_reply: Callable[[Reply], None]) -> None:
+        """Ask the flight software to carry out a request; never waits.
+
+        Parameters
+        ----------
+        kind : int
+            ``REQ_ARM``, ``REQ_DISARM``, ``REQ_SET_MODE`` or ``REQ_PARAM_SET``.
+        index : int
+            The custom mode (set mode) or the parameter index (set).
+        value : float
+            The new value (set).
+        on_reply : callable
+            Called with the `Reply` once the flight software has decided: at
+            once inline, from a later `RemoteVehicle.poll` across processes,
+            never if the request or its reply was dropped.
+        """
+        ...
+
+    def take_event(self) -> tuple[int, str] | None:
+        """The oldest operator text not yet sent.
+
+        Returns
+        -------
+        tuple of (int, str) or None
+            ``(severity, text)``, severity in MAV_SEVERITY numbering; None when
+            there is none.
+        """
+        ...
+
 
 # ------------------------------------------------------------ the flight side
 class VehicleAccess:
@@ -164,6 +239,7 @@ class VehicleAccess:
     cfg : FlightConfig
         For the parameter table (initial values, airframe for redesigns).
     loop : PitchLoop
+        The loop read and commanded.
     clock_ns : callable, default time.monotonic_ns
         The FIN_POS freshness clock (the device links stamp frames with it).
     build : callable, optional
@@ -199,12 +275,26 @@ class VehicleAccess:
         return tuple(p.value(i) for i in range(len(p)))
 
     def gyro_healthy(self) -> bool:
+        """Whether good gyro samples flow: the newest is valid, and fewer are missed than failsafe takes.
+
+        Returns
+        -------
+        bool
+            True when arming is allowed.
+        """
         sample = self.link.sample
         st = self.loop.mode_state
         return (sample is not None and sample.valid and not sample.sensor_fault
                 and st.missed_run < self.loop.rules.missed_cycles_to_failsafe)
 
     def fins_fresh(self) -> bool:
+        """Whether a FIN_POS frame came within ``FIN_POS_STALE_NS``.
+
+        Returns
+        -------
+        bool
+            True when the measured fins are current.
+        """
         link = self.link
         return (link.fin_position is not None
                 and self._clock_ns() - link.fin_position_rx_ns < FIN_POS_STALE_NS)
@@ -217,7 +307,13 @@ class VehicleAccess:
         return self._groups
 
     def flat(self) -> tuple:
-        """The state in `STATE_WIRE` order, from plain attribute reads."""
+        """The state in its flat form, from plain attribute reads (no objects built).
+
+        Returns
+        -------
+        tuple
+            The `VehicleState` fields in `STATE_WIRE` order, tuple fields spread.
+        """
         loop = self.loop
         link = self.link
         st = loop.mode_state
@@ -249,16 +345,45 @@ class VehicleAccess:
                 *loop.fins, *pos, *timing, *self._param_values)
 
     def state(self) -> VehicleState:
+        """The state now.
+
+        Returns
+        -------
+        VehicleState
+            The snapshot `flat` gives.
+        """
         return state_from_flat(self.flat())
 
-    def take_event(self):
-        """The oldest (severity, text) not yet sent, or None."""
+    def take_event(self) -> tuple[int, str] | None:
+        """The oldest operator text of the loop not yet sent.
+
+        Returns
+        -------
+        tuple of (int, str) or None
+            ``(severity, text)``; None when there is none.
+        """
         events = self.loop.events
         return events.popleft() if events else None
 
     # --------------------------------------------------------------- requests
     def execute(self, kind: int, index: int, value: float) -> Reply:
-        """Carry out one request; operator texts go out as events."""
+        """Carry out one request on the loop; the operator texts it gives go out as events.
+
+        Parameters
+        ----------
+        kind : int
+            ``REQ_*``; another kind is answered ``RESULT_UNSUPPORTED``.
+        index : int
+            The custom mode (``REQ_SET_MODE``) or the parameter index (``REQ_PARAM_SET``).
+        value : float
+            The parameter's new value (``REQ_PARAM_SET``).
+
+        Returns
+        -------
+        Reply
+            MAV_RESULT, the ``DENY_*`` reason (commands) or the parameters changed
+            (sets), and the parameter values after it.
+        """
         if kind == REQ_PARAM_SET:
             return self._param_set(index, value)
         if kind == REQ_ARM:
@@ -313,17 +438,44 @@ class VehicleAccess:
 
 
 class LocalVehicle:
-    """`GroundLink`'s view of a vehicle in the same process (``process = "inline"``)."""
+    """`GroundLink`'s view of a vehicle in the same process (``process = "inline"``): a `Vehicle`.
+
+    Parameters
+    ----------
+    access : VehicleAccess
+        The flight side it reads and asks directly.
+    """
 
     def __init__(self, access: VehicleAccess) -> None:
         self.access = access
 
     @property
     def state(self) -> VehicleState:
+        """The state now (`VehicleAccess.state`)."""
         return self.access.state()
 
     def request(self, kind: int, index: int, value: float, on_reply: Callable[[Reply], None]) -> None:
+        """Carry out a request at once and answer it (`Vehicle.request`).
+
+        Parameters
+        ----------
+        kind : int
+            The request (``REQ_*``).
+        index : int
+            The custom mode or parameter index.
+        value : float
+            The parameter's new value.
+        on_reply : callable
+            Called with the `Reply` before this returns.
+        """
         on_reply(self.access.execute(kind, index, value))
 
-    def take_event(self):
+    def take_event(self) -> tuple[int, str] | None:
+        """The oldest operator text not yet sent (`Vehicle.take_event`).
+
+        Returns
+        -------
+        tuple of (int, str) or None
+            ``(severity, text)``; None when there is none.
+        """
         return self.access.take_event()

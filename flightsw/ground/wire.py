@@ -62,24 +62,74 @@ _EVENT_HEAD = struct.Struct("<cB")
 EVENT_TEXT_MAX = 1000  # bytes; STATUSTEXT splits long texts into chunks
 RECORD_MAX = 2048
 
+STATE_SIZE = _STATE.size
+COUNTERS_SIZE = _COUNTERS.size
+REQUEST_SIZE = _REQUEST.size
+REPLY_SIZE = _REPLY.size
+
 
 def read_request_count(buf) -> int:
-    """The ground side's count of requests sent (offset 0)."""
+    """The ground side's count of requests sent.
+
+    Parameters
+    ----------
+    buf : mmap.mmap or bytearray
+        The shared memory.
+
+    Returns
+    -------
+    int
+        The u32 at ``REQUESTS_OFFSET`` (it wraps).
+    """
     return _U32.unpack_from(buf, REQUESTS_OFFSET)[0]
 
 
 def write_request_count(buf, count: int) -> None:
+    """Publish the count of requests sent (the ground side, after each request record).
+
+    Parameters
+    ----------
+    buf : mmap.mmap or bytearray
+        The shared memory.
+    count : int
+        The count, modulo 2**32.
+    """
     _U32.pack_into(buf, REQUESTS_OFFSET, count & 0xFFFFFFFF)
 
 
 def write_crc_region(buf, offset: int, data: bytes) -> None:
-    """``data`` and its CRC-32 at ``offset`` in one slice assignment."""
+    """Write ``data`` and its CRC-32 at ``offset`` in one slice assignment.
+
+    Parameters
+    ----------
+    buf : mmap.mmap or bytearray
+        The shared memory.
+    offset : int
+        The region's start (``STATE_OFFSET``, ...).
+    data : bytes
+        The region's body.
+    """
     end = offset + len(data) + _CRC_SIZE
     buf[offset:end] = data + _U32.pack(zlib.crc32(data))
 
 
-def read_crc_region(buf, offset: int, size: int):
-    """The ``size`` bytes at ``offset`` if their CRC-32 holds (not torn), else None."""
+def read_crc_region(buf, offset: int, size: int) -> bytes | None:
+    """The body of a region, if it was not caught mid-write.
+
+    Parameters
+    ----------
+    buf : mmap.mmap or bytearray
+        The shared memory.
+    offset : int
+        The region's start.
+    size : int
+        Its body's size (``STATE_SIZE``, ...), without the CRC.
+
+    Returns
+    -------
+    bytes or None
+        The ``size`` bytes at ``offset`` if their CRC-32 holds, else None (torn).
+    """
     data = bytes(buf[offset:offset + size + _CRC_SIZE])
     body = data[:size]
     if _U32.unpack_from(data, size)[0] != zlib.crc32(body):
@@ -88,65 +138,211 @@ def read_crc_region(buf, offset: int, size: int):
 
 
 def pack_state(seq: int, flat) -> bytes:
+    """The state region's body.
+
+    Parameters
+    ----------
+    seq : int
+        Bumped on each publication: a reader tells a new snapshot from the last.
+    flat : sequence
+        `VehicleAccess.flat`.
+
+    Returns
+    -------
+    bytes
+        ``STATE_SIZE`` bytes.
+    """
     return _STATE.pack(seq, *flat)
 
 
 def unpack_state(body: bytes) -> tuple[int, VehicleState]:
+    """Read the state region's body.
+
+    Parameters
+    ----------
+    body : bytes
+        What `read_crc_region` gave.
+
+    Returns
+    -------
+    tuple of (int, VehicleState)
+        The publication's sequence number and the snapshot.
+    """
     values = _STATE.unpack(body)
     return values[0], state_from_flat(values[1:])
 
 
-STATE_SIZE = _STATE.size
-
-
 def pack_counters(counters: dict) -> bytes:
+    """The counters region's body.
+
+    Parameters
+    ----------
+    counters : dict
+        By name; those of ``COUNTER_NAMES`` are written (a missing one as 0,
+        each capped at 2**64 - 1).
+
+    Returns
+    -------
+    bytes
+        ``COUNTERS_SIZE`` bytes.
+    """
     return _COUNTERS.pack(*(min(int(counters.get(k, 0)), 2**64 - 1) for k in COUNTER_NAMES))
 
 
 def unpack_counters(body: bytes) -> dict:
+    """Read the counters region's body.
+
+    Parameters
+    ----------
+    body : bytes
+        What `read_crc_region` gave.
+
+    Returns
+    -------
+    dict
+        ``COUNTER_NAMES`` -> count.
+    """
     return dict(zip(COUNTER_NAMES, _COUNTERS.unpack(body)))
 
 
-COUNTERS_SIZE = _COUNTERS.size
-
-
 def pack_streams(streams) -> bytes:
-    """The newest ``MAX_STREAMS`` of (link id, system, component, timestamp)."""
+    """The signing-streams region's body.
+
+    Parameters
+    ----------
+    streams : iterable of tuple
+        ``(link id, system, component, timestamp)`` per stream.
+
+    Returns
+    -------
+    bytes
+        ``STREAMS_SIZE`` bytes holding the newest ``MAX_STREAMS`` streams.
+    """
     newest = sorted(streams, key=lambda s: s[3])[-MAX_STREAMS:]
     body = bytes((len(newest),)) + b"".join(_STREAM.pack(*s) for s in newest)
     return body.ljust(STREAMS_SIZE, b"\0")
 
 
 def unpack_streams(body: bytes) -> tuple:
+    """Read the signing-streams region's body.
+
+    Parameters
+    ----------
+    body : bytes
+        What `read_crc_region` gave.
+
+    Returns
+    -------
+    tuple
+        ``(link id, system, component, timestamp)`` per stream.
+    """
     return tuple(_STREAM.unpack_from(body, 1 + k * _STREAM.size) for k in range(body[0]))
 
 
 def pack_request(request_id: int, kind: int, index: int, value: float) -> bytes:
+    """A request record (ground -> flight).
+
+    Parameters
+    ----------
+    request_id : int
+        The ground side's id for it, echoed in the reply.
+    kind : int
+        ``REQ_*``.
+    index : int
+        The custom mode or parameter index.
+    value : float
+        The parameter's new value.
+
+    Returns
+    -------
+    bytes
+        ``REQUEST_SIZE`` bytes, tagged ``TAG_REQUEST``.
+    """
     return _REQUEST.pack(TAG_REQUEST, request_id, kind, index, value)
 
 
-def unpack_request(record: bytes):
+def unpack_request(record: bytes) -> tuple[int, int, int, float]:
+    """Read a request record.
+
+    Parameters
+    ----------
+    record : bytes
+        ``REQUEST_SIZE`` bytes tagged ``TAG_REQUEST``.
+
+    Returns
+    -------
+    tuple of (int, int, int, float)
+        Request id, kind, index, value.
+    """
     _, request_id, kind, index, value = _REQUEST.unpack(record)
     return request_id, kind, index, value
 
 
 def pack_reply(request_id: int, reply: Reply) -> bytes:
+    """A reply record (flight -> ground).
+
+    Parameters
+    ----------
+    request_id : int
+        The request's id.
+    reply : Reply
+        What the flight side decided.
+
+    Returns
+    -------
+    bytes
+        ``REPLY_SIZE`` bytes, tagged ``TAG_REPLY``.
+    """
     return _REPLY.pack(TAG_REPLY, request_id, reply.result, reply.reason, *reply.params)
 
 
 def unpack_reply(record: bytes) -> tuple[int, Reply]:
+    """Read a reply record.
+
+    Parameters
+    ----------
+    record : bytes
+        ``REPLY_SIZE`` bytes tagged ``TAG_REPLY``.
+
+    Returns
+    -------
+    tuple of (int, Reply)
+        The request's id and the reply.
+    """
     values = _REPLY.unpack(record)
     return values[1], Reply(values[2], values[3], tuple(values[4:]))
 
 
 def pack_event(severity: int, text: str) -> bytes:
+    """An event record (flight -> ground): an operator text for STATUSTEXT.
+
+    Parameters
+    ----------
+    severity : int
+        MAV_SEVERITY (`flightsw.base.events.Severity`).
+    text : str
+        The text; cut at ``EVENT_TEXT_MAX`` bytes of UTF-8.
+
+    Returns
+    -------
+    bytes
+        The record, tagged ``TAG_EVENT``.
+    """
     data = text.encode("utf-8", "replace")[:EVENT_TEXT_MAX]
     return _EVENT_HEAD.pack(TAG_EVENT, severity & 0xFF) + data
 
 
 def unpack_event(record: bytes) -> tuple[int, str]:
+    """Read an event record.
+
+    Parameters
+    ----------
+    record : bytes
+        A record tagged ``TAG_EVENT``.
+
+    Returns
+    -------
+    tuple of (int, str)
+        Severity and text.
+    """
     return record[1], record[_EVENT_HEAD.size:].decode("utf-8", "replace")
-
-
-REQUEST_SIZE = _REQUEST.size
-REPLY_SIZE = _REPLY.size
