@@ -29,6 +29,10 @@ Layout (every key but ``schema`` and ``duration_s`` optional)::
     [faults]
     gyro_dropout_s = [[5.0, 5.5]]    # windows in which the gyro node sends nothing
 
+    [faults.injector]                # a faulty third node on the bus (hil.inject)
+    kind = "babble"                  # babble, masquerade, replay
+    rate_hz = 5000.0 ...             # see InjectorSection
+
     [sim]                            # hil sim options (see hil.sim_node)
     fin_cmd_timeout_s = 0.25 ...
 
@@ -51,7 +55,7 @@ from typing import Any
 
 from flightsw.base.schema import ConfigError, build_section, load_toml, spec
 
-__all__ = ["Scenario", "SensorSection", "SimSection", "AcceptanceSection", "load_scenario",
+__all__ = ["Scenario", "SensorSection", "InjectorSection", "SimSection", "AcceptanceSection", "load_scenario",
            "scenario_from_dict", "first_step", "flatten_overrides", "toml_value",
            "evaluate_acceptance", "SCENARIO_DIR", "DEFAULT_SCHEDULE"]
 
@@ -72,6 +76,22 @@ class SensorSection:
                                        doc="white noise std per sample, rad/s")
     gyro_bias_rad_s: float = spec(gt=-1.0, lt=1.0, default=0.0, doc="constant bias, rad/s")
     seed: int = spec(ge=0, default=0, doc="numpy Generator seed of the noise")
+
+
+@dataclass(frozen=True)
+class InjectorSection:
+    """[faults.injector]: a faulty node on the bus beside the gyro (``hil inject``, see hil.inject)."""
+
+    kind: str = spec(choices=("babble", "masquerade", "replay"),
+                     doc="babble: random frames on 0x100; masquerade: CRC-correct frames with a wrong "
+                         "rate and their own counter; replay: each gyro frame again, delay_s later")
+    rate_hz: float = spec(ge=0.0, le=100_000.0, default=200.0,
+                          doc="frames per simulated second (babble, masquerade)")
+    start_s: float = spec(ge=0.0, default=2.0, doc="simulated time the fault starts")
+    duration_s: float = spec(gt=0.0, default=5.0, doc="how long it lasts, s")
+    value_rad_s: float = spec(gt=-20.0, lt=20.0, default=0.5, doc="masquerade: the rate its frames carry")
+    delay_s: float = spec(ge=0.0, le=1.0, default=0.02, doc="replay: delay of each copy, s")
+    seed: int = spec(ge=0, default=0, doc="seed of the random data and the masquerader's first counter")
 
 
 @dataclass(frozen=True)
@@ -137,6 +157,7 @@ class Scenario:
     schedule: tuple[tuple[float, float], ...]
     sensor: SensorSection
     gyro_dropout_s: tuple[tuple[float, float], ...]
+    injector: InjectorSection | None
     sim: SimSection
     acceptance: AcceptanceSection
     flight_overrides: Mapping[str, Any]
@@ -239,8 +260,13 @@ def scenario_from_dict(raw: Mapping[str, Any], source: str, name: str) -> Scenar
     schedule = (_schedule(reference["schedule"], f"{source}: [reference].schedule")
                 if "schedule" in reference else DEFAULT_SCHEDULE)
     faults = raw.get("faults", {})
-    if not isinstance(faults, Mapping) or set(faults) - {"gyro_dropout_s"}:
-        raise ConfigError(f"{source}: [faults]: only the key 'gyro_dropout_s' is known")
+    if not isinstance(faults, Mapping) or set(faults) - {"gyro_dropout_s", "injector"}:
+        raise ConfigError(f"{source}: [faults]: only gyro_dropout_s and [faults.injector] are known")
+    injector = (build_section(InjectorSection, faults["injector"], f"{source}: [faults.injector]")
+                if "injector" in faults else None)
+    if injector is not None and injector.start_s >= top.duration_s:
+        raise ConfigError(f"{source}: [faults.injector].start_s: {injector.start_s} s is not before "
+                          f"duration_s {top.duration_s}")
     dropouts = _dropouts(faults.get("gyro_dropout_s", []), f"{source}: [faults].gyro_dropout_s",
                          top.duration_s)
     overrides = {}
@@ -259,7 +285,7 @@ def scenario_from_dict(raw: Mapping[str, Any], source: str, name: str) -> Scenar
         time_mode=top.time_mode, dispersion_case=top.dispersion_case, law=top.law,
         fcc_clock=top.fcc_clock, flight_config=flight_config, schedule=schedule,
         sensor=build_section(SensorSection, raw.get("sensor", {}), f"{source}: [sensor]"),
-        gyro_dropout_s=dropouts,
+        gyro_dropout_s=dropouts, injector=injector,
         sim=build_section(SimSection, raw.get("sim", {}), f"{source}: [sim]"),
         acceptance=build_section(AcceptanceSection, raw.get("acceptance", {}), f"{source}: [acceptance]"),
         **overrides)
