@@ -1,8 +1,11 @@
 """The control cycle in one process, on python-can's virtual bus (one component, real frames)."""
 
+import logging
+
 import can
 import pytest
 
+from flightsw.base.events import Severity
 from flightsw.control.airframe import load_airframe
 from flightsw.control.law import build_controller
 from flightsw.control.modes import Mode, ModeRules
@@ -61,3 +64,19 @@ def test_active_after_good_run_and_neutral_fins_in_failsafe(rig):
         cycle()
     assert loop.mode_state.mode == Mode.FAILSAFE and loop.fins == (0.0, 0.0, 0.0, 0.0)
     assert any("FAILSAFE" in text for _, text in loop.events)
+
+
+def test_mode_changes_are_told_critical_for_failsafe_info_otherwise(rig, caplog):
+    loop, cycle, _ = rig
+    with caplog.at_level(logging.INFO, logger="flightsw.control.pitch_loop"):
+        for k in range(3):
+            cycle((k, 0.0))
+        for _ in range(4):
+            cycle()
+    assert list(loop.events) == [(Severity.INFO, "boot complete: standby, fins neutral"),
+                                 (Severity.INFO, "active: armed, 3 good gyro samples"),
+                                 (Severity.CRITICAL, "FAILSAFE: no good gyro sample for 4 cycles, fins neutral")]
+    assert [(r.levelno, r.getMessage()) for r in caplog.records] == [
+        (logging.INFO, "boot complete: standby, fins neutral"),
+        (logging.INFO, "active: armed, 3 good gyro samples"),
+        (logging.WARNING, "FAILSAFE: no good gyro sample for 4 cycles, fins neutral")]

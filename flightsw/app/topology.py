@@ -20,6 +20,7 @@ from typing import Any, Protocol
 
 from flightsw.app.config import FlightConfig
 from flightsw.app.flight_log import FlightLogWriter
+from flightsw.base.events import Severity, Throttle
 from flightsw.control.law import build_controller
 from flightsw.control.modes import Mode, ModeRules
 from flightsw.control.pitch_loop import PitchLoop
@@ -33,6 +34,8 @@ _log = logging.getLogger("flightsw")
 
 #: A device whose NODE_STATUS is older than this is reported missing (ICD: 1 Hz).
 NODE_STATUS_TIMEOUT_S = 3.0
+#: What the health monitor watches for freshness: two nodes' NODE_STATUS, the servos' FIN_POS.
+_FRESHNESS_SOURCES = ("gyro", "fin servos", "fin positions")
 
 
 class DeviceLink(Protocol):
@@ -58,7 +61,12 @@ class HealthMonitor:
         self.loop = loop
         self.link = link
         self.started_ns = started_ns
-        self._missing: set[str] = set()
+        # A source going stale is told once, and its return once: each event of a
+        # pair is a throttled kind that the other one resets. Every source counts
+        # as present at start, so only a loss is news.
+        self._told = Throttle()
+        for source in _FRESHNESS_SOURCES:
+            self._told.allow((source, "back"))
         self._last_counters: dict[str, int] = {}
 
     def fcc_state(self) -> NodeState:
@@ -70,6 +78,16 @@ class HealthMonitor:
             return NodeState.BOOT
         return NodeState.OPERATIONAL
 
+    def _freshness(self, source: str, stale: bool, lost: str, back: str) -> None:
+        """Tell once that ``source`` went stale (``lost``), and once that it came back (``back``)."""
+        if stale:
+            if self._told.allow((source, "lost")):
+                self._told.reset((source, "back"))
+                self.loop.report(Severity.WARNING, lost)
+        elif self._told.allow((source, "back")):
+            self._told.reset((source, "lost"))
+            self.loop.report(Severity.INFO, back)
+
     def __call__(self, info) -> None:
         now = time.monotonic_ns()
         self.link.send_fcc_status(int((now - self.started_ns) // 1_000_000_000), int(self.fcc_state()))
@@ -77,23 +95,15 @@ class HealthMonitor:
             entry = self.link.node_status.get(int(node))
             seen_ns = entry[1] if entry is not None else self.started_ns  # grace after start
             stale = (now - seen_ns) > NODE_STATUS_TIMEOUT_S * 1e9
-            if stale and name not in self._missing:
-                self._missing.add(name)
-                self.loop.report(4, f"{name}: no NODE_STATUS for {NODE_STATUS_TIMEOUT_S:.0f} s")
-            elif not stale and name in self._missing:
-                self._missing.discard(name)
-                assert entry is not None  # missing and no longer stale: a NODE_STATUS came
-                self.loop.report(6, f"{name}: NODE_STATUS back (state {entry[0].state})")
+            state = entry[0].state if entry is not None else None  # back after a loss: a NODE_STATUS came
+            self._freshness(name, stale, f"{name}: no NODE_STATUS for {NODE_STATUS_TIMEOUT_S:.0f} s",
+                            f"{name}: NODE_STATUS back (state {state})")
         # FIN_POS: the servos' measured positions, 100 Hz by the ICD
         pos_ns = self.link.fin_position_rx_ns or self.started_ns
         pos_stale = (self.link.provides_fin_position
                      and (now - pos_ns) > NODE_STATUS_TIMEOUT_S * 1e9)
-        if pos_stale and "fin positions" not in self._missing:
-            self._missing.add("fin positions")
-            self.loop.report(4, f"fin servos: no FIN_POS for {NODE_STATUS_TIMEOUT_S:.0f} s")
-        elif not pos_stale and "fin positions" in self._missing:
-            self._missing.discard("fin positions")
-            self.loop.report(6, "fin servos: FIN_POS back")
+        self._freshness("fin positions", pos_stale, f"fin servos: no FIN_POS for {NODE_STATUS_TIMEOUT_S:.0f} s",
+                        "fin servos: FIN_POS back")
         counters = self.link.counters()
         rejected = self.link.rejection_kinds
         for kind, count in counters.items():
@@ -106,7 +116,7 @@ class HealthMonitor:
                 text = f"rx: {new} rejected: {kind}"
             else:  # lost or superseded samples, other traffic: noted, not rejections
                 text = f"rx: {new} {kind}"
-            self.loop.report(4, f"{self.link.kind} {text} (total {count})")
+            self.loop.report(Severity.WARNING, f"{self.link.kind} {text} (total {count})")
         self._last_counters = counters
 
 

@@ -23,6 +23,7 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from flightsw.base.events import Severity
 from flightsw.control.law import ControllerState, PitchController
 from flightsw.control.mixer import NEUTRAL_FINS, mix
 from flightsw.control.modes import Mode, ModeRules, initial_mode_state, mode_step
@@ -65,16 +66,16 @@ class PitchLoop:
         self._sample_flight_time_s = 0.0  # flight time of the newest sample
         self._started = False          # a first sample arrived
         self._prev_exec_ns = 0
-        self.events: deque[tuple[int, str]] = deque(maxlen=64)  # (severity, text) for STATUSTEXT
+        self.events: deque[tuple[Severity, str]] = deque(maxlen=64)  # (severity, text) for STATUSTEXT
         self.reference_rad = 0.0
         self.latency_ns = -1
         self.cycles = 0
 
     # ---------------------------------------------------------------- helpers
-    def report(self, severity: int, text: str) -> None:
-        """Log and queue for the ground link (MAV_SEVERITY numbering: 2 critical .. 6 info)."""
+    def report(self, severity: Severity, text: str) -> None:
+        """Log and queue for the ground link (MAV_SEVERITY: CRITICAL .. WARNING log as warnings, the rest as info)."""
         self.events.append((severity, text))
-        _log.log(logging.WARNING if severity <= 4 else logging.INFO, text)
+        _log.log(logging.WARNING if severity <= Severity.WARNING else logging.INFO, text)
 
     def _advance_time(self, sample) -> int:
         """Advance flight time; return the sample periods the new sample stands for.
@@ -119,7 +120,7 @@ class PitchLoop:
         self.mode_state, reason = mode_step(self.rules, self.mode_state, good, fault, arm)
         mode = self.mode_state.mode
         if reason is not None:
-            self.report(2 if mode == Mode.FAILSAFE else 6, reason)
+            self.report(Severity.CRITICAL if mode == Mode.FAILSAFE else Severity.INFO, reason)
 
         reference = self.reference_override
         if reference is None:
@@ -131,7 +132,7 @@ class PitchLoop:
             self.controller = self.pending_controller
             self.pending_controller = None
             self.ctrl_state = self.controller.initial_state(self.ctrl_state.pitch_rad)
-            self.report(6, f"controller updated: {self.controller.law}")
+            self.report(Severity.INFO, f"controller updated: {self.controller.law}")
 
         rate = sample.pitch_rate_rad_s if good else None
         command = _NAN
