@@ -22,6 +22,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from flightsw.base.errors import ConfigError
+
 MAGIC = b"DMPFCLOG 1\n"
 
 #: (name, struct code, unit/meaning) - the per-cycle record.
@@ -95,7 +97,7 @@ def read_flight_log(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
 
     data = Path(path).read_bytes()
     if not data.startswith(MAGIC):
-        raise ValueError(f"{path}: not a flight log (bad magic)")
+        raise ConfigError(f"{path}: not a flight log (bad magic)")
     end = data.index(b"\n", len(MAGIC))
     header = json.loads(data[len(MAGIC):end])
     body = data[end + 1:]

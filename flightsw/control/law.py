@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from flightsw.base.errors import ConfigError
 from flightsw.control.airframe import AirframeConfig, DmpfcTuning
 from flightsw.control.compensator import (
     CompensatorDesign,
@@ -104,7 +105,7 @@ def build_controller(cfg: AirframeConfig, law: str = "dmpfc",
                      tuning: DmpfcTuning | None = None) -> PitchController:
     """Design the chosen law for the airframe config (design time, not per cycle)."""
     if law not in CONTROL_LAWS:
-        raise ValueError(f"control law {law!r} is not one of {CONTROL_LAWS}")
+        raise ConfigError(f"control law {law!r} is not one of {CONTROL_LAWS}")
     ts = cfg.timing.sample_time_s
     return PitchController(law=law, sample_time_s=ts,
                            dmpfc=design_dmpfc(cfg, tuning) if law == "dmpfc" else None,
