@@ -4,6 +4,7 @@
 bad input (config, command line, design), 3 when the system cannot start (bus, ground link).
 """
 
+import socket
 import subprocess
 import sys
 
@@ -79,6 +80,22 @@ def test_run_with_a_bus_that_cannot_be_opened_exits_3():
     out = _run("--can-interface", "socketcan", "--can-channel", "nosuchcan9")
     assert out.returncode == EXIT_CANNOT_START, out.stderr
     assert "flightsw run: cannot start: could not open socketcan bus on 'nosuchcan9'" in out.stderr
+
+
+@pytest.mark.parametrize("process", ["separate", "inline"])
+def test_run_with_a_ground_link_port_that_cannot_be_opened_exits_3(process):
+    """The URL is valid; the port is taken: the system refused, so it cannot start (not a config error)."""
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", 0))
+    url = f"udpin:127.0.0.1:{taken.getsockname()[1]}"
+    try:
+        out = _run("--can-interface", "virtual", "--can-channel", f"errors-ground-{process}",
+                   "--mavlink", url, "--set", f'mavlink.process="{process}"')
+    finally:
+        taken.close()
+    assert out.returncode == EXIT_CANNOT_START, out.stderr
+    assert f"flightsw run: cannot start: ground link '{url}': " in out.stderr
+    assert "Address already in use" in out.stderr and "config error" not in out.stderr
 
 
 def test_design_with_an_unknown_tuning_exits_2():

@@ -28,7 +28,7 @@ from test_ground_link import KEY, START_TIMEOUT_S, GroundStation, GyroPlayer, _t
 
 from flightsw.app.config import load_flight  # noqa: E402
 from flightsw.app.topology import build_flight_software  # noqa: E402
-from flightsw.base.errors import ConfigError  # noqa: E402
+from flightsw.base.errors import GroundLinkStartError  # noqa: E402
 from flightsw.control.modes import Mode  # noqa: E402
 from flightsw.ground import vehicle as gv  # noqa: E402
 from flightsw.ground import wire as gw  # noqa: E402
@@ -214,7 +214,7 @@ def test_a_link_that_cannot_start_is_a_clear_error():
     taken.bind(("127.0.0.1", 0))
     url = f"udpin:127.0.0.1:{taken.getsockname()[1]}"
     try:
-        with pytest.raises(ConfigError, match=r"ground link 'udpin:127\.0\.0\.1:\d+': .*in use"):
+        with pytest.raises(GroundLinkStartError, match=r"ground link 'udpin:127\.0\.0\.1:\d+': .*in use"):
             _flight_software(f"gp-busy-{os.getpid()}", url)
     finally:
         taken.close()

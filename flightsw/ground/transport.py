@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, NamedTuple, Protocol
 
-from flightsw.base.errors import ConfigError
+from flightsw.base.errors import ConfigError, GroundLinkStartError
 
 if TYPE_CHECKING:
     import serial
@@ -479,5 +479,5 @@ def open_transport(url: str, baud: int, local_port: int = 0, rx_buffer_bytes: in
         return SerialTransport(end.host, end.port)
     try:
         return UdpTransport(end.kind, end.host, end.port, local_port, rx_buffer_bytes)
-    except OSError as exc:  # a port in use, an unknown host
-        raise ConfigError(f"ground link {url!r}: {exc}") from exc
+    except OSError as exc:  # a port in use, an unknown host: the URL was valid, the system refused
+        raise GroundLinkStartError(f"ground link {url!r}: {exc}") from exc
