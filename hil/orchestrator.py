@@ -50,8 +50,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from flightsw.base.schema import ConfigError
 from flightsw.devices.can_bus import (
     DEFAULT_UDP_MULTICAST_GROUP,
@@ -59,10 +57,11 @@ from flightsw.devices.can_bus import (
     choose_default_bus,
     private_network_namespace,
 )
-from hil.scenario import Scenario, evaluate_acceptance, first_step, flatten_overrides, load_scenario
+from hil.scenario import Scenario, flatten_overrides, load_scenario
+from hil.scoring import format_verdict, judge, score_run
 
 __all__ = ["BusChoice", "choose_bus", "sim_command", "flightsw_command", "RunPaths", "run_scenario",
-           "score_run", "format_verdict", "add_arguments", "main"]
+           "add_arguments", "main"]
 
 #: flightsw overrides for any SIL run: no real-time privileges needed on a desktop or CI box.
 SIL_FLIGHT_SETS = ("realtime.sched_fifo_priority=0", "realtime.lock_memory=false")
@@ -413,157 +412,6 @@ def _last_line(path: Path) -> str:
     return lines[-1] if lines else ""
 
 
-# ---------------------------------------------------------------------------------- scoring
-def _percentiles_ms(values_ns: np.ndarray) -> dict[str, float] | None:
-    if values_ns.size == 0:
-        return None
-    ms = values_ns.astype(float) / 1e6
-    return {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
-            "max": float(ms.max()), "n": int(ms.size)}
-
-
-def score_run(scenario: Scenario, paths: RunPaths, fin_limit_rad: float) -> dict[str, Any]:
-    """Figures of merit of a finished run from the truth trace, the flight log and both summaries."""
-    from flightsw.app.flight_log import deterministic_digest, read_flight_log
-    from flightsw.control.modes import Mode
-    from hil.metrics import step_metrics
-    from hil.sim_node import load_trace
-
-    out: dict[str, Any] = {}
-    meta, trace = load_trace(paths.sim_trace)
-    sim = meta["summary"]
-    t = trace["t_s"]
-    keep = t > 0.0  # the same grid as hil study (its record starts one physics step in)
-    step = first_step(scenario.schedule)
-    if step is not None and keep.sum() > 10:
-        t_step, initial, size = step
-        m = step_metrics(t[keep], trace["theta_rad"][keep], trace["omega_rad_s"][keep],
-                         trace["fins_rad"][keep], t_step, initial, size, fin_limit_rad)
-        m["abs_final_error_rad"] = abs(m["final_error_rad"])
-        m["step"] = {"time_s": t_step, "initial_rad": initial, "size_rad": size}
-        out.update(m)
-    out["sim"] = sim
-    out["missed_cycles"] = sim["missed_cycles"]
-    out["real_time_factor"] = sim["real_time_factor"]
-    out["sim_round_trip_ms"] = sim["round_trip_ms"]
-    out["sim_time_s"] = sim["sim_time_s"]
-    out["events"] = meta.get("events", [])
-
-    fcc = json.loads(paths.fcc_summary.read_text()) if paths.fcc_summary.is_file() else None
-    out["flightsw"] = fcc
-    if fcc is not None:
-        ex = fcc["executive"]
-        out["cycles"] = ex["cycles"]
-        out["watchdog_releases"] = ex["watchdog_releases"]
-        out["fcc_cycle_slips"] = ex["cycle_slips"]
-        out["cycle_slips"] = ex["cycle_slips"] + sim.get("realtime_slips", 0)
-        out["final_mode_at_stop"] = fcc["mode"]
-    if paths.flight_log.is_file():
-        _, cols = read_flight_log(paths.flight_log)
-        # Judge the flight, not the stop: records after the last sample's period (the
-        # flight software's watchdog noticing the silent simulator) are left out. Both
-        # processes read the same CLOCK_MONOTONIC.
-        sent_ns = trace["sample_sent_ns"]
-        sent_ns = sent_ns[sent_ns > 0]
-        if sent_ns.size:
-            end_ns = sent_ns.max() + round(meta["sample_time_s"] * 1e9)
-            cols = {k: v[cols["release_ns"] <= end_ns] for k, v in cols.items()}
-        lat = cols["latency_ns"]
-        out["latency_ms"] = _percentiles_ms(lat[lat >= 0])
-        out["latency_p99_ms"] = out["latency_ms"]["p99"] if out["latency_ms"] else None
-        command = cols["command_rad"]
-        finite = np.isfinite(command)
-        out["fin_limit_hits"] = int(np.sum(np.abs(command[finite]) > fin_limit_rad))
-        mode = cols["mode"]
-        out["failsafe_entries"] = int(np.sum((mode[1:] == Mode.FAILSAFE) & (mode[:-1] != Mode.FAILSAFE)))
-        if mode.size:
-            out["final_mode"] = Mode(int(mode[-1])).name
-        perr = cols["period_error_ns"][1:]
-        out["fcc_period_error_ms"] = _percentiles_ms(np.abs(perr)) if perr.size else None
-        out["flight_log_records_scored"] = int(mode.size)
-        out["flight_log_digest"] = deterministic_digest(paths.flight_log)  # the whole file
-    return out
-
-
-# ---------------------------------------------------------------------------------- verdict
-def _fmt(value: Any, fmt: str = ".3g", unit: str = "") -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, bool):
-        return "yes" if value else "NO"
-    if isinstance(value, float):
-        if not math.isfinite(value):
-            return "inf"
-        return f"{value:{fmt}}{unit}"
-    return f"{value}{unit}"
-
-
-def _fmt_pcts(d: dict | None) -> str:
-    if not d:
-        return "-"
-    return f"{d['p50']:.3f} / {d['p99']:.3f} / {d['max']:.3f} ms"
-
-
-def format_verdict(summary: dict[str, Any]) -> str:
-    """The verdict table: figures, their criteria and PASS/FAIL."""
-    sc = summary["scenario"]
-    res = summary["results"]
-    checks = {c["criterion"]: c for c in summary["acceptance"]}
-    rows = [
-        ("settling time", _fmt(res.get("settling_time_s"), ".2f", " s"), ("settling_time_s_max",)),
-        ("overshoot", _fmt(res.get("overshoot_pct"), ".2f", " %"), ("overshoot_pct_max",)),
-        ("vibration index", _fmt(res.get("vibration_index"), ".3e", " rad/s"),
-         ("vibration_index_max", "vibration_index_min")),
-        ("stable", _fmt(res.get("stable")), ("must_be_stable", "must_be_unstable")),
-        ("final error", _fmt(res.get("final_error_rad"), ".2e", " rad"), ("final_error_rad_max",)),
-        ("fin limit hits (cycles)", _fmt(res.get("fin_limit_hits")), ("fin_limit_hits_max",)),
-        ("cycles (flight software)", _fmt(res.get("cycles")), ()),
-        ("missed cycles", _fmt(res.get("missed_cycles")), ("missed_cycles_max",)),
-        ("cycle slips", _fmt(res.get("cycle_slips")), ("cycle_slips_max",)),
-        ("watchdog releases", _fmt(res.get("watchdog_releases")), ()),
-        ("failsafe entries", _fmt(res.get("failsafe_entries")), ("failsafe_entries_min", "failsafe_entries_max")),
-        ("final mode", _fmt(res.get("final_mode")), ("final_mode",)),
-        ("gyro->fin latency p50/p99/max", _fmt_pcts(res.get("latency_ms")), ("latency_p99_ms_max",)),
-        ("sim round trip p50/p99/max", _fmt_pcts(res.get("sim_round_trip_ms")), ()),
-        ("real-time factor", _fmt(res.get("real_time_factor"), ".1f", " x"), ()),
-    ]
-    head = f"{'figure':32s}{'value':32s}{'criterion':26s}verdict"
-    lines = [f"hil run {sc['name']}: {sc['law']}, {sc['dispersion_case']}, {sc['time_mode']}, "
-             f"{summary['results'].get('sim_time_s', 0):.1f} s simulated"
-             + (f" — {sc['description']}" if sc.get("description") else ""),
-             f"bus: {summary['bus']}", head, "-" * len(head)]
-    for label, value, names in rows:
-        crit = [checks[n] for n in names if n in checks]
-        if not crit:
-            lines.append(f"{label:32s}{value:32s}")
-        for c in crit:
-            text = _criterion_text(c)
-            lines.append(f"{label:32s}{value:32s}{text:26s}{'PASS' if c['pass'] else 'FAIL'}")
-    if res.get("flight_log_digest"):
-        lines.append(f"{'flight-log digest':32s}{res['flight_log_digest'][:16]}...")
-    for t_s, text in res.get("events", []):
-        lines.append(f"simulator at t = {t_s:.2f} s: {text}")
-    for err in summary["errors"]:
-        lines.append(f"ERROR: {err}")
-    n_fail = sum(not c["pass"] for c in summary["acceptance"])
-    verdict = "PASS" if summary["passed"] else "FAIL"
-    lines.append(f"verdict: {verdict} ({len(summary['acceptance']) - n_fail}/{len(summary['acceptance'])} "
-                 f"criteria{', run errors' if summary['errors'] else ''}); results in {summary['out_dir']}")
-    return "\n".join(lines)
-
-
-def _criterion_text(c: dict[str, Any]) -> str:
-    name, limit = c["criterion"], c["limit"]
-    if name == "must_be_stable":
-        return "must be stable"
-    if name == "must_be_unstable":
-        return "must lose stability"
-    if name == "final_mode":
-        return f"== {limit}"
-    op = "<=" if name.endswith("_max") else ">="
-    return f"{op} {limit:g}" if isinstance(limit, (int, float)) else f"{op} {limit}"
-
-
 # ---------------------------------------------------------------------------------- command line
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", metavar="SCENARIO",
@@ -643,8 +491,7 @@ def main(args: argparse.Namespace) -> int:
             facts["errors"].append(f"could not score the run: {exc}")
     else:
         facts["errors"].append("no simulator trace: nothing to score")
-    acceptance = evaluate_acceptance(scenario.acceptance, results)
-    passed = not facts["errors"] and all(c["pass"] for c in acceptance)
+    acceptance, passed = judge(scenario, results, facts["errors"])
     summary = {"scenario": scenario.to_dict(), "bus": bus.describe(), "out_dir": str(out_dir),
                "results": results, "acceptance": acceptance, "passed": passed, **facts}
     if args.plots is not None and results:
