@@ -1,7 +1,8 @@
 """The control layer's config sections: [control], [modes], [reference].
 
-Each key is declared once, here, with its bounds; the MAVLink parameters that
-override them (:mod:`flightsw.ground.params`) take their bounds from these specs.
+Each key is declared once, here, with its bounds and its meaning (``doc``); the
+MAVLink parameters that override them (:mod:`flightsw.ground.params`) take
+their bounds from these specs.
 """
 
 from __future__ import annotations
@@ -22,23 +23,72 @@ PITCH_REFERENCE_LIMIT_RAD = 1.5
 
 @dataclass(frozen=True)
 class ControlSection:
-    law: str = spec(choices=CONTROL_LAWS)
-    fin_limit_rad: float = spec(gt=0.0, le=FIN_CMD_LIMIT_RAD)  # what FIN_CMD can carry
+    """[control]: which law flies and how far a fin may deflect.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 24-25 (DMPFC and its constraint), Eq. 29-30 (compensator).
+    """
+
+    law: str = spec(choices=CONTROL_LAWS,
+                    doc="control law flown: dmpfc (the paper's DMPFC, Eq. 24-25) or compensator "
+                        "(its reference compensator, Eq. 29-30)")
+    fin_limit_rad: float = spec(gt=0.0, le=FIN_CMD_LIMIT_RAD,
+                                doc="per-fin deflection limit, rad, and the law's constraint u_max (Eq. 25): "
+                                    "the paper flies 0.05 rad; no more than FIN_CMD can carry")
 
 
 @dataclass(frozen=True)
 class ModesSection:
-    auto_arm: bool = spec(default=True)
-    good_samples_to_activate: int = spec(ge=1, le=100000, default=10)
-    missed_cycles_to_failsafe: int = spec(ge=1, le=100000, default=5)
+    """[modes]: when the mode machine (:mod:`flightsw.control.modes`) closes and opens the loop."""
+
+    auto_arm: bool = spec(default=True,
+                          doc="true: arm at start, so control closes once the gyro stream is good; "
+                              "false: wait for an arm command from the ground station")
+    good_samples_to_activate: int = spec(ge=1, le=100000, default=10,
+                                         doc="good gyro samples in a row before control closes "
+                                             "(standby or failsafe -> active)")
+    missed_cycles_to_failsafe: int = spec(ge=1, le=100000, default=5,
+                                          doc="control cycles in a row without a good gyro sample "
+                                              "before failsafe (fins neutral)")
 
 
 @dataclass(frozen=True)
 class ReferenceSection:
-    schedule: list[list[float]] = spec(default=[[0.0, 0.0]])
+    """[reference]: the pitch reference w(k) the flight follows unless the ground sets one.
+
+    The schedule is checked by :func:`parse_schedule` (the flight config does
+    so before the section is built).
+    """
+
+    schedule: list[list[float]] = spec(default=[[0.0, 0.0]],
+                                       doc="pitch reference steps [time_s, pitch_rad]: times from 0 s "
+                                           "increasing, flight time counted from the first gyro sample, "
+                                           f"|pitch| <= {PITCH_REFERENCE_LIMIT_RAD} rad")
 
 
 def parse_schedule(raw: Any, where: str) -> tuple[tuple[float, float], ...]:
+    """Check a ``[reference].schedule`` value and return it as ``(time_s, pitch_rad)`` pairs.
+
+    Parameters
+    ----------
+    raw : object
+        The TOML value: a non-empty list of ``[time_s, pitch_rad]`` pairs.
+    where : str
+        Prefix of error messages (file and key).
+
+    Returns
+    -------
+    tuple of (float, float)
+        The steps, times in s (>= 0, strictly increasing), pitch in rad
+        (``|pitch| <= PITCH_REFERENCE_LIMIT_RAD``).
+
+    Raises
+    ------
+    ConfigError
+        On anything else; the message names the offending entry.
+    """
     if not isinstance(raw, list) or not raw:
         raise ConfigError(f"{where}: expected a non-empty list of [time_s, pitch_rad] pairs")
     out: list[tuple[float, float]] = []
@@ -57,7 +107,20 @@ def parse_schedule(raw: Any, where: str) -> tuple[tuple[float, float], ...]:
 
 
 def reference_at(schedule: Sequence[Sequence[float]], time_s: float) -> float:
-    """The scheduled pitch reference at ``time_s`` (last step at or before it)."""
+    """The scheduled pitch reference w at ``time_s``: the last step at or before it.
+
+    Parameters
+    ----------
+    schedule : sequence of (time_s, pitch_rad)
+        Steps in increasing time.
+    time_s : float
+        Flight time, s.
+
+    Returns
+    -------
+    float
+        The reference, rad; 0 before the first step.
+    """
     value = 0.0
     for t, p in schedule:
         if t <= time_s:

@@ -1,0 +1,19 @@
+"""Every key of the control layer's config sections says what it means (``spec(doc=...)``).
+
+The reader of a section, and the tables derived from it (the MAVLink parameters take their
+descriptions from these specs), read the meaning there, beside the key's bounds.
+"""
+
+import dataclasses
+
+import pytest
+
+from flightsw.control.settings import ControlSection, ModesSection, ReferenceSection
+
+SECTIONS = (ControlSection, ModesSection, ReferenceSection)
+
+
+@pytest.mark.parametrize("section", SECTIONS, ids=lambda c: c.__name__)
+def test_every_key_has_a_doc(section):
+    undocumented = [f.name for f in dataclasses.fields(section) if not f.metadata.get("doc", "").strip()]
+    assert not undocumented
