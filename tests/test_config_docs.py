@@ -1,16 +1,20 @@
 """Every key of the control layer's config sections says what it means (``spec(doc=...)``).
 
-The reader of a section, and the tables derived from it (the MAVLink parameters take their
-descriptions from these specs), read the meaning there, beside the key's bounds.
+The flight config's [control], [modes], [reference] and the airframe config's tables: the reader
+of a section, and the tables derived from it (the MAVLink parameters take their descriptions from
+these specs), read the meaning there, beside the key's bounds.
 """
 
 import dataclasses
 
 import pytest
 
+from flightsw.control import airframe
 from flightsw.control.settings import ControlSection, ModesSection, ReferenceSection
 
-SECTIONS = (ControlSection, ModesSection, ReferenceSection)
+SECTIONS = (ControlSection, ModesSection, ReferenceSection, airframe.Environment, airframe.Airframe,
+            airframe.Actuator, airframe.Gyro, airframe.Timing, airframe.DmpfcTuning, airframe.Compensator,
+            airframe.Dispersion, airframe.Simulation)
 
 
 @pytest.mark.parametrize("section", SECTIONS, ids=lambda c: c.__name__)

@@ -30,6 +30,27 @@ from flightsw.control.airframe import Compensator
 
 @dataclass(frozen=True)
 class CompensatorDesign:
+    """The compensator as the 100 Hz step uses it: the gains and the discrete rate filter.
+
+    Attributes
+    ----------
+    pitch_gain : float
+        K_p of Eq. 29, rad of fin per rad of pitch error.
+    rate_gain : float
+        K_r of Eq. 29, rad of fin per rad/s of filtered pitch rate.
+    b : tuple of float
+        Numerator of the Tustin-discretised G_f, coefficients of z^0, z^-1, z^-2.
+    a : tuple of float
+        Its denominator's a1, a2 (a0 = 1).
+    sample_time_s : float
+        T_s the filter was discretised at, s.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 29-30.
+    """
+
     pitch_gain: float          # K_p
     rate_gain: float           # K_r
     b: tuple[float, float, float]  # Tustin G_f numerator, z^0 z^-1 z^-2
@@ -38,22 +59,78 @@ class CompensatorDesign:
 
 
 class CompensatorState(NamedTuple):
+    """The compensator's only state: the rate filter's two delays (transposed direct form II)."""
+
     filter_state: tuple[float, float]  # transposed direct form II delays
 
 
 class CompensatorOutput(NamedTuple):
+    """One sample's results of :func:`compensator_step`.
+
+    Attributes
+    ----------
+    command_rad : float
+        delta of Eq. 29 before the fin limit, rad.
+    limited_command_rad : float
+        delta limited to +-limit, rad: what the fins get.
+    filtered_rate_rad_s : float
+        G_f applied to the measured pitch rate Omega_s, rad/s.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 29.
+    """
+
     command_rad: float
     limited_command_rad: float
     filtered_rate_rad_s: float
 
 
 def rate_filter_tf(comp: Compensator) -> control.TransferFunction:
-    """Continuous G_f(s) of Eq. 30."""
+    """The continuous rate filter G_f(s) = omega_f^2 / (s^2 + 2 zeta_f omega_f s + omega_f^2).
+
+    Parameters
+    ----------
+    comp : Compensator
+        The [compensator] section (omega_f in Hz, zeta_f).
+
+    Returns
+    -------
+    control.TransferFunction
+        G_f with unit DC gain (omega_f^2 as the last denominator term, where
+        the paper prints omega_s^2).
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 30.
+    """
     w = 2.0 * math.pi * comp.filter_frequency_hz
     return control.tf([w * w], [1.0, 2.0 * comp.filter_damping_ratio * w, w * w])
 
 
 def design_compensator(comp: Compensator, sample_time_s: float) -> CompensatorDesign:
+    """Discretise the compensator for the 100 Hz step (design time, not per cycle).
+
+    Parameters
+    ----------
+    comp : Compensator
+        The [compensator] section: K_p, K_r and G_f's omega_f and zeta_f.
+    sample_time_s : float
+        The control sample time T_s, s.
+
+    Returns
+    -------
+    CompensatorDesign
+        The gains as given and G_f by the bilinear (Tustin) transform at T_s,
+        normalised to a0 = 1 (see the module docstring for why Tustin).
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 29-30.
+    """
     gf_d = control.c2d(rate_filter_tf(comp), sample_time_s, method="tustin")
     num = np.asarray(gf_d.num[0][0], dtype=float)
     den = np.asarray(gf_d.den[0][0], dtype=float)
@@ -65,13 +142,48 @@ def design_compensator(comp: Compensator, sample_time_s: float) -> CompensatorDe
 
 
 def compensator_initial_state() -> CompensatorState:
+    """The rate filter at rest.
+
+    Returns
+    -------
+    CompensatorState
+        Both filter delays zero.
+    """
     return CompensatorState((0.0, 0.0))
 
 
 def compensator_step(design: CompensatorDesign, state: CompensatorState, reference_rad: float,
                      pitch_rad: float, rate_rad_s: float,
                      limit_rad: float) -> tuple[CompensatorState, CompensatorOutput]:
-    """One sample of Eq. 29 with the Tustin-discretised filter of Eq. 30."""
+    """One sample of the compensator: delta = K_p (Theta_r - Theta_s) - K_r G_f Omega_s, limited.
+
+    Parameters
+    ----------
+    design : CompensatorDesign
+        Gains and discrete rate filter (:func:`design_compensator`).
+    state : CompensatorState
+        The rate filter's delays after the previous sample.
+    reference_rad : float
+        The pitch reference Theta_r, rad.
+    pitch_rad : float
+        The measured pitch Theta_s (the integrated gyro), rad.
+    rate_rad_s : float
+        The measured pitch rate Omega_s, rad/s.
+    limit_rad : float
+        The fin limit, rad; the command is clamped to +-limit like the DMPFC's (Eq. 25).
+
+    Returns
+    -------
+    state : CompensatorState
+        The filter's delays for the next sample.
+    output : CompensatorOutput
+        The command before and after the limit, and the filtered rate.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 29-30 (the law and its filter), Eq. 25 (the limit).
+    """
     s1, s2 = state.filter_state
     b0, b1, b2 = design.b
     a1, a2 = design.a

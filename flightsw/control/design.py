@@ -25,14 +25,33 @@ from flightsw.base.errors import DesignError
 from flightsw.control.airframe import AirframeConfig, DmpfcTuning
 from flightsw.control.linear_model import design_model_polynomials
 
-#: Gains the paper publishes for T_r = 7 s, H = 5, T_s = 0.01 s (Sec. 4).
+#: K_d the paper publishes for T_r = 7 s, H = 5, T_s = 0.01 s (Sec. 4).
 PAPER_K_D = -0.9297
+#: K_xm1 the paper publishes for the same tuning, in a basis it does not name (Sec. 4).
 PAPER_K_XM1 = (-0.3959, 0.3967)
 
 
 @dataclass(frozen=True)
 class Decomposition:
-    """B(s)/(s A(s)) = Q(s)/A(s) + K/s."""
+    """The parallel decomposition B(s)/(s A(s)) = Q(s)/A(s) + K/s of the design model.
+
+    Q/A is the proportional part G_mp, K/s the pure integrator G_mi.
+    Polynomials are coefficient arrays, highest power first.
+
+    Attributes
+    ----------
+    q_poly : numpy.ndarray
+        Q(s).
+    a_poly : numpy.ndarray
+        A(s).
+    integrator_gain : float
+        K.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 15, 27.
+    """
 
     q_poly: np.ndarray
     a_poly: np.ndarray
@@ -46,15 +65,32 @@ def _trim(poly: np.ndarray) -> np.ndarray:
 
 
 def decompose(b_poly, a_poly) -> Decomposition:
-    """Solve the Diophantine equation of Eq. 27-28.
+    """Split B(s)/(s A(s)) into Q(s)/A(s) + K/s by the Diophantine equation.
 
     K a_0 = b_0 and q_i + K a_(i+1) = b_(i+1): equivalently B - K A = s Q.
+
+    Parameters
+    ----------
+    b_poly : array_like
+        B(s), highest power first.
+    a_poly : array_like
+        A(s), highest power first; A(0) != 0.
+
+    Returns
+    -------
+    Decomposition
+        Q(s), A(s) (leading zeros trimmed) and K.
 
     Raises
     ------
     DesignError
         If A(0) = 0 (the process has more than one integrator) or B/(sA) is
         not proper.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 27-28.
     """
     b = _trim(b_poly)
     a = _trim(a_poly)
@@ -80,6 +116,22 @@ class DiscreteModel:
     Proportional part: x1(k+1) = A1 x1 + B1 u, y1 = C1 x1 (controllable
     canonical form of the ZOH transfer function). Integrating part:
     x2(k+1) = x2 + B2 u, y2 = C2 x2 with B2 = T_s, C2 = K.
+
+    Attributes
+    ----------
+    a1, b1, c1 : numpy.ndarray
+        A_m1 (n x n), B_m1 (n x 1), C_m1 (1 x n) of the proportional part.
+    a2, b2, c2 : float
+        A_m2 = 1, B_m2 = T_s, C_m2 = K of the integrating part.
+    sample_time_s : float
+        T_s, s.
+    basis : str
+        The state basis of x_m1, in words (the design report prints it).
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 13, 15-16.
     """
 
     a1: np.ndarray
@@ -93,7 +145,31 @@ class DiscreteModel:
 
 
 def discretise(dec: Decomposition, sample_time_s: float) -> DiscreteModel:
-    """ZOH-discretise both parts of a decomposition (paper Sec. 4)."""
+    """ZOH-discretise both parts of a decomposition into the state-space models of the law.
+
+    Parameters
+    ----------
+    dec : Decomposition
+        Q/A and K/s (:func:`decompose`).
+    sample_time_s : float
+        T_s, s.
+
+    Returns
+    -------
+    DiscreteModel
+        G_mp as the controllable canonical form of its ZOH transfer function
+        (the basis that reproduces the paper's K_xm1), G_mi as x2 += T_s u.
+
+    Raises
+    ------
+    DesignError
+        A sample time that is not > 0, or a ZOH of G_mp that is not strictly proper.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 16; Sec. 4 (both parts discretised).
+    """
     if not sample_time_s > 0.0:
         raise DesignError(f"sample time must be > 0, got {sample_time_s}")
     gmp = control.tf(dec.q_poly, dec.a_poly)
@@ -118,7 +194,31 @@ def discretise(dec: Decomposition, sample_time_s: float) -> DiscreteModel:
 
 
 def relative_order(model: DiscreteModel, max_order: int = 50) -> int:
-    """First i >= 1 whose Markov parameter C A^(i-1) B of G_m(z) is non-zero."""
+    """The relative order rho of the discrete design model G_m(z) = G_mp(z) + G_mi(z).
+
+    Parameters
+    ----------
+    model : DiscreteModel
+        Both parts, stacked into one state-space model.
+    max_order : int, optional
+        Most Markov parameters looked at.
+
+    Returns
+    -------
+    int
+        The first i >= 1 whose Markov parameter C A^(i-1) B is non-zero
+        (relative to the size of B and C).
+
+    Raises
+    ------
+    DesignError
+        If none of the first ``max_order`` is: the model has zero gain.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: after Eq. 24 (the law needs H >= rho).
+    """
     a = np.block([[model.a1, np.zeros((model.a1.shape[0], 1))],
                   [np.zeros((1, model.a1.shape[0])), np.array([[model.a2]])]])
     b = np.vstack([model.b1, [[model.b2]]])
@@ -134,7 +234,42 @@ def relative_order(model: DiscreteModel, max_order: int = 50) -> int:
 
 @dataclass(frozen=True)
 class DmpfcDesign:
-    """Everything the DMPFC step needs, as plain floats (see module docstring)."""
+    """Everything the DMPFC step needs, as plain floats and tuples (see the module docstring).
+
+    Attributes
+    ----------
+    sample_time_s : float
+        T_s, s.
+    coincidence_horizon : int
+        H, samples.
+    reference_time_s : float
+        T_r, s.
+    reference_pole : float
+        a_r (Eq. 18), from T_r by `reference_pole_convention`.
+    reference_pole_convention : str
+        ``"time_constant"`` or ``"response_time"``.
+    delay_samples : int
+        d = round(T_d / T_s) (Eq. 23).
+    g0 : float
+        g0 of Eq. 22.
+    k_d : float
+        K_d of Eq. 24, rad of fin per rad of pitch error.
+    k_xm1 : tuple of float
+        K_xm1 of Eq. 24, in `basis`.
+    a_m1, b_m1, c_m1 : tuple
+        The proportional part's model, A_m1 by rows.
+    b_m2, c_m2 : float
+        The integrating part's B_m2 = T_s and C_m2 = K.
+    relative_order : int
+        rho of the design model.
+    basis : str
+        The state basis of x_m1 and K_xm1, in words.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 18, 22-24.
+    """
 
     sample_time_s: float
     coincidence_horizon: int          # H
@@ -155,13 +290,36 @@ class DmpfcDesign:
 
 
 def dmpfc_gains(model: DiscreteModel, tuning: DmpfcTuning, delay_samples: int) -> DmpfcDesign:
-    """g0, K_d and K_xm1 of Eq. 22 and 24 for coincidence horizon H.
+    """The DMPFC gains g0, K_d and K_xm1 of a discrete design model.
+
+    g0 = C_m1 (A_m1^H - I)(A_m1 - I)^-1 B_m1 + H C_m2 B_m2,
+    K_d = (1 - a_r^H) / g0, K_xm1 = C_m1 (I - A_m1^H) / g0.
+
+    Parameters
+    ----------
+    model : DiscreteModel
+        The two parallel models (:func:`discretise`).
+    tuning : DmpfcTuning
+        T_r (hence a_r) and the coincidence horizon H.
+    delay_samples : int
+        d, the delay the output estimate of Eq. 23 compensates, samples.
+
+    Returns
+    -------
+    DmpfcDesign
+        The gains with the model they belong to.
 
     Raises
     ------
     DesignError
         If H is below the relative order of the model (g0 would vanish,
-        paper after Eq. 24) or g0 is numerically zero.
+        paper after Eq. 24), d is negative, A_m1 has an eigenvalue at 1, or
+        g0 is numerically zero.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 22, 24.
     """
     h = tuning.coincidence_horizon
     rho = relative_order(model)
@@ -197,14 +355,46 @@ def dmpfc_gains(model: DiscreteModel, tuning: DmpfcTuning, delay_samples: int) -
 
 
 def design_dmpfc(cfg: AirframeConfig, tuning: DmpfcTuning | None = None) -> DmpfcDesign:
-    """The whole procedure for the airframe config's design model."""
+    """Design the DMPFC for the airframe config: decompose, discretise, compute the gains.
+
+    Parameters
+    ----------
+    cfg : AirframeConfig
+        The airframe; its design model is (1/s) G_rb(s)
+        (:func:`flightsw.control.linear_model.design_model_polynomials`).
+    tuning : DmpfcTuning, optional
+        Default: the config's own (``cfg.tuning``).
+
+    Returns
+    -------
+    DmpfcDesign
+        The design at ``cfg.timing.sample_time_s`` with d from its delay.
+
+    Raises
+    ------
+    DesignError
+        If the design cannot be realised (see :func:`dmpfc_gains`).
+    """
     b, a = design_model_polynomials(cfg)
     model = discretise(decompose(b, a), cfg.timing.sample_time_s)
     return dmpfc_gains(model, tuning or cfg.tuning, cfg.timing.delay_samples)
 
 
 def gains_in_basis(design: DmpfcDesign, transform: np.ndarray) -> tuple[float, ...]:
-    """K_xm1 for the state x' = T x: K' = K T^-1 (the control law is unchanged)."""
+    """K_xm1 in another state basis, x' = T x: K' = K T^-1 (the control law is unchanged).
+
+    Parameters
+    ----------
+    design : DmpfcDesign
+        K_xm1 in the flown basis.
+    transform : numpy.ndarray
+        T, n x n and invertible.
+
+    Returns
+    -------
+    tuple of float
+        K'.
+    """
     return tuple(float(v) for v in np.asarray(design.k_xm1) @ np.linalg.inv(transform))
 
 
@@ -213,7 +403,19 @@ def ss_zoh_basis_transform(cfg: AirframeConfig) -> tuple[np.ndarray, str]:
 
     The other realisation is python-control's state space of the continuous
     Q(s)/A(s) (controllable canonical in continuous time), ZOH-discretised as a
-    state-space model. Returned with its name, for the design report.
+    state-space model.
+
+    Parameters
+    ----------
+    cfg : AirframeConfig
+        The airframe whose design model is realised.
+
+    Returns
+    -------
+    transform : numpy.ndarray
+        T with x_other = T x_flown.
+    name : str
+        The other realisation, in words, for the design report.
     """
     b, a = design_model_polynomials(cfg)
     dec = decompose(b, a)

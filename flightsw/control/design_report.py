@@ -32,7 +32,34 @@ def _solve_density(cfg: AirframeConfig, tuning, convention: str) -> float | None
 
 
 def design_report(cfg: AirframeConfig) -> dict[str, Any]:
-    """Everything ``flightsw design`` prints, as one JSON-ready dict."""
+    """Everything ``flightsw design`` prints, as one JSON-ready dict.
+
+    The design of the config's tuning (g0, K_d, K_xm1 in the flown basis and
+    in python-control's), the body coefficients, and beside them the paper's
+    published gains: K_d of its tuning under both a_r conventions, the air
+    density at which each would give the published K_d, and the a_r factor
+    that would give it at the config's density.
+
+    Parameters
+    ----------
+    cfg : AirframeConfig
+        The airframe, flying its chosen tuning.
+
+    Returns
+    -------
+    dict
+        Plain numbers, strings, lists and dicts (``json.dumps`` takes it as is).
+
+    Raises
+    ------
+    DesignError
+        If the config's DMPFC cannot be designed.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 10, 22, 24; Sec. 4 (the published K_d and K_xm1).
+    """
     design = design_dmpfc(cfg)
     coeffs = body_coefficients(cfg.airframe, cfg.environment)
     transform, other_basis = ss_zoh_basis_transform(cfg)
@@ -85,7 +112,18 @@ def design_report(cfg: AirframeConfig) -> dict[str, Any]:
 
 
 def format_design_report(rep: dict[str, Any]) -> str:
-    """Human-readable form of :func:`design_report`."""
+    """The design report as the table ``flightsw design`` prints.
+
+    Parameters
+    ----------
+    rep : dict
+        A :func:`design_report`.
+
+    Returns
+    -------
+    str
+        Lines without a trailing newline.
+    """
     f = lambda v: f"{v:+.6g}"  # noqa: E731
     lines = [
         f"DMPFC design  ({rep['config']}, tuning '{rep['tuning']}')",

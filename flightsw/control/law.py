@@ -33,11 +33,40 @@ from flightsw.control.settings import CONTROL_LAWS  # the names [control].law al
 
 
 class ControllerState(NamedTuple):
+    """The pitch controller's state: the pitch integrator and the chosen law's own state.
+
+    Attributes
+    ----------
+    pitch_rad : float
+        Theta_s, the gyro's pitch rate integrated by the rectangle rule, rad.
+    law_state : DmpfcState or CompensatorState
+        The law's state; which one, the controller's ``law`` says.
+    """
+
     pitch_rad: float      # Theta_s, the integrated gyro
     law_state: DmpfcState | CompensatorState
 
 
 class ControllerOutput(NamedTuple):
+    """One control cycle's results of :meth:`PitchController.step`.
+
+    Attributes
+    ----------
+    command_rad : float
+        The pitch fin command before the constraint, rad.
+    limited_command_rad : float
+        After it, rad: what the mixer gets.
+    pitch_rad : float
+        Theta_s(k), the integrated gyro, rad.
+    estimated_pitch_rad : float
+        The DMPFC's undelayed estimate y^_p(k) (Eq. 23), or Theta_s(k) for the compensator, rad.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 23.
+    """
+
     command_rad: float          # before the constraint
     limited_command_rad: float  # after it: what the fins get
     pitch_rad: float            # Theta_s(k)
@@ -46,12 +75,41 @@ class ControllerOutput(NamedTuple):
 
 @dataclass(frozen=True)
 class PitchController:
+    """A designed pitch controller: the law flown, its design, and the pitch integrator's T_s.
+
+    Built by :func:`build_controller`. Immutable: the state is passed in and
+    returned, so the caller owns the only mutable copy.
+
+    Attributes
+    ----------
+    law : str
+        ``"dmpfc"`` or ``"compensator"``.
+    sample_time_s : float
+        T_s, s: the gyro sample period the integrator steps by.
+    dmpfc : DmpfcDesign or None
+        The DMPFC design when ``law == "dmpfc"``.
+    compensator : CompensatorDesign or None
+        The compensator design when ``law == "compensator"``.
+    """
+
     law: str
     sample_time_s: float
     dmpfc: DmpfcDesign | None
     compensator: CompensatorDesign | None
 
     def initial_state(self, pitch_rad: float = 0.0) -> ControllerState:
+        """The state to start (or restart) the loop from: the law at rest, the pitch kept.
+
+        Parameters
+        ----------
+        pitch_rad : float, optional
+            Theta_s to start from, rad (a restart keeps the integrated pitch).
+
+        Returns
+        -------
+        ControllerState
+            The law's model or filter at rest.
+        """
         if self.law == "dmpfc":
             assert self.dmpfc is not None
             return ControllerState(pitch_rad, dmpfc_initial_state(self.dmpfc))
@@ -59,8 +117,29 @@ class PitchController:
 
     def step(self, state: ControllerState, reference_rad: float, rate_rad_s: float,
              limit_rad: float, sample_periods: int = 1) -> tuple[ControllerState, ControllerOutput]:
-        """One control cycle. ``sample_periods``: how many gyro sample periods this
-        sample stands for (more than 1 when samples were lost or superseded)."""
+        """One closed-loop cycle: integrate the gyro sample, then one step of the law.
+
+        Parameters
+        ----------
+        state : ControllerState
+            After the previous cycle.
+        reference_rad : float
+            The pitch reference, rad.
+        rate_rad_s : float
+            The gyro's pitch rate Omega_s, rad/s.
+        limit_rad : float
+            The constraint on the command (the fin limit), rad.
+        sample_periods : int, optional
+            How many gyro sample periods this sample stands for (more than 1
+            when samples were lost or superseded); the rate is integrated over them.
+
+        Returns
+        -------
+        state : ControllerState
+            For the next cycle.
+        output : ControllerOutput
+            The command before and after the constraint, and the pitch.
+        """
         pitch = state.pitch_rad + self.sample_time_s * sample_periods * rate_rad_s
         law_state: DmpfcState | CompensatorState  # which one: self.law
         out: DmpfcOutput | CompensatorOutput
@@ -80,11 +159,32 @@ class PitchController:
 
     def hold(self, state: ControllerState, rate_rad_s: float | None,
              applied_rad: float, sample_periods: int = 1) -> ControllerState:
-        """Advance without closing the loop (standby/failsafe).
+        """Advance one cycle without closing the loop (standby, failsafe, a missing sample).
 
         The internal model is fed what the fins really got (Eq. 25's rule), and
         the pitch integrator keeps integrating valid gyro samples; with no
         sample (``rate_rad_s is None``) the pitch estimate is held.
+
+        Parameters
+        ----------
+        state : ControllerState
+            After the previous cycle.
+        rate_rad_s : float or None
+            The gyro's pitch rate, rad/s, or None when there is no good sample.
+        applied_rad : float
+            The pitch fin deflection really applied, rad (0 with neutral fins).
+        sample_periods : int, optional
+            Gyro sample periods the rate is integrated over.
+
+        Returns
+        -------
+        ControllerState
+            For the next cycle; the compensator's filter state is kept as is.
+
+        References
+        ----------
+        I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+        Pitch-angle Control, 2006: Eq. 25 and the text after it.
         """
         pitch = (state.pitch_rad if rate_rad_s is None
                  else state.pitch_rad + self.sample_time_s * sample_periods * rate_rad_s)
@@ -103,7 +203,29 @@ class PitchController:
 
 def build_controller(cfg: AirframeConfig, law: str = "dmpfc",
                      tuning: DmpfcTuning | None = None) -> PitchController:
-    """Design the chosen law for the airframe config (design time, not per cycle)."""
+    """Design the chosen law for the airframe config (design time, not per cycle).
+
+    Parameters
+    ----------
+    cfg : AirframeConfig
+        The airframe: its design model, T_s and delay, the compensator gains.
+    law : str, optional
+        One of ``CONTROL_LAWS``: ``"dmpfc"`` or ``"compensator"``.
+    tuning : DmpfcTuning, optional
+        The DMPFC tuning; default the config's own.
+
+    Returns
+    -------
+    PitchController
+        Holding the chosen law's design only.
+
+    Raises
+    ------
+    ConfigError
+        If ``law`` is not one of ``CONTROL_LAWS``.
+    DesignError
+        If the DMPFC cannot be designed for this airframe and tuning.
+    """
     if law not in CONTROL_LAWS:
         raise ConfigError(f"control law {law!r} is not one of {CONTROL_LAWS}")
     ts = cfg.timing.sample_time_s

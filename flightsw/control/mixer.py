@@ -17,8 +17,11 @@ the limit is applied to what each fin really gets, and stay zero.
 
 from __future__ import annotations
 
+#: Each fin's share of a pitch command, fins 1..4 (see the module docstring).
 PITCH_SIGNS = (1.0, 1.0, -1.0, -1.0)
+#: Each fin's share of a roll command.
 ROLL_SIGNS = (1.0, 1.0, 1.0, 1.0)
+#: Each fin's share of a yaw command.
 YAW_SIGNS = (1.0, -1.0, -1.0, 1.0)
 
 
@@ -26,9 +29,29 @@ def mix(pitch_rad: float, fin_limit_rad: float, roll_rad: float = 0.0,
         yaw_rad: float = 0.0) -> tuple[tuple[float, float, float, float], float]:
     """Fin deflections for the commands, each limited to +-fin_limit_rad.
 
-    Returns the four fin deflections and the pitch deflection they really
-    produce (the unmix of the limited fins), which is what the internal model
-    must be fed (paper Eq. 25).
+    Parameters
+    ----------
+    pitch_rad : float
+        Pitch command delta, rad (the control law's limited output).
+    fin_limit_rad : float
+        Per-fin limit, rad.
+    roll_rad : float, optional
+        Roll command, rad (zero: this project flies pitch only).
+    yaw_rad : float, optional
+        Yaw command, rad (zero likewise).
+
+    Returns
+    -------
+    fins : tuple of float
+        Fins 1..4 deflections, rad, each within the limit.
+    pitch_rad : float
+        The pitch deflection the limited fins really produce (their unmix),
+        which is what the internal model must be fed.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 7 (n_e), Eq. 25 and the text after it.
     """
     fins = []
     for p, r, y in zip(PITCH_SIGNS, ROLL_SIGNS, YAW_SIGNS):
@@ -39,8 +62,20 @@ def mix(pitch_rad: float, fin_limit_rad: float, roll_rad: float = 0.0,
 
 
 def pitch_from_fins(f1: float, f2: float, f3: float, f4: float) -> float:
-    """The pitch part of four fin deflections (projection on PITCH_SIGNS)."""
+    """The pitch part of four fin deflections: their projection on `PITCH_SIGNS`.
+
+    Parameters
+    ----------
+    f1, f2, f3, f4 : float
+        Fins 1..4 deflections, rad.
+
+    Returns
+    -------
+    float
+        (f1 + f2 - f3 - f4) / 4, rad.
+    """
     return 0.25 * (f1 + f2 - f3 - f4)
 
 
+#: All four fins at zero deflection: what is commanded outside closed loop.
 NEUTRAL_FINS = (0.0, 0.0, 0.0, 0.0)

@@ -19,6 +19,8 @@ from typing import NamedTuple
 
 
 class Mode(IntEnum):
+    """The flight-software modes; the value is HEARTBEAT's custom_mode and the flight log's ``mode``."""
+
     BOOT = 0
     STANDBY = 1
     ACTIVE = 2
@@ -26,6 +28,20 @@ class Mode(IntEnum):
 
 
 class ModeState(NamedTuple):
+    """The mode machine's state after a cycle.
+
+    Attributes
+    ----------
+    mode : Mode
+        The current mode.
+    armed : bool
+        Whether control may close (``[modes].auto_arm`` at start, then ground commands).
+    good_run : int
+        Good gyro samples in a row.
+    missed_run : int
+        Cycles in a row without a good sample.
+    """
+
     mode: Mode
     armed: bool
     good_run: int      # good samples in a row
@@ -33,20 +49,59 @@ class ModeState(NamedTuple):
 
 
 class ModeRules(NamedTuple):
+    """The thresholds of the transitions ([modes] of the flight config).
+
+    Attributes
+    ----------
+    good_samples_to_activate : int
+        Good samples in a row before standby or failsafe goes active.
+    missed_cycles_to_failsafe : int
+        Cycles in a row without a good sample before active goes to failsafe.
+    """
+
     good_samples_to_activate: int
     missed_cycles_to_failsafe: int
 
 
 def initial_mode_state(auto_arm: bool) -> ModeState:
+    """The state before the first cycle: boot, no samples counted.
+
+    Parameters
+    ----------
+    auto_arm : bool
+        Start armed (``[modes].auto_arm``).
+
+    Returns
+    -------
+    ModeState
+        BOOT with both counts zero.
+    """
     return ModeState(Mode.BOOT, auto_arm, 0, 0)
 
 
 def mode_step(rules: ModeRules, state: ModeState, good_sample: bool, sensor_fault: bool,
               arm: bool | None = None) -> tuple[ModeState, str | None]:
-    """Advance one control cycle. ``arm``: True/False from a ground command, None if none.
+    """Advance the mode machine by one control cycle (the transitions of the module docstring).
 
-    Returns the new state and a reason string when the mode changed (for
-    STATUSTEXT and the log), else None.
+    Parameters
+    ----------
+    rules : ModeRules
+        The thresholds.
+    state : ModeState
+        After the previous cycle.
+    good_sample : bool
+        A good gyro sample arrived for this cycle.
+    sensor_fault : bool
+        A sample arrived flagging a sensor fault.
+    arm : bool or None, optional
+        True/False from a ground command this cycle, None if none.
+
+    Returns
+    -------
+    state : ModeState
+        After this cycle.
+    reason : str or None
+        Why the mode changed (for STATUSTEXT and the log), None if it did not.
     """
     armed = state.armed if arm is None else arm
     good_run = state.good_run + 1 if good_sample else 0

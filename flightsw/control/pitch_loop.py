@@ -31,13 +31,48 @@ from flightsw.control.settings import reference_at
 
 _log = logging.getLogger("flightsw.control.pitch_loop")
 _NAN = math.nan
-#: Most gyro sample periods one sample's rate is integrated over (see _advance_time).
+#: Most gyro sample periods one sample's rate is integrated over (see PitchLoop._advance_time).
 MAX_INTEGRATED_GAP = 5
 _time_ns = time.time_ns
 
 
 class PitchLoop:
-    """The control group's task; see the module docstring."""
+    """The control group's task: one call is one control cycle (see the module docstring).
+
+    Parameters
+    ----------
+    controller : PitchController
+        The designed law (:func:`flightsw.control.law.build_controller`).
+    link : device link
+        Gives ``take_sample()`` (the newest gyro sample and its receive time),
+        ``poll()``, ``send_fin_cmd(fins, seq)`` and ``fin_quantum_rad``.
+    fin_limit_rad : float
+        Per-fin limit and the law's constraint, rad.
+    schedule : sequence of (time_s, pitch_rad)
+        The pitch reference schedule (``[reference].schedule``).
+    rules : ModeRules
+        The mode machine's thresholds.
+    auto_arm : bool
+        Start armed.
+    poll_bus : bool
+        Drain the link at the start of each cycle (the wall clock; the gyro
+        clock's wait has drained it already).
+    flight_log : FlightLogWriter, optional
+        Gets one record per cycle; None logs nothing.
+    clock_ns : callable, optional
+        Monotonic ns for the cycle's execution time (tests pass a fake).
+
+    Attributes
+    ----------
+    reference_override : float or None
+        A pitch reference set by the ground station, rad; None follows the schedule.
+    pending_arm : bool or None
+        An arm (True) or disarm (False) command for the next cycle.
+    pending_controller : PitchController or None
+        New gains or law, taken at the next cycle outside closed loop.
+    events : collections.deque of (Severity, str)
+        Events not yet sent to the ground as STATUSTEXT (the newest 64).
+    """
 
     def __init__(self, controller: PitchController, link, *, fin_limit_rad: float,
                  schedule: Sequence[Sequence[float]], rules: ModeRules, auto_arm: bool,
@@ -73,7 +108,16 @@ class PitchLoop:
 
     # ---------------------------------------------------------------- helpers
     def report(self, severity: Severity, text: str) -> None:
-        """Log and queue for the ground link (MAV_SEVERITY: CRITICAL .. WARNING log as warnings, the rest as info)."""
+        """Tell an event: log it and queue it for the ground link's STATUSTEXT.
+
+        Parameters
+        ----------
+        severity : Severity
+            Its MAV_SEVERITY; EMERGENCY to WARNING are logged as warnings,
+            the rest as info.
+        text : str
+            The text, as the log and the ground station show it.
+        """
         self.events.append((severity, text))
         _log.log(logging.WARNING if severity <= Severity.WARNING else logging.INFO, text)
 
@@ -178,7 +222,13 @@ class PitchLoop:
         self._prev_exec_ns = self._clock_ns() - t0
 
     def send_neutral(self, repeats: int = 3) -> None:
-        """Shutdown: command neutral fins (a few times: one frame may be lost)."""
+        """Shutdown: command neutral fins (a few times: one frame may be lost).
+
+        Parameters
+        ----------
+        repeats : int, optional
+            How many FIN_CMD frames to send.
+        """
         self.fins = NEUTRAL_FINS
         for _ in range(repeats):
             self.link.send_fin_cmd(NEUTRAL_FINS, self.last_seq)
