@@ -1,6 +1,6 @@
-"""Every key of the control layer's config sections says what it means (``spec(doc=...)``).
+"""Every key of the control and app layers' config sections says what it means (``spec(doc=...)``).
 
-The flight config's [control], [modes], [reference] and the airframe config's tables: the reader
+The flight config's [control], [modes], [reference], [log] and the airframe config's tables: the reader
 of a section, and the tables derived from it (the MAVLink parameters take their descriptions from
 these specs), read the meaning there, beside the key's bounds.
 """
@@ -9,10 +9,11 @@ import dataclasses
 
 import pytest
 
+from flightsw.app.config import LogSection
 from flightsw.control import airframe
 from flightsw.control.settings import ControlSection, ModesSection, ReferenceSection
 
-SECTIONS = (ControlSection, ModesSection, ReferenceSection, airframe.Environment, airframe.Airframe,
+SECTIONS = (ControlSection, ModesSection, ReferenceSection, LogSection, airframe.Environment, airframe.Airframe,
             airframe.Actuator, airframe.Gyro, airframe.Timing, airframe.DmpfcTuning, airframe.Compensator,
             airframe.Dispersion, airframe.Simulation)
 

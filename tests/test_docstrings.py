@@ -163,7 +163,6 @@ def module_problems(path: Path) -> list[str]:
 
 #: Packages whose docstrings are still being brought to the convention (issue 9, item 7).
 NOT_YET = {
-    "app",
     "devices",
     "timing",
 }

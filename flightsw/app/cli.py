@@ -34,6 +34,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``flightsw`` argument parser with its ``design`` and ``run`` subcommands.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        Each subcommand's parser sets ``func``, the function that carries it out.
+    """
     parser = argparse.ArgumentParser(
         prog="flightsw",
         description="Pitch-axis flight software: DMPFC (Skrjanc 2006) at 100 Hz over CAN and MAVLink.")
@@ -58,6 +65,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one ``flightsw`` command.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments after the program name; default ``sys.argv[1:]``.
+
+    Returns
+    -------
+    int
+        The exit status: 0 success, else by the class of the error that ended
+        the command (:mod:`flightsw.base.errors`).
+    """
     args = build_parser().parse_args(argv)
     return args.func(args)
 

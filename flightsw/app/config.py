@@ -1,4 +1,10 @@
-"""The flight config (configs/flight.toml), validated, plus command-line overrides."""
+"""The flight config (configs/flight.toml), validated, plus command-line overrides.
+
+Assembled from each layer's sections: [bus] and [device_link] (devices),
+[clock] and [realtime] (timing), [control], [modes] and [reference] (control),
+[mavlink] (ground), and [log] here; ``airframe`` names the airframe config,
+loaded with it.
+"""
 
 from __future__ import annotations
 
@@ -15,16 +21,30 @@ from flightsw.devices.settings import BusSection, DeviceLinkSection
 from flightsw.ground.settings import MavlinkSection
 from flightsw.timing.settings import ClockSection, RealtimeSection
 
+#: The flight config ``flightsw run`` flies unless ``--config`` names another.
 DEFAULT_FLIGHT_PATH = Path(__file__).resolve().parents[2] / "configs" / "flight.toml"
 
 
 @dataclass(frozen=True)
 class LogSection:
-    path: str = spec(default="")
+    """[log]: where the flight log goes (:mod:`flightsw.app.flight_log`)."""
+
+    path: str = spec(default="", doc='flight log file, relative to the working directory; "" = no log')
 
 
 @dataclass(frozen=True)
 class FlightConfig:
+    """The whole flight config: one section per table and the airframe it names.
+
+    Attributes
+    ----------
+    airframe : AirframeConfig
+        The airframe config the file names (relative to the file), with any
+        airframe overrides applied.
+    source : str
+        The file it came from.
+    """
+
     bus: BusSection
     device_link: DeviceLinkSection
     clock: ClockSection
@@ -45,6 +65,31 @@ _SECTIONS = {"bus": BusSection, "device_link": DeviceLinkSection, "clock": Clock
 
 def flight_from_dict(raw: Mapping[str, Any], source: str, base_dir: Path,
                      airframe_overrides: Mapping[str, Any] | None = None) -> FlightConfig:
+    """Validate a parsed flight TOML document (``schema = "flight/1"``) and load its airframe.
+
+    Parameters
+    ----------
+    raw : mapping
+        The parsed document, overrides merged in.
+    source : str
+        Its file, for error messages.
+    base_dir : Path
+        The directory a relative ``airframe`` path is relative to.
+    airframe_overrides : mapping, optional
+        Tables and keys merged into the airframe config before it is validated.
+
+    Returns
+    -------
+    FlightConfig
+        Every section built and checked; absent tables take their defaults.
+
+    Raises
+    ------
+    ConfigError
+        On a wrong schema, an unknown table or key, a missing airframe, a
+        value out of bounds, a bad schedule or CPU number; the message names
+        the file and key.
+    """
     if raw.get("schema") != "flight/1":
         raise ConfigError(f"{source}: schema: expected \"flight/1\", got {raw.get('schema')!r}")
     unknown = sorted(set(raw) - set(_SECTIONS) - {"schema", "airframe"})
@@ -74,7 +119,28 @@ def flight_from_dict(raw: Mapping[str, Any], source: str, base_dir: Path,
 
 def load_flight(path: str | Path | None = None, overrides: Mapping[str, Any] | None = None,
                 airframe_overrides: Mapping[str, Any] | None = None) -> FlightConfig:
-    """Load the flight config, deep-merging ``overrides`` (same tables) first."""
+    """Load and validate the flight config and the airframe it names.
+
+    Parameters
+    ----------
+    path : str or Path, optional
+        The TOML file; default :data:`DEFAULT_FLIGHT_PATH`.
+    overrides : mapping, optional
+        The same tables and keys as the file (``--set``, a scenario),
+        deep-merged in before validation.
+    airframe_overrides : mapping, optional
+        Likewise for the airframe config.
+
+    Returns
+    -------
+    FlightConfig
+        The validated config.
+
+    Raises
+    ------
+    ConfigError
+        A missing file, invalid TOML, or any error of :func:`flight_from_dict`.
+    """
     path = Path(path) if path is not None else DEFAULT_FLIGHT_PATH
     raw = load_toml(path)
     if overrides:

@@ -24,6 +24,7 @@ from typing import Any
 
 from flightsw.base.errors import ConfigError
 
+#: The first bytes of every flight log: the format and its version.
 MAGIC = b"DMPFCLOG 1\n"
 
 #: (name, struct code, unit/meaning) - the per-cycle record.
@@ -53,8 +54,11 @@ FIELDS: tuple[tuple[str, str, str], ...] = (
     ("prev_exec_ns", "q", "execution time of the previous control cycle"),
 )
 
+#: The record's field names, in order.
 FIELD_NAMES = tuple(f[0] for f in FIELDS)
+#: The record's struct format: little-endian, no padding.
 STRUCT_FORMAT = "<" + "".join(f[1] for f in FIELDS)
+#: The packer of one record.
 RECORD = struct.Struct(STRUCT_FORMAT)
 
 #: The columns that depend only on the inputs, not on timing: two lockstep
@@ -65,7 +69,23 @@ DETERMINISTIC_FIELDS = tuple(n for n in FIELD_NAMES
 
 
 class FlightLogWriter:
-    """Append records to a new flight log; one write() per record."""
+    """Append records to a new flight log; one write() per record.
+
+    The header (magic, then one JSON line with the fields, the struct
+    format, the record size, each field's unit and ``meta``) is written at once.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file; created, or truncated if it exists.
+    meta : mapping, optional
+        What the run was (config, law, clock, ...), stored in the header.
+
+    Attributes
+    ----------
+    records : int
+        Records written so far.
+    """
 
     def __init__(self, path: str | Path, meta: Mapping[str, Any] | None = None) -> None:
         self.path = Path(path)
@@ -80,11 +100,19 @@ class FlightLogWriter:
         self.records = 0
 
     def write(self, *values) -> None:
+        """Append one record: pack it and hand it to the kernel in one ``os.write``.
+
+        Parameters
+        ----------
+        *values : int or float
+            One value per field of :data:`FIELDS`, in that order.
+        """
         self._pack_into(self._buf, 0, *values)
         self._write(self._fd, self._buf)
         self.records += 1
 
     def close(self) -> None:
+        """Flush the log to the device (``fsync``) and close it; a second call does nothing."""
         if self._fd >= 0:
             os.fsync(self._fd)
             os.close(self._fd)
@@ -92,7 +120,25 @@ class FlightLogWriter:
 
 
 def read_flight_log(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Read a flight log: (header, columns as numpy arrays). A torn last record is dropped."""
+    """Read a whole flight log; a torn last record is dropped.
+
+    Parameters
+    ----------
+    path : str or Path
+        A file written by :class:`FlightLogWriter`.
+
+    Returns
+    -------
+    header : dict
+        The header's JSON, plus ``torn_bytes``: the length of a partial last record (0 if none).
+    columns : dict
+        Field name to a numpy array of its values, one per record.
+
+    Raises
+    ------
+    ConfigError
+        If the file does not start with :data:`MAGIC` (not a flight log).
+    """
     import numpy as np
 
     data = Path(path).read_bytes()
@@ -117,7 +163,22 @@ def _codes(fmt: str) -> list[str]:
 
 
 def deterministic_digest(path: str | Path) -> str:
-    """SHA-256 of the deterministic columns from the first gyro sample on."""
+    """SHA-256 of the deterministic columns from the first gyro sample on.
+
+    Two lockstep runs of one scenario fly the same inputs, so their digests
+    are equal; a change of behaviour changes it.
+
+    Parameters
+    ----------
+    path : str or Path
+        A flight log.
+
+    Returns
+    -------
+    str
+        The hex digest over :data:`DETERMINISTIC_FIELDS`, each name then its
+        values' bytes, from the first record with a gyro sample.
+    """
     import hashlib
 
     import numpy as np

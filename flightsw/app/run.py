@@ -23,6 +23,13 @@ _log = logging.getLogger("flightsw")
 
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    """Add ``flightsw run``'s options to a parser.
+
+    Parameters
+    ----------
+    p : argparse.ArgumentParser
+        The ``run`` subcommand's parser.
+    """
     p.add_argument("--config", metavar="F", help="flight config (default: configs/flight.toml)")
     p.add_argument("--can-interface", metavar="NAME",
                    help="python-can interface: socketcan, udp_multicast, slcan, virtual, ...")
@@ -45,7 +52,25 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def parse_sets(items: list[str]) -> dict[str, Any]:
-    """``["a.b=1", "c.d='x'"]`` -> ``{"a": {"b": 1}, "c": {"d": "x"}}`` (values in TOML syntax)."""
+    """Turn ``--set`` items into nested override tables.
+
+    ``["a.b=1", "c.d='x'"]`` -> ``{"a": {"b": 1}, "c": {"d": "x"}}``.
+
+    Parameters
+    ----------
+    items : list of str
+        ``TABLE.KEY=VALUE`` each, the value in TOML syntax (a bare word is a string).
+
+    Returns
+    -------
+    dict
+        Tables of overrides, for :func:`flightsw.app.config.load_flight`.
+
+    Raises
+    ------
+    ConfigError
+        An item without ``=`` or without a table.
+    """
     out: dict[str, Any] = {}
     for item in items:
         key, sep, value = item.partition("=")
@@ -78,6 +103,19 @@ def _overrides(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any]
 
 
 def run_from_args(args: argparse.Namespace) -> int:
+    """``flightsw run``: start, fly until stopped, stop cleanly (see the module docstring).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The options of :func:`add_run_arguments`.
+
+    Returns
+    -------
+    int
+        0 after a clean stop; a start-up error's class gives its status
+        (2 bad config, 3 cannot start), and its label and message go to stderr.
+    """
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s flightsw %(levelname)s %(message)s", stream=sys.stderr)
     from flightsw.app.config import load_flight

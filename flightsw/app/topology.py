@@ -48,14 +48,70 @@ class DeviceLink(Protocol):
     fin_quantum_rad: float            # resolution of a fin command on the wire (0: none)
     kind: str                         # "CAN" or "HIL", in the health texts
 
-    def wait_for_sample(self, timeout_s: float) -> bool: ...
-    def send_fcc_status(self, uptime_s: int, state: int) -> bool: ...
-    def counters(self) -> dict[str, int]: ...
-    def close(self) -> None: ...
+    def wait_for_sample(self, timeout_s: float) -> bool:
+        """Block until a new accepted gyro sample is in, or one is waiting (the gyro clock's trigger).
+
+        Parameters
+        ----------
+        timeout_s : float
+            Longest wait, s.
+
+        Returns
+        -------
+        bool
+            True when a sample came, False on the timeout.
+        """
+        ...
+
+    def send_fcc_status(self, uptime_s: int, state: int) -> bool:
+        """Send the FCC's own NODE_STATUS.
+
+        Parameters
+        ----------
+        uptime_s : int
+            Seconds since start.
+        state : int
+            A ``NodeState`` value.
+
+        Returns
+        -------
+        bool
+            False when the frame could not be sent (counted by the link).
+        """
+        ...
+
+    def counters(self) -> dict[str, int]:
+        """The link's counters: accepted samples, each kind of rejection, lost samples, send errors.
+
+        Returns
+        -------
+        dict of str to int
+            Totals since start.
+        """
+        ...
+
+    def close(self) -> None:
+        """Release the bus or socket."""
+        ...
 
 
 class HealthMonitor:
-    """1 Hz: the FCC's own NODE_STATUS, device NODE_STATUS/FIN_POS freshness, counters."""
+    """The health group's task, 1 Hz: the FCC's own NODE_STATUS, the devices' freshness, the counters.
+
+    A device whose NODE_STATUS, or the servos' FIN_POS, is older than
+    :data:`NODE_STATUS_TIMEOUT_S` is told missing once, and back once; new
+    counts of the link's counters are told every second.
+
+    Parameters
+    ----------
+    loop : PitchLoop
+        Its mode gives the FCC's state; its ``report`` tells the events.
+    link : DeviceLink
+        The device link watched.
+    started_ns : int
+        CLOCK_MONOTONIC ns at start: uptime, and the grace before a device
+        never heard from counts as missing.
+    """
 
     def __init__(self, loop: PitchLoop, link: DeviceLink, started_ns: int) -> None:
         self.loop = loop
@@ -70,7 +126,13 @@ class HealthMonitor:
         self._last_counters: dict[str, int] = {}
 
     def fcc_state(self) -> NodeState:
-        """FAILSAFE flies nothing: degraded. Boot: boot. Otherwise operational."""
+        """The FCC's NODE_STATUS state from the mode.
+
+        Returns
+        -------
+        NodeState
+            DEGRADED in failsafe (it flies nothing), BOOT in boot, OPERATIONAL otherwise.
+        """
         mode = self.loop.mode_state.mode
         if mode == Mode.FAILSAFE:
             return NodeState.DEGRADED
@@ -122,7 +184,25 @@ class HealthMonitor:
 
 @dataclass
 class FlightSoftware:
-    """The assembled program; ``run`` flies until stopped."""
+    """The assembled program: ``executive.run`` flies until stopped.
+
+    Attributes
+    ----------
+    config : FlightConfig
+        What it was built from.
+    link : DeviceLink
+        The gyro and fin servos (``CanDeviceLink`` or ``MavlinkHilLink``).
+    loop : PitchLoop
+        The control group's task.
+    executive : Executive
+        The rate groups on their clock.
+    flight_log : FlightLogWriter or None
+        The flight log, if one is written.
+    ground_link : GroundPort, GroundLink or None
+        The telemetry group's task, if there is a ground link.
+    realtime_report : list of str
+        What the real-time settings achieved (``flightsw run`` fills it in).
+    """
 
     config: FlightConfig
     link: DeviceLink  # CanDeviceLink or MavlinkHilLink
@@ -133,6 +213,7 @@ class FlightSoftware:
     realtime_report: list[str] = field(default_factory=list)
 
     def close(self) -> None:
+        """Shutdown: neutral fins, then the flight log, the ground link and the device link closed."""
         try:
             self.loop.send_neutral()
         finally:
@@ -143,6 +224,15 @@ class FlightSoftware:
             self.link.close()
 
     def summary(self) -> dict[str, Any]:
+        """The end-of-run summary (``flightsw run --summary-json``).
+
+        Returns
+        -------
+        dict
+            ``cycles``, final ``mode``, the device link's counters (``can``),
+            the executive's statistics, the ground link's counters and the
+            flight-log record count.
+        """
         return {"cycles": self.loop.cycles, "mode": self.loop.mode_state.mode.name,
                 "can": self.link.counters(), "executive": self.executive.stats(),
                 "ground_link": self.ground_link.counters() if self.ground_link is not None else {},
@@ -151,7 +241,37 @@ class FlightSoftware:
 
 def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
                           ground_url: str | None = None) -> FlightSoftware:
-    """Wire the components for ``cfg``; nothing runs until ``executive.run``."""
+    """Wire the components for ``cfg``; nothing runs until ``executive.run``.
+
+    Designs the controller, opens the device link, the flight log, the clock
+    and the ground link, and puts the tasks in their rate groups (control
+    100 Hz, telemetry, health 1 Hz). What was opened is closed again when a
+    later part fails.
+
+    Parameters
+    ----------
+    cfg : FlightConfig
+        The validated flight config.
+    log_path : str, optional
+        Overrides ``[log].path`` (``""``: no log).
+    ground_url : str, optional
+        Overrides ``[mavlink].ground_url`` (``""``: no ground link).
+
+    Returns
+    -------
+    FlightSoftware
+        Ready to run.
+
+    Raises
+    ------
+    FlightSwError
+        A design that cannot be realised, a bus or ground link that cannot be
+        opened (the class says which; :mod:`flightsw.base.errors`).
+    ValueError
+        A driver refused its arguments (an unknown CAN interface, a malformed channel).
+    OSError
+        A device, file or permission the system refused.
+    """
     af = cfg.airframe
     controller = build_controller(af, cfg.control.law)
     link: DeviceLink
@@ -240,6 +360,18 @@ def _link_name(cfg: FlightConfig) -> str:
 
 
 def describe(fs: FlightSoftware) -> str:
+    """One JSON line saying what flies: link, clock, law, tuning, fin limit, rate groups.
+
+    Parameters
+    ----------
+    fs : FlightSoftware
+        The assembled program.
+
+    Returns
+    -------
+    str
+        The JSON text, for the start-up log line.
+    """
     cfg = fs.config
     return json.dumps({"bus": _link_name(cfg), "clock": cfg.clock.source,
                        "law": cfg.control.law, "tuning": cfg.airframe.tuning_name,
