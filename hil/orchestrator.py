@@ -152,6 +152,8 @@ class RunPaths:
         self.sim_summary = self.out_dir / "sim_summary.json"
         self.sim_stderr = self.out_dir / "sim.stderr.log"
         self.summary = self.out_dir / "summary.json"
+        self.injection = self.out_dir / "injection.json"
+        self.inject_stderr = self.out_dir / "inject.stderr.log"
 
 
 def _bus_args(bus: BusChoice, flag_prefix: str) -> list[str]:
@@ -172,6 +174,22 @@ def sim_command(scenario: Scenario, bus: BusChoice, paths: RunPaths, airframe_pa
         cmd += ["--bus-port", str(bus.port)]
     if progress_fd is not None:
         cmd += ["--progress-fd", str(progress_fd)]
+    return cmd
+
+
+def inject_command(scenario: Scenario, bus: BusChoice, paths: RunPaths) -> list[str]:
+    """The ``hil inject`` command line for the scenario's [faults.injector] (lockstep: simulated pacing)."""
+    inj = scenario.injector
+    assert inj is not None
+    if bus.interface == "mavlink":
+        raise ConfigError(f"{scenario.source}: [faults.injector] needs a CAN bus, not --transport mavlink")
+    cmd = [sys.executable, "-m", "hil", "inject", "--kind", inj.kind, "--rate-hz", repr(inj.rate_hz),
+           "--start-s", repr(inj.start_s), "--duration-s", repr(inj.duration_s),
+           "--pacing", "samples" if scenario.time_mode == "lockstep" else "wall",
+           "--value-rad-s", repr(inj.value_rad_s), "--delay-s", repr(inj.delay_s), "--seed", str(inj.seed),
+           "--timeout-s", repr(scenario.duration_s * 20 + 120), *_bus_args(bus, "bus"), "--json", str(paths.injection)]
+    if bus.port:
+        cmd += ["--bus-port", str(bus.port)]
     return cmd
 
 
@@ -329,19 +347,23 @@ def run_scenario(scenario: Scenario, bus: BusChoice, out_dir: Path, *, airframe_
     """
     paths = RunPaths(out_dir)
     paths.out_dir.mkdir(parents=True, exist_ok=True)
-    for stale in (paths.flight_log, paths.fcc_summary, paths.sim_trace, paths.sim_summary):
+    for stale in (paths.flight_log, paths.fcc_summary, paths.sim_trace, paths.sim_summary, paths.injection):
         stale.unlink(missing_ok=True)
     errors: list[str] = []
     recorder = _start_recorder(bus, record_bus) if record_bus else None
     read_fd, write_fd = os.pipe()
     progress = _Progress(read_fd, scenario.name, show_progress)
-    sim = fcc = None
+    sim = fcc = injector = None
     sim_status = fcc_status = None
     t_start = t_flight_end = time.monotonic()
     interrupted = False
     sim_err = open(paths.sim_stderr, "w")
     fcc_err = open(paths.fcc_stderr, "w")
+    inj_err = open(paths.inject_stderr, "w") if scenario.injector is not None else None
     try:
+        if scenario.injector is not None:  # first: it keeps simulated time by the gyro's frames
+            injector = subprocess.Popen(inject_command(scenario, bus, paths), stdin=subprocess.DEVNULL,
+                                        stdout=subprocess.DEVNULL, stderr=inj_err)
         # The simulator first: in lockstep it repeats sample 0 until the flight software is up.
         sim = subprocess.Popen(sim_command(scenario, bus, paths, airframe_path, progress_fd=write_fd),
                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=sim_err,
@@ -366,13 +388,15 @@ def run_scenario(scenario: Scenario, bus: BusChoice, out_dir: Path, *, airframe_
         # Stop the flight software at once: every watchdog release after the last sample
         # would add a record to the flight log.
         fcc_status = _stop(fcc, 10.0 + scenario.sim.fcc_watchdog_s, "flightsw", errors)
+        if injector is not None:
+            _stop(injector, 10.0, "hil inject", errors)
         if errors or interrupted:
             sim_status = _stop(sim, 30.0, "hil sim", errors)
         else:  # it ends by itself and writes its trace
             sim_status = _wait(sim, 60.0, "hil sim", errors)
         progress.show(final=True)
     finally:
-        for proc in (fcc, sim):
+        for proc in (fcc, sim, injector):
             if proc is not None and proc.poll() is None:
                 proc.kill()
                 proc.wait()
@@ -380,6 +404,8 @@ def run_scenario(scenario: Scenario, bus: BusChoice, out_dir: Path, *, airframe_
             os.close(write_fd)
         sim_err.close()
         fcc_err.close()
+        if inj_err is not None:
+            inj_err.close()
         if recorder is not None:
             rec_bus, _, notifier = recorder
             try:

@@ -137,6 +137,12 @@ class AcceptanceSection:
     #: The flight software must have entered failsafe at least this often (fault scenarios).
     failsafe_entries_min: int | None = spec(ge=0, default=None)
     failsafe_entries_max: int | None = spec(ge=0, default=None)
+    #: Gyro samples used that the simulated gyro never sent (garbage that reached the integrator).
+    foreign_samples_used_max: int | None = spec(ge=0, default=None)
+    #: Largest |theta - reference| of the truth from the fault's start on.
+    pitch_error_rad_max: float | None = spec(gt=0.0, default=None)
+    #: From the fault's start to the first failsafe cycle.
+    time_to_detect_s_max: float | None = spec(gt=0.0, default=None)
     #: Mode of the flight software at the end of the run (BOOT, STANDBY, ACTIVE, FAILSAFE).
     final_mode: str | None = spec(choices=("BOOT", "STANDBY", "ACTIVE", "FAILSAFE", None), default=None)
 
@@ -294,14 +300,15 @@ def scenario_from_dict(raw: Mapping[str, Any], source: str, name: str) -> Scenar
 
 
 def resolve_scenario_path(name_or_path: str | Path) -> Path:
-    """A path as given, or a bare name looked up in configs/scenarios/ ('nominal' -> nominal.toml)."""
+    """A path as given, or a name looked up in configs/scenarios/ ('nominal' -> nominal.toml, 'faults/x')."""
     path = Path(name_or_path)
     if path.is_file():
         return path
-    candidate = SCENARIO_DIR / (path.name if path.suffix == ".toml" else f"{path.name}.toml")
-    if candidate.is_file():
-        return candidate
-    known = ", ".join(sorted(p.stem for p in SCENARIO_DIR.glob("*.toml")))
+    if not path.is_absolute():  # a name in configs/scenarios/, e.g. "nominal" or "faults/babble_5000"
+        candidate = SCENARIO_DIR / (path if path.suffix == ".toml" else path.with_name(path.name + ".toml"))
+        if candidate.is_file():
+            return candidate
+    known = ", ".join(sorted(str(p.relative_to(SCENARIO_DIR).with_suffix("")) for p in SCENARIO_DIR.rglob("*.toml")))
     raise ConfigError(f"{name_or_path}: no such scenario file (scenarios in {SCENARIO_DIR}: {known})")
 
 
@@ -372,6 +379,9 @@ _CRITERIA = {
     "fin_limit_hits_max": ("fin_limit_hits", "max"),
     "failsafe_entries_min": ("failsafe_entries", "min"),
     "failsafe_entries_max": ("failsafe_entries", "max"),
+    "foreign_samples_used_max": ("foreign_samples_used", "max"),
+    "pitch_error_rad_max": ("worst_pitch_error_rad", "max"),
+    "time_to_detect_s_max": ("time_to_detect_s", "max"),
     "final_mode": ("final_mode", "equal"),
 }
 

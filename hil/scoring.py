@@ -93,7 +93,84 @@ def score_run(scenario: Scenario, paths: RunPaths, fin_limit_rad: float) -> dict
         out["fcc_period_error_ms"] = _percentiles_ms(np.abs(perr)) if perr.size else None
         out["flight_log_records_scored"] = int(mode.size)
         out["flight_log_digest"] = deterministic_digest(paths.flight_log)  # the whole file
+        out["foreign_samples_used"] = foreign_samples_used(cols, trace)
+        out.update(fault_figures(scenario, cols, t, trace["theta_rad"], meta["sample_time_s"]))
+    if paths.injection.is_file():
+        out["injection"] = json.loads(paths.injection.read_text())
     return out
+
+
+def foreign_samples_used(cols: dict[str, np.ndarray], trace: dict[str, np.ndarray]) -> int:
+    """Cycles whose gyro sample is not one the simulated gyro sent: garbage that reached the integrator.
+
+    A sample used by the flight software (``sample_fresh``) must match, by its
+    seq and its rate to the GYRO_PITCH_RATE quantum (1e-6 rad/s), a sample the
+    simulator really sent. Anything else came from another node on the bus.
+
+    Parameters
+    ----------
+    cols : dict of ndarray
+        The flight log's columns.
+    trace : dict of ndarray
+        The simulator's trace (``sample_seq``, ``sample_gyro_rad_s``, ``sample_sent``).
+
+    Returns
+    -------
+    int
+        How many cycles used a foreign sample.
+    """
+    sent = trace["sample_sent"] > 0
+    genuine: dict[int, list[float]] = {}
+    for seq, rate in zip(trace["sample_seq"][sent].astype(int), trace["sample_gyro_rad_s"][sent]):
+        genuine.setdefault(int(seq), []).append(float(rate))
+    fresh = cols["sample_fresh"] > 0
+    foreign = 0
+    for seq, rate in zip(cols["gyro_seq"][fresh].astype(int), cols["gyro_rate_rad_s"][fresh]):
+        if not any(abs(rate - r) <= 1.5e-6 for r in genuine.get(int(seq), ())):
+            foreign += 1
+    return foreign
+
+
+def fault_figures(scenario: Scenario, cols: dict[str, np.ndarray], t_s: np.ndarray, theta_rad: np.ndarray,
+                  sample_time_s: float) -> dict[str, Any]:
+    """Worst pitch error, time to detect and time in failsafe, from the fault's start on.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its ``injector`` or first gyro dropout gives the fault's start (none: 0 s).
+    cols : dict of ndarray
+        The flight log's columns (flight time, mode).
+    t_s, theta_rad : ndarray
+        The simulator's truth: time and body pitch.
+    sample_time_s : float
+        T_s.
+
+    Returns
+    -------
+    dict
+        ``fault_start_s``; ``worst_pitch_error_rad`` (max |theta - reference| of the
+        truth from the fault's start to the end); ``time_to_detect_s`` (first
+        failsafe at or after the start, None if none); ``time_in_failsafe_s``.
+    """
+    from flightsw.control.modes import Mode
+    from flightsw.control.settings import reference_at
+
+    if scenario.injector is not None:
+        start = scenario.injector.start_s
+    elif scenario.gyro_dropout_s:
+        start = scenario.gyro_dropout_s[0][0]
+    else:
+        start = 0.0
+    after = t_s >= start
+    reference = np.array([reference_at(scenario.schedule, x) for x in t_s[after]])
+    worst = float(np.abs(theta_rad[after] - reference).max()) if after.any() else None
+    failsafe = cols["mode"] == Mode.FAILSAFE
+    flight_t = cols["flight_time_s"]
+    detected = flight_t[failsafe & (flight_t >= start)]
+    return {"fault_start_s": start, "worst_pitch_error_rad": worst,
+            "time_to_detect_s": float(detected[0] - start) if detected.size else None,
+            "time_in_failsafe_s": float(failsafe.sum() * sample_time_s)}
 
 
 def judge(scenario: Scenario, results: dict[str, Any], errors: list[str]) -> tuple[list[dict[str, Any]], bool]:
@@ -157,6 +234,11 @@ def format_verdict(summary: dict[str, Any]) -> str:
         ("watchdog releases", _fmt(res.get("watchdog_releases")), ()),
         ("failsafe entries", _fmt(res.get("failsafe_entries")), ("failsafe_entries_min", "failsafe_entries_max")),
         ("final mode", _fmt(res.get("final_mode")), ("final_mode",)),
+        ("foreign gyro samples used", _fmt(res.get("foreign_samples_used")), ("foreign_samples_used_max",)),
+        ("worst pitch error from fault", _fmt(res.get("worst_pitch_error_rad"), ".3g", " rad"),
+         ("pitch_error_rad_max",)),
+        ("time to detect (failsafe)", _fmt(res.get("time_to_detect_s"), ".3g", " s"), ("time_to_detect_s_max",)),
+        ("time in failsafe", _fmt(res.get("time_in_failsafe_s"), ".3g", " s"), ()),
         ("gyro->fin latency p50/p99/max", _fmt_pcts(res.get("latency_ms")), ("latency_p99_ms_max",)),
         ("sim round trip p50/p99/max", _fmt_pcts(res.get("sim_round_trip_ms")), ()),
         ("real-time factor", _fmt(res.get("real_time_factor"), ".1f", " x"), ()),
