@@ -27,7 +27,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from flightsw.devices.can_frames import FinFrame, NodeState, NodeStatus  # noqa: E402
+from flightsw.devices.link import FinFrame, NodeState, NodeStatus  # noqa: E402
 from flightsw.devices.mavlink_hil import YGYRO_UPDATED, parse_datagram  # noqa: E402
 
 DEFAULT_SIM_URL = "udpout:127.0.0.1:4560"

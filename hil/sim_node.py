@@ -60,16 +60,9 @@ import numpy as np
 from flightsw.base.schema import ConfigError
 from flightsw.control.airframe import AirframeConfig, load_airframe
 from flightsw.devices.can_bus import BusUnavailableError, choose_default_bus, open_bus
-from flightsw.devices.can_frames import (
-    CODEC,
-    FIN_CMD_ID,
-    FIN_POS_ID,
-    GYRO_PITCH_RATE_ID,
-    FrameReceiver,
-    NodeId,
-    NodeState,
-    node_status_id,
-)
+from flightsw.devices.can_codec import FIN_CMD_ID, FIN_POS_ID, GYRO_PITCH_RATE_ID, icd_codec, node_status_id
+from flightsw.devices.can_receiver import FrameReceiver
+from flightsw.devices.link import NodeId, NodeState
 from sim.plant import Plant
 
 __all__ = ["SimOptions", "SimNode", "DeviceFrames", "TruthRecorder", "StartupTimeout",
@@ -141,14 +134,15 @@ class DeviceFrames:
 
     Sends GYRO_PITCH_RATE (node 2), FIN_POS (node 3) and NODE_STATUS of both;
     receives FIN_CMD and the FCC's NODE_STATUS through the ICD's checked
-    receive path (:class:`flightsw.devices.can_frames.FrameReceiver`), whose counters
+    receive path (:class:`flightsw.devices.can_receiver.FrameReceiver`), whose counters
     say what was dropped. Message objects are reused (no allocation per frame).
     """
 
     def __init__(self, bus: can.BusABC, clock_ns=time.monotonic_ns) -> None:
         self.bus = bus
         self._clock_ns = clock_ns
-        self.receiver = FrameReceiver((FIN_CMD_ID, node_status_id(NodeId.FCC)))
+        self._codec = icd_codec()
+        self.receiver = FrameReceiver((FIN_CMD_ID, node_status_id(NodeId.FCC)), codec=self._codec)
         self._gyro_msg = can.Message(arbitration_id=GYRO_PITCH_RATE_ID, is_extended_id=False, dlc=8)
         self._pos_msg = can.Message(arbitration_id=FIN_POS_ID, is_extended_id=False, dlc=8)
         self._status_seq = {NodeId.GYRO: 0, NodeId.FIN_SERVOS: 0}
@@ -173,7 +167,7 @@ class DeviceFrames:
         if not -_GYRO_FRAME_LIMIT_RAD_S <= rate_rad_s <= _GYRO_FRAME_LIMIT_RAD_S:  # also NaN
             rate_rad_s = math.copysign(_GYRO_FRAME_LIMIT_RAD_S, rate_rad_s) if rate_rad_s == rate_rad_s else 0.0
             over_range = True
-        self._gyro_msg.data = CODEC.encode_gyro_pitch_rate(
+        self._gyro_msg.data = self._codec.encode_gyro_pitch_rate(
             rate_rad_s, seq, valid=not (over_range or sensor_fault), sensor_fault=sensor_fault,
             over_range=over_range)
         return self._send(self._gyro_msg)
@@ -184,14 +178,14 @@ class DeviceFrames:
 
     def send_fin_pos(self, positions_rad, seq: int) -> bool:
         # The servos may overshoot their command slightly; the frame's own range is +-0.2047 rad.
-        lim = CODEC.fin_encoding_limit_rad
+        lim = self._codec.fin_encoding_limit_rad
         fins = tuple(min(lim, max(-lim, p)) for p in positions_rad)
-        self._pos_msg.data = CODEC.encode_fin_pos(fins, seq)
+        self._pos_msg.data = self._codec.encode_fin_pos(fins, seq)
         return self._send(self._pos_msg)
 
     def send_status(self, node: NodeId, uptime_s: int, state: NodeState) -> bool:
         seq = self._status_seq[node] = (self._status_seq[node] + 1) & 0xFF
-        data = CODEC.encode_node_status(node, uptime_s, state, seq)
+        data = self._codec.encode_node_status(node, uptime_s, state, seq)
         return self._send(can.Message(arbitration_id=node_status_id(node), data=data, is_extended_id=False))
 
     def receive(self, timeout_s: float):

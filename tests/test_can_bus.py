@@ -23,8 +23,8 @@ from pathlib import Path
 import can
 import pytest
 
-from flightsw.devices import can_bus
-from flightsw.devices import can_frames as cf
+from flightsw.devices import can_bus, can_receiver
+from flightsw.devices import can_codec as cf
 from hil import netns
 
 REPO = Path(__file__).resolve().parent.parent
@@ -84,7 +84,7 @@ def test_socketcan_missing_channel_is_a_clear_error():
 def test_virtual_bus_carries_icd_frames_without_self_reception():
     channel = f"dmpfc-{os.getpid()}-{time.monotonic_ns()}"
     with can_bus.open_bus("virtual", channel) as gyro, can_bus.open_bus("virtual", channel) as fcc:
-        rx = cf.FrameReceiver([cf.GYRO_PITCH_RATE_ID])
+        rx = can_receiver.FrameReceiver([cf.GYRO_PITCH_RATE_ID])
         for seq in range(5):
             data = cf.encode_gyro_pitch_rate(0.1 * seq, seq)
             gyro.send(can.Message(arbitration_id=cf.GYRO_PITCH_RATE_ID, data=data, is_extended_id=False))
@@ -165,12 +165,13 @@ GYRO_NODE = textwrap.dedent(
     import json, sys, time
     import can
     from flightsw.devices import can_bus
-    from flightsw.devices import can_frames as cf
+    from flightsw.devices import can_codec as cf
+    from flightsw.devices import can_receiver
 
     cfg = json.loads(sys.argv[1])
     n = cfg["samples"]
     received = []
-    rx = cf.FrameReceiver([cf.FIN_CMD_ID])
+    rx = can_receiver.FrameReceiver([cf.FIN_CMD_ID])
 
     def send(frame_id, data):
         bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
@@ -227,7 +228,7 @@ def test_lockstep_exchange_between_two_processes(bus_config):
             assert child.stdout.readline().strip() == "ready", child.stderr.read()
             child.stdin.write("go\n")
             child.stdin.flush()
-            rx = cf.FrameReceiver([cf.GYRO_PITCH_RATE_ID])
+            rx = can_receiver.FrameReceiver([cf.GYRO_PITCH_RATE_ID])
             commanded = []
             while rx.counters()["accepted"] < samples:
                 msg = fcc.recv(timeout=RECV_TIMEOUT_S)
@@ -273,7 +274,7 @@ def test_socketcan_vcan0_round_trip(vcan_channel):
         a.send(can.Message(arbitration_id=cf.FIN_POS_ID, data=data, is_extended_id=False))
         msg = b.recv(timeout=1.0)
         assert msg is not None and bytes(msg.data) == data
-        assert cf.FrameReceiver([cf.FIN_POS_ID]).accept(msg.arbitration_id, msg.data) is not None
+        assert can_receiver.FrameReceiver([cf.FIN_POS_ID]).accept(msg.arbitration_id, msg.data) is not None
         assert a.recv(timeout=0.05) is None
 
 

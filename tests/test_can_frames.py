@@ -4,11 +4,16 @@ from __future__ import annotations
 
 import math
 import random
+import subprocess
+import sys
+import textwrap
 
 import cantools
 import pytest
 
-from flightsw.devices import can_frames as cf
+from flightsw.base.icd import FIN_CMD_LIMIT_RAD, FIN_CMD_QUANTUM_RAD
+from flightsw.devices import can_codec as cf
+from flightsw.devices import can_crc, can_receiver, link
 
 N_RANDOM = 3000
 
@@ -40,7 +45,7 @@ def rng():
 # --- CRC ----------------------------------------------------------------------
 def test_crc_check_value():
     # icd.md and the reveng catalogue: check("123456789") = 0x4B.
-    assert cf.crc8_sae_j1850(b"123456789") == 0x4B
+    assert can_crc.crc8_sae_j1850(b"123456789") == 0x4B
 
 
 @pytest.mark.parametrize(
@@ -57,30 +62,30 @@ def test_crc_check_value():
     ],
 )
 def test_crc_known_vectors(data_hex, crc):
-    assert cf.crc8_sae_j1850(bytes.fromhex(data_hex)) == crc
+    assert can_crc.crc8_sae_j1850(bytes.fromhex(data_hex)) == crc
 
 
 def test_crc_table_matches_bitwise_reference(rng):
     for _ in range(500):
         data = bytes(rng.randrange(256) for _ in range(rng.randrange(0, 12)))
-        assert cf.crc8_sae_j1850(data) == reference_crc8_sae_j1850(data)
+        assert can_crc.crc8_sae_j1850(data) == reference_crc8_sae_j1850(data)
 
 
 def test_frame_crc_covers_identifier_little_endian_then_bytes_0_to_6(rng):
     data = bytes(rng.randrange(256) for _ in range(8))
     for frame_id in (cf.GYRO_PITCH_RATE_ID, cf.FIN_CMD_ID, 0x701, 0x7FF, 0x001):
-        assert cf.frame_crc(frame_id, data) == reference_frame_crc(frame_id, data)
+        assert can_crc.frame_crc(frame_id, data) == reference_frame_crc(frame_id, data)
     # Byte 7 is not covered; the identifier is.
-    assert cf.frame_crc(0x100, data[:7] + b"\x00") == cf.frame_crc(0x100, data[:7] + b"\xff")
+    assert can_crc.frame_crc(0x100, data[:7] + b"\x00") == can_crc.frame_crc(0x100, data[:7] + b"\xff")
     # Ids 0x100 and 0x101 differ in one bit, which a CRC always detects.
-    assert cf.frame_crc(0x100, data) != cf.frame_crc(0x101, data)
+    assert can_crc.frame_crc(0x100, data) != can_crc.frame_crc(0x101, data)
 
 
 def test_frame_crc_refuses_bad_input():
     with pytest.raises(ValueError, match="11-bit"):
-        cf.frame_crc(0x800, bytes(8))
+        can_crc.frame_crc(0x800, bytes(8))
     with pytest.raises(ValueError, match="bytes 0..6"):
-        cf.frame_crc(0x100, bytes(6))
+        can_crc.frame_crc(0x100, bytes(6))
 
 
 # --- DBC --------------------------------------------------------------------------
@@ -139,9 +144,31 @@ def test_dbc_comment_defines_fin_numbering_and_sign(db):
 def test_codec_constants_come_from_dbc():
     assert cf.FIN_ENCODING_LIMIT_RAD == 0.2047
     assert cf.FIN_QUANTUM_RAD == 1e-4
-    assert [cf.node_status_id(n) for n in cf.NodeId] == [0x701, 0x702, 0x703]
+    assert [cf.node_status_id(n) for n in link.NodeId] == [0x701, 0x702, 0x703]
     with pytest.raises(ValueError, match="not an ICD node"):
         cf.node_status_id(4)
+
+
+def test_shipped_dbc_carries_the_icd_fin_range_and_quantum():
+    """The config and the MAVLink parameters are bounded by flightsw.base.icd; the frames by the DBC."""
+    codec = cf.load_codec(cf.DBC_PATH)
+    assert codec.fin_encoding_limit_rad == FIN_CMD_LIMIT_RAD
+    assert codec.fin_quantum_rad == FIN_CMD_QUANTUM_RAD
+
+
+def test_importing_the_devices_does_not_parse_the_dbc():
+    """The DBC is parsed (and cantools imported) on the codec's first use, not at import."""
+    probe = textwrap.dedent("""
+        import sys
+        import flightsw.devices.can_codec as codec
+        import flightsw.devices.can_link, flightsw.devices.can_receiver, flightsw.devices.link
+        assert codec._icd_codec is None and "cantools" not in sys.modules, "parsed at import"
+        assert codec.FIN_QUANTUM_RAD == 1e-4
+        assert codec._icd_codec is codec.CODEC and "cantools" in sys.modules
+        print("ok")
+    """)
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
 
 
 # --- round trips ------------------------------------------------------------------
@@ -179,14 +206,14 @@ def test_fin_pure_pitch_pattern_survives():
 
 def test_node_status_round_trip(rng):
     for _ in range(500):
-        node = rng.choice(list(cf.NodeId))
+        node = rng.choice(list(link.NodeId))
         uptime = rng.randrange(2**32)
-        state = rng.choice(list(cf.NodeState))
+        state = rng.choice(list(link.NodeState))
         seq = rng.randrange(256)
         data = cf.encode_node_status(node, uptime, state, seq)
         frame_id = cf.node_status_id(node)
         assert data[7] == reference_frame_crc(frame_id, data)
-        assert cf.decode_node_status(frame_id, data) == cf.NodeStatus(node, uptime, state, seq)
+        assert cf.decode_node_status(frame_id, data) == link.NodeStatus(node, uptime, state, seq)
 
 
 def test_decoders_refuse_wrong_length_and_id():
@@ -228,7 +255,7 @@ def test_fast_encode_equals_cantools(db, rng):
             expected = db.encode_message(frame_id, signals)
             assert encode(fins, seq) == _with_reference_crc(frame_id, expected)
 
-        node = rng.choice(list(cf.NodeId))
+        node = rng.choice(list(link.NodeId))
         uptime, state = rng.randrange(2**32), rng.randrange(4)
         frame_id = 0x700 + node
         expected = db.encode_message(frame_id, {"uptime": uptime, "state": state, "seq": seq, "crc": 0})
@@ -340,7 +367,7 @@ def test_encode_refuses_bad_input(call, exc, match):
 
 # --- FrameReceiver ---------------------------------------------------------------
 def _with_valid_crc(frame_id: int, data: bytes) -> bytes:
-    return bytes(data[:7]) + bytes((cf.frame_crc(frame_id, data),))
+    return bytes(data[:7]) + bytes((can_crc.frame_crc(frame_id, data),))
 
 
 def _expect(counters: dict[str, int], **nonzero: int) -> None:
@@ -349,9 +376,9 @@ def _expect(counters: dict[str, int], **nonzero: int) -> None:
 
 
 def test_receiver_accepts_and_counts_each_rejection_kind():
-    rx = cf.FrameReceiver([cf.GYRO_PITCH_RATE_ID, cf.FIN_POS_ID, 0x702])
+    rx = can_receiver.FrameReceiver([cf.GYRO_PITCH_RATE_ID, cf.FIN_POS_ID, 0x702])
     good = cf.encode_gyro_pitch_rate(0.5, 10)
-    assert rx.accept(0x100, good) == cf.GyroSample(0.5, 10, True, False, False)
+    assert rx.accept(0x100, good) == link.GyroSample(0.5, 10, True, False, False)
 
     assert rx.accept(0x123, good) is None  # unknown id
     assert rx.accept(0x101, cf.encode_fin_cmd((0.0,) * 4, 0)) is None  # ICD id, not handled here
@@ -372,28 +399,28 @@ def test_receiver_accepts_and_counts_each_rejection_kind():
 
 
 def test_receiver_range_checks_fins_and_node_state():
-    rx = cf.FrameReceiver([cf.FIN_POS_ID, 0x702], fin_limit_rad=0.06)
+    rx = can_receiver.FrameReceiver([cf.FIN_POS_ID, 0x702], fin_limit_rad=0.06)
     assert rx.accept(0x102, cf.encode_fin_pos((0.06, -0.06, 0.0, 0.0), 1)) is not None
     assert rx.accept(0x102, cf.encode_fin_pos((0.0, 0.0, 0.0601, 0.0), 2)) is None
     # The gyro limit is inclusive in the same way.
-    rx_gyro = cf.FrameReceiver([cf.GYRO_PITCH_RATE_ID], max_pitch_rate_rad_s=3.0)
+    rx_gyro = can_receiver.FrameReceiver([cf.GYRO_PITCH_RATE_ID], max_pitch_rate_rad_s=3.0)
     assert rx_gyro.accept(0x100, cf.encode_gyro_pitch_rate(-3.0, 1)) is not None
     assert rx_gyro.accept(0x100, cf.encode_gyro_pitch_rate(3.000001, 2)) is None
     # raw -2048 (-0.2048 rad) is the one value the 12-bit field holds beyond the DBC range.
-    rx_default = cf.FrameReceiver([cf.FIN_POS_ID])
+    rx_default = can_receiver.FrameReceiver([cf.FIN_POS_ID])
     raw_min = _with_valid_crc(0x102, (0x800).to_bytes(7, "little") + b"\x00")
     assert cf.decode_fin_frame(raw_min).fins_rad[0] == -0.2048
     assert rx_default.accept(0x102, raw_min) is None
     _expect(rx_default.counters(), range=1)
     bad_state = _with_valid_crc(0x702, (100).to_bytes(4, "little") + bytes((7, 1, 0, 0)))
     assert rx.accept(0x702, bad_state) is None
-    good_state = cf.encode_node_status(cf.NodeId.GYRO, 100, cf.NodeState.DEGRADED, 1)
-    assert rx.accept(0x702, good_state) == cf.NodeStatus(cf.NodeId.GYRO, 100, cf.NodeState.DEGRADED, 1)
+    good_state = cf.encode_node_status(link.NodeId.GYRO, 100, link.NodeState.DEGRADED, 1)
+    assert rx.accept(0x702, good_state) == link.NodeStatus(link.NodeId.GYRO, 100, link.NodeState.DEGRADED, 1)
     _expect(rx.counters(), accepted=2, range=2)
 
 
 def test_receiver_counters_are_per_id_and_wrap():
-    rx = cf.FrameReceiver([cf.GYRO_PITCH_RATE_ID, cf.FIN_CMD_ID])
+    rx = can_receiver.FrameReceiver([cf.GYRO_PITCH_RATE_ID, cf.FIN_CMD_ID])
     for seq in (254, 255, 0, 1):
         assert rx.accept(0x100, cf.encode_gyro_pitch_rate(0.0, seq)) is not None
     # Same seq on another id is not stale (nor would it be on FIN_CMD, an echo).
@@ -407,7 +434,7 @@ def test_receiver_counters_are_per_id_and_wrap():
 
 def test_echo_seq_frames_may_repeat_their_seq():
     """FIN_CMD/FIN_POS seq echoes the sample/command: a repeat is the failsafe's neutral command."""
-    rx = cf.FrameReceiver([cf.FIN_CMD_ID, cf.FIN_POS_ID, cf.GYRO_PITCH_RATE_ID])
+    rx = can_receiver.FrameReceiver([cf.FIN_CMD_ID, cf.FIN_POS_ID, cf.GYRO_PITCH_RATE_ID])
     assert rx.accept(0x101, cf.encode_fin_cmd((0.03, 0.03, -0.03, -0.03), 7)) is not None
     neutral = rx.accept(0x101, cf.encode_fin_cmd((0.0,) * 4, 7))
     assert neutral is not None and neutral.fins_rad == (0.0,) * 4
@@ -421,25 +448,25 @@ def test_echo_seq_frames_may_repeat_their_seq():
 
 
 def test_receiver_counters_dict_is_a_copy():
-    rx = cf.FrameReceiver([cf.GYRO_PITCH_RATE_ID])
+    rx = can_receiver.FrameReceiver([cf.GYRO_PITCH_RATE_ID])
     snapshot = rx.counters()
     snapshot["crc"] = 99
     assert rx.counters()["crc"] == 0
-    assert set(snapshot) == {"accepted", *cf.REJECTION_KINDS, "seq_gap", "frames_lost"}
+    assert set(snapshot) == {"accepted", *can_receiver.REJECTION_KINDS, "seq_gap", "frames_lost"}
 
 
 def test_receiver_refuses_bad_configuration():
     with pytest.raises(ValueError, match="not in the ICD"):
-        cf.FrameReceiver([0x555])
+        can_receiver.FrameReceiver([0x555])
     with pytest.raises(ValueError, match="max_pitch_rate_rad_s"):
-        cf.FrameReceiver([0x100], max_pitch_rate_rad_s=math.nan)
+        can_receiver.FrameReceiver([0x100], max_pitch_rate_rad_s=math.nan)
     with pytest.raises(ValueError, match="fin_limit_rad"):
-        cf.FrameReceiver([0x101], fin_limit_rad=-1.0)
+        can_receiver.FrameReceiver([0x101], fin_limit_rad=-1.0)
 
 
 def test_receiver_rejects_every_single_bit_flip():
     # CRC-8 detects all single-bit errors in the 7 covered bytes and in the CRC byte.
-    rx = cf.FrameReceiver([cf.FIN_CMD_ID])
+    rx = can_receiver.FrameReceiver([cf.FIN_CMD_ID])
     good = cf.encode_fin_cmd((0.01, 0.01, -0.01, -0.01), 5)
     for bit in range(64):
         flipped = bytearray(good)

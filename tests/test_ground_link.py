@@ -41,7 +41,7 @@ from flightsw.app.topology import build_flight_software  # noqa: E402
 from flightsw.base.errors import SigningKeyError  # noqa: E402
 from flightsw.control.design import DesignError  # noqa: E402
 from flightsw.control.modes import Mode  # noqa: E402
-from flightsw.devices.can_frames import CODEC, GYRO_PITCH_RATE_ID  # noqa: E402
+from flightsw.devices.can_codec import CODEC, GYRO_PITCH_RATE_ID  # noqa: E402
 from flightsw.ground import framing as gf  # noqa: E402
 from flightsw.ground import link as gl  # noqa: E402
 from flightsw.ground import transport as gt  # noqa: E402
@@ -1049,7 +1049,8 @@ PLANT_NODE = textwrap.dedent(
     import json, signal, sys, time, tomllib
     import can
     from flightsw.devices import can_bus
-    from flightsw.devices import can_frames as cf
+    from flightsw.devices import can_codec as cf
+    from flightsw.devices.can_receiver import FrameReceiver
     from sim.plant import Plant
 
     cfg = json.loads(sys.argv[1])
@@ -1057,7 +1058,7 @@ PLANT_NODE = textwrap.dedent(
         plant = Plant.from_config(tomllib.load(fh))
     stop = []
     signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
-    rx = cf.FrameReceiver([cf.FIN_CMD_ID])
+    rx = FrameReceiver([cf.FIN_CMD_ID])
     trace = []
     theta0 = plant.theta_rad
     with can_bus.open_bus(cfg["interface"], cfg["channel"], **cfg["options"]) as bus:

@@ -10,7 +10,7 @@ from flightsw.control.airframe import load_airframe
 from flightsw.control.law import build_controller
 from flightsw.control.modes import Mode, ModeRules
 from flightsw.control.pitch_loop import MAX_INTEGRATED_GAP, PitchLoop
-from flightsw.devices.can_frames import CODEC, GYRO_PITCH_RATE_ID
+from flightsw.devices.can_codec import CODEC, GYRO_PITCH_RATE_ID
 from flightsw.devices.can_link import CanDeviceLink
 from flightsw.timing.clocks import CycleInfo
 

@@ -290,7 +290,7 @@ def test_gyro_dropout_failsafe_and_recovery(bus_config, tmp_path):
     t_dropped = tr["sample_t_s"][dropped]
     assert t_dropped.min() == pytest.approx(3.0) and t_dropped.max() == pytest.approx(3.29)
     # The failsafe's neutral FIN_CMD repeats the last sample's seq; FIN_CMD's seq is an
-    # echo, not an alive counter (flightsw.devices.can_frames.ECHO_SEQ_IDS), so the servos apply
+    # echo, not an alive counter (flightsw.devices.can_receiver.ECHO_SEQ_IDS), so the servos apply
     # it, and the fins move to neutral once failsafe is in (5 cycles after 3.0 s).
     assert r["sim"]["can"]["stale_counter"] == 0
     at = lambda t: np.abs(tr["fins_rad"][np.searchsorted(tr["t_s"], t)]).max()  # noqa: E731

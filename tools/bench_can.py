@@ -24,7 +24,8 @@ import time
 
 import cantools
 
-from flightsw.devices import can_frames as cf
+from flightsw.devices import can_codec as cf
+from flightsw.devices import can_crc, can_receiver, link
 
 
 def _time_each(call, args_list) -> list[float]:
@@ -47,11 +48,11 @@ def _cantools_paths(db):
     """Reference implementations: cantools encode/decode plus the ICD CRC and checks."""
     gyro = db.get_message_by_frame_id(cf.GYRO_PITCH_RATE_ID)
     fin_cmd = db.get_message_by_frame_id(cf.FIN_CMD_ID)
-    max_rate = cf.DEFAULT_MAX_PITCH_RATE_RAD_S
+    max_rate = can_receiver.DEFAULT_MAX_PITCH_RATE_RAD_S
     fin_limit = cf.FIN_ENCODING_LIMIT_RAD
 
     def with_crc(frame_id, head):
-        return head[:7] + bytes((cf.frame_crc(frame_id, head),))
+        return head[:7] + bytes((can_crc.frame_crc(frame_id, head),))
 
     def encode_gyro(rate, seq):
         return with_crc(
@@ -77,7 +78,7 @@ def _cantools_paths(db):
     last = {}
 
     def check(frame_id, data):
-        if len(data) != 8 or cf.frame_crc(frame_id, data) != data[7]:
+        if len(data) != 8 or can_crc.frame_crc(frame_id, data) != data[7]:
             return None
         return frame_id
 
@@ -88,7 +89,7 @@ def _cantools_paths(db):
         if s["seq"] == last.get(frame_id) or abs(s["pitch_rate"]) > max_rate:
             return None
         last[frame_id] = s["seq"]
-        return cf.GyroSample(
+        return link.GyroSample(
             s["pitch_rate"], s["seq"], bool(s["status_valid"]), bool(s["status_sensor_fault"]),
             bool(s["status_over_range"])
         )
@@ -101,7 +102,7 @@ def _cantools_paths(db):
         if s["seq"] == last.get(frame_id) or any(abs(v) > fin_limit for v in fins):
             return None
         last[frame_id] = s["seq"]
-        return cf.FinFrame(fins, s["seq"])
+        return link.FinFrame(fins, s["seq"])
 
     return encode_gyro, encode_fins, decode_gyro, decode_fins
 
@@ -128,8 +129,8 @@ def main() -> None:
     for a, (_, data) in zip(fin_args[:500], fin_frames):
         assert ref_encode_fins(*a) == data
 
-    rx_gyro = cf.FrameReceiver([cf.GYRO_PITCH_RATE_ID])
-    rx_fins = cf.FrameReceiver([cf.FIN_CMD_ID])
+    rx_gyro = can_receiver.FrameReceiver([cf.GYRO_PITCH_RATE_ID])
+    rx_fins = can_receiver.FrameReceiver([cf.FIN_CMD_ID])
     rows = [
         ("timer overhead", "-", _time_each(lambda: None, [()] * frames)),
         ("GYRO_PITCH_RATE encode + CRC", "fast", _time_each(cf.encode_gyro_pitch_rate, gyro_args)),

@@ -147,7 +147,7 @@ def run_from_args(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     # Announce at once (the 1 Hz health group may be far away on a gyro clock
     # still waiting for its first sample): a lockstep simulator waits for this.
-    from flightsw.devices.can_frames import NodeState
+    from flightsw.devices.link import NodeState
     fs.link.send_fcc_status(0, int(NodeState.BOOT))
     try:
         fs.executive.run(duration_s=args.duration)

@@ -25,8 +25,8 @@ from flightsw.control.law import build_controller
 from flightsw.control.modes import Mode, ModeRules
 from flightsw.control.pitch_loop import PitchLoop
 from flightsw.devices.can_bus import open_bus
-from flightsw.devices.can_frames import NodeId, NodeState, NodeStatus
 from flightsw.devices.can_link import CanDeviceLink
+from flightsw.devices.link import NodeId, NodeState, NodeStatus
 from flightsw.timing.clocks import Clock, TriggerClock, WallClock
 from flightsw.timing.executive import Executive, RateGroup
 

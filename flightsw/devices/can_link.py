@@ -1,7 +1,7 @@
 """The flight computer's CAN devices: gyro in, fin servos out, node health.
 
 One object per bus. It turns received frames into typed values through the
-checked :class:`~flightsw.devices.can_frames.FrameReceiver` (bad frames are counted
+checked :class:`~flightsw.devices.can_receiver.FrameReceiver` (bad frames are counted
 there, never seen here) and typed commands into frames. It keeps the newest
 good gyro sample and its arrival time, the newest FIN_POS, and the last
 NODE_STATUS of every device.
@@ -25,21 +25,9 @@ from typing import Any
 
 import can
 
-from flightsw.devices.can_frames import (
-    CODEC,
-    FIN_CMD_ID,
-    FIN_POS_ID,
-    FIN_QUANTUM_RAD,
-    GYRO_PITCH_RATE_ID,
-    REJECTION_KINDS,
-    FinFrame,
-    FrameCodec,
-    FrameReceiver,
-    GyroSample,
-    NodeId,
-    NodeStatus,
-    node_status_id,
-)
+from flightsw.devices.can_codec import FIN_CMD_ID, FIN_POS_ID, GYRO_PITCH_RATE_ID, FrameCodec, icd_codec, node_status_id
+from flightsw.devices.can_receiver import REJECTION_KINDS, FrameReceiver
+from flightsw.devices.link import FinFrame, GyroSample, NodeId, NodeStatus
 
 _log = logging.getLogger(__name__)
 
@@ -51,14 +39,15 @@ class CanDeviceLink:
     rejection_kinds: tuple[str, ...] = REJECTION_KINDS
     #: Name of the link in the health texts.
     kind: str = "CAN"
-    #: FIN_CMD's resolution (ICD): what the servos get of a command.
-    fin_quantum_rad: float = FIN_QUANTUM_RAD
-
     provides_fin_position = True  # FIN_POS from the servo node (ICD)
 
-    def __init__(self, bus: can.BusABC, *, max_pitch_rate_rad_s: float, codec: FrameCodec = CODEC,
+    def __init__(self, bus: can.BusABC, *, max_pitch_rate_rad_s: float, codec: FrameCodec | None = None,
                  clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
+        if codec is None:
+            codec = icd_codec()
         self.bus = bus
+        #: FIN_CMD's resolution (the DBC's fin scale): what the servos get of a command.
+        self.fin_quantum_rad: float = codec.fin_quantum_rad
         self._codec = codec
         self._clock_ns = clock_ns
         self.receiver = FrameReceiver(

@@ -30,7 +30,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from flightsw.devices.can_frames import GyroSample, NodeId, NodeState, NodeStatus  # noqa: E402
+from flightsw.devices.link import GyroSample, NodeId, NodeState, NodeStatus  # noqa: E402
 
 _log = logging.getLogger(__name__)
 

@@ -1,36 +1,39 @@
 """CAN frame codec of the pitch-axis ICD: typed values <-> 8-byte frames.
 
 The DBC file ``configs/pitch_axis.dbc`` is the definition of every frame
-(icd.md, "CAN bus"). It is loaded once with cantools; the signal layout
-(start bit, length, signedness, scale, offset, range) of each message is then
-compiled into shift/mask tuples so that the per-cycle path is plain integer
-and float arithmetic with no dictionaries. The tests check this fast path
-against cantools' own ``encode_message``/``decode_message`` on random frames.
-(tools/bench_can.py: encode + CRC about 1-2 us against 7 us through cantools,
-which also builds a dict per frame; the margin is for slower flight computers.)
+(icd.md, "CAN bus"). It is loaded with cantools on first use (:func:`icd_codec`),
+not at import; the signal layout (start bit, length, signedness, scale,
+offset, range) of each message is then compiled into shift/mask tuples so
+that the per-cycle path is plain integer and float arithmetic with no
+dictionaries. The tests check this fast path against cantools' own
+``encode_message``/``decode_message`` on random frames. (tools/bench_can.py:
+encode + CRC about 1-2 us against 7 us through cantools, which also builds a
+dict per frame; the margin is for slower flight computers.)
 
-Every frame ends with a CRC-8/SAE-J1850 in byte 7 over the 11-bit identifier
-as two bytes little-endian followed by data bytes 0..6.
+Every frame ends with the CRC of :mod:`~flightsw.devices.can_crc` in byte 7.
 
 - ``encode_*`` refuse values they cannot represent (NaN, inf, out of range)
   with ``ValueError``; nothing is clamped. The caller decides what to send
   instead (the fin driver sends neutral).
-- ``decode_*`` unpack a frame without integrity checks.
-- `FrameReceiver` is the checked receive path: it drops frames with a wrong
-  length, a wrong CRC, a counter that did not advance, a value out of range or
-  an unknown identifier, counts each kind, and counts sequence gaps.
+- ``decode_*`` unpack a frame without integrity checks; the checked receive
+  path is :class:`~flightsw.devices.can_receiver.FrameReceiver`.
+
+The module attributes ``CODEC`` (the codec of the shipped DBC),
+``FIN_ENCODING_LIMIT_RAD``, ``FIN_QUANTUM_RAD`` and the functions
+``encode_gyro_pitch_rate`` ... ``decode_node_status`` (that codec's bound
+methods) are made on first access.
 """
 
 from __future__ import annotations
 
 import math
 import operator
-from collections.abc import Callable, Iterable, Sequence
-from enum import IntEnum
+from collections.abc import Sequence
 from pathlib import Path
-from typing import NamedTuple, cast
+from typing import TYPE_CHECKING, Any, NamedTuple, cast
 
-import cantools
+from flightsw.devices.can_crc import CRC_TABLE, CRC_XOROUT, crc_seed
+from flightsw.devices.link import FinFrame, GyroSample, NodeId, NodeState, NodeStatus
 
 __all__ = [
     "DBC_PATH",
@@ -39,21 +42,13 @@ __all__ = [
     "FIN_CMD_ID",
     "FIN_POS_ID",
     "NODE_STATUS_BASE_ID",
-    "DEFAULT_MAX_PITCH_RATE_RAD_S",
-    "FIN_ENCODING_LIMIT_RAD",
-    "FIN_QUANTUM_RAD",
-    "REJECTION_KINDS",
-    "NodeId",
-    "NodeState",
-    "GyroSample",
-    "FinFrame",
-    "NodeStatus",
-    "crc8_sae_j1850",
-    "frame_crc",
     "node_status_id",
     "FrameCodec",
     "load_codec",
+    "icd_codec",
     "CODEC",
+    "FIN_ENCODING_LIMIT_RAD",
+    "FIN_QUANTUM_RAD",
     "encode_gyro_pitch_rate",
     "decode_gyro_pitch_rate",
     "encode_fin_cmd",
@@ -61,7 +56,6 @@ __all__ = [
     "decode_fin_frame",
     "encode_node_status",
     "decode_node_status",
-    "FrameReceiver",
 ]
 
 #: The machine-readable ICD; configs/ sits next to the flightsw package.
@@ -73,140 +67,25 @@ FIN_CMD_ID = 0x101
 FIN_POS_ID = 0x102
 NODE_STATUS_BASE_ID = 0x700  # icd.md: NODE_STATUS id = 0x700 + node
 
-#: Receiver plausibility limit on |pitch rate|. NOT IN PAPER: the airframe's
-#: pitch rates stay well below 5 rad/s; 20 rad/s rejects only garbage.
-DEFAULT_MAX_PITCH_RATE_RAD_S = 20.0
-
-#: Kinds of rejected frames, in the order `FrameReceiver.counters` lists them.
-REJECTION_KINDS = ("length", "crc", "stale_counter", "range", "unknown_id")
-
-#: Frames whose seq echoes another frame's instead of counting on its own:
-#: FIN_CMD carries the seq of the gyro sample it was computed from, FIN_POS the
-#: seq of the last FIN_CMD applied (icd.md). The ICD's "drop a frame whose
-#: counter did not advance" cannot apply to them: every cycle without a new
-#: sample (failsafe, watchdog, shutdown) repeats the seq, and the servos would
-#: drop exactly the neutral commands that must reach them. So the alive-counter
-#: check covers GYRO_PITCH_RATE and NODE_STATUS only (README, "ICD notes").
-ECHO_SEQ_IDS = frozenset((FIN_CMD_ID, FIN_POS_ID))
-
-
-class NodeId(IntEnum):
-    """Node numbers of icd.md."""
-
-    FCC = 1
-    GYRO = 2
-    FIN_SERVOS = 3
-
-
-class NodeState(IntEnum):
-    """NODE_STATUS.state values of icd.md."""
-
-    BOOT = 0
-    OPERATIONAL = 1
-    DEGRADED = 2
-    FAULT = 3
-
-
-class GyroSample(NamedTuple):
-    """One GYRO_PITCH_RATE frame."""
-
-    pitch_rate_rad_s: float
-    seq: int
-    valid: bool
-    sensor_fault: bool
-    over_range: bool
-
-
-class FinFrame(NamedTuple):
-    """One FIN_CMD or FIN_POS frame; fins in DBC order fin1..fin4."""
-
-    fins_rad: tuple[float, float, float, float]
-    seq: int
-
-
-class NodeStatus(NamedTuple):
-    """One NODE_STATUS frame."""
-
-    node: NodeId | int      # a NodeId when decoded; the HIL link fills in plain ints
-    uptime_s: int
-    state: NodeState | int  # likewise
-    seq: int
-
-
-# --- CRC-8/SAE-J1850 -------------------------------------------------------
-# Parameters from icd.md (= the reveng catalogue entry CRC-8/SAE-J1850).
-_CRC_POLY = 0x1D
-_CRC_INIT = 0xFF
-_CRC_XOROUT = 0xFF
-
-
-def _crc_table(poly: int) -> tuple[int, ...]:
-    """CRC of every single byte, MSB first (not reflected)."""
-    table = []
-    for byte in range(256):
-        crc = byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-        table.append(crc)
-    return tuple(table)
-
-
-_CRC_TABLE = _crc_table(_CRC_POLY)
-
-
-def crc8_sae_j1850(data: bytes | bytearray | Iterable[int]) -> int:
-    """CRC-8/SAE-J1850 of ``data``.
-
-    Parameters
-    ----------
-    data : bytes-like or iterable of int 0..255
-
-    Returns
-    -------
-    int
-        The CRC, 0..255. ``crc8_sae_j1850(b"123456789") == 0x4B``.
-    """
-    table = _CRC_TABLE
-    crc = _CRC_INIT
-    for byte in data:
-        crc = table[crc ^ byte]
-    return crc ^ _CRC_XOROUT
-
-
-def _crc_seed(arbitration_id: int) -> int:
-    """Internal CRC register after the two identifier bytes (before xorout)."""
-    crc = _CRC_TABLE[_CRC_INIT ^ (arbitration_id & 0xFF)]
-    return _CRC_TABLE[crc ^ (arbitration_id >> 8)]
-
-
-def frame_crc(arbitration_id: int, data: bytes | bytearray) -> int:
-    """The ICD frame CRC: over the 11-bit id (2 bytes LE) and data bytes 0..6.
-
-    Parameters
-    ----------
-    arbitration_id : int
-        11-bit CAN identifier.
-    data : bytes-like
-        At least 7 bytes; bytes from index 7 on are ignored.
-
-    Returns
-    -------
-    int
-        The value byte 7 of the frame must hold.
-    """
-    if not 0 <= arbitration_id <= 0x7FF:
-        raise ValueError(f"arbitration_id {arbitration_id:#x} is not an 11-bit identifier")
-    if len(data) < 7:
-        raise ValueError(f"frame CRC needs data bytes 0..6, got {len(data)} bytes")
-    table = _CRC_TABLE
-    crc = _crc_seed(arbitration_id)
-    for i in range(7):
-        crc = table[crc ^ data[i]]
-    return crc ^ _CRC_XOROUT
-
 
 def node_status_id(node: int) -> int:
-    """CAN identifier of NODE_STATUS for ``node`` (icd.md: 0x700 + node)."""
+    """CAN identifier of NODE_STATUS for ``node`` (icd.md: 0x700 + node).
+
+    Parameters
+    ----------
+    node : int
+        A `NodeId` (1 FCC, 2 gyro, 3 fin servos).
+
+    Returns
+    -------
+    int
+        The 11-bit identifier.
+
+    Raises
+    ------
+    ValueError
+        ``node`` is not an ICD node.
+    """
     try:
         return NODE_STATUS_BASE_ID + NodeId(node)
     except ValueError:
@@ -281,7 +160,7 @@ def _compile_message(db, frame_id: int, expected_name: str, signal_names: Sequen
     crc = fields["crc"]
     if crc.start_bit != 56 or crc.mask != 0xFF:
         raise ValueError(f"DBC {message.name}.crc must be bits 56..63 (byte 7)")
-    return _Layout(frame_id, message.name, _crc_seed(frame_id), fields)
+    return _Layout(frame_id, message.name, crc_seed(frame_id), fields)
 
 
 def _raw(field: _Field, value: float, what: str) -> int:
@@ -326,6 +205,19 @@ class FrameCodec:
     ----------
     database : cantools.database.can.Database
         The loaded DBC; it stays the definition (``self.database``).
+
+    Attributes
+    ----------
+    fin_encoding_limit_rad : float
+        Largest |fin| FIN_CMD/FIN_POS can carry, the DBC range (0.2047 rad).
+    fin_quantum_rad : float
+        Resolution of a fin value, the DBC scale (1e-4 rad).
+
+    Raises
+    ------
+    ValueError
+        The DBC lacks a message or signal of the ICD, or lays one out in a way
+        the compiled codec cannot follow.
     """
 
     def __init__(self, database) -> None:
@@ -385,16 +277,77 @@ class FrameCodec:
     def _finish(seed: int, u: int) -> bytes:
         """Data bytes 0..6 from ``u`` plus the CRC in byte 7."""
         head = u.to_bytes(7, "little")
-        table = _CRC_TABLE
+        table = CRC_TABLE
         crc = seed
         for byte in head:
             crc = table[crc ^ byte]
-        return head + _BYTE[crc ^ _CRC_XOROUT]
+        return head + _BYTE[crc ^ CRC_XOROUT]
 
     @staticmethod
     def _check_length(data: bytes | bytearray, name: str) -> None:
         if len(data) != FRAME_LENGTH_BYTES:
             raise ValueError(f"{name} frame must have {FRAME_LENGTH_BYTES} bytes, got {len(data)}")
+
+    # -- what the checked receive path needs -----------------------------------
+    @property
+    def node_status_ids(self) -> tuple[int, ...]:
+        """The NODE_STATUS identifiers, in `NodeId` order."""
+        return tuple(self._node_status)
+
+    def receive_layout(self, arbitration_id: int) -> tuple[int, int]:
+        """What checking a frame of ``arbitration_id`` needs: its CRC seed and its seq's start bit.
+
+        Parameters
+        ----------
+        arbitration_id : int
+            An ICD identifier: GYRO_PITCH_RATE_ID, FIN_CMD_ID, FIN_POS_ID or a NODE_STATUS id.
+
+        Returns
+        -------
+        (crc_seed, seq_start_bit) : tuple of int
+            The CRC register after the identifier bytes, and the bit the uint8 seq starts at.
+
+        Raises
+        ------
+        KeyError
+            Not an ICD identifier.
+        """
+        if arbitration_id == GYRO_PITCH_RATE_ID:
+            return self._gyro.crc_seed, self._g_seq
+        if arbitration_id in (FIN_CMD_ID, FIN_POS_ID):
+            layout = self._fin_cmd if arbitration_id == FIN_CMD_ID else self._fin_pos
+            return layout.crc_seed, self._fin_seq
+        return self._node_status[arbitration_id].crc_seed, self._n_seq
+
+    def pitch_rate_raw_limit(self, limit_rad_s: float) -> int:
+        """Largest |raw pitch rate| within ``limit_rad_s``, for `unpack_gyro_pitch_rate`.
+
+        Parameters
+        ----------
+        limit_rad_s : float
+            Largest plausible |pitch rate|, rad/s.
+
+        Returns
+        -------
+        int
+            The limit in raw units (inclusive).
+        """
+        return _raw_limit(limit_rad_s, self._g_rate)
+
+    def fin_raw_limit(self, limit_rad: float) -> int:
+        """Largest |raw fin| within ``limit_rad``, for `unpack_fins`.
+
+        Parameters
+        ----------
+        limit_rad : float
+            Largest plausible |fin|, rad.
+
+        Returns
+        -------
+        int
+            The limit in raw units (inclusive).
+        """
+        return _raw_limit(limit_rad, self._fins[0])
 
     # -- GYRO_PITCH_RATE -----------------------------------------------------
     def encode_gyro_pitch_rate(
@@ -437,8 +390,21 @@ class FrameCodec:
         )
         return self._finish(self._gyro.crc_seed, u)
 
-    def _decode_gyro_u(self, u: int, raw_limit: int) -> GyroSample | None:
-        """Sample from the frame as an int; None when |raw rate| > raw_limit."""
+    def unpack_gyro_pitch_rate(self, u: int, raw_limit: int) -> GyroSample | None:
+        """The sample in a GYRO_PITCH_RATE frame read as one integer (the receiver's per-frame path).
+
+        Parameters
+        ----------
+        u : int
+            The 8 data bytes as a little-endian integer.
+        raw_limit : int
+            Largest plausible |raw rate| (see `pitch_rate_raw_limit`).
+
+        Returns
+        -------
+        GyroSample or None
+            None when |raw rate| > ``raw_limit``.
+        """
         rate = self._g_rate
         raw = (u >> rate.start_bit) & rate.mask
         if raw & rate.sign_bit:
@@ -454,10 +420,26 @@ class FrameCodec:
         )
 
     def decode_gyro_pitch_rate(self, data: bytes | bytearray) -> GyroSample:
-        """Unpack GYRO_PITCH_RATE without integrity checks (see `FrameReceiver`)."""
+        """Unpack GYRO_PITCH_RATE without integrity checks (see `FrameReceiver`).
+
+        Parameters
+        ----------
+        data : bytes-like
+            The 8 data bytes.
+
+        Returns
+        -------
+        GyroSample
+            The sample as the frame holds it.
+
+        Raises
+        ------
+        ValueError
+            Not 8 bytes.
+        """
         self._check_length(data, "GYRO_PITCH_RATE")
         # raw_limit = the field mask: no raw value is beyond it, so never None
-        return cast(GyroSample, self._decode_gyro_u(int.from_bytes(data, "little"), self._g_rate.mask))
+        return cast(GyroSample, self.unpack_gyro_pitch_rate(int.from_bytes(data, "little"), self._g_rate.mask))
 
     # -- FIN_CMD / FIN_POS ---------------------------------------------------
     def _encode_fins(self, layout: _Layout, fins_rad: Sequence[float], seq: int, fin_limit_rad: float | None) -> bytes:
@@ -497,6 +479,11 @@ class FrameCodec:
         fin_limit_rad : float, optional
             Refuse any |fin| above this; default the encoding range ±0.2047 rad.
 
+        Returns
+        -------
+        bytes
+            The 8 data bytes, CRC in byte 7.
+
         Raises
         ------
         ValueError
@@ -507,12 +494,42 @@ class FrameCodec:
     def encode_fin_pos(self, fins_rad: Sequence[float], seq: int, *, fin_limit_rad: float | None = None) -> bytes:
         """Encode FIN_POS (id 0x102); same rules as `encode_fin_cmd`.
 
-        ``seq`` is the seq of the last FIN_CMD applied.
+        Parameters
+        ----------
+        fins_rad : sequence of 4 float
+            fin1..fin4 measured positions, rad.
+        seq : int
+            seq of the last FIN_CMD applied.
+        fin_limit_rad : float, optional
+            Refuse any |fin| above this; default the encoding range ±0.2047 rad.
+
+        Returns
+        -------
+        bytes
+            The 8 data bytes, CRC in byte 7.
+
+        Raises
+        ------
+        ValueError
+            NaN, inf or a fin beyond the limit (nothing is clamped), or a bad seq.
         """
         return self._encode_fins(self._fin_pos, fins_rad, seq, fin_limit_rad)
 
-    def _decode_fins_u(self, u: int, raw_limit: int) -> FinFrame | None:
-        """Fins from the frame as an int; None when any |raw fin| > raw_limit."""
+    def unpack_fins(self, u: int, raw_limit: int) -> FinFrame | None:
+        """The fins in a FIN_CMD or FIN_POS frame read as one integer (the receiver's per-frame path).
+
+        Parameters
+        ----------
+        u : int
+            The 8 data bytes as a little-endian integer.
+        raw_limit : int
+            Largest plausible |raw fin| (see `fin_raw_limit`).
+
+        Returns
+        -------
+        FinFrame or None
+            None when any |raw fin| > ``raw_limit``.
+        """
         mask = self._fin_mask
         sign = self._fin_sign
         wrap = self._fin_wrap
@@ -530,10 +547,26 @@ class FrameCodec:
         return FinFrame(tuple(fins), (u >> self._fin_seq) & 0xFF)  # type: ignore[arg-type]
 
     def decode_fin_frame(self, data: bytes | bytearray) -> FinFrame:
-        """Unpack FIN_CMD or FIN_POS without integrity checks (see `FrameReceiver`)."""
+        """Unpack FIN_CMD or FIN_POS without integrity checks (see `FrameReceiver`).
+
+        Parameters
+        ----------
+        data : bytes-like
+            The 8 data bytes.
+
+        Returns
+        -------
+        FinFrame
+            The fins and seq as the frame holds them.
+
+        Raises
+        ------
+        ValueError
+            Not 8 bytes.
+        """
         self._check_length(data, "FIN_CMD/FIN_POS")
         # raw_limit = the field mask: no raw value is beyond it, so never None
-        return cast(FinFrame, self._decode_fins_u(int.from_bytes(data, "little"), self._fin_mask))
+        return cast(FinFrame, self.unpack_fins(int.from_bytes(data, "little"), self._fin_mask))
 
     # -- NODE_STATUS -----------------------------------------------------------
     def encode_node_status(self, node: int, uptime_s: int, state: int, seq: int) -> bytes:
@@ -549,6 +582,16 @@ class FrameCodec:
             `NodeState` 0..3.
         seq : int
             Frame counter 0..255.
+
+        Returns
+        -------
+        bytes
+            The 8 data bytes, CRC in byte 7.
+
+        Raises
+        ------
+        ValueError
+            Not an ICD node or state, or a value outside its signal.
         """
         layout = self._node_status[node_status_id(node)]
         uptime_s = operator.index(uptime_s)
@@ -563,6 +606,18 @@ class FrameCodec:
     def decode_node_status(self, arbitration_id: int, data: bytes | bytearray) -> NodeStatus:
         """Unpack NODE_STATUS without integrity checks (see `FrameReceiver`).
 
+        Parameters
+        ----------
+        arbitration_id : int
+            The frame's identifier, ``node_status_id(node)``.
+        data : bytes-like
+            The 8 data bytes.
+
+        Returns
+        -------
+        NodeStatus
+            The status as the frame holds it.
+
         Raises
         ------
         ValueError
@@ -572,12 +627,26 @@ class FrameCodec:
             raise ValueError(f"{arbitration_id:#x} is not a NODE_STATUS identifier")
         self._check_length(data, "NODE_STATUS")
         u = int.from_bytes(data, "little")
-        status = self._decode_node_u(arbitration_id, u)
+        status = self.unpack_node_status(arbitration_id, u)
         if status is None:
             raise ValueError(f"NODE_STATUS state {_unsigned(u, self._n_state)} is not a NodeState (0..3)")
         return status
 
-    def _decode_node_u(self, arbitration_id: int, u: int) -> NodeStatus | None:
+    def unpack_node_status(self, arbitration_id: int, u: int) -> NodeStatus | None:
+        """The status in a NODE_STATUS frame read as one integer (the receiver's per-frame path).
+
+        Parameters
+        ----------
+        arbitration_id : int
+            A NODE_STATUS identifier (one of `node_status_ids`).
+        u : int
+            The 8 data bytes as a little-endian integer.
+
+        Returns
+        -------
+        NodeStatus or None
+            None when the state is not a `NodeState`.
+        """
         state = _unsigned(u, self._n_state)
         if state > NodeState.FAULT:
             return None
@@ -590,157 +659,86 @@ class FrameCodec:
 
 
 def load_codec(dbc_path: str | Path = DBC_PATH) -> FrameCodec:
-    """Load a DBC with cantools and compile a `FrameCodec` (startup only)."""
+    """Load a DBC with cantools and compile a `FrameCodec` (startup only).
+
+    Parameters
+    ----------
+    dbc_path : str or Path, optional
+        The DBC; default the project's ``configs/pitch_axis.dbc``.
+
+    Returns
+    -------
+    FrameCodec
+        A new codec of that DBC.
+
+    Raises
+    ------
+    FileNotFoundError
+        No such file.
+    ValueError
+        The DBC does not describe the ICD's frames (see `FrameCodec`).
+    """
+    import cantools  # here, not at import: parsing is a start-up cost, paid by who needs frames
+
     path = Path(dbc_path)
     if not path.is_file():
         raise FileNotFoundError(f"DBC file {path} not found (the ICD's CAN definition)")
     return FrameCodec(cantools.database.load_file(str(path)))
 
 
-#: The codec of configs/pitch_axis.dbc, loaded once at import.
-CODEC = load_codec()
-FIN_ENCODING_LIMIT_RAD = CODEC.fin_encoding_limit_rad
-FIN_QUANTUM_RAD = CODEC.fin_quantum_rad
-
-encode_gyro_pitch_rate = CODEC.encode_gyro_pitch_rate
-decode_gyro_pitch_rate = CODEC.decode_gyro_pitch_rate
-encode_fin_cmd = CODEC.encode_fin_cmd
-encode_fin_pos = CODEC.encode_fin_pos
-decode_fin_frame = CODEC.decode_fin_frame
-encode_node_status = CODEC.encode_node_status
-decode_node_status = CODEC.decode_node_status
+_icd_codec: FrameCodec | None = None
 
 
-class FrameReceiver:
-    """Checked receive path for a set of message ids; counts what it drops.
+def icd_codec() -> FrameCodec:
+    """The codec of the shipped DBC (configs/pitch_axis.dbc), loaded on the first call.
 
-    For each frame, in order: unknown id -> ``unknown_id``; dlc != 8 ->
-    ``length``; CRC mismatch -> ``crc``; seq equal to the last accepted seq of
-    that id -> ``stale_counter`` (alive counters only: not FIN_CMD and FIN_POS,
-    whose seq is an echo, see `ECHO_SEQ_IDS`); value out of range -> ``range``.
-    An accepted alive-counter frame whose seq is not last + 1 (mod 256) also
-    counts a ``seq_gap`` and adds the number of frames skipped to
-    ``frames_lost``. Only accepted frames
-    update the last seq, so a dropped frame shows up as a gap afterwards.
-    Limits are inclusive and compared on the raw integers, so a frame carrying
-    exactly the limit passes.
-
-    Parameters
-    ----------
-    message_ids : iterable of int
-        Identifiers this receiver handles (GYRO_PITCH_RATE_ID, FIN_CMD_ID,
-        FIN_POS_ID, node_status_id(node)); every other id is ``unknown_id``.
-    max_pitch_rate_rad_s : float
-        Largest plausible |pitch rate|; default 20 rad/s.
-    fin_limit_rad : float
-        Largest plausible |fin| in FIN_CMD/FIN_POS; default the encoding
-        range 0.2047 rad (only raw -2048 = -0.2048 rad exceeds it).
-    codec : FrameCodec
-        Layout to decode with; default the project DBC.
+    Returns
+    -------
+    FrameCodec
+        The same object on every call.
     """
+    global _icd_codec
+    if _icd_codec is None:
+        _icd_codec = load_codec()
+    return _icd_codec
 
-    def __init__(
-        self,
-        message_ids: Iterable[int],
-        *,
-        max_pitch_rate_rad_s: float = DEFAULT_MAX_PITCH_RATE_RAD_S,
-        fin_limit_rad: float | None = None,
-        codec: FrameCodec = CODEC,
-    ) -> None:
-        if not (max_pitch_rate_rad_s > 0.0 and math.isfinite(max_pitch_rate_rad_s)):
-            raise ValueError(f"max_pitch_rate_rad_s = {max_pitch_rate_rad_s!r} must be finite and > 0")
-        if fin_limit_rad is None:
-            fin_limit_rad = codec.fin_encoding_limit_rad
-        if not (fin_limit_rad > 0.0 and math.isfinite(fin_limit_rad)):
-            raise ValueError(f"fin_limit_rad = {fin_limit_rad!r} must be finite and > 0")
-        self.max_pitch_rate_rad_s = float(max_pitch_rate_rad_s)
-        self.fin_limit_rad = float(fin_limit_rad)
-        self._codec = codec
-        self._rate_raw_limit = _raw_limit(self.max_pitch_rate_rad_s, codec._g_rate)
-        self._fin_raw_limit = _raw_limit(self.fin_limit_rad, codec._fins[0])
-        decoders: dict[int, tuple[int, int, Callable[[int, int], GyroSample | FinFrame | NodeStatus | None]]] = {
-            GYRO_PITCH_RATE_ID: (codec._gyro.crc_seed, codec._g_seq, self._checked_gyro),
-            FIN_CMD_ID: (codec._fin_cmd.crc_seed, codec._fin_seq, self._checked_fins),
-            FIN_POS_ID: (codec._fin_pos.crc_seed, codec._fin_seq, self._checked_fins),
-        }
-        for frame_id, layout in codec._node_status.items():
-            decoders[frame_id] = (layout.crc_seed, codec._n_seq, self._checked_node)
-        self._routes = {}
-        for frame_id in message_ids:
-            if frame_id not in decoders:
-                raise ValueError(
-                    f"message id {frame_id!r} is not in the ICD; known: "
-                    + ", ".join(f"{i:#x}" for i in decoders)
-                )
-            self._routes[frame_id] = decoders[frame_id]
-        self._last_seq: dict[int, int] = {}
-        self._counts = dict.fromkeys(("accepted", *REJECTION_KINDS, "seq_gap", "frames_lost"), 0)
 
-    def _checked_gyro(self, frame_id: int, u: int) -> GyroSample | None:
-        return self._codec._decode_gyro_u(u, self._rate_raw_limit)
+#: Module attributes made from `icd_codec` on first access: name -> the codec's attribute
+#: (None: the codec itself).
+_FROM_ICD_CODEC = {
+    "CODEC": None,
+    "FIN_ENCODING_LIMIT_RAD": "fin_encoding_limit_rad",
+    "FIN_QUANTUM_RAD": "fin_quantum_rad",
+    "encode_gyro_pitch_rate": "encode_gyro_pitch_rate",
+    "decode_gyro_pitch_rate": "decode_gyro_pitch_rate",
+    "encode_fin_cmd": "encode_fin_cmd",
+    "encode_fin_pos": "encode_fin_pos",
+    "decode_fin_frame": "decode_fin_frame",
+    "encode_node_status": "encode_node_status",
+    "decode_node_status": "decode_node_status",
+}
 
-    def _checked_fins(self, frame_id: int, u: int) -> FinFrame | None:
-        return self._codec._decode_fins_u(u, self._fin_raw_limit)
+if TYPE_CHECKING:  # declared for the type checker; made by __getattr__
+    from collections.abc import Callable
 
-    def _checked_node(self, frame_id: int, u: int) -> NodeStatus | None:
-        return self._codec._decode_node_u(frame_id, u)
+    CODEC: FrameCodec
+    FIN_ENCODING_LIMIT_RAD: float
+    FIN_QUANTUM_RAD: float
+    encode_gyro_pitch_rate: Callable[..., bytes]
+    decode_gyro_pitch_rate: Callable[[bytes | bytearray], GyroSample]
+    encode_fin_cmd: Callable[..., bytes]
+    encode_fin_pos: Callable[..., bytes]
+    decode_fin_frame: Callable[[bytes | bytearray], FinFrame]
+    encode_node_status: Callable[[int, int, int, int], bytes]
+    decode_node_status: Callable[[int, bytes | bytearray], NodeStatus]
 
-    def accept(
-        self, arbitration_id: int, data: bytes | bytearray, is_extended_id: bool = False
-    ) -> GyroSample | FinFrame | NodeStatus | None:
-        """Check one received frame.
 
-        Parameters
-        ----------
-        arbitration_id : int
-        data : bytes-like
-            The frame's data bytes (``len(data)`` is the dlc).
-        is_extended_id : bool
-            29-bit frames are never ICD frames (``unknown_id``).
-
-        Returns
-        -------
-        GyroSample, FinFrame, NodeStatus or None
-            The typed value, or None when the frame was dropped (and counted).
-        """
-        counts = self._counts
-        route = None if is_extended_id else self._routes.get(arbitration_id)
-        if route is None:
-            counts["unknown_id"] += 1
-            return None
-        if len(data) != FRAME_LENGTH_BYTES:
-            counts["length"] += 1
-            return None
-        crc_seed, seq_bit, checked = route
-        table = _CRC_TABLE
-        crc = crc_seed
-        for i in range(7):
-            crc = table[crc ^ data[i]]
-        if crc ^ _CRC_XOROUT != data[7]:
-            counts["crc"] += 1
-            return None
-        u = int.from_bytes(data, "little")
-        seq = (u >> seq_bit) & 0xFF
-        last = self._last_seq.get(arbitration_id)
-        alive = arbitration_id not in ECHO_SEQ_IDS
-        if seq == last and alive:
-            counts["stale_counter"] += 1
-            return None
-        value = checked(arbitration_id, u)
-        if value is None:
-            counts["range"] += 1
-            return None
-        if alive and last is not None and seq != (last + 1) & 0xFF:
-            counts["seq_gap"] += 1
-            counts["frames_lost"] += (seq - last - 1) & 0xFF
-        self._last_seq[arbitration_id] = seq
-        counts["accepted"] += 1
-        return value
-
-    def counters(self) -> dict[str, int]:
-        """Copy of the counters: accepted, each rejection kind, seq_gap, frames_lost."""
-        return dict(self._counts)
-
-    def last_seq(self, arbitration_id: int) -> int | None:
-        """seq of the last accepted frame of ``arbitration_id`` (None before the first)."""
-        return self._last_seq.get(arbitration_id)
+def __getattr__(name: str) -> Any:
+    """``CODEC``, ``FIN_QUANTUM_RAD``, ``encode_fin_cmd``, ...: loads the DBC on the first of them (PEP 562)."""
+    if name not in _FROM_ICD_CODEC:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    attribute = _FROM_ICD_CODEC[name]
+    codec = icd_codec()
+    value = codec if attribute is None else getattr(codec, attribute)
+    globals()[name] = value  # from now on a plain module attribute
+    return value
