@@ -16,7 +16,7 @@ import json
 import logging
 import time
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 from flightsw.app.config import FlightConfig
 from flightsw.app.flight_log import FlightLogWriter
@@ -26,7 +26,7 @@ from flightsw.control.modes import Mode, ModeRules
 from flightsw.control.pitch_loop import PitchLoop
 from flightsw.devices.can_bus import open_bus
 from flightsw.devices.can_link import CanDeviceLink
-from flightsw.devices.link import NodeId, NodeState, NodeStatus
+from flightsw.devices.link import DeviceLink, NodeId, NodeState
 from flightsw.timing.clocks import Clock, TriggerClock, WallClock
 from flightsw.timing.executive import Executive, RateGroup
 
@@ -36,63 +36,6 @@ _log = logging.getLogger("flightsw")
 NODE_STATUS_TIMEOUT_S = 3.0
 #: What the health monitor watches for freshness: two nodes' NODE_STATUS, the servos' FIN_POS.
 _FRESHNESS_SOURCES = ("gyro", "fin servos", "fin positions")
-
-
-class DeviceLink(Protocol):
-    """What the wiring needs of a device link: `CanDeviceLink` or `MavlinkHilLink`."""
-
-    provides_fin_position: bool
-    fin_position_rx_ns: int
-    node_status: dict[int, tuple[NodeStatus, int]]
-    rejection_kinds: tuple[str, ...]  # the counters that are rejected input
-    fin_quantum_rad: float            # resolution of a fin command on the wire (0: none)
-    kind: str                         # "CAN" or "HIL", in the health texts
-
-    def wait_for_sample(self, timeout_s: float) -> bool:
-        """Block until a new accepted gyro sample is in, or one is waiting (the gyro clock's trigger).
-
-        Parameters
-        ----------
-        timeout_s : float
-            Longest wait, s.
-
-        Returns
-        -------
-        bool
-            True when a sample came, False on the timeout.
-        """
-        ...
-
-    def send_fcc_status(self, uptime_s: int, state: int) -> bool:
-        """Send the FCC's own NODE_STATUS.
-
-        Parameters
-        ----------
-        uptime_s : int
-            Seconds since start.
-        state : int
-            A ``NodeState`` value.
-
-        Returns
-        -------
-        bool
-            False when the frame could not be sent (counted by the link).
-        """
-        ...
-
-    def counters(self) -> dict[str, int]:
-        """The link's counters: accepted samples, each kind of rejection, lost samples, send errors.
-
-        Returns
-        -------
-        dict of str to int
-            Totals since start.
-        """
-        ...
-
-    def close(self) -> None:
-        """Release the bus or socket."""
-        ...
 
 
 class HealthMonitor:

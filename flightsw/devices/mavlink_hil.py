@@ -6,9 +6,8 @@ HIL_ACTUATOR_CONTROLS (``controls[0..3]`` = fin deflections / fin limit,
 ``time_usec`` = the sample's, ``flags`` bit 0 = lockstep), on its own endpoint
 (default ``udpin:127.0.0.1:4560``), never the ground link (icd.md).
 
-:class:`MavlinkHilLink` has the same face as
-:class:`~flightsw.devices.can_link.CanDeviceLink` (``poll``, ``wait_for_sample``,
-``take_sample``, ``send_fin_cmd``, ``counters`` ...), so the pitch loop, the
+:class:`MavlinkHilLink` is a :class:`~flightsw.devices.link.DeviceLink`, like
+:class:`~flightsw.devices.can_link.CanDeviceLink`, so the pitch loop, the
 clocks and the control core do not know which transport they fly on.
 
 Checks on every HIL_SENSOR, each rejection counted: garbage and bad CRC
@@ -18,19 +17,19 @@ Checks on every HIL_SENSOR, each rejection counted: garbage and bad CRC
 
 from __future__ import annotations
 
-import errno
 import logging
 import math
 import os
 import select
 import socket
 import time
+from collections.abc import Callable, Sequence
 
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from flightsw.devices.link import GyroSample, NodeId, NodeState, NodeStatus  # noqa: E402
+from flightsw.devices.link import DeviceLink, GyroSample, NodeId, NodeState, NodeStatus  # noqa: E402
 
 _log = logging.getLogger(__name__)
 
@@ -72,26 +71,48 @@ def parse_hil_url(url: str) -> tuple[str, int]:
     return host, int(port)
 
 
-class MavlinkHilLink:
-    """HIL_SENSOR in, HIL_ACTUATOR_CONTROLS out, on one UDP socket."""
+class MavlinkHilLink(DeviceLink):
+    """HIL_SENSOR in, HIL_ACTUATOR_CONTROLS out, on one UDP socket (see module docstring).
 
-    #: Counters that are rejected input (seq_gap, send_errors and other_messages are not).
-    rejection_kinds: tuple[str, ...] = ("garbage", "nan", "range", "not_updated", "stale_counter")
-    #: Name of the link in the health texts.
-    kind: str = "HIL"
+    Parameters
+    ----------
+    url : str
+        The endpoint to listen on, ``udpin:HOST:PORT``.
+    max_pitch_rate_rad_s : float
+        Plausibility limit on |ygyro|; beyond it a sample is counted as ``range``.
+    fin_limit_rad : float
+        The fin limit: ``controls[i]`` = fin / fin_limit_rad.
+    sample_time_s : float
+        The gyro's sample time: a sample's seq is ``time_usec`` in these steps, mod 256.
+    lockstep : bool, optional
+        Set HIL_ACTUATOR_CONTROLS' lockstep flag (the simulator waits for each answer).
+    system_id, component_id : int, optional
+        The flight software's MAVLink address.
+    clock_ns : callable, optional
+        Monotonic time in ns (default ``time.monotonic_ns``).
+
+    Attributes
+    ----------
+    datagrams_read : int
+        UDP datagrams received, whatever they held.
+    """
+
+    rejection_kinds = ("garbage", "nan", "range", "not_updated", "stale_counter")
+    kind = "HIL"
     #: HIL_ACTUATOR_CONTROLS carries floats: the command goes out as computed.
     fin_quantum_rad: float = 0.0
-
     provides_fin_position = False  # PX4's HIL convention has no servo feedback
 
     def __init__(self, url: str, *, max_pitch_rate_rad_s: float, fin_limit_rad: float,
                  sample_time_s: float, lockstep: bool = True, system_id: int = 1,
-                 component_id: int = 1) -> None:
+                 component_id: int = 1, clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
+        super().__init__(clock_ns)
         host, port = parse_hil_url(url)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.sock.bind((host, port))
         self.sock.setblocking(False)
+        self._readable = (self.sock,)
         self._peer: tuple[str, int] | None = None
         self._mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._mav.robust_parsing = True
@@ -99,68 +120,71 @@ class MavlinkHilLink:
         self.fin_limit_rad = fin_limit_rad
         self._period_us = sample_time_s * 1e6
         self._flags = LOCKSTEP_FLAG if lockstep else 0
-        self.sample: GyroSample | None = None
-        self.sample_timestamp_s = 0.0
-        self.sample_time_usec = 0
-        self._taken_time_usec = 0
-        self._fresh = False
-        self.fin_position = None          # no FIN_POS over this transport
-        self.fin_position_rx_ns = 0
-        self.node_status: dict[int, tuple[NodeStatus, int]] = {}
         self._counts = dict.fromkeys(("accepted", *self.rejection_kinds, "seq_gap", "send_errors",
                                       "other_messages"), 0)
         self.datagrams_read = 0
 
     # -- receive ---------------------------------------------------------------
-    def _read_datagrams(self) -> bool:
-        """Parse every queued datagram; True if a new accepted sample arrived."""
-        new = False
-        while True:
-            try:
-                data, peer = self.sock.recvfrom(MAX_DATAGRAM)
-            except BlockingIOError:
-                return new
-            except OSError as exc:
-                if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
-                    return new
-                raise
-            self.datagrams_read += 1
-            arrival = time.time()
-            messages, errors = parse_datagram(self._mav, data)
-            self._counts["garbage"] += errors
-            for msg in messages:
-                mtype = msg.get_type()
-                if mtype == "HIL_SENSOR":
-                    self._peer = peer
-                    new |= self._accept_sensor(msg, arrival)
-                elif mtype == "HEARTBEAT":
-                    if self._peer is None:
-                        self._peer = peer
-                        self._send_heartbeat()  # answer at once: a lockstep simulator waits for it
-                    self._peer = peer
-                    now = time.monotonic_ns()
-                    for node in (NodeId.GYRO, NodeId.FIN_SERVOS):
-                        self.node_status[int(node)] = (
-                            NodeStatus(int(node), 0, int(NodeState.OPERATIONAL), 0), now)
-                else:
-                    self._counts["other_messages"] += 1
+    def _receive(self, timeout_s: float) -> bool:
+        """Read and check one datagram; see `DeviceLink._receive`.
 
-    def _accept_sensor(self, msg, arrival_s: float) -> bool:
+        Parameters
+        ----------
+        timeout_s : float
+            Longest wait for a datagram, s.
+
+        Returns
+        -------
+        bool
+            False when no datagram came within ``timeout_s``.
+        """
+        if timeout_s > 0.0:
+            ready, _, _ = select.select(self._readable, (), (), timeout_s)
+            if not ready:
+                return False
+        try:
+            data, peer = self.sock.recvfrom(MAX_DATAGRAM)
+        except BlockingIOError:
+            # Readable yet empty is no timeout: the caller waits on. Without a wait, nothing is queued.
+            return timeout_s > 0.0
+        self.datagrams_read += 1
+        arrival = time.time()
+        messages, errors = parse_datagram(self._mav, data)
+        self._counts["garbage"] += errors
+        for msg in messages:
+            mtype = msg.get_type()
+            if mtype == "HIL_SENSOR":
+                self._peer = peer
+                self._accept_sensor(msg, arrival)
+            elif mtype == "HEARTBEAT":
+                if self._peer is None:
+                    self._peer = peer
+                    self._send_heartbeat()  # answer at once: a lockstep simulator waits for it
+                self._peer = peer
+                now = self._clock_ns()
+                for node in (NodeId.GYRO, NodeId.FIN_SERVOS):
+                    self.node_status[int(node)] = (
+                        NodeStatus(int(node), 0, int(NodeState.OPERATIONAL), 0), now)
+            else:
+                self._counts["other_messages"] += 1
+        return True
+
+    def _accept_sensor(self, msg, arrival_s: float) -> None:
         counts = self._counts
         rate = msg.ygyro
         if not math.isfinite(rate):
             counts["nan"] += 1
-            return False
+            return
         if abs(rate) > self.max_pitch_rate_rad_s:
             counts["range"] += 1
-            return False
+            return
         if not msg.fields_updated & YGYRO_UPDATED:
             counts["not_updated"] += 1
-            return False
+            return
         t_us = msg.time_usec
         if self.sample is not None and t_us <= self.sample_time_usec:
             counts["stale_counter"] += 1
-            return False
+            return
         steps = round(t_us / self._period_us)
         if self.sample is not None and steps - round(self.sample_time_usec / self._period_us) > 1:
             counts["seq_gap"] += 1
@@ -169,45 +193,45 @@ class MavlinkHilLink:
         self.sample_time_usec = t_us
         self.sample_timestamp_s = arrival_s
         self._fresh = True
-        return True
-
-    def poll(self) -> int:
-        """Read everything queued without blocking; returns datagrams read."""
-        before = self.datagrams_read
-        self._read_datagrams()
-        return self.datagrams_read - before
-
-    def wait_for_sample(self, timeout_s: float) -> bool:
-        if self._fresh:
-            return True
-        deadline = time.monotonic() + timeout_s
-        while True:
-            remaining = deadline - time.monotonic()
-            ready, _, _ = select.select((self.sock,), (), (), remaining if remaining > 0 else 0.0)
-            if ready and self._read_datagrams():
-                return True
-            if remaining <= 0:
-                return self._fresh
-
-    def take_sample(self):
-        if not self._fresh:
-            return None, 0.0
-        self._fresh = False
-        self._taken_time_usec = self.sample_time_usec
-        return self.sample, self.sample_timestamp_s
 
     # -- send ------------------------------------------------------------------
-    def send_fin_cmd(self, fins_rad, seq: int) -> bool:
-        """HIL_ACTUATOR_CONTROLS answering the sample the command was computed from."""
+    def send_fin_cmd(self, fins_rad: Sequence[float], seq: int) -> bool:
+        """HIL_ACTUATOR_CONTROLS answering the sample the command was computed from.
+
+        Parameters
+        ----------
+        fins_rad : sequence of 4 float
+            fin1..fin4, rad; sent as ``controls[0..3]`` = fin / fin limit.
+        seq : int
+            Unused: the answer carries the taken sample's ``time_usec`` instead.
+
+        Returns
+        -------
+        bool
+            False before the simulator is known, or when the socket refused it (counted).
+        """
         if self._peer is None:
             return False
         limit = self.fin_limit_rad
         controls = [f / limit for f in fins_rad] + [0.0] * 12
-        return self._send(self._mav.hil_actuator_controls_encode(self._taken_time_usec, controls, 0,
+        return self._send(self._mav.hil_actuator_controls_encode(self.taken_time_usec, controls, 0,
                                                                  self._flags))
 
     def send_fcc_status(self, uptime_s: int, state: int) -> bool:
-        """NODE_STATUS's counterpart here: a HEARTBEAT to the simulator (once it is known)."""
+        """NODE_STATUS's counterpart here: a HEARTBEAT to the simulator (once it is known).
+
+        Parameters
+        ----------
+        uptime_s : int
+            Unused (HEARTBEAT carries no uptime).
+        state : int
+            Unused (the heartbeat says MAV_STATE_ACTIVE).
+
+        Returns
+        -------
+        bool
+            False before the simulator is known, or when the socket refused it (counted).
+        """
         return self._send_heartbeat()
 
     def _send_heartbeat(self) -> bool:
@@ -227,7 +251,15 @@ class MavlinkHilLink:
             return False
 
     def counters(self) -> dict[str, int]:
+        """A copy of the counters.
+
+        Returns
+        -------
+        dict of str to int
+            accepted, each of `rejection_kinds`, seq_gap, send_errors, other_messages.
+        """
         return dict(self._counts)
 
     def close(self) -> None:
+        """Close the socket."""
         self.sock.close()

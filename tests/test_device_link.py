@@ -1,0 +1,94 @@
+"""The DeviceLink contract: the receive loops written once, on a scripted transport (no bus)."""
+
+from __future__ import annotations
+
+from collections import deque
+
+import pytest
+
+from flightsw.devices.link import DeviceLink, GyroSample
+
+
+class ScriptedLink(DeviceLink):
+    """A transport whose input is a queue of items: a GyroSample, or anything else (not a sample)."""
+
+    kind = "TEST"
+    rejection_kinds = ()
+    provides_fin_position = False
+    fin_quantum_rad = 0.0
+
+    def __init__(self, clock):
+        super().__init__(clock_ns=clock.now_ns)
+        self.clock = clock
+        self.queue: deque = deque()
+        self.waits: list[float] = []
+
+    def _receive(self, timeout_s):
+        if not self.queue:
+            self.waits.append(timeout_s)
+            self.clock.t_ns += int(timeout_s * 1e9)  # the wait runs out
+            return False
+        item = self.queue.popleft()
+        if isinstance(item, GyroSample):
+            self.sample, self.sample_timestamp_s, self._fresh = item, float(item.seq), True
+        return True
+
+    def send_fin_cmd(self, fins_rad, seq):
+        return True
+
+    def send_fcc_status(self, uptime_s, state):
+        return True
+
+    def counters(self):
+        return {}
+
+    def close(self):
+        pass
+
+
+class SimulatedClock:
+    def __init__(self):
+        self.t_ns = 0
+
+    def now_ns(self):
+        return self.t_ns
+
+
+def sample(seq):
+    return GyroSample(0.01 * seq, seq, True, False, False)
+
+
+@pytest.fixture
+def link():
+    return ScriptedLink(SimulatedClock())
+
+
+def test_a_transport_must_implement_the_primitives():
+    class Half(DeviceLink):
+        def _receive(self, timeout_s):
+            return False
+
+    with pytest.raises(TypeError, match="abstract"):
+        Half()  # type: ignore[abstract]
+
+
+def test_wait_takes_other_input_on_the_way_and_the_newest_sample_wins(link):
+    link.queue.extend(["node status", "fin position", sample(1), "node status", sample(2)])
+    assert link.wait_for_sample(0.01)
+    assert not link.queue  # everything queued behind the first sample was taken in
+    assert link.take_sample() == (sample(2), 2.0)
+    assert link.take_sample() == (None, 0.0)  # once
+
+
+def test_wait_times_out_at_its_deadline(link):
+    link.queue.append("node status")
+    assert not link.wait_for_sample(0.01)
+    assert link.waits == [pytest.approx(0.01)]  # the whole timeout, once
+    assert link.take_sample() == (None, 0.0)
+
+
+def test_a_sample_not_yet_taken_releases_at_once(link):
+    link.queue.append(sample(7))
+    assert link.poll() == 1
+    assert link.wait_for_sample(0.01) and link.waits == [0.0]  # only poll's empty read
+    assert link.take_sample()[0] == sample(7)
