@@ -1,7 +1,8 @@
 """The simulated devices over MAVLink instead of CAN: PX4's HIL convention (icd.md).
 
-:class:`MavlinkDeviceFrames` has the face of :class:`hil.sim_node.DeviceFrames`,
-so the simulator node's lockstep and real-time loops run unchanged:
+:class:`MavlinkDeviceFrames` is a :class:`hil.sim_link.SimDeviceLink` like
+:class:`hil.sim_node.DeviceFrames`, so the simulator node's lockstep and
+real-time loops run unchanged:
 
 * a gyro sample goes out as HIL_SENSOR (``ygyro`` = pitch rate, ``time_usec`` =
   simulation time of the sample; over-range or faulty samples go out with the
@@ -29,6 +30,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from flightsw.devices.link import FinFrame, NodeState, NodeStatus  # noqa: E402
 from flightsw.devices.mavlink_hil import YGYRO_UPDATED, parse_datagram  # noqa: E402
+from hil.sim_link import SimDeviceLink  # noqa: E402
 
 DEFAULT_SIM_URL = "udpout:127.0.0.1:4560"
 SIM_SYSTEM_ID = 2
@@ -42,19 +44,17 @@ def parse_sim_url(url: str) -> tuple[str, int]:
     return host, int(port)
 
 
-class _NoCounterCheck:
-    """Stands where DeviceFrames has its CAN FrameReceiver: MAVLink answers carry time, not a counter."""
+class MavlinkDeviceFrames(SimDeviceLink):
+    """HIL_SENSOR out, HIL_ACTUATOR_CONTROLS in, on one UDP socket (see module docstring).
 
-    @staticmethod
-    def last_seq(_frame_id):
-        return None
-
-
-class MavlinkDeviceFrames:
-    """HIL_SENSOR out, HIL_ACTUATOR_CONTROLS in, on one UDP socket (see module docstring)."""
+    Real time needs no seq offset (the base's `realtime_seq_offset`, 0): an
+    answer's seq is made from the ``time_usec`` it echoes, so a command from
+    before the start cannot pass for the answer to sample 0.
+    """
 
     def __init__(self, url: str, *, sample_time_s: float, fin_limit_rad: float,
                  clock_ns=time.monotonic_ns) -> None:
+        super().__init__(clock_ns)
         self.dest = parse_sim_url(url)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1" if self.dest[0].startswith("127.") else "", 0))
@@ -63,14 +63,7 @@ class MavlinkDeviceFrames:
         self._mav.robust_parsing = True
         self._sample_us = sample_time_s * 1e6
         self.fin_limit_rad = fin_limit_rad
-        self._clock_ns = clock_ns
-        self.receiver = _NoCounterCheck()
         self._last_packet = b""
-        self._boot_ns = clock_ns()
-        self.send_errors = 0
-        self.fcc_status = None
-        self.fcc_status_rx_ns = 0
-        self.fcc_heard_ns = 0
         self._counts = {"accepted": 0, "garbage": 0, "other_messages": 0}
 
     def _send(self, packet: bytes) -> bool:
@@ -128,10 +121,8 @@ class MavlinkDeviceFrames:
                 self._counts["other_messages"] += 1
         return frame, rx_ns
 
-    def counters(self) -> dict[str, int]:
-        out = dict(self._counts)
-        out["send_errors"] = self.send_errors
-        return out
+    def _rx_counters(self) -> dict[str, int]:
+        return dict(self._counts)
 
     def shutdown(self) -> None:
         self.sock.close()

@@ -63,6 +63,7 @@ from flightsw.devices.can_bus import BusUnavailableError, choose_default_bus, op
 from flightsw.devices.can_codec import FIN_CMD_ID, FIN_POS_ID, GYRO_PITCH_RATE_ID, icd_codec, node_status_id
 from flightsw.devices.can_receiver import FrameReceiver
 from flightsw.devices.link import NodeId, NodeState
+from hil.sim_link import SimDeviceLink
 from sim.plant import Plant
 
 __all__ = ["SimOptions", "SimNode", "DeviceFrames", "TruthRecorder", "StartupTimeout",
@@ -129,7 +130,7 @@ class SimOptions:
 
 
 # ---------------------------------------------------------------------------------- bus side
-class DeviceFrames:
+class DeviceFrames(SimDeviceLink):
     """The two simulated devices' frames on one bus: encode and send, receive and check.
 
     Sends GYRO_PITCH_RATE (node 2), FIN_POS (node 3) and NODE_STATUS of both;
@@ -139,17 +140,13 @@ class DeviceFrames:
     """
 
     def __init__(self, bus: can.BusABC, clock_ns=time.monotonic_ns) -> None:
+        super().__init__(clock_ns)
         self.bus = bus
-        self._clock_ns = clock_ns
         self._codec = icd_codec()
         self.receiver = FrameReceiver((FIN_CMD_ID, node_status_id(NodeId.FCC)), codec=self._codec)
         self._gyro_msg = can.Message(arbitration_id=GYRO_PITCH_RATE_ID, is_extended_id=False, dlc=8)
         self._pos_msg = can.Message(arbitration_id=FIN_POS_ID, is_extended_id=False, dlc=8)
         self._status_seq = {NodeId.GYRO: 0, NodeId.FIN_SERVOS: 0}
-        self.send_errors = 0
-        self.fcc_status = None          # last NodeStatus of the FCC
-        self.fcc_status_rx_ns = 0
-        self.fcc_heard_ns = 0           # last frame of any kind from the FCC
 
     def _send(self, msg: can.Message) -> bool:
         try:
@@ -206,10 +203,14 @@ class DeviceFrames:
         self.fcc_status, self.fcc_status_rx_ns = value, rx_ns
         return None, rx_ns
 
-    def counters(self) -> dict[str, int]:
-        out = self.receiver.counters()
-        out["send_errors"] = self.send_errors
-        return out
+    def _rx_counters(self) -> dict[str, int]:
+        return self.receiver.counters()
+
+    def realtime_seq_offset(self) -> int:
+        """Past the last FIN_CMD seq heard: a command the flight software repeats from before
+        the start (same seq) must not pass for the answer to sample 0."""
+        heard = self.receiver.last_seq(FIN_CMD_ID)
+        return 0 if heard is None else (heard + 1) & 0xFF
 
     def shutdown(self) -> None:
         self.bus.shutdown()
@@ -308,13 +309,14 @@ class SimNode:
     cfg : AirframeConfig
         Airframe config (with any overrides already merged).
     options : SimOptions
-    frames : DeviceFrames or hil.sim_mavlink.MavlinkDeviceFrames
-        The devices' side of the transport: CAN frames on a bus, or PX4-style HIL MAVLink.
+    frames : SimDeviceLink
+        The devices' side of the transport: CAN frames on a bus (`DeviceFrames`), or PX4-style
+        HIL MAVLink (`hil.sim_mavlink.MavlinkDeviceFrames`).
     progress : callable(sim_time_s, duration_s or None), optional
         Called at most every PROGRESS_INTERVAL_S of wall time.
     """
 
-    def __init__(self, cfg: AirframeConfig, options: SimOptions, frames, progress=None) -> None:
+    def __init__(self, cfg: AirframeConfig, options: SimOptions, frames: SimDeviceLink, progress=None) -> None:
         options.check()
         self.cfg = cfg
         self.options = options
@@ -350,8 +352,7 @@ class SimNode:
         self._stop = False
         self._last_applied_seq = 0
         # Lockstep: seq = k from 0, so that the flight log is the same in every run. Real time:
-        # past the last FIN_CMD seq heard before the start, so that a command the flight
-        # software repeats from before (same seq) is not taken for the answer to sample 0.
+        # what the transport says (frames.realtime_seq_offset: CAN starts past the last FIN_CMD heard).
         self._seq_offset = 0
         self._misses_in_row = 0
         self._silent = False
@@ -553,8 +554,7 @@ class SimNode:
         opts, c, rec, frames, plant = self.options, self.counters, self.recorder, self.frames, self.plant
         if opts.wait_for_fcc:
             self._wait_for_fcc()
-        heard = frames.receiver.last_seq(FIN_CMD_ID)
-        self._seq_offset = 0 if heard is None else (heard + 1) & 0xFF
+        self._seq_offset = frames.realtime_seq_offset()
         ts, n_sub = self.sample_time_s, self.steps_per_sample
         ts_ns = round(ts * 1e9)
         h_ns = round(self.physics_step_s * 1e9)
