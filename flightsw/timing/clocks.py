@@ -11,9 +11,9 @@ a reused `CycleInfo` (no allocation per cycle). The executive does the rest.
   lockstep simulation uses only this clock, so the flight software runs on
   sample arrival and cannot tell simulated from real time (icd.md).
 
-Clock interface (duck-typed, see `Clock`): ``period_ns``, ``absolute_schedule``,
-``start()`` called once before the first cycle, ``wait(info)`` blocking until
-the next release and filling ``info``.
+The interface both implement, and the executive takes, is `Clock`:
+``period_ns``, ``absolute_schedule``, ``start()`` called once before the first
+cycle, ``wait(info)`` blocking until the next release and filling ``info``.
 """
 
 from __future__ import annotations
@@ -92,7 +92,22 @@ class CycleInfo:
 
 
 class Clock(Protocol):
-    """What the executive needs from a clock."""
+    """What the executive needs from a clock: `WallClock` and `TriggerClock` implement it.
+
+    Attributes
+    ----------
+    period_ns : int
+        Nominal release period, ns: the deadline of every cycle and the base
+        of the load.
+    absolute_schedule : bool
+        True when releases are due on a grid (``CycleInfo.scheduled_ns`` is
+        the grid point), False when an event releases them.
+
+    Notes
+    -----
+    A clock that waits on an event may also offer ``interrupt()``, which the
+    executive calls on a stop request to end a long wait early.
+    """
 
     period_ns: int
     absolute_schedule: bool
@@ -101,7 +116,13 @@ class Clock(Protocol):
         """Reset the time origin; called once just before the first cycle."""
 
     def wait(self, info: CycleInfo) -> None:
-        """Block until the next release and fill `info` in place."""
+        """Block until the next release and fill ``info`` in place.
+
+        Parameters
+        ----------
+        info : CycleInfo
+            Reused record, overwritten in place.
+        """
 
 
 def _check_period_s(name: str, value) -> float:
@@ -112,7 +133,7 @@ def _check_period_s(name: str, value) -> float:
     return float(value)
 
 
-class WallClock:
+class WallClock(Clock):
     """Drift-free periodic releases on absolute CLOCK_MONOTONIC deadlines.
 
     Release k is due at ``t0 + k * period_ns``, t0 being the first release
@@ -201,7 +222,7 @@ class WallClock:
         info.slips_before = skipped
 
 
-class TriggerClock:
+class TriggerClock(Clock):
     """Releases a cycle on an external event, with a watchdog release.
 
     Parameters

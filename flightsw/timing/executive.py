@@ -24,7 +24,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 
-from flightsw.timing.clocks import CycleInfo
+from flightsw.timing.clocks import Clock, CycleInfo
 from flightsw.timing.stats import TimingStats
 
 __all__ = ["RateGroup", "Executive"]
@@ -169,8 +169,8 @@ class Executive:
 
     Parameters
     ----------
-    clock : WallClock or TriggerClock
-        Release source (see `flightsw.timing.clocks`).
+    clock : Clock
+        Release source: a `WallClock` or a `TriggerClock` (`flightsw.timing.clocks`).
     groups : sequence of RateGroup
         Run in this order each cycle. The first must be the base group
         (divisor 1); names must be unique.
@@ -194,8 +194,8 @@ class Executive:
     cycles per cycle: those would only be reclaimed after the run.
     """
 
-    def __init__(self, clock, groups: Sequence[RateGroup], slip_threshold_s: float | None = None):
-        for attribute in ("period_ns", "absolute_schedule", "start", "wait"):
+    def __init__(self, clock: Clock, groups: Sequence[RateGroup], slip_threshold_s: float | None = None):
+        for attribute in ("period_ns", "absolute_schedule", "start", "wait"):  # Clock, for untyped callers
             if not hasattr(clock, attribute):
                 raise TypeError(f"clock {clock!r} lacks {attribute!r}; use WallClock or TriggerClock")
         groups = tuple(groups)
@@ -214,6 +214,7 @@ class Executive:
         if duplicates:
             raise ValueError(f"rate group names must be unique, repeated: {duplicates}")
         period_ns = clock.period_ns
+        slip_threshold_ns: float  # ns: an int, or math.inf to count only skipped releases
         if slip_threshold_s is None:
             slip_threshold_ns = period_ns // 2
         else:
