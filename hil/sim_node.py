@@ -57,9 +57,9 @@ from typing import Any
 import can
 import numpy as np
 
-from flightsw.base.schema import ConfigError
+from flightsw.base.errors import BusUnavailableError, ConfigError, FlightSwError
 from flightsw.control.airframe import AirframeConfig, load_airframe
-from flightsw.devices.can_bus import BusUnavailableError, choose_default_bus, open_bus
+from flightsw.devices.can_bus import choose_default_bus, open_bus
 from flightsw.devices.can_codec import FIN_CMD_ID, FIN_POS_ID, GYRO_PITCH_RATE_ID, icd_codec, node_status_id
 from flightsw.devices.can_receiver import FrameReceiver
 from flightsw.devices.link import NodeId, NodeState
@@ -681,6 +681,39 @@ class SimNode:
 
 
 # ---------------------------------------------------------------------------------- command line
+def _can_devices(args: argparse.Namespace, cfg: AirframeConfig) -> tuple[SimDeviceLink, str]:
+    """The devices as CAN frames on the bus of ``--bus-*`` (chosen as ``hil run`` does when not given)."""
+    interface, channel = args.bus_interface, args.bus_channel
+    if interface is None:
+        interface, default_channel, reason = choose_default_bus()
+        channel = channel or default_channel
+        _log.info("bus: %s %s (%s)", interface, channel, reason)
+    elif channel is None:
+        raise ConfigError("--bus-channel is needed with --bus-interface")
+    kwargs = {"port": args.bus_port} if args.bus_port is not None and interface == "udp_multicast" else {}
+    try:
+        frames = DeviceFrames(open_bus(interface, channel, **kwargs))
+    except (BusUnavailableError, ValueError) as exc:
+        raise BusUnavailableError(f"cannot open the bus: {exc}") from exc
+    return frames, f"bus {interface}:{channel}"
+
+
+def _mavlink_devices(args: argparse.Namespace, cfg: AirframeConfig) -> tuple[SimDeviceLink, str]:
+    """The devices as PX4's HIL MAVLink messages to ``--mavlink-url``."""
+    from hil.sim_mavlink import MavlinkDeviceFrames  # pymavlink only for this transport
+    try:
+        frames = MavlinkDeviceFrames(args.mavlink_url, sample_time_s=cfg.timing.sample_time_s,
+                                     fin_limit_rad=cfg.actuator.fin_limit_rad)
+    except (ValueError, OSError) as exc:
+        raise BusUnavailableError(f"cannot open the MAVLink endpoint: {exc}") from exc
+    return frames, f"mavlink {args.mavlink_url}"
+
+
+#: The simulated devices' side of each flight transport (flightsw.devices.transports.TRANSPORTS):
+#: ``--transport`` name -> what opens it, giving the devices and the link's name for the log.
+SIM_TRANSPORTS = {"can": _can_devices, "mavlink": _mavlink_devices}
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="F", help="airframe config (default: configs/airframe.toml)")
     p.add_argument("--scenario", metavar="S",
@@ -707,7 +740,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="run SCHED_FIFO at PRIO 1..99 where permitted (0 = no; real time against a loaded machine)")
     p.add_argument("--no-wait-for-fcc", action="store_true",
                    help="realtime: start the clock at once instead of when the flight software is heard")
-    p.add_argument("--transport", choices=("can", "mavlink"), default="can",
+    p.add_argument("--transport", choices=tuple(SIM_TRANSPORTS), default="can",
                    help="can: the ICD's frames on a python-can bus (default); mavlink: PX4-style HIL_SENSOR "
                         "out / HIL_ACTUATOR_CONTROLS in on --mavlink-url")
     p.add_argument("--mavlink-url", metavar="URL", default="udpout:127.0.0.1:4560",
@@ -811,31 +844,11 @@ def main(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"hil sim: config error: {exc}", file=sys.stderr)
         return 2
-    if args.transport == "mavlink":
-        from hil.sim_mavlink import MavlinkDeviceFrames
-        try:
-            frames = MavlinkDeviceFrames(args.mavlink_url, sample_time_s=cfg.timing.sample_time_s,
-                                         fin_limit_rad=cfg.actuator.fin_limit_rad)
-        except (ValueError, OSError) as exc:
-            print(f"hil sim: cannot open the MAVLink endpoint: {exc}", file=sys.stderr)
-            return 3
-        link_name = f"mavlink {args.mavlink_url}"
-    else:
-        interface, channel = args.bus_interface, args.bus_channel
-        if interface is None:
-            interface, default_channel, reason = choose_default_bus()
-            channel = channel or default_channel
-            _log.info("bus: %s %s (%s)", interface, channel, reason)
-        elif channel is None:
-            print("hil sim: --bus-channel is needed with --bus-interface", file=sys.stderr)
-            return 2
-        kwargs = {"port": args.bus_port} if args.bus_port is not None and interface == "udp_multicast" else {}
-        try:
-            frames = DeviceFrames(open_bus(interface, channel, **kwargs))
-        except (BusUnavailableError, ValueError) as exc:
-            print(f"hil sim: cannot open the bus: {exc}", file=sys.stderr)
-            return 3
-        link_name = f"bus {interface}:{channel}"
+    try:
+        frames, link_name = SIM_TRANSPORTS[args.transport](args, cfg)
+    except FlightSwError as exc:  # bad options exit 2, a bus or socket that would not open 3
+        print(f"hil sim: {exc}", file=sys.stderr)
+        return exc.exit_status
     progress = _ProgressOutput(args.progress_fd)
     try:
         node = SimNode(cfg, opts, frames, progress=progress if progress.enabled() else None)

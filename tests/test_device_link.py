@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
+import subprocess
+import sys
+import textwrap
 from collections import deque
 
 import pytest
 
 from flightsw.devices.link import DeviceLink, GyroSample
+from flightsw.devices.transports import TRANSPORTS
 
 
 class ScriptedLink(DeviceLink):
@@ -92,3 +97,23 @@ def test_a_sample_not_yet_taken_releases_at_once(link):
     assert link.poll() == 1
     assert link.wait_for_sample(0.01) and link.waits == [0.0]  # only poll's empty read
     assert link.take_sample()[0] == sample(7)
+
+
+def test_every_transport_is_a_config_choice_and_has_simulated_devices():
+    from flightsw.devices.settings import DeviceLinkSection
+    from hil.sim_node import SIM_TRANSPORTS
+
+    field = {f.name: f for f in dataclasses.fields(DeviceLinkSection)}["transport"]
+    assert tuple(field.metadata["choices"]) == tuple(TRANSPORTS)
+    assert set(SIM_TRANSPORTS) == set(TRANSPORTS)
+
+
+def test_a_transport_s_library_is_imported_only_when_it_is_opened():
+    """Wiring the flight software imports neither python-can, cantools nor pymavlink by itself."""
+    probe = textwrap.dedent("""
+        import sys
+        import flightsw.app.run, flightsw.app.topology
+        print(sorted(m for m in ("can", "cantools", "pymavlink") if m in sys.modules))
+    """)
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.strip() == "[]", out.stderr

@@ -18,6 +18,8 @@ import tomllib
 from typing import Any
 
 from flightsw.base.errors import EXIT_CANNOT_START, ConfigError, FlightSwError
+from flightsw.devices.transports import TRANSPORTS
+from flightsw.timing.clocks import CLOCK_SOURCES
 
 _log = logging.getLogger("flightsw")
 
@@ -34,10 +36,10 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--can-interface", metavar="NAME",
                    help="python-can interface: socketcan, udp_multicast, slcan, virtual, ...")
     p.add_argument("--can-channel", metavar="CH", help="bus channel: can0, vcan0, 239.74.163.2, ...")
-    p.add_argument("--transport", choices=("can", "mavlink"),
+    p.add_argument("--transport", choices=tuple(TRANSPORTS),
                    help="device link: the ICD's CAN frames, or MAVLink HIL_SENSOR/HIL_ACTUATOR_CONTROLS "
                         "(simulation only; endpoint [device_link].mavlink_url)")
-    p.add_argument("--clock", choices=("wall", "gyro"),
+    p.add_argument("--clock", choices=tuple(CLOCK_SOURCES),
                    help="wall: 100 Hz CLOCK_MONOTONIC deadlines; gyro: each gyro sample releases the cycle")
     p.add_argument("--duration", type=float, metavar="S",
                    help="stop cleanly after S seconds (default: until SIGINT/SIGTERM)")

@@ -24,10 +24,9 @@ from flightsw.base.events import Severity, Throttle
 from flightsw.control.law import build_controller
 from flightsw.control.modes import Mode, ModeRules
 from flightsw.control.pitch_loop import PitchLoop
-from flightsw.devices.can_bus import open_bus
-from flightsw.devices.can_link import CanDeviceLink
 from flightsw.devices.link import DeviceLink, NodeId, NodeState
-from flightsw.timing.clocks import Clock, TriggerClock, WallClock
+from flightsw.devices.transports import TRANSPORTS
+from flightsw.timing.clocks import CLOCK_SOURCES
 from flightsw.timing.executive import Executive, RateGroup
 
 _log = logging.getLogger("flightsw")
@@ -217,17 +216,9 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
     """
     af = cfg.airframe
     controller = build_controller(af, cfg.control.law)
-    link: DeviceLink
-    if cfg.device_link.transport == "mavlink":
-        from flightsw.devices.mavlink_hil import MavlinkHilLink  # pymavlink only when asked for
-        link = MavlinkHilLink(cfg.device_link.mavlink_url,
-                              max_pitch_rate_rad_s=cfg.bus.max_pitch_rate_rad_s,
-                              fin_limit_rad=cfg.control.fin_limit_rad,
-                              sample_time_s=af.timing.sample_time_s,
-                              lockstep=cfg.clock.source == "gyro")
-    else:
-        bus = open_bus(cfg.bus.interface, cfg.bus.channel, **cfg.bus.bus_options())
-        link = CanDeviceLink(bus, max_pitch_rate_rad_s=cfg.bus.max_pitch_rate_rad_s)
+    link = TRANSPORTS[cfg.device_link.transport].open(  # pymavlink, python-can only when chosen
+        cfg.bus, cfg.device_link, fin_limit_rad=cfg.control.fin_limit_rad,
+        sample_time_s=af.timing.sample_time_s, lockstep=cfg.clock.source == "gyro")
 
     path = cfg.log.path if log_path is None else log_path
     flight_log = None
@@ -239,10 +230,7 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
             "started_unix_s": time.time()})
 
     period_s = af.timing.sample_time_s
-    if cfg.clock.source == "gyro":
-        clock: Clock = TriggerClock(link.wait_for_sample, period_s, max(cfg.clock.watchdog_s, period_s))
-    else:
-        clock = WallClock(period_s, cfg.clock.spin_s)
+    clock = CLOCK_SOURCES[cfg.clock.source](cfg.clock, period_s, link.wait_for_sample)
 
     loop = PitchLoop(controller, link, fin_limit_rad=cfg.control.fin_limit_rad,
                      schedule=cfg.reference.schedule,
@@ -297,9 +285,7 @@ def _ground_link(cfg: FlightConfig, url: str, loop: PitchLoop):
 
 
 def _link_name(cfg: FlightConfig) -> str:
-    if cfg.device_link.transport == "mavlink":
-        return f"mavlink-hil:{cfg.device_link.mavlink_url}"
-    return f"{cfg.bus.interface}:{cfg.bus.channel}"
+    return TRANSPORTS[cfg.device_link.transport].describe(cfg.bus, cfg.device_link)
 
 
 def describe(fs: FlightSoftware) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from flightsw.base.schema import spec
+from flightsw.devices.transports import TRANSPORTS
 
 
 @dataclass(frozen=True)
@@ -27,6 +28,6 @@ class BusSection:
 @dataclass(frozen=True)
 class DeviceLinkSection:
     # "can": the ICD's CAN frames on [bus]. "mavlink": PX4-style HIL_SENSOR in,
-    # HIL_ACTUATOR_CONTROLS out (simulation only), on mavlink_url.
-    transport: str = spec(choices=("can", "mavlink"), default="can")
+    # HIL_ACTUATOR_CONTROLS out (simulation only), on mavlink_url (flightsw.devices.transports).
+    transport: str = spec(choices=tuple(TRANSPORTS), default="can")
     mavlink_url: str = spec(default="udpin:127.0.0.1:4560")

@@ -22,9 +22,12 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
-__all__ = ["CycleInfo", "Clock", "WallClock", "TriggerClock"]
+if TYPE_CHECKING:  # settings.py takes its choices from here
+    from flightsw.timing.settings import ClockSection
+
+__all__ = ["CycleInfo", "Clock", "WallClock", "TriggerClock", "CLOCK_SOURCES"]
 
 _log = logging.getLogger(__name__)
 
@@ -340,3 +343,22 @@ class TriggerClock(Clock):
         if kind not in self._logged_error_kinds:
             self._logged_error_kinds.add(kind)
             _log.error("wait_for_trigger raised %s (logged once per kind): %s", kind, exc, exc_info=exc)
+
+
+def _wall_clock(section: ClockSection, period_s: float, wait_for_sample: Callable[[float], bool]) -> Clock:
+    return WallClock(period_s, section.spin_s)
+
+
+def _gyro_clock(section: ClockSection, period_s: float, wait_for_sample: Callable[[float], bool]) -> Clock:
+    return TriggerClock(wait_for_sample, period_s, max(section.watchdog_s, period_s))
+
+
+#: The clock sources by name, what ``[clock].source`` and ``--clock`` choose from:
+#: ``CLOCK_SOURCES[name](section, period_s, wait_for_sample)`` -> a `Clock`, ``section``
+#: being the config's [clock] and ``wait_for_sample`` the device link's. "wall": release
+#: on CLOCK_MONOTONIC deadlines (the cycle polls the link); "gyro": each new gyro sample
+#: releases the cycle, the watchdog at the latest.
+CLOCK_SOURCES: dict[str, Callable[[ClockSection, float, Callable[[float], bool]], Clock]] = {
+    "wall": _wall_clock,
+    "gyro": _gyro_clock,
+}

@@ -5,11 +5,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from flightsw.base.schema import spec
+from flightsw.timing.clocks import CLOCK_SOURCES
 
 
 @dataclass(frozen=True)
 class ClockSection:
-    source: str = spec(choices=("wall", "gyro"))
+    source: str = spec(choices=tuple(CLOCK_SOURCES))
     spin_s: float = spec(ge=0.0, lt=0.01, default=0.0002)
     watchdog_s: float = spec(gt=0.0, le=60.0, default=0.015)
 
