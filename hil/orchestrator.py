@@ -50,10 +50,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from flightsw.base.errors import BusUnavailableError
 from flightsw.base.schema import ConfigError
 from flightsw.devices.can_bus import (
     DEFAULT_UDP_MULTICAST_GROUP,
-    BusUnavailableError,
     choose_default_bus,
     private_network_namespace,
 )

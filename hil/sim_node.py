@@ -58,6 +58,7 @@ import can
 import numpy as np
 
 from flightsw.base.errors import BusUnavailableError, ConfigError, FlightSwError
+from flightsw.base.events import Severity, Throttle, log_throttled
 from flightsw.control.airframe import AirframeConfig, load_airframe
 from flightsw.devices.can_bus import choose_default_bus, open_bus
 from flightsw.devices.can_codec import FIN_CMD_ID, FIN_POS_ID, GYRO_PITCH_RATE_ID, icd_codec, node_status_id
@@ -147,14 +148,15 @@ class DeviceFrames(SimDeviceLink):
         self._gyro_msg = can.Message(arbitration_id=GYRO_PITCH_RATE_ID, is_extended_id=False, dlc=8)
         self._pos_msg = can.Message(arbitration_id=FIN_POS_ID, is_extended_id=False, dlc=8)
         self._status_seq = {NodeId.GYRO: 0, NodeId.FIN_SERVOS: 0}
+        self._send_log = Throttle()  # the first send failure is told; all are counted
 
     def _send(self, msg: can.Message) -> bool:
         try:
             self.bus.send(msg, timeout=0.0)
             return True
         except (can.CanError, OSError) as exc:
-            if self.send_errors == 0:
-                _log.error("CAN send failed (%s); counting further failures silently", exc)
+            log_throttled(_log, self._send_log, "send", Severity.ERROR,
+                          "CAN send failed (%s); counting further failures silently", exc)
             self.send_errors += 1
             return False
 

@@ -23,6 +23,7 @@ from pathlib import Path
 import can
 import pytest
 
+from flightsw.base.errors import BusUnavailableError
 from flightsw.devices import can_bus, can_receiver
 from flightsw.devices import can_codec as cf
 from hil import netns
@@ -76,7 +77,7 @@ def test_open_bus_refuses_bad_arguments():
 
 
 def test_socketcan_missing_channel_is_a_clear_error():
-    with pytest.raises(can_bus.BusUnavailableError, match="vcan-up.sh"):
+    with pytest.raises(BusUnavailableError, match="vcan-up.sh"):
         can_bus.open_bus("socketcan", "dmpfc_nocan0")
 
 
@@ -150,7 +151,7 @@ def test_udp_multicast_shuts_down_cleanly(udp_endpoint, caplog):
     # A failed open (port held by a socket without SO_REUSEADDR) must not leave a half-open bus.
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as blocker:
         blocker.bind(("", port))
-        with pytest.raises(can_bus.BusUnavailableError, match="multicast route"):
+        with pytest.raises(BusUnavailableError, match="multicast route"):
             can_bus.open_bus("udp_multicast", group, port=port)
     del bus
     gc.collect()

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
+import logging
 import subprocess
 import sys
 import textwrap
 from collections import deque
 
+import can
 import pytest
 
 from flightsw.devices.link import DeviceLink, GyroSample
@@ -117,3 +119,37 @@ def test_a_transport_s_library_is_imported_only_when_it_is_opened():
     """)
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and out.stdout.strip() == "[]", out.stderr
+
+
+class RefusingBus:
+    """A bus whose every send fails, as a bus-off controller's would."""
+
+    def send(self, msg, timeout=None):
+        raise can.CanOperationError("bus off")
+
+    def recv(self, timeout=None):
+        return None
+
+    def shutdown(self):
+        pass
+
+
+@pytest.mark.parametrize("side", ["flight software", "simulated devices"])
+def test_can_send_failures_are_all_counted_and_told_once(side, caplog):
+    if side == "flight software":
+        from flightsw.devices.can_link import CanDeviceLink
+
+        link = CanDeviceLink(RefusingBus(), max_pitch_rate_rad_s=20.0)
+        sends = [lambda: link.send_fin_cmd((0.0,) * 4, 1), lambda: link.send_fcc_status(0, 1)] * 2
+        logger = "flightsw.devices.can_link"
+    else:
+        from hil.sim_node import DeviceFrames
+
+        link = DeviceFrames(RefusingBus())
+        sends = [lambda: link.send_gyro(0.0, 1, over_range=False, sensor_fault=False), link.resend_gyro] * 2
+        logger = "hil.sim"
+    with caplog.at_level(logging.ERROR, logger=logger):
+        assert not any(send() for send in sends)
+    assert link.counters()["send_errors"] == 4
+    assert [r.getMessage() for r in caplog.records if r.name == logger] == [
+        "CAN send failed (bus off); counting further failures silently"]

@@ -33,7 +33,6 @@ from can.interfaces.udp_multicast.utils import pack_message, unpack_message
 from flightsw.base.errors import BusUnavailableError
 
 __all__ = [
-    "BusUnavailableError",
     "DEFAULT_UDP_MULTICAST_GROUP",
     "DEFAULT_UDP_MULTICAST_PORT",
     "DEFAULT_VCAN_CHANNEL",

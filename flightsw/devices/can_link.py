@@ -18,6 +18,7 @@ from typing import Any
 
 import can
 
+from flightsw.base.events import Severity, Throttle, log_throttled
 from flightsw.devices.can_codec import FIN_CMD_ID, FIN_POS_ID, GYRO_PITCH_RATE_ID, FrameCodec, icd_codec, node_status_id
 from flightsw.devices.can_receiver import REJECTION_KINDS, FrameReceiver
 from flightsw.devices.link import DeviceLink, NodeId
@@ -68,7 +69,7 @@ class CanDeviceLink(DeviceLink):
         self._gyro_id = GYRO_PITCH_RATE_ID
         self._fin_pos_id = FIN_POS_ID
         self.send_errors = 0
-        self._logged_send_error = False
+        self._send_log = Throttle()  # the first send failure is told; all are counted
         self._fcc_status_seq = 0
         self._fin_cmd_id = FIN_CMD_ID
         self._fcc_status_id = node_status_id(NodeId.FCC)
@@ -160,9 +161,8 @@ class CanDeviceLink(DeviceLink):
             return True
         except (can.CanError, OSError) as exc:
             self.send_errors += 1
-            if not self._logged_send_error:
-                _log.error("CAN send failed (%s); counting further failures silently", exc)
-                self._logged_send_error = True
+            log_throttled(_log, self._send_log, "send", Severity.ERROR,
+                          "CAN send failed (%s); counting further failures silently", exc)
             return False
 
     def counters(self) -> dict[str, int]:

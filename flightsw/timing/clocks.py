@@ -24,6 +24,8 @@ import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Protocol
 
+from flightsw.base.events import Severity, Throttle, log_throttled
+
 if TYPE_CHECKING:  # settings.py takes its choices from here
     from flightsw.timing.settings import ClockSection
 
@@ -274,7 +276,7 @@ class TriggerClock(Clock):
         self.period_ns = round(period_s * 1e9)
         self.watchdog_ns = round(watchdog_s * 1e9)
         self.trigger_errors = 0
-        self._logged_error_kinds: set[str] = set()
+        self._error_log = Throttle()  # once per exception type; all are counted
         self._last_release_ns: int | None = None
         self._index = 0
         self._first = True
@@ -340,9 +342,8 @@ class TriggerClock(Clock):
     def _count_trigger_error(self, exc: Exception) -> None:
         self.trigger_errors += 1
         kind = type(exc).__name__
-        if kind not in self._logged_error_kinds:
-            self._logged_error_kinds.add(kind)
-            _log.error("wait_for_trigger raised %s (logged once per kind): %s", kind, exc, exc_info=exc)
+        log_throttled(_log, self._error_log, kind, Severity.ERROR,
+                      "wait_for_trigger raised %s (logged once per kind): %s", kind, exc, exc_info=exc)
 
 
 def _wall_clock(section: ClockSection, period_s: float, wait_for_sample: Callable[[float], bool]) -> Clock:

@@ -24,6 +24,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 
+from flightsw.base.events import Severity, Throttle, log_throttled
 from flightsw.timing.clocks import Clock, CycleInfo
 from flightsw.timing.stats import TimingStats
 
@@ -88,6 +89,7 @@ class RateGroup:
         "slips",
         "errors",
         "errors_by_kind",
+        "_error_log",
         "period_error",
         "exec_time",
         "_next_due",
@@ -117,6 +119,7 @@ class RateGroup:
         self.period_error = TimingStats(stats_capacity)
         self.exec_time = TimingStats(stats_capacity)
         self.errors_by_kind: dict[tuple[str, str], int] = {}
+        self._error_log = Throttle()  # once per (task, exception type); errors_by_kind counts all
         self.count = 0
         self.overruns = 0
         self.slips = 0
@@ -141,13 +144,10 @@ class RateGroup:
     def _record_exception(self, task_number: int, exc: Exception) -> None:
         self.errors += 1
         key = (self._task_names[task_number], type(exc).__name__)
-        seen = self.errors_by_kind.get(key, 0)
-        self.errors_by_kind[key] = seen + 1
-        if seen == 0:
-            _log.error(
-                "rate group %r: task %s raised %s (logged once per kind, counted after): %s",
-                self.name, key[0], key[1], exc, exc_info=exc,
-            )
+        self.errors_by_kind[key] = self.errors_by_kind.get(key, 0) + 1
+        log_throttled(_log, self._error_log, key, Severity.ERROR,
+                      "rate group %r: task %s raised %s (logged once per kind, counted after): %s",
+                      self.name, key[0], key[1], exc, exc_info=exc)
 
     def summary(self) -> dict:
         """Counters and timing summaries (µs) of this group."""
