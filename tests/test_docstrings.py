@@ -161,22 +161,12 @@ def module_problems(path: Path) -> list[str]:
     return problems
 
 
-#: Packages whose docstrings are still being brought to the convention (issue 9, item 7).
-NOT_YET = {
-    "devices",
-    "timing",
-}
-
-
 def _modules() -> list[Path]:
     return sorted(p for p in FLIGHTSW.rglob("*.py") if "__pycache__" not in p.parts)
 
 
 @pytest.mark.parametrize("path", _modules(), ids=lambda p: str(p.relative_to(FLIGHTSW)))
 def test_module_follows_the_docstring_convention(path):
-    rel = path.relative_to(FLIGHTSW)
-    if len(rel.parts) > 1 and rel.parts[0] in NOT_YET:
-        pytest.skip(f"flightsw/{rel.parts[0]}: docstrings not yet to the convention")
     problems = module_problems(path)
     assert not problems, "\n".join(problems)
 

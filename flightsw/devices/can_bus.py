@@ -61,7 +61,13 @@ NETNS_RUN_HINT = (
 
 
 def network_interface_names() -> tuple[str, ...]:
-    """Names of the network interfaces of this process's network namespace."""
+    """Names of the network interfaces of this process's network namespace.
+
+    Returns
+    -------
+    tuple of str
+        In interface-index order, ``lo`` first.
+    """
     return tuple(name for _, name in socket.if_nameindex())
 
 
@@ -70,6 +76,11 @@ def private_network_namespace() -> bool:
 
     Then nothing sent can leave the machine, which is what the ICD network
     rule needs before udp_multicast may be used.
+
+    Returns
+    -------
+    bool
+        Whether this namespace has ``lo`` and nothing else.
     """
     return network_interface_names() == ("lo",)
 
@@ -81,6 +92,11 @@ def udp_multicast_refusal(interface_names: tuple[str, ...]) -> str | None:
     ----------
     interface_names : tuple of str
         The interfaces of the namespace (see `network_interface_names`).
+
+    Returns
+    -------
+    str or None
+        The refusal, with what to do instead; None when only ``lo`` is there.
     """
     if tuple(interface_names) == ("lo",):
         return None
@@ -93,7 +109,18 @@ def udp_multicast_refusal(interface_names: tuple[str, ...]) -> str | None:
 
 
 def vcan_available(channel: str = DEFAULT_VCAN_CHANNEL) -> bool:
-    """True when the SocketCAN interface ``channel`` exists in this namespace."""
+    """True when the SocketCAN interface ``channel`` exists in this namespace.
+
+    Parameters
+    ----------
+    channel : str, optional
+        The interface, default ``vcan0``.
+
+    Returns
+    -------
+    bool
+        Whether it exists (up or not).
+    """
     return channel in network_interface_names()
 
 

@@ -45,6 +45,18 @@ def parse_datagram(mav, data: bytes) -> tuple[list, int]:
     A datagram holds whole packets, so a tail left in pymavlink's buffer is a
     truncated packet: it is counted and dropped, or it would swallow the start
     of the next datagram.
+
+    Parameters
+    ----------
+    mav : pymavlink MAVLink
+        The parser (its buffer is emptied after the datagram).
+    data : bytes
+        The datagram.
+
+    Returns
+    -------
+    (messages, errors) : tuple
+        The decoded messages and the count of bad or truncated packets.
     """
     before = mav.total_receive_errors
     raised = 0
@@ -62,7 +74,23 @@ def parse_datagram(mav, data: bytes) -> tuple[list, int]:
 
 
 def parse_hil_url(url: str) -> tuple[str, int]:
-    """``udpin:HOST:PORT`` -> (host, port); the flight software listens, the simulator sends."""
+    """``udpin:HOST:PORT`` -> (host, port); the flight software listens, the simulator sends.
+
+    Parameters
+    ----------
+    url : str
+        The endpoint, e.g. ``udpin:127.0.0.1:4560``.
+
+    Returns
+    -------
+    (host, port) : tuple of str and int
+        Where to bind.
+
+    Raises
+    ------
+    ValueError
+        Not of that form.
+    """
     kind, _, rest = url.partition(":")
     host, _, port = rest.rpartition(":")
     if kind != "udpin" or not host or not port.isdigit():

@@ -10,6 +10,24 @@ from flightsw.devices.transports import TRANSPORTS
 
 @dataclass(frozen=True)
 class BusSection:
+    """[bus]: the CAN bus of the ``can`` transport, and the receiver's plausibility limit.
+
+    Attributes
+    ----------
+    interface : str
+        A python-can interface: ``socketcan``, ``udp_multicast`` (simulation
+        only, in a private network namespace), ``slcan``, ...
+    channel : str
+        Its channel: ``can0``, ``vcan0``, a multicast group, a serial port.
+    max_pitch_rate_rad_s : float
+        Frames with a larger |pitch rate| are rejected as ``range``, rad/s
+        (the gyro's measurement range; the frame's int32 would carry 2147).
+    udp_port : int
+        udp_multicast's port; 0 = python-can's 43113.
+    bitrate : int
+        Bit rate for interfaces that set it (slcan, pcan, ...); 0 = as is.
+    """
+
     interface: str = spec()
     channel: str = spec()
     max_pitch_rate_rad_s: float = spec(gt=0.0, le=2147.0, default=20.0)
@@ -17,6 +35,13 @@ class BusSection:
     bitrate: int = spec(ge=0, le=8_000_000, default=0)  # slcan/pcan/...; 0 = interface default
 
     def bus_options(self) -> dict:
+        """The keyword arguments `flightsw.devices.can_bus.open_bus` takes besides interface and channel.
+
+        Returns
+        -------
+        dict
+            ``port`` (udp_multicast, when set) and ``bitrate`` (when set).
+        """
         opts = {}
         if self.interface == "udp_multicast" and self.udp_port:
             opts["port"] = self.udp_port
@@ -27,7 +52,17 @@ class BusSection:
 
 @dataclass(frozen=True)
 class DeviceLinkSection:
-    # "can": the ICD's CAN frames on [bus]. "mavlink": PX4-style HIL_SENSOR in,
-    # HIL_ACTUATOR_CONTROLS out (simulation only), on mavlink_url (flightsw.devices.transports).
+    """[device_link]: how the gyro and fin servos are reached.
+
+    Attributes
+    ----------
+    transport : str
+        A name of `flightsw.devices.transports.TRANSPORTS`: ``can``, the
+        ICD's frames on [bus]; ``mavlink``, PX4-style HIL_SENSOR in and
+        HIL_ACTUATOR_CONTROLS out (simulation only) on `mavlink_url`.
+    mavlink_url : str
+        The ``mavlink`` transport's endpoint, ``udpin:HOST:PORT``.
+    """
+
     transport: str = spec(choices=tuple(TRANSPORTS), default="can")
     mavlink_url: str = spec(default="udpin:127.0.0.1:4560")

@@ -150,7 +150,15 @@ class RateGroup:
                       self.name, key[0], key[1], exc, exc_info=exc)
 
     def summary(self) -> dict:
-        """Counters and timing summaries (µs) of this group."""
+        """Counters and timing summaries (µs) of this group.
+
+        Returns
+        -------
+        dict
+            divisor, phase, count, overruns, slips, errors, errors_by_kind
+            (``"task:ExceptionType" -> count``), and the `TimingStats.summary`
+            of period_error_us and exec_us.
+        """
         return dict(
             divisor=self.divisor,
             phase=self.phase,
@@ -371,6 +379,11 @@ class Executive:
 
         O(1) and allocation-free, so a 1 Hz health task may call it; each call
         starts a new measuring interval.
+
+        Returns
+        -------
+        float
+            Busy time over cycles times the period since the previous call (0 without cycles).
         """
         cycles = self.cycles - self._load_mark_cycles
         busy_ns = self.busy_ns - self._load_mark_busy_ns
@@ -386,6 +399,12 @@ class Executive:
         Cheap enough for a 1 Hz health/telemetry task (F Prime's RgMaxTime and
         RgCycleSlips, SYS_STATUS load), unlike `stats`. ``load`` here is over
         the whole run; use `take_load` for the load of the last interval.
+
+        Returns
+        -------
+        dict
+            cycles, cycle_slips, watchdog_releases, load, and per group name
+            count, overruns, slips, errors, exec_max_us (None before a run).
         """
         return dict(
             cycles=self.cycles,
@@ -405,6 +424,12 @@ class Executive:
         Computes percentiles by sorting each window (about 9 ms per full
         65536-sample window), so call it after the run or from outside the
         executive thread, never from a task; tasks use `counters`.
+
+        Returns
+        -------
+        dict
+            period_s, slip_threshold_s, cycles, cycle_slips, watchdog_releases,
+            overruns, task_errors, load, and per group name its `RateGroup.summary`.
         """
         return dict(
             period_s=self.period_ns / 1e9,
@@ -422,6 +447,11 @@ class Executive:
         """Timing table: one row per group, times in µs, then totals.
 
         Sorts the windows like `stats`: for after the run or another thread.
+
+        Returns
+        -------
+        str
+            The table, lines joined by newlines.
         """
         header = (
             f"{'group':<12} {'div':>4} {'count':>8} "

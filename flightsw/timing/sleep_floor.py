@@ -56,6 +56,11 @@ def measure(duration_s: float, period_s: float = 0.01, priority: int = 0,
         The clock's busy-spin before each deadline. No spin by default: a
         floor on the flight software's CPU must not hold it while the flight
         software's own deadline is due.
+
+    Returns
+    -------
+    FloorResult
+        Cycles, slips, stalls, period-error percentiles (µs) and the policy got.
     """
     policy = "SCHED_OTHER"
     if priority:
@@ -92,6 +97,18 @@ def measure(duration_s: float, period_s: float = 0.01, priority: int = 0,
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``python -m flightsw.timing.sleep_floor``: measure and print one line (or JSON).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments; default ``sys.argv[1:]``.
+
+    Returns
+    -------
+    int
+        The exit status, 0.
+    """
     p = argparse.ArgumentParser(description="A bare wall-clock loop at the executive's period "
                                             "and priority: the machine's own timing floor.")
     p.add_argument("--duration", type=float, required=True, help="seconds to measure")

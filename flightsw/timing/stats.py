@@ -116,7 +116,13 @@ class TimingStats:
             self.min_ns = value_ns
 
     def window_ns(self) -> array:
-        """Copy of the retained samples in ns (oldest first)."""
+        """Copy of the retained samples in ns (oldest first).
+
+        Returns
+        -------
+        array.array
+            A new array of the window's samples.
+        """
         if self.count < self._capacity:
             return self._ring[: self._next]
         return self._ring[self._next :] + self._ring[: self._next]
