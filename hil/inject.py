@@ -87,9 +87,11 @@ class Injector:
                  sample_time_s: float, value_rad_s: float = 0.5, delay_s: float = 0.02, seed: int = 0) -> None:
         import can
 
-        from flightsw.devices import can_frames as cf
+        from flightsw.devices import can_codec, can_crc
         self._can = can
-        self._cf = cf
+        self._codec = can_codec.icd_codec()
+        self._gyro_id = can_codec.GYRO_PITCH_RATE_ID
+        self._frame_crc = can_crc.frame_crc
         self.bus = bus
         self.kind, self.rate_hz, self.pacing = kind, rate_hz, pacing
         self.start_s, self.end_s = start_s, start_s + duration_s
@@ -123,10 +125,10 @@ class Injector:
         self._own_seq = (seq + 1) & 0xFF
         if len(self.report.counters_used) < 4096:
             self.report.counters_used.append(seq)
-        return self._cf.encode_gyro_pitch_rate(self.value_rad_s, seq)
+        return self._codec.encode_gyro_pitch_rate(self.value_rad_s, seq)
 
     def _send(self, data: bytes) -> None:
-        msg = self._can.Message(arbitration_id=self._cf.GYRO_PITCH_RATE_ID, data=data, is_extended_id=False)
+        msg = self._can.Message(arbitration_id=self._gyro_id, data=data, is_extended_id=False)
         try:
             self.bus.send(msg)
         except self._can.CanError:
@@ -145,10 +147,10 @@ class Injector:
         overflowed) not stop its clock; a random frame passes all three tests
         about once in 2 million.
         """
-        if msg.arbitration_id != self._cf.GYRO_PITCH_RATE_ID or msg.dlc != 8:
+        if msg.arbitration_id != self._gyro_id or msg.dlc != 8:
             return False
         data = bytes(msg.data)
-        if data[6] != 0 or self._cf.frame_crc(msg.arbitration_id, data) != data[7]:
+        if data[6] != 0 or self._frame_crc(msg.arbitration_id, data) != data[7]:
             return False
         seq = data[4]
         if self.kind == "masquerade" and seq in self.report.counters_used[-8:]:

@@ -6,7 +6,7 @@ from collections import namedtuple
 from flightsw.app.topology import NODE_STATUS_TIMEOUT_S, HealthMonitor
 from flightsw.base.events import Severity
 from flightsw.control.modes import Mode
-from flightsw.devices.can_frames import NodeId, NodeState, NodeStatus
+from flightsw.devices.link import NodeId, NodeState, NodeStatus
 
 _ModeState = namedtuple("_ModeState", "mode")
 
