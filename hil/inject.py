@@ -53,6 +53,7 @@ class InjectionReport:
     send_errors: int = 0
     gyro_frames_seen: int = 0
     first_sent_sim_s: float | None = None
+    first_sent_ns: int | None = None   # CLOCK_MONOTONIC of the first frame (the flight log's clock)
     last_sent_sim_s: float | None = None
     wall_s: float = 0.0
     counters_used: list[int] = field(default_factory=list)
@@ -138,6 +139,7 @@ class Injector:
         r.frames_sent += 1
         if r.first_sent_sim_s is None:
             r.first_sent_sim_s = self.sim_time_s
+            r.first_sent_ns = time.monotonic_ns()
         r.last_sent_sim_s = self.sim_time_s
 
     def _is_genuine(self, msg) -> bool:

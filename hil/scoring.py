@@ -94,9 +94,10 @@ def score_run(scenario: Scenario, paths: RunPaths, fin_limit_rad: float) -> dict
         out["flight_log_records_scored"] = int(mode.size)
         out["flight_log_digest"] = deterministic_digest(paths.flight_log)  # the whole file
         out["foreign_samples_used"] = foreign_samples_used(cols, trace)
-        out.update(fault_figures(scenario, cols, t, trace["theta_rad"], meta["sample_time_s"]))
-    if paths.injection.is_file():
-        out["injection"] = json.loads(paths.injection.read_text())
+        injection = json.loads(paths.injection.read_text()) if paths.injection.is_file() else None
+        out["injection"] = injection
+        out.update(fault_figures(scenario, cols, t, trace["theta_rad"],
+                                 injection.get("first_sent_ns") if injection else None))
     return out
 
 
@@ -132,7 +133,7 @@ def foreign_samples_used(cols: dict[str, np.ndarray], trace: dict[str, np.ndarra
 
 
 def fault_figures(scenario: Scenario, cols: dict[str, np.ndarray], t_s: np.ndarray, theta_rad: np.ndarray,
-                  sample_time_s: float) -> dict[str, Any]:
+                  first_injected_ns: int | None = None) -> dict[str, Any]:
     """Worst pitch error, time to detect and time in failsafe, from the fault's start on.
 
     Parameters
@@ -143,20 +144,24 @@ def fault_figures(scenario: Scenario, cols: dict[str, np.ndarray], t_s: np.ndarr
         The flight log's columns (flight time, mode).
     t_s, theta_rad : ndarray
         The simulator's truth: time and body pitch.
-    sample_time_s : float
-        T_s.
+    first_injected_ns : int, optional
+        CLOCK_MONOTONIC of the injector's first frame: the fault's true start
+        (the injector's own simulated time may lag the flight's).
 
     Returns
     -------
     dict
-        ``fault_start_s``; ``worst_pitch_error_rad`` (max |theta - reference| of the
+        ``fault_start_s`` (flight time); ``worst_pitch_error_rad`` (max |theta - reference| of the
         truth from the fault's start to the end); ``time_to_detect_s`` (first
         failsafe at or after the start, None if none); ``time_in_failsafe_s``.
     """
     from flightsw.control.modes import Mode
     from flightsw.control.settings import reference_at
 
-    if scenario.injector is not None:
+    flight_t = cols["flight_time_s"]
+    if first_injected_ns is not None and (cols["release_ns"] >= first_injected_ns).any():
+        start = float(flight_t[np.argmax(cols["release_ns"] >= first_injected_ns)])
+    elif scenario.injector is not None:
         start = scenario.injector.start_s
     elif scenario.gyro_dropout_s:
         start = scenario.gyro_dropout_s[0][0]
@@ -166,11 +171,12 @@ def fault_figures(scenario: Scenario, cols: dict[str, np.ndarray], t_s: np.ndarr
     reference = np.array([reference_at(scenario.schedule, x) for x in t_s[after]])
     worst = float(np.abs(theta_rad[after] - reference).max()) if after.any() else None
     failsafe = cols["mode"] == Mode.FAILSAFE
-    flight_t = cols["flight_time_s"]
     detected = flight_t[failsafe & (flight_t >= start)]
+    # cycles come at the sample rate or the watchdog's: weigh each by its flight time
+    durations = np.diff(flight_t, append=flight_t[-1]) if flight_t.size else flight_t
     return {"fault_start_s": start, "worst_pitch_error_rad": worst,
             "time_to_detect_s": float(detected[0] - start) if detected.size else None,
-            "time_in_failsafe_s": float(failsafe.sum() * sample_time_s)}
+            "time_in_failsafe_s": float(durations[failsafe].sum())}
 
 
 def judge(scenario: Scenario, results: dict[str, Any], errors: list[str]) -> tuple[list[dict[str, Any]], bool]:

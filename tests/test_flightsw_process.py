@@ -57,23 +57,40 @@ def test_config_error_names_the_key(tmp_path):
     assert out.returncode == 2 and "fin_limit_rad" in out.stderr
 
 
-def expected_commands(rates, activation_index, schedule_step=(0.2, 0.05)):
-    """The pure step function fed the same gyro sequence: (fins per sample) after activation."""
+def expected_commands(rates, activation_index, schedule_step=(0.2, 0.05), withheld=()):
+    """The pure step function fed the same gyro sequence: (fins per sample) after activation.
+
+    Sample 0 arrives while the gyro stream is still INIT (flightsw.devices.e2e): it counts for
+    flight time but its rate is not used. A sample in ``withheld`` (its cycle saw a rejected
+    frame) is not used at all: the command is held and the next sample's rate stands for both
+    periods, as for a lost frame.
+    """
     cfg = load_airframe()
     ctrl = build_controller(cfg, "dmpfc")
     ts = cfg.timing.sample_time_s
     state = ctrl.initial_state()
     fins = []
+    last_fins, last_cmd, periods = (0.0, 0.0, 0.0, 0.0), 0.0, 1
     for k, rate in enumerate(rates):
-        if k < activation_index:
-            state = ctrl.hold(state, rate, 0.0)
+        active = k >= activation_index
+        if k == 0 or k in withheld:
+            state = ctrl.hold(state, None, last_cmd if active else 0.0)
+            fins.append(last_fins if active else (0.0, 0.0, 0.0, 0.0))
+            periods = 2 if k in withheld else 1
+            continue
+        if not active:
+            state = ctrl.hold(state, rate, 0.0, periods)
             fins.append((0.0, 0.0, 0.0, 0.0))
+            periods = 1
             continue
         if k == activation_index:
             state = ctrl.initial_state(state.pitch_rad)
         ref = schedule_step[1] if k * ts >= schedule_step[0] - 1e-12 else 0.0
-        state, out = ctrl.step(state, ref, rate, cfg.actuator.fin_limit_rad)
-        fins.append(mix(out.limited_command_rad, cfg.actuator.fin_limit_rad)[0])
+        state, out = ctrl.step(state, ref, rate, cfg.actuator.fin_limit_rad, periods)
+        periods = 1
+        last_cmd = mix(out.limited_command_rad, cfg.actuator.fin_limit_rad)[1]
+        last_fins = mix(out.limited_command_rad, cfg.actuator.fin_limit_rad)[0]
+        fins.append(last_fins)
     return fins
 
 
@@ -83,8 +100,8 @@ def test_fin_cmd_answers_each_sample_and_matches_pure_step(bus_config, tmp_path)
     try:
         rates = [rate_profile(k) for k in range(120)]
         got = [f.fins_rad for f in fcc.play_lockstep(len(rates), rate_profile)]
-        # boot takes the first cycle, then GOOD_TO_ACTIVATE good samples close the loop
-        expected = expected_commands(rates, activation_index=GOOD_TO_ACTIVATE - 1)
+        # sample 0 makes the stream INIT, then GOOD_TO_ACTIVATE good samples close the loop
+        expected = expected_commands(rates, activation_index=GOOD_TO_ACTIVATE)
         worst = max(abs(g - e) for gf, ef in zip(got, expected) for g, e in zip(gf, ef))
         assert worst <= FIN_QUANTUM_RAD / 2 + 1e-12
         assert any(abs(f[0]) > 0.001 for f in got)  # the loop really commanded something
@@ -100,10 +117,13 @@ def test_bad_frames_never_drive_a_command(bus_config, tmp_path):
     try:
         rates = []
         seq = 0
+        withheld = {k for k in range(60) if k % 10 == 6}
         for k in range(60):
             rate = rate_profile(k)
             fcc.send_gyro(rate, seq)
-            assert fcc.recv_fin_cmd(2.0, seq=seq) is not None
+            # the sample after the bad frames shares their cycle: it is not used, and the
+            # command (held) answers the last sample used
+            assert fcc.recv_fin_cmd(2.0, seq=seq - 1 if k in withheld else seq) is not None
             rates.append(rate)
             if k % 10 == 5:
                 good = CODEC.encode_gyro_pitch_rate(0.5, seq + 1)
@@ -115,15 +135,22 @@ def test_bad_frames_never_drive_a_command(bus_config, tmp_path):
                 # none of them may release a cycle or change a command
                 assert fcc.recv_fin_cmd(0.08) is None
             seq += 1
-        expected = expected_commands(rates, activation_index=GOOD_TO_ACTIVATE - 1)
+        run, activation = 0, None  # the mode machine: GOOD_TO_ACTIVATE good samples in a row
+        for k in range(len(rates)):
+            run = run + 1 if k and k not in withheld else 0
+            if activation is None and run >= GOOD_TO_ACTIVATE:
+                activation = k
+        expected = expected_commands(rates, activation_index=activation, withheld=withheld)
         got = [f for _, f, _ in fcc.fin_cmds]
         assert len(got) == len(expected)
         assert max(abs(g - e) for gf, ef in zip(got, expected) for g, e in zip(gf, ef)) <= FIN_QUANTUM_RAD / 2 + 1e-12
         code, _, err = fcc.stop()
-        assert code == 0
+        assert code == 0, err
         counters = json.loads(fcc.summary_path.read_text())["can"]
         for kind in ("crc", "length", "stale_counter", "range"):
             assert counters[kind] == 6, (kind, counters)
+        assert counters["withheld"] == 1 + len(withheld), counters  # sample 0 (INIT) and one per burst
+        assert counters["stream_invalid"] == 0, counters  # one bad cycle in ten is tolerated
     finally:
         fcc.close()
 

@@ -43,3 +43,16 @@ def test_manual_arm_required_when_not_auto():
     assert s.mode == Mode.STANDBY
     s, _ = run(s, [(True, False, True)])
     assert s.mode == Mode.ACTIVE
+
+
+def test_an_invalid_gyro_stream_fails_safe_at_once():
+    s = initial_mode_state(auto_arm=True)
+    s, _ = run(s, [(True, False, None)] * 4)
+    assert s.mode == Mode.ACTIVE
+    s, reason = mode_step(RULES, s, False, False, None, stream_invalid=True)
+    assert s.mode == Mode.FAILSAFE and "stream INVALID" in reason
+    # while INVALID no sample is good: it stays in failsafe; good samples again bring it back
+    s, _ = mode_step(RULES, s, False, False, None, stream_invalid=True)
+    assert s.mode == Mode.FAILSAFE
+    s, _ = run(s, [(True, False, None)] * 3)
+    assert s.mode == Mode.ACTIVE

@@ -17,7 +17,7 @@ from typing import Any
 from flightsw.base.schema import ConfigError, build_section, load_toml, merged, spec
 from flightsw.control.airframe import AirframeConfig, load_airframe
 from flightsw.control.settings import ControlSection, ModesSection, ReferenceSection, parse_schedule
-from flightsw.devices.settings import BusSection, DeviceLinkSection
+from flightsw.devices.settings import BusSection, DeviceLinkSection, GyroStreamSection
 from flightsw.ground.settings import MavlinkSection
 from flightsw.timing.settings import ClockSection, RealtimeSection
 
@@ -47,6 +47,7 @@ class FlightConfig:
 
     bus: BusSection
     device_link: DeviceLinkSection
+    gyro_stream: GyroStreamSection
     clock: ClockSection
     realtime: RealtimeSection
     control: ControlSection
@@ -58,9 +59,9 @@ class FlightConfig:
     source: str = "<memory>"
 
 
-_SECTIONS = {"bus": BusSection, "device_link": DeviceLinkSection, "clock": ClockSection, "realtime": RealtimeSection,
-             "control": ControlSection, "modes": ModesSection, "reference": ReferenceSection,
-             "log": LogSection, "mavlink": MavlinkSection}
+_SECTIONS = {"bus": BusSection, "device_link": DeviceLinkSection, "gyro_stream": GyroStreamSection,
+             "clock": ClockSection, "realtime": RealtimeSection, "control": ControlSection,
+             "modes": ModesSection, "reference": ReferenceSection, "log": LogSection, "mavlink": MavlinkSection}
 
 
 def flight_from_dict(raw: Mapping[str, Any], source: str, base_dir: Path,

@@ -24,7 +24,9 @@ from flightsw.base.events import Severity, Throttle
 from flightsw.control.law import build_controller
 from flightsw.control.modes import Mode, ModeRules
 from flightsw.control.pitch_loop import PitchLoop
+from flightsw.devices.e2e import StreamState, StreamStateMachine
 from flightsw.devices.link import DeviceLink, NodeId, NodeState
+from flightsw.devices.settings import GyroStreamSection
 from flightsw.devices.transports import TRANSPORTS
 from flightsw.timing.clocks import CLOCK_SOURCES
 from flightsw.timing.executive import Executive, RateGroup
@@ -181,6 +183,23 @@ class FlightSoftware:
                 "log_records": self.flight_log.records if self.flight_log else 0}
 
 
+#: How a change of the gyro stream's state is told (STATUSTEXT severity).
+_STREAM_STATE_SEVERITY = {StreamState.INVALID: Severity.CRITICAL, StreamState.VALID: Severity.INFO,
+                          StreamState.INIT: Severity.NOTICE, StreamState.NODATA: Severity.WARNING}
+
+
+def _protect_gyro_stream(link: DeviceLink, s: GyroStreamSection, loop: PitchLoop) -> None:
+    """Put the gyro stream under end-to-end protection; its state changes become the loop's events."""
+    machine = StreamStateMachine(s.window_size, s.min_ok_init, s.max_error_init, s.min_ok_valid,
+                                 s.max_error_valid, s.min_ok_invalid, s.max_error_invalid)
+
+    def on_state(state: StreamState, text: str) -> None:
+        loop.report(_STREAM_STATE_SEVERITY[state], text)
+
+    link.protect_gyro_stream(s.max_counter_delta, s.max_rate_step_rad_s, s.max_samples_per_cycle, machine,
+                             on_state)
+
+
 def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
                           ground_url: str | None = None) -> FlightSoftware:
     """Wire the components for ``cfg``; nothing runs until ``executive.run``.
@@ -238,6 +257,8 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
                                      cfg.modes.missed_cycles_to_failsafe),
                      auto_arm=cfg.modes.auto_arm, poll_bus=cfg.clock.source == "wall",
                      flight_log=flight_log)
+    if cfg.gyro_stream.protect:
+        _protect_gyro_stream(link, cfg.gyro_stream, loop)
     health = HealthMonitor(loop, link, time.monotonic_ns())
     base_hz = round(1.0 / period_s)
 

@@ -3,7 +3,8 @@
     boot -> standby            first cycle
     standby -> active          armed and `good_samples_to_activate` good samples in a row
     active -> failsafe         `missed_cycles_to_failsafe` cycles in a row without a good
-                               sample, or a gyro sample flagging a sensor fault
+                               sample, a gyro sample flagging a sensor fault, or the gyro
+                               stream declared INVALID (end-to-end protection)
     failsafe -> active         armed and `good_samples_to_activate` good samples in a row
     active/failsafe -> standby disarmed (ground command)
 
@@ -80,7 +81,7 @@ def initial_mode_state(auto_arm: bool) -> ModeState:
 
 
 def mode_step(rules: ModeRules, state: ModeState, good_sample: bool, sensor_fault: bool,
-              arm: bool | None = None) -> tuple[ModeState, str | None]:
+              arm: bool | None = None, stream_invalid: bool = False) -> tuple[ModeState, str | None]:
     """Advance the mode machine by one control cycle (the transitions of the module docstring).
 
     Parameters
@@ -95,6 +96,9 @@ def mode_step(rules: ModeRules, state: ModeState, good_sample: bool, sensor_faul
         A sample arrived flagging a sensor fault.
     arm : bool or None, optional
         True/False from a ground command this cycle, None if none.
+    stream_invalid : bool, optional
+        The gyro stream is declared INVALID (end-to-end protection,
+        :mod:`flightsw.devices.e2e`): failsafe at once, not after the missed cycles.
 
     Returns
     -------
@@ -118,6 +122,8 @@ def mode_step(rules: ModeRules, state: ModeState, good_sample: bool, sensor_faul
             mode, reason = Mode.STANDBY, "standby: disarmed"
         elif sensor_fault:
             mode, reason = Mode.FAILSAFE, "FAILSAFE: gyro reports a sensor fault, fins neutral"
+        elif stream_invalid:
+            mode, reason = Mode.FAILSAFE, "FAILSAFE: gyro stream INVALID (bad frames), fins neutral"
         elif missed_run >= rules.missed_cycles_to_failsafe:
             mode, reason = Mode.FAILSAFE, f"FAILSAFE: no good gyro sample for {missed_run} cycles, fins neutral"
     elif mode == Mode.FAILSAFE:

@@ -161,7 +161,7 @@ class PitchLoop:
 
         arm, self.pending_arm = self.pending_arm, None
         previous_mode = self.mode_state.mode
-        self.mode_state, reason = mode_step(self.rules, self.mode_state, good, fault, arm)
+        self.mode_state, reason = mode_step(self.rules, self.mode_state, good, fault, arm, link.stream_invalid)
         mode = self.mode_state.mode
         if reason is not None:
             self.report(Severity.CRITICAL if mode == Mode.FAILSAFE else Severity.INFO, reason)

@@ -21,7 +21,7 @@ import can
 from flightsw.base.events import Severity, Throttle, log_throttled
 from flightsw.devices.can_codec import FIN_CMD_ID, FIN_POS_ID, GYRO_PITCH_RATE_ID, FrameCodec, icd_codec, node_status_id
 from flightsw.devices.can_receiver import REJECTION_KINDS, FrameReceiver
-from flightsw.devices.link import DeviceLink, NodeId
+from flightsw.devices.link import STREAM_REJECTION_KINDS, DeviceLink, NodeId
 
 _log = logging.getLogger(__name__)
 
@@ -49,7 +49,7 @@ class CanDeviceLink(DeviceLink):
         Frames the bus refused.
     """
 
-    rejection_kinds = REJECTION_KINDS
+    rejection_kinds = REJECTION_KINDS + STREAM_REJECTION_KINDS
     kind = "CAN"
     provides_fin_position = True  # FIN_POS from the servo node (ICD)
 
@@ -103,11 +103,11 @@ class CanDeviceLink(DeviceLink):
         # frame: told apart by the id below, not by cast() calls).
         value: Any = self.receiver.accept(msg.arbitration_id, msg.data, msg.is_extended_id)
         if value is None:
+            if msg.arbitration_id == self._gyro_id and not msg.is_extended_id:
+                self.stream_errors += 1  # a bad frame of the gyro stream (length, CRC, counter, range)
             return True
         if msg.arbitration_id == self._gyro_id:
-            self.sample = value
-            self.sample_timestamp_s = msg.timestamp
-            self._fresh = True
+            self._accept_sample(value, msg.timestamp)
         elif msg.arbitration_id == self._fin_pos_id:
             self.fin_position = value
             self.fin_position_rx_ns = now_ns
@@ -171,11 +171,13 @@ class CanDeviceLink(DeviceLink):
         Returns
         -------
         dict of str to int
-            accepted, each of `REJECTION_KINDS`, seq_gap, frames_lost, send_errors.
+            accepted (passed the receiver), each of `rejection_kinds`, seq_gap,
+            frames_lost, send_errors, and the stream rules' notes (withheld,
+            stream_invalid).
         """
         out = self.receiver.counters()
         out["send_errors"] = self.send_errors
-        return out
+        return self._add_stream_counters(out)
 
     def close(self) -> None:
         """Shut the bus down."""

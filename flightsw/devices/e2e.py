@@ -224,3 +224,78 @@ class StreamStateMachine:
             (OK cycles, ERROR cycles, NO_NEW_DATA cycles) among the last ``window_size``.
         """
         return self._oks, self._errors, self._silent
+
+
+class SampleCheck:
+    """The per-sample rules of a protected gyro stream: the counter's maximum delta and plausibility.
+
+    Judges an accepted-so-far sample (its frame passed length, CRC and range)
+    against the last sample this check accepted:
+
+    - counter not advanced: ``stale_counter``; advanced by more than
+      ``max_counter_delta`` or gone back: ``wrong_sequence``, after which the
+      frame's counter and rate become the reference (resynchronisation: a long
+      genuine gap costs one frame);
+    - rate further from the reference's than ``max_rate_step_rad_s`` times the
+      sample periods between them (or not a number): ``implausible``; the
+      reference stays.
+
+    Parameters
+    ----------
+    max_counter_delta : int
+        Largest accepted advance of the 8-bit counter, 1..255.
+    max_rate_step_rad_s : float
+        Largest change of the rate per sample period, rad/s.
+
+    Attributes
+    ----------
+    ref_seq : int or None
+        Counter of the reference sample.
+    ref_rate_rad_s : float
+        Its rate.
+    """
+
+    __slots__ = ("max_counter_delta", "max_rate_step_rad_s", "ref_seq", "ref_rate_rad_s")
+
+    def __init__(self, max_counter_delta: int, max_rate_step_rad_s: float) -> None:
+        if not 1 <= max_counter_delta <= 255:
+            raise ValueError(f"max_counter_delta = {max_counter_delta!r} must be 1..255")
+        if not max_rate_step_rad_s > 0.0:
+            raise ValueError(f"max_rate_step_rad_s = {max_rate_step_rad_s!r} must be > 0")
+        self.max_counter_delta = max_counter_delta
+        self.max_rate_step_rad_s = max_rate_step_rad_s
+        self.ref_seq: int | None = None
+        self.ref_rate_rad_s = 0.0
+
+    def check(self, seq: int, rate_rad_s: float) -> str | None:
+        """Judge one sample; None when it is accepted (and becomes the reference).
+
+        Parameters
+        ----------
+        seq : int
+            Its 8-bit counter.
+        rate_rad_s : float
+            Its pitch rate.
+
+        Returns
+        -------
+        str or None
+            The rejection kind (``stale_counter``, ``wrong_sequence``,
+            ``implausible``), or None.
+        """
+        ref = self.ref_seq
+        if rate_rad_s != rate_rad_s:  # NaN: never a reference
+            return "implausible"
+        if ref is None:
+            self.ref_seq, self.ref_rate_rad_s = seq, rate_rad_s
+            return None
+        delta = (seq - ref) & 0xFF
+        if delta == 0:
+            return "stale_counter"
+        if delta > self.max_counter_delta:
+            self.ref_seq, self.ref_rate_rad_s = seq, rate_rad_s
+            return "wrong_sequence"
+        if not abs(rate_rad_s - self.ref_rate_rad_s) <= self.max_rate_step_rad_s * delta:
+            return "implausible"
+        self.ref_seq, self.ref_rate_rad_s = seq, rate_rad_s
+        return None

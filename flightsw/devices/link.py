@@ -22,7 +22,15 @@ from collections.abc import Callable, Sequence
 from enum import IntEnum
 from typing import ClassVar, NamedTuple
 
-__all__ = ["DeviceLink", "NodeId", "NodeState", "GyroSample", "FinFrame", "NodeStatus"]
+from flightsw.devices.e2e import CycleStatus, SampleCheck, StreamState, StreamStateMachine
+
+__all__ = ["DeviceLink", "NodeId", "NodeState", "GyroSample", "FinFrame", "NodeStatus",
+           "STREAM_REJECTION_KINDS", "STREAM_NOTES"]
+
+#: Rejections of the gyro stream's rules (e2e.SampleCheck and insertion), beside a transport's own.
+STREAM_REJECTION_KINDS = ("wrong_sequence", "implausible", "insertion")
+#: Notes of the stream rules: samples not handed out, entries into INVALID.
+STREAM_NOTES = ("withheld", "stream_invalid")
 
 
 class NodeId(IntEnum):
@@ -136,6 +144,17 @@ class DeviceLink(abc.ABC):
         self.fin_position: FinFrame | None = None
         self.fin_position_rx_ns = 0
         self.node_status: dict[int, tuple[NodeStatus, int]] = {}
+        # End-to-end protection of the gyro stream (protect_gyro_stream); None: off.
+        self._check: SampleCheck | None = None
+        self._stream: StreamStateMachine | None = None
+        self._max_samples_per_cycle = 0
+        self._samples_since_take = 0
+        #: Rejected frames of the gyro stream, every kind (the transport adds its own).
+        self.stream_errors = 0
+        self._errors_seen = 0
+        # (plus a repeat the transport did not catch itself, added to its own stale_counter)
+        self._stream_counts = dict.fromkeys(("stale_counter", *STREAM_REJECTION_KINDS, *STREAM_NOTES), 0)
+        self._on_stream_state: Callable[[StreamState, str], None] | None = None
 
     # -- what a transport implements ---------------------------------------------
     @abc.abstractmethod
@@ -256,14 +275,156 @@ class DeviceLink(abc.ABC):
     def take_sample(self) -> tuple[GyroSample | None, float]:
         """The newest accepted sample, once.
 
+        With the gyro stream protected (`protect_gyro_stream`), each call is
+        one control cycle's verdict on the stream: a sample from a cycle with
+        a rejected frame is withheld (None), and one from a clean cycle while
+        the stream is not VALID is handed out with ``valid=False``: not to be
+        used, but its seq still counts.
+
         Returns
         -------
         (sample, timestamp_s) : tuple
             The sample and its arrival (`sample_timestamp_s`) if it was not
             taken yet, else ``(None, 0.0)``.
         """
+        stream = self._stream
+        if stream is not None:
+            # One verdict per control cycle for the stream state machine (e2e).
+            errors = self.stream_errors
+            if errors != self._errors_seen:
+                status = CycleStatus.ERROR
+                self._errors_seen = errors
+            else:
+                status = CycleStatus.OK if self._fresh else CycleStatus.NO_NEW_DATA
+            self._samples_since_take = 0
+            before = stream.state
+            state = stream.step(status)
+            if state != before:
+                self._stream_state_changed(state)
+            if self._fresh and status == CycleStatus.ERROR:
+                # No command, and no flight time, from a cycle with a rejected frame:
+                # even a sample that passed every rule may be another node's.
+                self._fresh = False
+                self._stream_counts["withheld"] += 1
+                return None, 0.0
+            if self._fresh and state != StreamState.VALID:
+                # A clean cycle of a stream not (yet, or no longer) trusted: the sample
+                # goes out marked invalid, so that the loop does not use its rate but
+                # keeps its seq (flight time, the FIN_CMD echo a lockstep simulator waits for).
+                self._fresh = False
+                self._stream_counts["withheld"] += 1
+                self.taken_time_usec = self.sample_time_usec
+                assert self.sample is not None  # _fresh: _accept_sample set it
+                return self.sample._replace(valid=False), self.sample_timestamp_s
         if not self._fresh:
             return None, 0.0
         self._fresh = False
         self.taken_time_usec = self.sample_time_usec
         return self.sample, self.sample_timestamp_s
+
+    # -- end-to-end protection of the gyro stream --------------------------------
+    def protect_gyro_stream(self, max_counter_delta: int, max_rate_step_rad_s: float, max_samples_per_cycle: int,
+                            machine: StreamStateMachine,
+                            on_state: Callable[[StreamState, str], None] | None = None) -> None:
+        """Judge the gyro's samples as a stream (docs/icd-revision-3.md); off until called.
+
+        From then on a sample must pass `SampleCheck` (counter delta,
+        plausibility) and the insertion rule, and `take_sample` hands a sample
+        out only while the stream state machine says VALID and only from a
+        cycle in which no frame of the stream was rejected.
+
+        Parameters
+        ----------
+        max_counter_delta : int
+            Largest accepted advance of the sample counter.
+        max_rate_step_rad_s : float
+            Largest change of the rate per sample period, rad/s.
+        max_samples_per_cycle : int
+            More accepted samples between two `take_sample` calls are an ``insertion``.
+        machine : StreamStateMachine
+            The stream's state machine, stepped once per `take_sample` (per control cycle).
+        on_state : callable, optional
+            ``on_state(state, text)`` at each change of the stream's state (for the
+            flight software's events).
+        """
+        self._check = SampleCheck(max_counter_delta, max_rate_step_rad_s)
+        self._stream = machine
+        self._max_samples_per_cycle = max_samples_per_cycle
+        self._on_stream_state = on_state
+
+    @property
+    def stream_invalid(self) -> bool:
+        """True while the protected gyro stream is INVALID (the loop goes to failsafe)."""
+        stream = self._stream
+        return stream is not None and stream.state == StreamState.INVALID
+
+    @property
+    def stream_state(self) -> StreamState | None:
+        """The gyro stream's state (None when it is not protected)."""
+        return None if self._stream is None else self._stream.state
+
+    def _accept_sample(self, sample: GyroSample, timestamp_s: float, time_usec: int = 0) -> bool:
+        """Take a sample the transport's own checks passed; the stream's rules first, when on.
+
+        Parameters
+        ----------
+        sample : GyroSample
+            The decoded sample.
+        timestamp_s : float
+            Its arrival, CLOCK_REALTIME s.
+        time_usec : int
+            Its own time stamp where the transport carries one, µs.
+
+        Returns
+        -------
+        bool
+            True when it became the newest sample; False when it was rejected (counted).
+        """
+        check = self._check
+        if check is not None:
+            kind = check.check(sample.seq, sample.pitch_rate_rad_s)
+            if kind is None and self._samples_since_take >= self._max_samples_per_cycle:
+                kind = "insertion"
+            if kind is not None:
+                self._stream_counts[kind] += 1
+                self.stream_errors += 1
+                return False
+            self._samples_since_take += 1
+        self.sample = sample
+        self.sample_timestamp_s = timestamp_s
+        self.sample_time_usec = time_usec
+        self._fresh = True
+        return True
+
+    def _add_stream_counters(self, out: dict[str, int]) -> dict[str, int]:
+        """Add the stream rules' counters to a transport's (for its `counters`).
+
+        Parameters
+        ----------
+        out : dict of str to int
+            The transport's counters; changed in place.
+
+        Returns
+        -------
+        dict of str to int
+            ``out``, with each of `STREAM_REJECTION_KINDS` and `STREAM_NOTES`
+            (``withheld``: samples not handed out; ``stream_invalid``: entries
+            into INVALID), and repeats it caught added to ``stale_counter``.
+        """
+        for kind, count in self._stream_counts.items():
+            out[kind] = out.get(kind, 0) + count
+        return out
+
+    def _stream_state_changed(self, state: StreamState) -> None:
+        if state == StreamState.INVALID:
+            self._stream_counts["stream_invalid"] += 1
+        callback = self._on_stream_state
+        if callback is None:
+            return
+        stream = self._stream
+        assert stream is not None
+        oks, errors, _ = stream.counts()
+        rejected = {k: v for k, v in self.counters().items() if k in self.rejection_kinds and v}
+        why = ", ".join(f"{k} {v}" for k, v in rejected.items()) or "none"
+        callback(state, f"gyro stream {state.name}: {oks} good and {errors} bad of the last "
+                        f"{stream.window_size} cycles (rejected so far: {why})")

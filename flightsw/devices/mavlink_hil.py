@@ -29,7 +29,14 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from flightsw.devices.link import DeviceLink, GyroSample, NodeId, NodeState, NodeStatus  # noqa: E402
+from flightsw.devices.link import (  # noqa: E402
+    STREAM_REJECTION_KINDS,
+    DeviceLink,
+    GyroSample,
+    NodeId,
+    NodeState,
+    NodeStatus,
+)
 
 _log = logging.getLogger(__name__)
 
@@ -99,6 +106,9 @@ def parse_hil_url(url: str) -> tuple[str, int]:
     return host, int(port)
 
 
+#: What this link rejects itself (the stream rules add theirs: STREAM_REJECTION_KINDS).
+_OWN_REJECTIONS = ("garbage", "nan", "range", "not_updated", "stale_counter")
+
 class MavlinkHilLink(DeviceLink):
     """HIL_SENSOR in, HIL_ACTUATOR_CONTROLS out, on one UDP socket (see module docstring).
 
@@ -125,7 +135,7 @@ class MavlinkHilLink(DeviceLink):
         UDP datagrams received, whatever they held.
     """
 
-    rejection_kinds = ("garbage", "nan", "range", "not_updated", "stale_counter")
+    rejection_kinds = (*_OWN_REJECTIONS, *STREAM_REJECTION_KINDS)
     kind = "HIL"
     #: HIL_ACTUATOR_CONTROLS carries floats: the command goes out as computed.
     fin_quantum_rad: float = 0.0
@@ -148,7 +158,7 @@ class MavlinkHilLink(DeviceLink):
         self.fin_limit_rad = fin_limit_rad
         self._period_us = sample_time_s * 1e6
         self._flags = LOCKSTEP_FLAG if lockstep else 0
-        self._counts = dict.fromkeys(("accepted", *self.rejection_kinds, "seq_gap", "send_errors",
+        self._counts = dict.fromkeys(("accepted", *_OWN_REJECTIONS, "seq_gap", "send_errors",
                                       "other_messages"), 0)
         self.datagrams_read = 0
 
@@ -200,27 +210,25 @@ class MavlinkHilLink(DeviceLink):
     def _accept_sensor(self, msg, arrival_s: float) -> None:
         counts = self._counts
         rate = msg.ygyro
+        kind = None
         if not math.isfinite(rate):
-            counts["nan"] += 1
-            return
-        if abs(rate) > self.max_pitch_rate_rad_s:
-            counts["range"] += 1
-            return
-        if not msg.fields_updated & YGYRO_UPDATED:
-            counts["not_updated"] += 1
+            kind = "nan"
+        elif abs(rate) > self.max_pitch_rate_rad_s:
+            kind = "range"
+        elif not msg.fields_updated & YGYRO_UPDATED:
+            kind = "not_updated"
+        elif self.sample is not None and msg.time_usec <= self.sample_time_usec:
+            kind = "stale_counter"
+        if kind is not None:
+            counts[kind] += 1
+            self.stream_errors += 1  # a bad sample of the gyro stream
             return
         t_us = msg.time_usec
-        if self.sample is not None and t_us <= self.sample_time_usec:
-            counts["stale_counter"] += 1
-            return
         steps = round(t_us / self._period_us)
         if self.sample is not None and steps - round(self.sample_time_usec / self._period_us) > 1:
             counts["seq_gap"] += 1
         counts["accepted"] += 1
-        self.sample = GyroSample(rate, steps & 0xFF, True, False, False)
-        self.sample_time_usec = t_us
-        self.sample_timestamp_s = arrival_s
-        self._fresh = True
+        self._accept_sample(GyroSample(rate, steps & 0xFF, True, False, False), arrival_s, t_us)
 
     # -- send ------------------------------------------------------------------
     def send_fin_cmd(self, fins_rad: Sequence[float], seq: int) -> bool:
@@ -284,9 +292,11 @@ class MavlinkHilLink(DeviceLink):
         Returns
         -------
         dict of str to int
-            accepted, each of `rejection_kinds`, seq_gap, send_errors, other_messages.
+            accepted (passed this link's checks), each of `rejection_kinds`,
+            seq_gap, send_errors, other_messages, and the stream rules' notes
+            (withheld, stream_invalid).
         """
-        return dict(self._counts)
+        return self._add_stream_counters(dict(self._counts))
 
     def close(self) -> None:
         """Close the socket."""

@@ -1,4 +1,4 @@
-"""The devices layer's config sections: [bus] and [device_link]."""
+"""The devices layer's config sections: [bus], [device_link] and [gyro_stream]."""
 
 from __future__ import annotations
 
@@ -66,3 +66,42 @@ class DeviceLinkSection:
 
     transport: str = spec(choices=tuple(TRANSPORTS), default="can")
     mavlink_url: str = spec(default="udpin:127.0.0.1:4560")
+
+
+@dataclass(frozen=True)
+class GyroStreamSection:
+    """[gyro_stream]: end-to-end protection of the gyro's samples (docs/icd-revision-3.md).
+
+    Attributes
+    ----------
+    protect : bool
+        Apply the rules below (``false``: revision 2's per-frame checks only).
+    max_counter_delta : int
+        Largest advance of the sample counter accepted as lost frames; a bigger
+        jump, or a counter from the past, is a ``wrong_sequence``.
+    max_rate_step_rad_s : float
+        Plausibility: the largest change of the pitch rate per sample period,
+        rad/s. The airframe cannot change the gyro's output by more than 0.0336
+        rad/s in 10 ms (0.058 on the worst of the +-40 % cases;
+        ``flightsw.control.plausibility``); 0.2 leaves a margin of 3.4.
+    max_samples_per_cycle : int
+        More accepted samples than this between two control cycles are an
+        ``insertion`` (the gyro sends one per period).
+    window_size : int
+        Control cycles the stream state machine counts over.
+    min_ok_init, max_error_init, min_ok_valid, max_error_valid, min_ok_invalid, max_error_invalid : int
+        Its thresholds (`flightsw.devices.e2e.StreamStateMachine`): INIT ->
+        VALID, VALID staying VALID, INVALID -> VALID (a clean window).
+    """
+
+    protect: bool = spec(default=True)
+    max_counter_delta: int = spec(ge=1, le=255, default=3)
+    max_rate_step_rad_s: float = spec(gt=0.0, le=100.0, default=0.2)
+    max_samples_per_cycle: int = spec(ge=1, le=100, default=2)
+    window_size: int = spec(ge=1, le=255, default=10)
+    min_ok_init: int = spec(ge=1, le=255, default=2)
+    max_error_init: int = spec(ge=0, le=255, default=0)
+    min_ok_valid: int = spec(ge=0, le=255, default=1)
+    max_error_valid: int = spec(ge=0, le=255, default=2)
+    min_ok_invalid: int = spec(ge=1, le=255, default=8)
+    max_error_invalid: int = spec(ge=0, le=255, default=0)

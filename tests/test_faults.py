@@ -1,0 +1,52 @@
+"""Fault injection in SIL (configs/scenarios/faults/): a faulty node on the real bus, judged end to end.
+
+Each scenario is flown with ``hil run`` as a user would: the simulator, the unmodified flight
+software and ``hil inject`` as three processes on one bus. Its acceptance criteria say: no gyro
+sample the simulator did not send reached the pitch integrator (the flight log against the
+simulator's record), the pitch error stayed bounded, the failsafe was entered within 0.1 s of
+the fault and left after it. The lockstep scenarios gate CI: they do not depend on the machine's
+speed. The real-time ones (the issue's 5,000 and 200 frames/s babbling nodes among them) take
+20 s each and are a qualification run: ``pytest -m qualification tests/test_faults.py``.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from hil.scenario import SCENARIO_DIR, load_scenario
+
+FAULTS = sorted(p.stem for p in (SCENARIO_DIR / "faults").glob("*.toml"))
+
+
+def _params():
+    for name in FAULTS:
+        sc = load_scenario(f"faults/{name}")
+        marks = [pytest.mark.bus, pytest.mark.slow]
+        if sc.time_mode == "realtime":
+            marks.append(pytest.mark.qualification)
+        yield pytest.param(name, marks=marks, id=name)
+
+
+@pytest.mark.parametrize("name", _params())
+def test_fault_scenario_passes_its_criteria(name, tmp_path):
+    out = subprocess.run([sys.executable, "-m", "hil", "run", f"faults/{name}", "--out", str(tmp_path),
+                          "--no-progress"], capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    summary = json.loads((Path(tmp_path) / "summary.json").read_text())
+    res = summary["results"]
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert res["foreign_samples_used"] == 0
+    assert res["injection"]["frames_sent"] > 0  # the fault really was on the bus
+    counters = res["flightsw"]["can"]
+    assert counters["stream_invalid"] >= 1, counters
+
+
+def test_every_fault_scenario_states_its_criteria():
+    for name in FAULTS:
+        acc = load_scenario(f"faults/{name}").acceptance
+        assert acc.foreign_samples_used_max == 0 and acc.pitch_error_rad_max is not None, name
+        assert acc.failsafe_entries_min and acc.final_mode == "ACTIVE", name
