@@ -4,7 +4,8 @@
 * ``sim``    the simulator process: gyro and fin-servo nodes on a CAN bus;
 * ``run``    a scenario end to end: ``hil sim`` and ``flightsw run`` as two
   processes on one bus, recorded, scored and plotted;
-* ``inject`` a faulty node on that bus (babble, masquerade, replay).
+* ``inject`` a faulty node on that bus (babble, masquerade, replay);
+* ``faults`` the fault scenarios and sweeps, one report.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ SUBCOMMANDS = (
     ("sim", "hil.sim_node", "the simulator process: gyro and fin servos on the bus"),
     ("run", "hil.orchestrator", "run a scenario: simulator + flight software over the bus"),
     ("inject", "hil.inject", "a faulty node on the bus: babble, masquerade or replay on the gyro's frame"),
+    ("faults", "hil.faults", "fly the fault scenarios (and intensity sweeps) and write one report"),
 )
 
 

@@ -450,6 +450,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--record-bus", metavar="FILE",
                    help="record every frame with python-can's logger; the suffix picks the format (.asc, .blf, ...)")
     p.add_argument("--duration", type=float, metavar="S", help="override the scenario's duration_s")
+    p.add_argument("--injector-rate", type=float, metavar="HZ",
+                   help="override [faults.injector].rate_hz (a fault-intensity sweep; see hil faults)")
     p.add_argument("--fcc-clock", choices=("gyro", "wall"),
                    help="override the scenario's fcc_clock (real time only; wall reports the sample age)")
     p.add_argument("--transport", choices=("can", "mavlink"), default="can",
@@ -477,6 +479,13 @@ def main(args: argparse.Namespace) -> int:
             changes["duration_s"] = args.duration
         if args.fcc_clock:
             changes["fcc_clock"] = args.fcc_clock
+        if args.injector_rate is not None:
+            if scenario.injector is None:
+                raise ConfigError(f"--injector-rate: {scenario.source} has no [faults.injector]")
+            if not 0 < args.injector_rate <= 100_000:
+                raise ConfigError(f"--injector-rate must be in (0, 100000] Hz, got {args.injector_rate}")
+            import dataclasses
+            changes["injector"] = dataclasses.replace(scenario.injector, rate_hz=args.injector_rate)
         if changes:
             scenario = scenario.with_changes(**changes)
         bus = choose_bus(args.bus_interface, args.bus_channel, args.bus_port, args.transport)

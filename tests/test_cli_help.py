@@ -12,7 +12,7 @@ COMMANDS = [
     ["-m", "flightsw"], ["-m", "flightsw", "design"], ["-m", "flightsw", "run"],
     ["tools/monitor.py"], ["tools/plot_flightlog.py"], ["tools/bench_control.py"], ["tools/bench_sim.py"],
     ["tools/bench_can.py"], ["tools/bench_executive.py"], ["tools/bench_flightsw.py"], ["tools/bench_sil.py"],
-    ["tools/bench_ground_link.py"],
+    ["tools/bench_ground_link.py"], ["tools/bench_gyro_stream.py"], ["-m", "hil", "inject"], ["-m", "hil", "faults"],
 ]
 
 

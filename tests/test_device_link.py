@@ -153,3 +153,46 @@ def test_can_send_failures_are_all_counted_and_told_once(side, caplog):
     assert link.counters()["send_errors"] == 4
     assert [r.getMessage() for r in caplog.records if r.name == logger] == [
         "CAN send failed (bus off); counting further failures silently"]
+
+
+def _flood_then_gyro(bus_a, bus_b, link, unknown=50):
+    from flightsw.devices.can_codec import GYRO_PITCH_RATE_ID, icd_codec
+
+    for i in range(unknown):
+        bus_b.send(can.Message(arbitration_id=0x300 + i % 16, data=bytes(8), is_extended_id=False))
+    bus_b.send(can.Message(arbitration_id=GYRO_PITCH_RATE_ID, data=icd_codec().encode_gyro_pitch_rate(0.1, 1),
+                           is_extended_id=False))
+    assert link.wait_for_sample(2.0)
+    return link.counters()
+
+
+def test_where_python_can_would_filter_in_software_no_filter_is_set_and_a_flood_is_counted():
+    """A software filter's recv(0) gives up at the first frame it drops: the drain must see them all."""
+    from flightsw.devices.can_link import CanDeviceLink
+
+    a = can.Bus(interface="virtual", channel="filters-sw")
+    b = can.Bus(interface="virtual", channel="filters-sw")
+    link = CanDeviceLink(a, max_pitch_rate_rad_s=20.0)
+    try:
+        assert link.kernel_filtered is False and a.filters is None
+        counts = _flood_then_gyro(a, b, link)
+        assert counts["unknown_id"] == 50 and counts["accepted"] == 1
+    finally:
+        link.close()
+        b.shutdown()
+
+
+@pytest.mark.vcan
+def test_on_socketcan_the_kernel_drops_every_identifier_the_fcc_does_not_read():
+    from flightsw.devices.can_link import CanDeviceLink
+
+    a = can.Bus(interface="socketcan", channel="vcan0")
+    b = can.Bus(interface="socketcan", channel="vcan0")
+    link = CanDeviceLink(a, max_pitch_rate_rad_s=20.0)
+    try:
+        assert link.kernel_filtered is True
+        counts = _flood_then_gyro(a, b, link)
+        assert counts["unknown_id"] == 0 and counts["accepted"] == 1
+    finally:
+        link.close()
+        b.shutdown()

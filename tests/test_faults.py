@@ -24,12 +24,14 @@ FAULTS = sorted(p.stem for p in (SCENARIO_DIR / "faults").glob("*.toml"))
 
 
 def _params():
+    out = []
     for name in FAULTS:
         sc = load_scenario(f"faults/{name}")
         marks = [pytest.mark.bus, pytest.mark.slow]
         if sc.time_mode == "realtime":
             marks.append(pytest.mark.qualification)
-        yield pytest.param(name, marks=marks, id=name)
+        out.append(pytest.param(name, marks=marks, id=name))
+    return out
 
 
 @pytest.mark.parametrize("name", _params())

@@ -515,7 +515,7 @@ def test_sys_status_counts_rejected_frames_only_and_health_texts_name_the_kind(l
     for _ in range(3):
         gyro.sample()
         fs.loop(None)
-    gyro.seq += 4  # four samples lost: seq_gap 1, frames_lost 4
+    gyro.seq += 2  # two samples lost (within [gyro_stream].max_counter_delta): seq_gap 1, frames_lost 2
     gyro.sample()
     good = CODEC.encode_gyro_pitch_rate(0.0, gyro.seq & 0xFF)
     gyro.bus.send(can.Message(arbitration_id=GYRO_PITCH_RATE_ID, is_extended_id=False,
@@ -523,13 +523,13 @@ def test_sys_status_counts_rejected_frames_only_and_health_texts_name_the_kind(l
     fs.loop(None)
     fs.link.send_errors += 2  # as a full bus's send() would count them
     counters = fs.link.counters()
-    assert counters["seq_gap"] == 1 and counters["frames_lost"] == 4 and counters["crc"] == 1
+    assert counters["seq_gap"] == 1 and counters["frames_lost"] == 2 and counters["crc"] == 1
     health = next(t for g in fs.executive.groups if g.name == "health" for t in g.tasks
                   if type(t).__name__ == "HealthMonitor")
     health(None)
     texts = [text for _, text in fs.loop.events]
     assert "CAN rx: 1 rejected: crc (total 1)" in texts, texts
-    assert "CAN rx: 4 frames_lost (total 4)" in texts and "CAN tx: 2 send error(s) (total 2)" in texts
+    assert "CAN rx: 2 frames_lost (total 2)" in texts and "CAN tx: 2 send error(s) (total 2)" in texts
     st = [m for m in _run_ticks(fs, gs, 110) if m.get_type() == "SYS_STATUS"][-1]
     assert st.errors_count1 == 1  # the bad CRC only
 

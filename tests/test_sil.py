@@ -236,7 +236,8 @@ def test_sensor_noise_reaches_the_flight_software(bus_config, tmp_path):
     fresh = cols["sample_fresh"] == 1
     sent = tr["sample_sent"] == 1
     # what the flight software used is what the gyro sent, to the 1e-6 rad/s frame quantum
-    np.testing.assert_allclose(cols["gyro_rate_rad_s"][fresh][:500], tr["sample_gyro_rad_s"][sent][:500],
+    # (from sample 1 on: sample 0 arrives while the gyro stream is INIT and is not used)
+    np.testing.assert_allclose(cols["gyro_rate_rad_s"][fresh][:500], tr["sample_gyro_rad_s"][sent][1:501],
                                atol=0.51e-6)
 
 

@@ -13,11 +13,13 @@ transport supplies:
 
 ``_receive(timeout_s) -> bool``
     Wait up to ``timeout_s`` for one unit of input (a frame, a datagram) and
-    take it in, without blocking when ``timeout_s`` is 0. A new accepted gyro
-    sample sets ``sample``, ``sample_timestamp_s`` (and ``sample_time_usec``
-    where the transport stamps samples) and ``_fresh = True``; fin positions
-    go to ``fin_position`` and ``fin_position_rx_ns``, device status to
-    ``node_status``. Bad input is counted, never raised. False when nothing
+    take it in, without blocking when ``timeout_s`` is 0. A gyro sample that
+    passed the transport's checks goes to ``_accept_sample(sample,
+    timestamp_s, time_usec)``, which applies the gyro stream's end-to-end
+    rules (:mod:`~flightsw.devices.e2e`) and makes it the newest sample; a
+    rejected input of the gyro stream adds 1 to ``stream_errors``. Fin
+    positions go to ``fin_position`` and ``fin_position_rx_ns``, device status
+    to ``node_status``. Bad input is counted, never raised. False when nothing
     came in time.
 ``send_fin_cmd(fins_rad, seq) -> bool``
     Send the four fin deflections computed from the sample ``seq``; never
@@ -25,7 +27,8 @@ transport supplies:
 ``send_fcc_status(uptime_s, state) -> bool``
     Send the FCC's own status (NODE_STATUS of node 1, or its counterpart).
 ``counters() -> dict``
-    ``accepted``, each rejection kind, ``send_errors`` and the transport's notes.
+    ``accepted``, each rejection kind, ``send_errors`` and the transport's
+    notes, passed through ``_add_stream_counters`` (the stream rules' own).
 ``close()``
     Release the bus or socket.
 

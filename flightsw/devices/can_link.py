@@ -26,6 +26,37 @@ from flightsw.devices.link import STREAM_REJECTION_KINDS, DeviceLink, NodeId
 _log = logging.getLogger(__name__)
 
 
+def _filter_in_kernel(bus: can.BusABC, ids: Sequence[int]) -> bool:
+    """Receive filters for exactly ``ids`` where the interface applies them itself (SocketCAN).
+
+    A flood of other identifiers then costs the flight software nothing. Where
+    python-can would filter in software instead, no filter is set: its
+    ``recv(0)`` returns None at the first frame it filters out, which would end
+    a cycle's drain early with the gyro's frame still queued; the receiver
+    counts such frames as ``unknown_id`` instead.
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        The open bus.
+    ids : sequence of int
+        11-bit identifiers to receive.
+
+    Returns
+    -------
+    bool
+        True when the interface filters (the kernel drops the rest).
+    """
+    set_filters = getattr(bus, "set_filters", None)  # a bus stand-in may have none
+    if set_filters is None:
+        return False
+    set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids])
+    if getattr(bus, "_is_filtered", False):
+        return True
+    set_filters(None)
+    return False
+
+
 class CanDeviceLink(DeviceLink):
     """CAN side of the flight computer (see module docstring).
 
@@ -45,6 +76,10 @@ class CanDeviceLink(DeviceLink):
     ----------
     receiver : FrameReceiver
         The checked receive path and its counters.
+    consumed_ids : tuple of int
+        The identifiers the FCC reads.
+    kernel_filtered : bool
+        Whether the interface drops every other identifier itself (SocketCAN).
     send_errors : int
         Frames the bus refused.
     """
@@ -62,10 +97,11 @@ class CanDeviceLink(DeviceLink):
         #: FIN_CMD's resolution (the DBC's fin scale): what the servos get of a command.
         self.fin_quantum_rad: float = codec.fin_quantum_rad
         self._codec = codec
-        self.receiver = FrameReceiver(
-            (GYRO_PITCH_RATE_ID, FIN_POS_ID, node_status_id(NodeId.GYRO),
-             node_status_id(NodeId.FIN_SERVOS)),
-            max_pitch_rate_rad_s=max_pitch_rate_rad_s, codec=codec)
+        #: The identifiers the FCC consumes; every other frame is the kernel's to drop.
+        self.consumed_ids = (GYRO_PITCH_RATE_ID, FIN_POS_ID, node_status_id(NodeId.GYRO),
+                             node_status_id(NodeId.FIN_SERVOS))
+        self.receiver = FrameReceiver(self.consumed_ids, max_pitch_rate_rad_s=max_pitch_rate_rad_s, codec=codec)
+        self.kernel_filtered = _filter_in_kernel(bus, self.consumed_ids)
         self._gyro_id = GYRO_PITCH_RATE_ID
         self._fin_pos_id = FIN_POS_ID
         self.send_errors = 0

@@ -100,6 +100,10 @@ class StreamState(IntEnum):
     INVALID = 3  # too many errors, or too few good cycles: its data must not be used
 
 
+_OK, _ERROR = int(CycleStatus.OK), int(CycleStatus.ERROR)
+_NODATA, _INIT, _VALID, _INVALID = (int(s) for s in StreamState)
+
+
 class StreamStateMachine:
     """The stream state machine of the module docstring; one instance per stream.
 
@@ -146,7 +150,7 @@ class StreamStateMachine:
         self.min_ok_invalid, self.max_error_invalid = min_ok_invalid, max_error_invalid
         self.state = StreamState.NODATA
         self.transitions = 0
-        self._window = [CycleStatus.NO_NEW_DATA] * window_size
+        self._window: list[int] = [CycleStatus.NO_NEW_DATA] * window_size
         self._next = 0
         self._oks = 0
         self._errors = 0
@@ -160,7 +164,7 @@ class StreamStateMachine:
         self._silent = self.window_size
         self.state = StreamState.NODATA
 
-    def step(self, status: CycleStatus) -> StreamState:
+    def step(self, status: CycleStatus | int) -> StreamState:
         """Take one cycle's result and return the stream's new state.
 
         Parameters
@@ -173,47 +177,48 @@ class StreamStateMachine:
         StreamState
             The state after this cycle (also in `state`).
         """
+        # Once per control cycle: plain int compares (the enums are IntEnums), no allocation.
         window = self._window
         i = self._next
         old = window[i]
         if old != status:
-            if old == CycleStatus.OK:
+            if old == _OK:
                 self._oks -= 1
-            elif old == CycleStatus.ERROR:
+            elif old == _ERROR:
                 self._errors -= 1
             else:
                 self._silent -= 1
-            if status == CycleStatus.OK:
+            if status == _OK:
                 self._oks += 1
-            elif status == CycleStatus.ERROR:
+            elif status == _ERROR:
                 self._errors += 1
             else:
                 self._silent += 1
             window[i] = status
         self._next = i + 1 if i + 1 < self.window_size else 0
         state = self.state
-        new = state
+        new: int = state
         oks, errors = self._oks, self._errors
         if self._silent == self.window_size:
-            new = StreamState.NODATA
-        elif state == StreamState.NODATA:
-            if status == CycleStatus.OK:
-                new = StreamState.INIT
-        if new == StreamState.INIT:
+            new = _NODATA
+        elif state == _NODATA:
+            if status == _OK:
+                new = _INIT
+        if new == _INIT:
             if errors > self.max_error_init:
-                new = StreamState.INVALID
+                new = _INVALID
             elif oks >= self.min_ok_init:
-                new = StreamState.VALID
-        elif new == StreamState.VALID:
+                new = _VALID
+        elif new == _VALID:
             if errors > self.max_error_valid or oks < self.min_ok_valid:
-                new = StreamState.INVALID
-        elif new == StreamState.INVALID:
+                new = _INVALID
+        elif new == _INVALID:
             if errors <= self.max_error_invalid and oks >= self.min_ok_invalid:
-                new = StreamState.VALID
+                new = _VALID
         if new != state:
-            self.state = new
+            self.state = StreamState(new)
             self.transitions += 1
-        return new
+        return self.state
 
     def counts(self) -> tuple[int, int, int]:
         """The window's counts.

@@ -27,6 +27,10 @@ from flightsw.devices.e2e import CycleStatus, SampleCheck, StreamState, StreamSt
 __all__ = ["DeviceLink", "NodeId", "NodeState", "GyroSample", "FinFrame", "NodeStatus",
            "STREAM_REJECTION_KINDS", "STREAM_NOTES"]
 
+# take_sample's per-cycle compares, as plain ints
+_OK, _ERROR, _NO_NEW_DATA = int(CycleStatus.OK), int(CycleStatus.ERROR), int(CycleStatus.NO_NEW_DATA)
+_VALID = int(StreamState.VALID)
+
 #: Rejections of the gyro stream's rules (e2e.SampleCheck and insertion), beside a transport's own.
 STREAM_REJECTION_KINDS = ("wrong_sequence", "implausible", "insertion")
 #: Notes of the stream rules: samples not handed out, entries into INVALID.
@@ -161,9 +165,10 @@ class DeviceLink(abc.ABC):
     def _receive(self, timeout_s: float) -> bool:
         """Wait up to ``timeout_s`` for one unit of input (a frame, a datagram) and take it in.
 
-        A new accepted gyro sample sets `sample`, `sample_timestamp_s`,
-        `sample_time_usec` (where the transport has one) and ``_fresh =
-        True``; fin positions and node status go to `fin_position`,
+        A gyro sample that passed the transport's checks goes to
+        `_accept_sample` (the stream's rules, then the newest sample); a
+        rejected input of the gyro stream adds 1 to `stream_errors`. Fin
+        positions and node status go to `fin_position`,
         `fin_position_rx_ns` and `node_status`. Bad input is counted (see
         `counters`), never raised. With ``timeout_s == 0`` it must not block.
 
@@ -292,22 +297,22 @@ class DeviceLink(abc.ABC):
             # One verdict per control cycle for the stream state machine (e2e).
             errors = self.stream_errors
             if errors != self._errors_seen:
-                status = CycleStatus.ERROR
+                status = _ERROR
                 self._errors_seen = errors
             else:
-                status = CycleStatus.OK if self._fresh else CycleStatus.NO_NEW_DATA
+                status = _OK if self._fresh else _NO_NEW_DATA
             self._samples_since_take = 0
             before = stream.state
             state = stream.step(status)
             if state != before:
                 self._stream_state_changed(state)
-            if self._fresh and status == CycleStatus.ERROR:
+            if self._fresh and status == _ERROR:
                 # No command, and no flight time, from a cycle with a rejected frame:
                 # even a sample that passed every rule may be another node's.
                 self._fresh = False
                 self._stream_counts["withheld"] += 1
                 return None, 0.0
-            if self._fresh and state != StreamState.VALID:
+            if self._fresh and state != _VALID:
                 # A clean cycle of a stream not (yet, or no longer) trusted: the sample
                 # goes out marked invalid, so that the loop does not use its rate but
                 # keeps its seq (flight time, the FIN_CMD echo a lockstep simulator waits for).

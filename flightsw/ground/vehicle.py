@@ -275,7 +275,8 @@ class VehicleAccess:
         return tuple(p.value(i) for i in range(len(p)))
 
     def gyro_healthy(self) -> bool:
-        """Whether good gyro samples flow: the newest is valid, and fewer are missed than failsafe takes.
+        """Whether good gyro samples flow: the newest is valid, fewer are missed than failsafe takes,
+        and the gyro stream is not declared INVALID (SYS_STATUS's 3D_GYRO health).
 
         Returns
         -------
@@ -285,7 +286,8 @@ class VehicleAccess:
         sample = self.link.sample
         st = self.loop.mode_state
         return (sample is not None and sample.valid and not sample.sensor_fault
-                and st.missed_run < self.loop.rules.missed_cycles_to_failsafe)
+                and st.missed_run < self.loop.rules.missed_cycles_to_failsafe
+                and not getattr(self.link, "stream_invalid", False))
 
     def fins_fresh(self) -> bool:
         """Whether a FIN_POS frame came within ``FIN_POS_STALE_NS``.

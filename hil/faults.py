@@ -1,0 +1,218 @@
+"""``hil faults``: fly the fault scenarios, and sweeps of a fault's intensity, and write one report.
+
+Each case is one ``hil run`` (the simulator, the unmodified flight software and
+``hil inject`` on one bus, scored as usual). The report is one table, printed
+and written as ``faults.md`` and ``faults.json`` in ``--out``:
+
+fault, intensity, detected as (the rejection kinds the flight software
+counted), time to detect (fault start -> first failsafe cycle), time in
+failsafe, worst pitch error (truth, from the fault's start on), foreign gyro
+samples used, verdict (the scenario's criteria).
+
+``--sweep-babble 50,200,1000,5000`` flies the babbling-node scenario once per
+rate and plots the worst pitch error, the time to detect and the time in
+failsafe against the rate (``faults_babble.png``). By default the lockstep
+scenarios are flown (fast, independent of the machine); ``--realtime`` adds
+the real-time ones (20 s each).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+from hil.scenario import SCENARIO_DIR, load_scenario
+
+#: The scenario a babble sweep varies (its [faults.injector].rate_hz).
+BABBLE_TEMPLATE = "faults/babble_5000"
+
+
+def fault_cases(realtime: bool) -> list[str]:
+    """The fault scenarios to fly, by name.
+
+    Parameters
+    ----------
+    realtime : bool
+        Include the real-time scenarios.
+
+    Returns
+    -------
+    list of str
+        ``faults/<name>`` for each scenario file.
+    """
+    names = []
+    for path in sorted((SCENARIO_DIR / "faults").glob("*.toml")):
+        name = f"faults/{path.stem}"
+        if realtime or load_scenario(name).time_mode == "lockstep":
+            names.append(name)
+    return names
+
+
+def run_case(name: str, out_dir: Path, rate_hz: float | None = None) -> dict[str, Any]:
+    """Fly one case with ``hil run`` and return its row of the report.
+
+    Parameters
+    ----------
+    name : str
+        Scenario name or path.
+    out_dir : Path
+        The run's output directory.
+    rate_hz : float, optional
+        Overrides the injector's rate.
+
+    Returns
+    -------
+    dict
+        The report's columns for this case (and ``summary``, the run's whole summary).
+    """
+    cmd = [sys.executable, "-m", "hil", "run", name, "--out", str(out_dir), "--no-progress"]
+    if rate_hz is not None:
+        cmd += ["--injector-rate", repr(rate_hz)]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    summary_path = out_dir / "summary.json"
+    if not summary_path.is_file():
+        return {"fault": name, "intensity": rate_hz, "verdict": f"RUN FAILED ({proc.returncode})",
+                "error": (proc.stderr.strip().splitlines() or [""])[-1]}
+    summary = json.loads(summary_path.read_text())
+    res = summary.get("results", {})
+    sc = summary["scenario"]
+    inj = sc.get("injector") or {}
+    counters = (res.get("flightsw") or {}).get("can", {})
+    kinds = ("crc", "length", "stale_counter", "range", "wrong_sequence", "implausible", "insertion")
+    detected = sorted(((counters.get(k, 0), k) for k in kinds if counters.get(k)), reverse=True)
+    return {
+        "fault": sc["name"], "kind": inj.get("kind"),
+        "intensity": inj.get("rate_hz") if inj.get("kind") != "replay" else f"delay {inj.get('delay_s')} s",
+        "time_mode": sc["time_mode"],
+        "detected_as": ", ".join(f"{k} {n}" for n, k in detected[:3]) or "nothing rejected",
+        "stream_invalid": counters.get("stream_invalid"),
+        "time_to_detect_s": res.get("time_to_detect_s"), "time_in_failsafe_s": res.get("time_in_failsafe_s"),
+        "worst_pitch_error_rad": res.get("worst_pitch_error_rad"),
+        "foreign_samples_used": res.get("foreign_samples_used"),
+        "verdict": "PASS" if summary.get("passed") else "FAIL", "out_dir": str(out_dir),
+    }
+
+
+def _fmt(v: Any, spec: str = ".3g") -> str:
+    if v is None:
+        return "-"
+    return format(v, spec) if isinstance(v, float) else str(v)
+
+
+def format_table(rows: list[dict[str, Any]]) -> str:
+    """The report as a Markdown table.
+
+    Parameters
+    ----------
+    rows : list of dict
+        One per case (`run_case`).
+
+    Returns
+    -------
+    str
+        The table.
+    """
+    head = ("fault", "intensity (frames/s)", "time mode", "detected as", "time to detect (s)",
+            "time in failsafe (s)", "worst pitch error (rad)", "foreign samples used", "verdict")
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        lines.append("| " + " | ".join((
+            r["fault"], _fmt(r.get("intensity")), _fmt(r.get("time_mode")), r.get("detected_as", r.get("error", "")),
+            _fmt(r.get("time_to_detect_s")), _fmt(r.get("time_in_failsafe_s")),
+            _fmt(r.get("worst_pitch_error_rad")), _fmt(r.get("foreign_samples_used")), r["verdict"])) + " |")
+    return "\n".join(lines)
+
+
+def plot_sweep(rows: list[dict[str, Any]], path: Path) -> None:
+    """Worst pitch error, time to detect and time in failsafe against the babbling node's rate.
+
+    Parameters
+    ----------
+    rows : list of dict
+        The sweep's cases.
+    path : Path
+        The PNG to write.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ok = [r for r in rows if isinstance(r.get("intensity"), float)]
+    rates = [r["intensity"] for r in ok]
+    fig, axes = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
+    for ax, key, label in zip(axes, ("worst_pitch_error_rad", "time_to_detect_s", "time_in_failsafe_s"),
+                              ("worst pitch error (rad)", "time to detect (s)", "time in failsafe (s)")):
+        ax.plot(rates, [r.get(key) if r.get(key) is not None else float("nan") for r in ok], "o-")
+        ax.set_ylabel(label)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].axhline(0.03, color="r", lw=0.8, ls="--", label="criterion")
+    axes[0].legend()
+    axes[-1].set_xscale("log")
+    axes[-1].set_xlabel("babbling node on 0x100, frames/s")
+    fig.suptitle("Babbling node against the gyro stream's protection")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Fill the ``hil faults`` (sub)parser.
+
+    Parameters
+    ----------
+    p : argparse.ArgumentParser
+        The parser.
+    """
+    p.add_argument("scenarios", nargs="*", metavar="SCENARIO",
+                   help="fault scenarios to fly (default: every one in configs/scenarios/faults/)")
+    p.add_argument("--realtime", action="store_true", help="include the real-time scenarios (20 s each)")
+    p.add_argument("--sweep-babble", metavar="RATES",
+                   help=f"comma-separated frame rates for {BABBLE_TEMPLATE} (e.g. 50,200,1000,5000)")
+    p.add_argument("--out", default="out/faults", metavar="DIR", help="report and runs (default out/faults)")
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run ``hil faults``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        As parsed by :func:`add_arguments`'s parser.
+
+    Returns
+    -------
+    int
+        0 when every case passed, 1 when one failed, 2 on bad arguments.
+    """
+    out = Path(args.out)
+    try:
+        rates = [float(x) for x in args.sweep_babble.split(",")] if args.sweep_babble else []
+    except ValueError:
+        print(f"hil faults: --sweep-babble {args.sweep_babble!r}: expected numbers separated by commas",
+              file=sys.stderr)
+        return 2
+    cases: list[tuple[str, float | None]] = [(n, None) for n in (args.scenarios or fault_cases(args.realtime))]
+    cases += [(BABBLE_TEMPLATE, r) for r in rates]
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for i, (name, rate) in enumerate(cases, 1):
+        label = name if rate is None else f"{name} at {rate:g} frames/s"
+        print(f"hil faults: [{i}/{len(cases)}] {label} ...", file=sys.stderr, flush=True)
+        case_dir = out / (Path(name).name + ("" if rate is None else f"_{rate:g}"))
+        row = run_case(name, case_dir, rate)
+        row["sweep"] = rate is not None
+        rows.append(row)
+        print(f"hil faults: [{i}/{len(cases)}] {label}: {row['verdict']}", file=sys.stderr, flush=True)
+    table = format_table(rows)
+    (out / "faults.md").write_text(table + "\n")
+    (out / "faults.json").write_text(json.dumps(rows, indent=1, default=str))
+    print(table)
+    if rates:
+        plot_sweep([r for r in rows if r["sweep"]], out / "faults_babble.png")
+        print(f"plot: {out / 'faults_babble.png'}")
+    return 0 if all(r["verdict"] == "PASS" for r in rows) else 1
