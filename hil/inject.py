@@ -36,8 +36,8 @@ from dataclasses import asdict, dataclass, field
 from flightsw.base.schema import ConfigError
 
 KINDS = ("babble", "masquerade", "replay")
-#: Most genuine gyro frames the injector may miss in a row and still keep simulated time.
-GENUINE_WINDOW = 8
+#: Largest advance of the gyro's counter taken as genuine (frames the injector missed).
+GENUINE_AHEAD_MAX = 128
 #: Wall time without a genuine gyro frame after which the run is over.
 GYRO_GONE_S = 2.0
 PACINGS = ("wall", "samples")
@@ -142,25 +142,29 @@ class Injector:
             r.first_sent_ns = time.monotonic_ns()
         r.last_sent_sim_s = self.sim_time_s
 
-    def _is_genuine(self, msg) -> bool:
-        """A frame from the gyro: CRC right, reserved byte 0, its counter 1..8 past the last genuine one.
+    def _genuine_advance(self, msg) -> int:
+        """How many samples a frame from the gyro advances simulated time (0: not the gyro's).
 
-        The window of 8 lets a genuine frame the injector missed (its socket
-        overflowed) not stop its clock; a random frame passes all three tests
-        about once in 2 million.
+        The gyro's frame: CRC right, reserved byte 0, its counter ahead of the
+        last genuine one by 1..128. Counting the counter's advance, not the
+        frames, keeps simulated time when the injector missed frames (its
+        socket overflowed under its own flood); a random frame passes the
+        first two tests once in 65,536, and a replayed one is never ahead.
         """
         if msg.arbitration_id != self._gyro_id or msg.dlc != 8:
-            return False
+            return 0
         data = bytes(msg.data)
         if data[6] != 0 or self._frame_crc(msg.arbitration_id, data) != data[7]:
-            return False
+            return 0
         seq = data[4]
         if self.kind == "masquerade" and seq in self.report.counters_used[-8:]:
-            return False  # our own frame, looped back
-        if self._last_genuine is not None and not 1 <= (seq - self._last_genuine) & 0xFF <= GENUINE_WINDOW:
-            return False
+            return 0  # our own frame
+        last = self._last_genuine
+        advance = 1 if last is None else (seq - last) & 0xFF
+        if not 1 <= advance <= GENUINE_AHEAD_MAX:
+            return 0
         self._last_genuine = seq
-        return True
+        return advance
 
     def run(self, timeout_s: float) -> InjectionReport:
         """Inject until stopped, the fault's end, or ``timeout_s`` of wall time.
@@ -196,9 +200,10 @@ class Injector:
             if self._replays:
                 wait = min(wait, max(0.0, self._replays[0][0] - now))
             msg = self.bus.recv(timeout=wait)
-            if msg is not None and self._is_genuine(msg):
+            advance = self._genuine_advance(msg) if msg is not None else 0
+            if advance:
                 last_gyro = time.monotonic()
-                self.gyro_samples += 1
+                self.gyro_samples += advance
                 self.report.gyro_frames_seen += 1
                 if self._active():
                     if self.kind == "replay":

@@ -33,6 +33,9 @@ Layout (every key but ``schema`` and ``duration_s`` optional)::
     kind = "babble"                  # babble, masquerade, replay
     rate_hz = 5000.0 ...             # see InjectorSection
 
+    [faults.gyro]                    # the gyro node's own frames go wrong (hil.sim_node)
+    bit_error_rate = 1e-3 ...        # see GyroFaultSection
+
     [sim]                            # hil sim options (see hil.sim_node)
     fin_cmd_timeout_s = 0.25 ...
 
@@ -92,6 +95,18 @@ class InjectorSection:
     value_rad_s: float = spec(gt=-20.0, lt=20.0, default=0.5, doc="masquerade: the rate its frames carry")
     delay_s: float = spec(ge=0.0, le=1.0, default=0.02, doc="replay: delay of each copy, s")
     seed: int = spec(ge=0, default=0, doc="seed of the random data and the masquerader's first counter")
+
+
+@dataclass(frozen=True)
+class GyroFaultSection:
+    """[faults.gyro]: the simulated gyro node's frames go wrong on the bus (hil.sim_node), in a window."""
+
+    start_s: float = spec(ge=0.0, default=2.0, doc="simulated time the fault starts")
+    duration_s: float = spec(gt=0.0, default=5.0, doc="how long it lasts, s")
+    bit_error_rate: float = spec(ge=0.0, le=0.5, default=0.0,
+                                 doc="each of the frame's 64 data bits flips with this probability")
+    drop_probability: float = spec(ge=0.0, le=1.0, default=0.0, doc="each frame is lost with this probability")
+    seed: int = spec(ge=0, default=0, doc="seed of the flips and drops")
 
 
 @dataclass(frozen=True)
@@ -164,6 +179,7 @@ class Scenario:
     sensor: SensorSection
     gyro_dropout_s: tuple[tuple[float, float], ...]
     injector: InjectorSection | None
+    gyro_faults: GyroFaultSection | None
     sim: SimSection
     acceptance: AcceptanceSection
     flight_overrides: Mapping[str, Any]
@@ -266,8 +282,10 @@ def scenario_from_dict(raw: Mapping[str, Any], source: str, name: str) -> Scenar
     schedule = (_schedule(reference["schedule"], f"{source}: [reference].schedule")
                 if "schedule" in reference else DEFAULT_SCHEDULE)
     faults = raw.get("faults", {})
-    if not isinstance(faults, Mapping) or set(faults) - {"gyro_dropout_s", "injector"}:
-        raise ConfigError(f"{source}: [faults]: only gyro_dropout_s and [faults.injector] are known")
+    if not isinstance(faults, Mapping) or set(faults) - {"gyro_dropout_s", "injector", "gyro"}:
+        raise ConfigError(f"{source}: [faults]: only gyro_dropout_s, [faults.injector] and [faults.gyro] are known")
+    gyro_faults = (build_section(GyroFaultSection, faults["gyro"], f"{source}: [faults.gyro]")
+                   if "gyro" in faults else None)
     injector = (build_section(InjectorSection, faults["injector"], f"{source}: [faults.injector]")
                 if "injector" in faults else None)
     if injector is not None and injector.start_s >= top.duration_s:
@@ -291,7 +309,7 @@ def scenario_from_dict(raw: Mapping[str, Any], source: str, name: str) -> Scenar
         time_mode=top.time_mode, dispersion_case=top.dispersion_case, law=top.law,
         fcc_clock=top.fcc_clock, flight_config=flight_config, schedule=schedule,
         sensor=build_section(SensorSection, raw.get("sensor", {}), f"{source}: [sensor]"),
-        gyro_dropout_s=dropouts, injector=injector,
+        gyro_dropout_s=dropouts, injector=injector, gyro_faults=gyro_faults,
         sim=build_section(SimSection, raw.get("sim", {}), f"{source}: [sim]"),
         acceptance=build_section(AcceptanceSection, raw.get("acceptance", {}), f"{source}: [acceptance]"),
         **overrides)

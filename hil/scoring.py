@@ -139,7 +139,7 @@ def fault_figures(scenario: Scenario, cols: dict[str, np.ndarray], t_s: np.ndarr
     Parameters
     ----------
     scenario : Scenario
-        Its ``injector`` or first gyro dropout gives the fault's start (none: 0 s).
+        Its ``injector``, ``gyro_faults`` or first gyro dropout gives the fault's start (none: 0 s).
     cols : dict of ndarray
         The flight log's columns (flight time, mode).
     t_s, theta_rad : ndarray
@@ -163,6 +163,8 @@ def fault_figures(scenario: Scenario, cols: dict[str, np.ndarray], t_s: np.ndarr
         start = float(flight_t[np.argmax(cols["release_ns"] >= first_injected_ns)])
     elif scenario.injector is not None:
         start = scenario.injector.start_s
+    elif scenario.gyro_faults is not None:
+        start = scenario.gyro_faults.start_s
     elif scenario.gyro_dropout_s:
         start = scenario.gyro_dropout_s[0][0]
     else:

@@ -52,7 +52,7 @@ class SimDeviceLink(abc.ABC):
 
     @abc.abstractmethod
     def send_gyro(self, rate_rad_s: float, seq: int, *, over_range: bool, sensor_fault: bool,
-                  t_s: float = 0.0) -> bool:
+                  t_s: float = 0.0, flip_mask: int = 0) -> bool:
         """Send one gyro sample.
 
         Parameters
@@ -65,6 +65,8 @@ class SimDeviceLink(abc.ABC):
             The gyro's status; either makes the sample invalid.
         t_s : float, optional
             The sample's simulation time, s (carried where the transport has a time stamp).
+        flip_mask : int, optional
+            Bits of the frame to flip, as bit errors on the bus would ([faults.gyro]; CAN only).
 
         Returns
         -------

@@ -75,7 +75,7 @@ class MavlinkDeviceFrames(SimDeviceLink):
             return False
 
     def send_gyro(self, rate_rad_s: float, seq: int, *, over_range: bool, sensor_fault: bool,
-                  t_s: float = 0.0) -> bool:
+                  t_s: float = 0.0, flip_mask: int = 0) -> bool:
         fields = 0 if (over_range or sensor_fault or not math.isfinite(rate_rad_s)) else YGYRO_UPDATED
         msg = self._mav.hil_sensor_encode(round(t_s * 1e6), 0.0, 0.0, -9.80665, 0.0, rate_rad_s, 0.0,
                                           0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, fields)

@@ -99,6 +99,8 @@ class SimOptions:
     gyro_bias_rad_s: float = 0.0
     seed: int = 0
     gyro_dropout_s: tuple[tuple[float, float], ...] = ()
+    #: [faults.gyro] of the scenario (bit errors, drops in a window), or None.
+    gyro_faults: Any = None
     fin_cmd_timeout_s: float = 0.25
     not_answering_after_misses: int = 5
     startup_timeout_s: float = 60.0
@@ -161,14 +163,18 @@ class DeviceFrames(SimDeviceLink):
             return False
 
     def send_gyro(self, rate_rad_s: float, seq: int, *, over_range: bool, sensor_fault: bool,
-                  t_s: float = 0.0) -> bool:
-        """GYRO_PITCH_RATE; ``t_s`` (the sample's time) only matters on the MAVLink transport."""
+                  t_s: float = 0.0, flip_mask: int = 0) -> bool:
+        """GYRO_PITCH_RATE; ``t_s`` (the sample's time) only matters on the MAVLink transport;
+        ``flip_mask`` flips those bits of the 8 data bytes (little-endian), as a noisy bus would."""
         if not -_GYRO_FRAME_LIMIT_RAD_S <= rate_rad_s <= _GYRO_FRAME_LIMIT_RAD_S:  # also NaN
             rate_rad_s = math.copysign(_GYRO_FRAME_LIMIT_RAD_S, rate_rad_s) if rate_rad_s == rate_rad_s else 0.0
             over_range = True
-        self._gyro_msg.data = self._codec.encode_gyro_pitch_rate(
+        data = self._codec.encode_gyro_pitch_rate(
             rate_rad_s, seq, valid=not (over_range or sensor_fault), sensor_fault=sensor_fault,
             over_range=over_range)
+        if flip_mask:
+            data = (int.from_bytes(data, "little") ^ flip_mask).to_bytes(8, "little")
+        self._gyro_msg.data = data
         return self._send(self._gyro_msg)
 
     def resend_gyro(self) -> bool:
@@ -291,7 +297,8 @@ class _Pending:
 @dataclass
 class _Counters:
     samples_sent: int = 0
-    samples_dropped: int = 0          # gyro dropout windows
+    samples_dropped: int = 0          # gyro dropout windows, [faults.gyro] drops
+    frames_corrupted: int = 0         # [faults.gyro] frames sent with flipped bits
     answered: int = 0
     missed_cycles: int = 0            # samples without their FIN_CMD (in time)
     late_answers: int = 0             # FIN_CMD for an earlier sample
@@ -351,6 +358,8 @@ class SimNode:
         except ValueError as exc:
             raise ConfigError(f"simulator: {exc}") from None
         self.fin_limit_rad = cfg.actuator.fin_limit_rad
+        faults = options.gyro_faults
+        self._fault_rng = np.random.default_rng(faults.seed if faults is not None else 0)
         self._stop = False
         self._last_applied_seq = 0
         # Lockstep: seq = k from 0, so that the flight log is the same in every run. Real time:
@@ -408,9 +417,20 @@ class SimNode:
         if self._dropped(t_s):
             self.counters.samples_dropped += 1
             return sample.rate_rad_s, False, 0
+        flips = 0
+        faults = self.options.gyro_faults
+        if faults is not None and faults.start_s <= t_s < faults.start_s + faults.duration_s:
+            rng = self._fault_rng
+            if faults.drop_probability and rng.random() < faults.drop_probability:
+                self.counters.samples_dropped += 1
+                return sample.rate_rad_s, False, 0
+            if faults.bit_error_rate:
+                bits = rng.random(64) < faults.bit_error_rate
+                flips = int(np.packbits(bits, bitorder="little").view("<u8")[0]) if bits.any() else 0
+                self.counters.frames_corrupted += 1 if flips else 0
         sent_ns = time.monotonic_ns()  # before the send: the round trip includes our own send
         self.frames.send_gyro(sample.rate_rad_s, self._seq(k), over_range=sample.over_range,
-                              sensor_fault=sample.fault, t_s=t_s)
+                              sensor_fault=sample.fault, t_s=t_s, flip_mask=flips)
         self.counters.samples_sent += 1
         return sample.rate_rad_s, True, sent_ns
 
@@ -771,7 +791,8 @@ def options_from_args(args: argparse.Namespace) -> tuple[AirframeConfig, SimOpti
         opts = SimOptions(
             time_mode=sc.time_mode, duration_s=sc.duration_s, dispersion_case=sc.dispersion_case,
             gyro_noise_std_rad_s=sc.sensor.gyro_noise_std_rad_s, gyro_bias_rad_s=sc.sensor.gyro_bias_rad_s,
-            seed=sc.sensor.seed, gyro_dropout_s=sc.gyro_dropout_s, fin_cmd_timeout_s=sc.sim.fin_cmd_timeout_s,
+            seed=sc.sensor.seed, gyro_dropout_s=sc.gyro_dropout_s, gyro_faults=sc.gyro_faults,
+            fin_cmd_timeout_s=sc.sim.fin_cmd_timeout_s,
             not_answering_after_misses=sc.sim.not_answering_after_misses,
             startup_timeout_s=sc.sim.startup_timeout_s, computational_delay_s=sc.sim.computational_delay_s,
             sched_fifo_priority=sc.sim.sched_fifo_priority)

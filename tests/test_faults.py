@@ -42,13 +42,19 @@ def test_fault_scenario_passes_its_criteria(name, tmp_path):
     res = summary["results"]
     assert out.returncode == 0, out.stdout + out.stderr
     assert res["foreign_samples_used"] == 0
-    assert res["injection"]["frames_sent"] > 0  # the fault really was on the bus
+    sc = load_scenario(f"faults/{name}")
+    if sc.injector is not None:
+        assert res["injection"]["frames_sent"] > 0  # the fault really was on the bus
+    else:
+        sim = res["sim"]
+        assert sim["frames_corrupted"] + sim["samples_dropped"] > 0, sim
     counters = res["flightsw"]["can"]
-    assert counters["stream_invalid"] >= 1, counters
+    if sc.acceptance.failsafe_entries_min:
+        assert counters["stream_invalid"] >= 1, counters
 
 
 def test_every_fault_scenario_states_its_criteria():
     for name in FAULTS:
         acc = load_scenario(f"faults/{name}").acceptance
         assert acc.foreign_samples_used_max == 0 and acc.pitch_error_rad_max is not None, name
-        assert acc.failsafe_entries_min and acc.final_mode == "ACTIVE", name
+        assert acc.final_mode == "ACTIVE", name
