@@ -11,7 +11,9 @@ samples used, verdict (the scenario's criteria).
 
 ``--sweep-babble 50,200,1000,5000`` flies the babbling-node scenario once per
 rate and plots the worst pitch error, the time to detect and the time in
-failsafe against the rate (``faults_babble.png``). By default the lockstep
+failsafe against the rate (``faults_babble.png``); ``--sweep-ber
+1e-4,1e-3,1e-2`` does the same for the bit-error rate on the gyro's frames
+(``faults_ber.png``). By default the lockstep
 scenarios are flown (fast, independent of the machine); ``--realtime`` adds
 the real-time ones (20 s each).
 """
@@ -27,8 +29,9 @@ from typing import Any
 
 from hil.scenario import SCENARIO_DIR, load_scenario
 
-#: The scenario a babble sweep varies (its [faults.injector].rate_hz).
+#: The scenarios the sweeps vary: [faults.injector].rate_hz, [faults.gyro].bit_error_rate.
 BABBLE_TEMPLATE = "faults/babble_5000"
+BER_TEMPLATE = "faults/bit_errors_lockstep"
 
 
 def fault_cases(realtime: bool) -> list[str]:
@@ -52,7 +55,7 @@ def fault_cases(realtime: bool) -> list[str]:
     return names
 
 
-def run_case(name: str, out_dir: Path, rate_hz: float | None = None) -> dict[str, Any]:
+def run_case(name: str, out_dir: Path, rate_hz: float | None = None, ber: float | None = None) -> dict[str, Any]:
     """Fly one case with ``hil run`` and return its row of the report.
 
     Parameters
@@ -63,6 +66,8 @@ def run_case(name: str, out_dir: Path, rate_hz: float | None = None) -> dict[str
         The run's output directory.
     rate_hz : float, optional
         Overrides the injector's rate.
+    ber : float, optional
+        Overrides the gyro frames' bit-error rate.
 
     Returns
     -------
@@ -72,6 +77,8 @@ def run_case(name: str, out_dir: Path, rate_hz: float | None = None) -> dict[str
     cmd = [sys.executable, "-m", "hil", "run", name, "--out", str(out_dir), "--no-progress"]
     if rate_hz is not None:
         cmd += ["--injector-rate", repr(rate_hz)]
+    if ber is not None:
+        cmd += ["--gyro-ber", repr(ber)]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     summary_path = out_dir / "summary.json"
     if not summary_path.is_file():
@@ -81,12 +88,17 @@ def run_case(name: str, out_dir: Path, rate_hz: float | None = None) -> dict[str
     res = summary.get("results", {})
     sc = summary["scenario"]
     inj = sc.get("injector") or {}
+    gyro = sc.get("gyro_faults") or {}
     counters = (res.get("flightsw") or {}).get("can", {})
     kinds = ("crc", "length", "stale_counter", "range", "wrong_sequence", "implausible", "insertion")
     detected = sorted(((counters.get(k, 0), k) for k in kinds if counters.get(k)), reverse=True)
     return {
-        "fault": sc["name"], "kind": inj.get("kind"),
-        "intensity": inj.get("rate_hz") if inj.get("kind") != "replay" else f"delay {inj.get('delay_s')} s",
+        "fault": sc["name"], "kind": inj.get("kind") or ("bit errors" if gyro.get("bit_error_rate") else "drops"),
+        "intensity": (inj.get("rate_hz") if inj and inj.get("kind") != "replay"
+                      else f"delay {inj.get('delay_s')} s" if inj
+                      else f"BER {gyro.get('bit_error_rate'):g}" if gyro.get("bit_error_rate")
+                      else f"p_drop {gyro.get('drop_probability', 0):g}"),
+        "ber": gyro.get("bit_error_rate"),
         "time_mode": sc["time_mode"],
         "detected_as": ", ".join(f"{k} {n}" for n, k in detected[:3]) or "nothing rejected",
         "stream_invalid": counters.get("stream_invalid"),
@@ -116,7 +128,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     str
         The table.
     """
-    head = ("fault", "intensity (frames/s)", "time mode", "detected as", "time to detect (s)",
+    head = ("fault", "intensity (frames/s, or as named)", "time mode", "detected as", "time to detect (s)",
             "time in failsafe (s)", "worst pitch error (rad)", "foreign samples used", "verdict")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
@@ -127,8 +139,9 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def plot_sweep(rows: list[dict[str, Any]], path: Path) -> None:
-    """Worst pitch error, time to detect and time in failsafe against the babbling node's rate.
+def plot_sweep(rows: list[dict[str, Any]], path: Path, key: str = "intensity",
+               xlabel: str = "babbling node on 0x100, frames/s") -> None:
+    """Worst pitch error, time to detect and time in failsafe against a fault's intensity.
 
     Parameters
     ----------
@@ -136,14 +149,18 @@ def plot_sweep(rows: list[dict[str, Any]], path: Path) -> None:
         The sweep's cases.
     path : Path
         The PNG to write.
+    key : str
+        The row's column that is the intensity (``intensity``: frames/s; ``ber``).
+    xlabel : str
+        What the intensity is.
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    ok = [r for r in rows if isinstance(r.get("intensity"), float)]
-    rates = [r["intensity"] for r in ok]
+    ok = [r for r in rows if isinstance(r.get(key), float) and r[key] > 0]
+    rates = [r[key] for r in ok]
     fig, axes = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
     for ax, key, label in zip(axes, ("worst_pitch_error_rad", "time_to_detect_s", "time_in_failsafe_s"),
                               ("worst pitch error (rad)", "time to detect (s)", "time in failsafe (s)")):
@@ -153,8 +170,8 @@ def plot_sweep(rows: list[dict[str, Any]], path: Path) -> None:
     axes[0].axhline(0.03, color="r", lw=0.8, ls="--", label="criterion")
     axes[0].legend()
     axes[-1].set_xscale("log")
-    axes[-1].set_xlabel("babbling node on 0x100, frames/s")
-    fig.suptitle("Babbling node against the gyro stream's protection")
+    axes[-1].set_xlabel(xlabel)
+    fig.suptitle("A fault's intensity against the gyro stream's protection")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -173,6 +190,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--realtime", action="store_true", help="include the real-time scenarios (20 s each)")
     p.add_argument("--sweep-babble", metavar="RATES",
                    help=f"comma-separated frame rates for {BABBLE_TEMPLATE} (e.g. 50,200,1000,5000)")
+    p.add_argument("--sweep-ber", metavar="RATES",
+                   help=f"comma-separated bit-error rates for {BER_TEMPLATE} (e.g. 1e-4,1e-3,3e-3,1e-2)")
     p.add_argument("--out", default="out/faults", metavar="DIR", help="report and runs (default out/faults)")
 
 
@@ -190,29 +209,37 @@ def main(args: argparse.Namespace) -> int:
         0 when every case passed, 1 when one failed, 2 on bad arguments.
     """
     out = Path(args.out)
-    try:
-        rates = [float(x) for x in args.sweep_babble.split(",")] if args.sweep_babble else []
-    except ValueError:
-        print(f"hil faults: --sweep-babble {args.sweep_babble!r}: expected numbers separated by commas",
-              file=sys.stderr)
-        return 2
-    cases: list[tuple[str, float | None]] = [(n, None) for n in (args.scenarios or fault_cases(args.realtime))]
-    cases += [(BABBLE_TEMPLATE, r) for r in rates]
+    sweeps = {}
+    for flag, text in (("--sweep-babble", args.sweep_babble), ("--sweep-ber", args.sweep_ber)):
+        try:
+            sweeps[flag] = [float(x) for x in text.split(",")] if text else []
+        except ValueError:
+            print(f"hil faults: {flag} {text!r}: expected numbers separated by commas", file=sys.stderr)
+            return 2
+    cases: list[tuple[str, float | None, float | None]] = [
+        (n, None, None) for n in (args.scenarios or fault_cases(args.realtime))]
+    cases += [(BABBLE_TEMPLATE, r, None) for r in sweeps["--sweep-babble"]]
+    cases += [(BER_TEMPLATE, None, b) for b in sweeps["--sweep-ber"]]
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    for i, (name, rate) in enumerate(cases, 1):
-        label = name if rate is None else f"{name} at {rate:g} frames/s"
+    for i, (name, rate, ber) in enumerate(cases, 1):
+        label = (name if rate is None and ber is None
+                 else f"{name} at {rate:g} frames/s" if rate is not None else f"{name} at BER {ber:g}")
         print(f"hil faults: [{i}/{len(cases)}] {label} ...", file=sys.stderr, flush=True)
-        case_dir = out / (Path(name).name + ("" if rate is None else f"_{rate:g}"))
-        row = run_case(name, case_dir, rate)
-        row["sweep"] = rate is not None
+        suffix = "" if rate is None and ber is None else f"_{rate:g}" if rate is not None else f"_ber{ber:g}"
+        row = run_case(name, out / (Path(name).name + suffix), rate, ber)
+        row["sweep"] = "babble" if rate is not None else "ber" if ber is not None else None
         rows.append(row)
         print(f"hil faults: [{i}/{len(cases)}] {label}: {row['verdict']}", file=sys.stderr, flush=True)
     table = format_table(rows)
     (out / "faults.md").write_text(table + "\n")
     (out / "faults.json").write_text(json.dumps(rows, indent=1, default=str))
     print(table)
-    if rates:
-        plot_sweep([r for r in rows if r["sweep"]], out / "faults_babble.png")
+    if sweeps["--sweep-babble"]:
+        plot_sweep([r for r in rows if r["sweep"] == "babble"], out / "faults_babble.png")
         print(f"plot: {out / 'faults_babble.png'}")
+    if sweeps["--sweep-ber"]:
+        plot_sweep([r for r in rows if r["sweep"] == "ber"], out / "faults_ber.png", key="ber",
+                   xlabel="bit-error rate on the gyro's frames")
+        print(f"plot: {out / 'faults_ber.png'}")
     return 0 if all(r["verdict"] == "PASS" for r in rows) else 1

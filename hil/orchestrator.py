@@ -174,6 +174,8 @@ def sim_command(scenario: Scenario, bus: BusChoice, paths: RunPaths, airframe_pa
         cmd += ["--bus-port", str(bus.port)]
     if progress_fd is not None:
         cmd += ["--progress-fd", str(progress_fd)]
+    if scenario.gyro_faults is not None:  # the file's, or --gyro-ber's
+        cmd += ["--gyro-ber", repr(scenario.gyro_faults.bit_error_rate)]
     return cmd
 
 
@@ -452,6 +454,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, metavar="S", help="override the scenario's duration_s")
     p.add_argument("--injector-rate", type=float, metavar="HZ",
                    help="override [faults.injector].rate_hz (a fault-intensity sweep; see hil faults)")
+    p.add_argument("--gyro-ber", type=float, metavar="P",
+                   help="override [faults.gyro].bit_error_rate (a bit-error-rate sweep; see hil faults)")
     p.add_argument("--fcc-clock", choices=("gyro", "wall"),
                    help="override the scenario's fcc_clock (real time only; wall reports the sample age)")
     p.add_argument("--transport", choices=("can", "mavlink"), default="can",
@@ -486,6 +490,13 @@ def main(args: argparse.Namespace) -> int:
                 raise ConfigError(f"--injector-rate must be in (0, 100000] Hz, got {args.injector_rate}")
             import dataclasses
             changes["injector"] = dataclasses.replace(scenario.injector, rate_hz=args.injector_rate)
+        if args.gyro_ber is not None:
+            if scenario.gyro_faults is None:
+                raise ConfigError(f"--gyro-ber: {scenario.source} has no [faults.gyro]")
+            if not 0.0 <= args.gyro_ber <= 0.5:
+                raise ConfigError(f"--gyro-ber must be in [0, 0.5], got {args.gyro_ber}")
+            import dataclasses
+            changes["gyro_faults"] = dataclasses.replace(scenario.gyro_faults, bit_error_rate=args.gyro_ber)
         if changes:
             scenario = scenario.with_changes(**changes)
         bus = choose_bus(args.bus_interface, args.bus_channel, args.bus_port, args.transport)

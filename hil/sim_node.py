@@ -760,6 +760,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="give up when the flight software is not heard within S s (default 60)")
     p.add_argument("--sched-fifo", type=int, metavar="PRIO",
                    help="run SCHED_FIFO at PRIO 1..99 where permitted (0 = no; real time against a loaded machine)")
+    p.add_argument("--gyro-ber", type=float, metavar="P",
+                   help="override [faults.gyro].bit_error_rate of the scenario (a bit-error-rate sweep)")
     p.add_argument("--no-wait-for-fcc", action="store_true",
                    help="realtime: start the clock at once instead of when the flight software is heard")
     p.add_argument("--transport", choices=tuple(SIM_TRANSPORTS), default="can",
@@ -818,6 +820,13 @@ def options_from_args(args: argparse.Namespace) -> tuple[AirframeConfig, SimOpti
         opts.gyro_dropout_s = tuple(windows)
     if args.no_wait_for_fcc:
         opts.wait_for_fcc = False
+    if args.gyro_ber is not None:
+        if opts.gyro_faults is None:
+            raise ConfigError("--gyro-ber: the scenario has no [faults.gyro] window")
+        if not 0.0 <= args.gyro_ber <= 0.5:
+            raise ConfigError(f"--gyro-ber must be in [0, 0.5], got {args.gyro_ber}")
+        import dataclasses
+        opts.gyro_faults = dataclasses.replace(opts.gyro_faults, bit_error_rate=args.gyro_ber)
     opts.check()
     from sim.dispersion import case_fractions
     try:
