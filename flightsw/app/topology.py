@@ -188,16 +188,20 @@ _STREAM_STATE_SEVERITY = {StreamState.INVALID: Severity.CRITICAL, StreamState.VA
                           StreamState.INIT: Severity.NOTICE, StreamState.NODATA: Severity.WARNING}
 
 
-def _protect_gyro_stream(link: DeviceLink, s: GyroStreamSection, loop: PitchLoop) -> None:
-    """Put the gyro stream under end-to-end protection; its state changes become the loop's events."""
+def _protect_gyro_stream(link: DeviceLink, s: GyroStreamSection, loop: PitchLoop, wall_clock: bool) -> None:
+    """Put the gyro stream under end-to-end protection; its state changes become the loop's events.
+
+    On the wall clock a cycle may see one sample more than the gyro sends per
+    period (the two clocks drift); on the gyro clock each sample has its own cycle.
+    """
     machine = StreamStateMachine(s.window_size, s.min_ok_init, s.max_error_init, s.min_ok_valid,
                                  s.max_error_valid, s.min_ok_invalid, s.max_error_invalid)
 
     def on_state(state: StreamState, text: str) -> None:
         loop.report(_STREAM_STATE_SEVERITY[state], text)
 
-    link.protect_gyro_stream(s.max_counter_delta, s.max_rate_step_rad_s, s.max_samples_per_cycle, machine,
-                             on_state)
+    link.protect_gyro_stream(s.max_counter_delta, s.max_rate_step_rad_s,
+                             s.max_samples_per_cycle + (1 if wall_clock else 0), machine, on_state)
 
 
 def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
@@ -258,7 +262,7 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
                      auto_arm=cfg.modes.auto_arm, poll_bus=cfg.clock.source == "wall",
                      flight_log=flight_log)
     if cfg.gyro_stream.protect:
-        _protect_gyro_stream(link, cfg.gyro_stream, loop)
+        _protect_gyro_stream(link, cfg.gyro_stream, loop, wall_clock=cfg.clock.source == "wall")
     health = HealthMonitor(loop, link, time.monotonic_ns())
     base_hz = round(1.0 / period_s)
 
