@@ -80,3 +80,45 @@ def test_mode_changes_are_told_critical_for_failsafe_info_otherwise(rig, caplog)
         (logging.INFO, "boot complete: standby, fins neutral"),
         (logging.INFO, "active: armed, 3 good gyro samples"),
         (logging.WARNING, "FAILSAFE: no good gyro sample for 4 cycles, fins neutral")]
+
+
+def test_flight_time_survives_an_outage_longer_than_the_counter_wraps():
+    """1,000 cycles without a usable sample (a long failsafe): the 8-bit seq alone would put
+    the flight time off by a multiple of 2.56 s; the extrapolated time picks the right wrap."""
+    from flightsw.control.pitch_loop import PitchLoop
+
+    class Link:
+        stream_invalid = False
+        fin_quantum_rad = 0.0
+
+        def __init__(self):
+            self.next = None
+
+        def take_sample(self):
+            s, self.next = self.next, None
+            return (s, 0.0) if s is not None else (None, 0.0)
+
+        def send_fin_cmd(self, fins, seq):
+            return True
+
+    from flightsw.control.airframe import load_airframe
+    from flightsw.control.law import build_controller
+    from flightsw.control.modes import ModeRules
+    from flightsw.devices.link import GyroSample
+
+    cfg = load_airframe()
+    link = Link()
+    loop = PitchLoop(build_controller(cfg, "dmpfc"), link, fin_limit_rad=0.05, schedule=((0.0, 0.0),),
+                     rules=ModeRules(3, 5), auto_arm=False, poll_bus=False, flight_log=None)
+
+    class Info:
+        index, release_ns, period_error_ns, watchdog = 0, 0, 0, False
+
+    for k in range(3):
+        link.next = GyroSample(0.0, k, True, False, False)
+        loop(Info())
+    for _ in range(1000):  # samples 3..1002 lost or withheld: one cycle each
+        loop(Info())
+    link.next = GyroSample(0.0, 1003 & 0xFF, True, False, False)
+    loop(Info())
+    assert loop.flight_time_s == pytest.approx(10.03)

@@ -131,12 +131,18 @@ class PitchLoop:
         periods the sample's rate is integrated over: on the wall clock two
         samples can arrive in one cycle (the newest is used) and none in the
         next, and a lost frame leaves a gap. It is capped, so that a rate is
-        never integrated over a long outage.
+        never integrated over a long outage. The counter wraps every 256
+        samples, so after an outage longer than that the gap is the one, of
+        those the counter allows, nearest to the periods extrapolated meanwhile.
         """
         periods = 1
         if sample is not None:
             if self._started:
                 gap = (sample.seq - self.last_seq) & 0xFF
+                # The 8-bit counter wraps every 256 samples: after a long outage take the
+                # gap, of those the counter allows, nearest to the periods extrapolated since.
+                extrapolated = round((self.flight_time_s - self._sample_flight_time_s) / self.sample_time_s)
+                gap += 256 * max(0, round((extrapolated + 1 - gap) / 256))
                 self._sample_flight_time_s += self.sample_time_s * (gap if gap else 1)
                 periods = min(max(gap, 1), MAX_INTEGRATED_GAP)
             self._started = True
