@@ -76,7 +76,7 @@ def expected_commands(rates, activation_index, schedule_step=(0.2, 0.05), withhe
         if k == 0 or k in withheld:
             state = ctrl.hold(state, None, last_cmd if active else 0.0)
             fins.append(last_fins if active else (0.0, 0.0, 0.0, 0.0))
-            periods = 2 if k in withheld else 1
+            periods = periods + 1 if k in withheld else 1
             continue
         if not active:
             state = ctrl.hold(state, rate, 0.0, periods)
@@ -117,13 +117,14 @@ def test_bad_frames_never_drive_a_command(bus_config, tmp_path):
     try:
         rates = []
         seq = 0
-        withheld = {k for k in range(60) if k % 10 == 6}
+            # the two samples after the bad frames are not used (their cycle, and the one after)
+        withheld = {k for k in range(60) if k % 10 in (6, 7)}
         for k in range(60):
             rate = rate_profile(k)
             fcc.send_gyro(rate, seq)
-            # the sample after the bad frames shares their cycle: it is not used, and the
-            # command (held) answers the last sample used
-            assert fcc.recv_fin_cmd(2.0, seq=seq - 1 if k in withheld else seq) is not None
+            # a withheld sample's command (held) answers the last sample used
+            used = max(j for j in range(k + 1) if j not in withheld)
+            assert fcc.recv_fin_cmd(2.0, seq=used) is not None
             rates.append(rate)
             if k % 10 == 5:
                 good = CODEC.encode_gyro_pitch_rate(0.5, seq + 1)
@@ -149,7 +150,7 @@ def test_bad_frames_never_drive_a_command(bus_config, tmp_path):
         counters = json.loads(fcc.summary_path.read_text())["can"]
         for kind in ("crc", "length", "stale_counter", "range"):
             assert counters[kind] == 6, (kind, counters)
-        assert counters["withheld"] == 1 + len(withheld), counters  # sample 0 (INIT) and one per burst
+        assert counters["withheld"] == 1 + len(withheld), counters  # sample 0 (INIT) and two per burst
         assert counters["stream_invalid"] == 0, counters  # one bad cycle in ten is tolerated
     finally:
         fcc.close()

@@ -89,8 +89,9 @@ def test_a_cycle_with_a_rejected_frame_hands_out_nothing():
     link = protected()
     start(link)
     assert cycle(link, BAD, g(3)) is None
-    assert cycle(link, g(4)).valid  # one bad cycle in ten is tolerated
-    assert link.counters()["withheld"] == 2  # sample 0 (INIT) and sample 3
+    assert cycle(link, g(4)) is None  # nor from the cycle after it
+    assert cycle(link, g(5)).valid  # one bad cycle in ten is tolerated
+    assert link.counters()["withheld"] == 3  # sample 0 (INIT), samples 3 and 4
 
 
 def test_bad_cycles_make_the_stream_invalid_and_a_clean_window_makes_it_valid_again():
@@ -108,7 +109,8 @@ def test_bad_cycles_make_the_stream_invalid_and_a_clean_window_makes_it_valid_ag
     while link.stream_state is not StreamState.VALID:
         outs.append(cycle(link, g(seq)))
         seq += 1
-    assert all(o.valid is False for o in outs[:-1]) and outs[-1].valid
+    assert outs[0] is None  # the cycle after a bad one
+    assert all(o.valid is False for o in outs[1:-1]) and outs[-1].valid
     assert len(outs) == 10  # a whole clean window (10 cycles) first
     assert link.counters()["stream_invalid"] == 1
 
@@ -137,8 +139,9 @@ def test_a_lost_frame_is_no_error_and_the_bound_grows_with_the_gap():
 def test_after_a_wrong_sequence_the_stream_resynchronises():
     link = protected()
     start(link)
-    assert cycle(link, g(100)) is None  # a long genuine gap: one frame lost to it
-    assert cycle(link, g(101)).valid
+    assert cycle(link, g(100)) is None  # a long genuine gap: one frame lost to it,
+    assert cycle(link, g(101)) is None  # and the one after (it follows a resynchronised counter)
+    assert cycle(link, g(102)).valid
 
 
 def test_nan_is_never_accepted():

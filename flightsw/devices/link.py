@@ -156,6 +156,7 @@ class DeviceLink(abc.ABC):
         #: Rejected frames of the gyro stream, every kind (the transport adds its own).
         self.stream_errors = 0
         self._errors_seen = 0
+        self._tainted = False  # the last cycle had a rejected frame of the stream
         # (plus a repeat the transport did not catch itself, added to its own stale_counter)
         self._stream_counts = dict.fromkeys(("stale_counter", *STREAM_REJECTION_KINDS, *STREAM_NOTES), 0)
         self._on_stream_state: Callable[[StreamState, str], None] | None = None
@@ -282,7 +283,7 @@ class DeviceLink(abc.ABC):
 
         With the gyro stream protected (`protect_gyro_stream`), each call is
         one control cycle's verdict on the stream: a sample from a cycle with
-        a rejected frame is withheld (None), and one from a clean cycle while
+        a rejected frame, or from the cycle after one, is withheld (None), and one from a clean cycle while
         the stream is not VALID is handed out with ``valid=False``: not to be
         used, but its seq still counts.
 
@@ -306,9 +307,13 @@ class DeviceLink(abc.ABC):
             state = stream.step(status)
             if state != before:
                 self._stream_state_changed(state)
-            if self._fresh and status == _ERROR:
-                # No command, and no flight time, from a cycle with a rejected frame:
-                # even a sample that passed every rule may be another node's.
+            tainted = self._tainted
+            self._tainted = status == _ERROR
+            if self._fresh and (status == _ERROR or tainted):
+                # No command, and no flight time, from a cycle with a rejected frame, nor
+                # from the cycle after it: a sample that passed every rule may still be
+                # another node's, and one that follows a resynchronised counter (a
+                # masquerader's second frame) is accepted only in the cycle after.
                 self._fresh = False
                 self._stream_counts["withheld"] += 1
                 return None, 0.0
