@@ -209,7 +209,9 @@ class Injector:
                     if self.kind == "replay":
                         self._replays.append((time.monotonic() + self.delay_s, bytes(msg.data)))
                     elif self.pacing == "samples":
-                        self._carry += self.rate_hz * self.sample_time_s
+                        # at most one sample's burst owed: behind (loaded), skip, don't pile up
+                        self._carry = min(self._carry + self.rate_hz * self.sample_time_s * advance,
+                                          max(1.0, self.rate_hz * self.sample_time_s))
                         while self._carry >= 1.0:
                             self._carry -= 1.0
                             self._send(self._frame())

@@ -127,12 +127,18 @@ def test_bad_frames_never_drive_a_command(bus_config, tmp_path):
             assert fcc.recv_fin_cmd(2.0, seq=used) is not None
             rates.append(rate)
             if k % 10 == 5:
+                # one bad frame of each kind in turn (each is a bad verdict of the gyro stream:
+                # several in one cycle would make it INVALID, see test_gyro_stream)
                 good = CODEC.encode_gyro_pitch_rate(0.5, seq + 1)
-                bad_crc = bytes(good[:7]) + bytes([good[7] ^ 0x5A])
-                fcc.send_raw(GYRO_PITCH_RATE_ID, bad_crc)                  # wrong CRC
-                fcc.send_raw(GYRO_PITCH_RATE_ID, bytes(good[:6]))          # wrong length
-                fcc.send_gyro(0.7, seq)                                    # stale counter
-                fcc.send_gyro(50.0, seq + 1)                               # out of range
+                kind = (k // 10) % 4
+                if kind == 0:
+                    fcc.send_raw(GYRO_PITCH_RATE_ID, bytes(good[:7]) + bytes([good[7] ^ 0x5A]))  # wrong CRC
+                elif kind == 1:
+                    fcc.send_raw(GYRO_PITCH_RATE_ID, bytes(good[:6]))                       # wrong length
+                elif kind == 2:
+                    fcc.send_gyro(0.7, seq)                                                  # stale counter
+                else:
+                    fcc.send_gyro(50.0, seq + 1)                                             # out of range
                 # none of them may release a cycle or change a command
                 assert fcc.recv_fin_cmd(0.08) is None
             seq += 1
@@ -148,8 +154,8 @@ def test_bad_frames_never_drive_a_command(bus_config, tmp_path):
         code, _, err = fcc.stop()
         assert code == 0, err
         counters = json.loads(fcc.summary_path.read_text())["can"]
-        for kind in ("crc", "length", "stale_counter", "range"):
-            assert counters[kind] == 6, (kind, counters)
+        for kind, n in (("crc", 2), ("length", 2), ("stale_counter", 1), ("range", 1)):  # bursts at k = 5..55
+            assert counters[kind] == n, (kind, counters)
         assert counters["withheld"] == 1 + len(withheld), counters  # sample 0 (INIT) and two per burst
         assert counters["stream_invalid"] == 0, counters  # one bad cycle in ten is tolerated
     finally:

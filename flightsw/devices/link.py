@@ -297,13 +297,18 @@ class DeviceLink(abc.ABC):
         if stream is not None:
             # One verdict per control cycle for the stream state machine (e2e).
             errors = self.stream_errors
+            before = stream.state
             if errors != self._errors_seen:
                 status = _ERROR
+                # Each rejected frame beyond the cycle's first is a verdict of its own: where
+                # an attack leaves few cycles (a gyro clock released only by its watchdog),
+                # one verdict per cycle would hide a flood of bad frames.
+                for _ in range(min(errors - self._errors_seen, stream.window_size) - 1):
+                    stream.step(_ERROR)
                 self._errors_seen = errors
             else:
                 status = _OK if self._fresh else _NO_NEW_DATA
             self._samples_since_take = 0
-            before = stream.state
             state = stream.step(status)
             if state != before:
                 self._stream_state_changed(state)
