@@ -103,6 +103,7 @@ class CanDeviceLink(DeviceLink):
         self.receiver = FrameReceiver(self.consumed_ids, max_pitch_rate_rad_s=max_pitch_rate_rad_s, codec=codec)
         self.kernel_filtered = _filter_in_kernel(bus, self.consumed_ids)
         self._gyro_id = GYRO_PITCH_RATE_ID
+        self._last_gyro_data = b""  # the last accepted gyro frame's data
         self._fin_pos_id = FIN_POS_ID
         self.send_errors = 0
         self._send_log = Throttle()  # the first send failure is told; all are counted
@@ -139,10 +140,15 @@ class CanDeviceLink(DeviceLink):
         # frame: told apart by the id below, not by cast() calls).
         value: Any = self.receiver.accept(msg.arbitration_id, msg.data, msg.is_extended_id)
         if value is None:
-            if msg.arbitration_id == self._gyro_id and not msg.is_extended_id:
-                self.stream_errors += 1  # a bad frame of the gyro stream (length, CRC, counter, range)
+            if (msg.arbitration_id == self._gyro_id and not msg.is_extended_id
+                    and msg.data != self._last_gyro_data):
+                # A bad frame of the gyro stream (length, CRC, counter, range). An exact copy
+                # of the last accepted one (a lockstep simulator repeating its sample, a
+                # retransmission) is counted as stale_counter but is no sign of another node.
+                self.stream_errors += 1
             return True
         if msg.arbitration_id == self._gyro_id:
+            self._last_gyro_data = bytes(msg.data)
             self._accept_sample(value, msg.timestamp)
         elif msg.arbitration_id == self._fin_pos_id:
             self.fin_position = value
