@@ -4,9 +4,10 @@ Each scenario is flown with ``hil run`` as a user would: the simulator, the unmo
 software and ``hil inject`` as three processes on one bus. Its acceptance criteria say: no gyro
 sample the simulator did not send reached the pitch integrator (the flight log against the
 simulator's record), the pitch error stayed bounded, the failsafe was entered within 0.1 s of
-the fault and left after it. The lockstep scenarios gate CI: they do not depend on the machine's
-speed. The real-time ones (the issue's 5,000 and 200 frames/s babbling nodes among them) take
-20 s each and are a qualification run: ``pytest -m qualification tests/test_faults.py``.
+the fault and left after it. All of them are a qualification run for now
+(``pytest -m qualification tests/test_faults.py``): the lockstep ones, which do not depend on the
+machine's speed, are to gate CI once they have passed 20 runs in a row on a healthy tree; the
+real-time ones (the issue's 5,000 and 200 frames/s babbling nodes among them) take 20 s each.
 """
 
 from __future__ import annotations
@@ -27,9 +28,9 @@ def _params():
     out = []
     for name in FAULTS:
         sc = load_scenario(f"faults/{name}")
-        marks = [pytest.mark.bus, pytest.mark.slow]
-        if sc.time_mode == "realtime":
-            marks.append(pytest.mark.qualification)
+        # Not yet gating CI: the 20-run check on a healthy tree (DEVELOPERS.md) was not done on this
+        # code; run them with -m qualification until it is.
+        marks = [pytest.mark.bus, pytest.mark.slow, pytest.mark.qualification]
         out.append(pytest.param(name, marks=marks, id=name))
     return out
 
