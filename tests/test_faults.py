@@ -27,7 +27,6 @@ FAULTS = sorted(p.stem for p in (SCENARIO_DIR / "faults").glob("*.toml"))
 def _params():
     out = []
     for name in FAULTS:
-        sc = load_scenario(f"faults/{name}")
         # Not yet gating CI: the 20-run check on a healthy tree (DEVELOPERS.md) was not done on this
         # code; run them with -m qualification until it is.
         marks = [pytest.mark.bus, pytest.mark.slow, pytest.mark.qualification]
