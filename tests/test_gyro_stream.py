@@ -120,7 +120,7 @@ def test_bad_cycles_make_the_stream_invalid_and_a_clean_window_makes_it_valid_ag
     ([g(9)], "wrong_sequence"),                 # a jump beyond max_counter_delta = 3
     ([g(1)], "wrong_sequence"),                 # a counter from the past
     ([g(3, rate=0.5)], "implausible"),          # 0.5 rad/s in one period: beyond 0.2
-    ([g(3), g(4)], "insertion"),                # two samples in one cycle
+    ([g(3), g(4), g(5)], "insertion"),          # three samples in one cycle
 ])
 def test_each_rule_rejects_and_counts(items, kind):
     link = protected()

@@ -86,8 +86,9 @@ class GyroStreamSection:
         ``flightsw.control.plausibility``); 0.2 leaves a margin of 3.4.
     max_samples_per_cycle : int
         More accepted samples than this between two control cycles are an
-        ``insertion`` (the gyro sends one per period). On the wall clock one
-        more is allowed: with the two clocks drifting, a cycle sees two now and then.
+        ``insertion`` (the gyro sends one per period; a cycle delayed by the
+        host sees two). On the wall clock one more is allowed: its cycle and
+        the gyro drift.
     window_size : int
         Control cycles the stream state machine counts over.
     min_ok_init, max_error_init, min_ok_valid, max_error_valid, min_ok_invalid, max_error_invalid : int
@@ -98,7 +99,7 @@ class GyroStreamSection:
     protect: bool = spec(default=True)
     max_counter_delta: int = spec(ge=1, le=255, default=3)
     max_rate_step_rad_s: float = spec(gt=0.0, le=100.0, default=0.2)
-    max_samples_per_cycle: int = spec(ge=1, le=100, default=1)
+    max_samples_per_cycle: int = spec(ge=1, le=100, default=2)
     window_size: int = spec(ge=1, le=255, default=10)
     min_ok_init: int = spec(ge=1, le=255, default=2)
     max_error_init: int = spec(ge=0, le=255, default=0)
