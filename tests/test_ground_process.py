@@ -155,6 +155,10 @@ def test_ground_link_process_serves_the_station(port):
     assert _fly_until(fs, gs, _is("STATUSTEXT", lambda m: "arm denied" in _text(m.text)),
                       seen=seen) is not None
     # With good gyro samples: armed, active, and the HEARTBEAT says so at once.
+    for _ in range(3):  # the gyro stream is trusted from its second sample (INIT, then VALID)
+        gyro.sample()
+        fs.loop(None)
+        fs.ground_link(None)
     gs.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
     ack = _fly_until(fs, gs, _is("COMMAND_ACK"), gyro=gyro)
     assert ack.result == mavlink.MAV_RESULT_ACCEPTED
