@@ -79,7 +79,8 @@ class Injector:
     value_rad_s : float
         Masquerade: the rate its frames carry.
     delay_s : float
-        Replay: how long after the genuine frame its copy goes out.
+        Replay: how long after the genuine frame its copy goes out (samples pacing: that
+        many sample periods of simulated time, rounded; 0 copies at once).
     seed : int
         Seed of the random data (babble) and of the masquerader's first counter.
     """
@@ -100,7 +101,7 @@ class Injector:
         self.value_rad_s, self.delay_s = value_rad_s, delay_s
         self._rng = random.Random(seed)
         self._own_seq = self._rng.randrange(256)
-        self._replays: list[tuple[float, bytes]] = []
+        self._replays: list[tuple[float, bytes]] = []  # (due: wall s or sample count, data)
         self._carry = 0.0
         self._stop = False
         self.gyro_samples = 0          # genuine gyro frames seen: simulated time = samples x T_s
@@ -197,7 +198,7 @@ class Injector:
                     self._send(self._frame())
                     next_wall += period
                 wait = max(0.0, next_wall - time.monotonic())
-            if self._replays:
+            if self._replays and self.pacing == "wall":
                 wait = min(wait, max(0.0, self._replays[0][0] - now))
             msg = self.bus.recv(timeout=wait)
             advance = self._genuine_advance(msg) if msg is not None else 0
@@ -207,7 +208,11 @@ class Injector:
                 self.report.gyro_frames_seen += 1
                 if self._active():
                     if self.kind == "replay":
-                        self._replays.append((time.monotonic() + self.delay_s, bytes(msg.data)))
+                        # wall pacing: delay_s of wall time; samples pacing (lockstep): as many
+                        # genuine samples later, so that the copy is a counter from the past
+                        due = (time.monotonic() + self.delay_s if self.pacing == "wall"
+                               else self.gyro_samples + round(self.delay_s / self.sample_time_s))
+                        self._replays.append((due, bytes(msg.data)))
                     elif self.pacing == "samples":
                         # at most one sample's burst owed: behind (loaded), skip, don't pile up
                         self._carry = min(self._carry + self.rate_hz * self.sample_time_s * advance,
@@ -215,7 +220,7 @@ class Injector:
                         while self._carry >= 1.0:
                             self._carry -= 1.0
                             self._send(self._frame())
-            now = time.monotonic()
+            now = time.monotonic() if self.pacing == "wall" else self.gyro_samples
             while self._replays and self._replays[0][0] <= now:
                 self._send(self._replays.pop(0)[1])
         self.report.wall_s = time.monotonic() - t0

@@ -57,6 +57,7 @@ from flightsw.devices.can_bus import (
     choose_default_bus,
     private_network_namespace,
 )
+from hil.load import LoadGenerator
 from hil.scenario import Scenario, flatten_overrides, load_scenario
 from hil.scoring import format_verdict, judge, score_run
 
@@ -356,6 +357,7 @@ def run_scenario(scenario: Scenario, bus: BusChoice, out_dir: Path, *, airframe_
     read_fd, write_fd = os.pipe()
     progress = _Progress(read_fd, scenario.name, show_progress)
     sim = fcc = injector = None
+    load = LoadGenerator(scenario.load) if scenario.load is not None else None
     sim_status = fcc_status = None
     t_start = t_flight_end = time.monotonic()
     interrupted = False
@@ -377,6 +379,8 @@ def run_scenario(scenario: Scenario, bus: BusChoice, out_dir: Path, *, airframe_
         try:
             while not progress.ended.wait(0.05):
                 progress.show()
+                if load is not None:
+                    load.poll(progress.sim_time_s)
                 if sim.poll() is not None:
                     break
                 if fcc.poll() is not None:
@@ -398,6 +402,8 @@ def run_scenario(scenario: Scenario, bus: BusChoice, out_dir: Path, *, airframe_
             sim_status = _wait(sim, 60.0, "hil sim", errors)
         progress.show(final=True)
     finally:
+        if load is not None:
+            load.stop()
         for proc in (fcc, sim, injector):
             if proc is not None and proc.poll() is None:
                 proc.kill()
@@ -414,6 +420,8 @@ def run_scenario(scenario: Scenario, bus: BusChoice, out_dir: Path, *, airframe_
                 notifier.stop()  # stops the logger too (python-can stops every listener)
             finally:
                 rec_bus.shutdown()
+    if load is not None and load.started_at_sim_s is None:
+        errors.append(f"[faults.load]: the flight ended before the load's start ({scenario.load.start_s} s)")
     if sim_status not in (0, None):
         errors.append(f"hil sim exited with status {sim_status} (see {paths.sim_stderr}): "
                       + _last_line(paths.sim_stderr))
@@ -422,7 +430,8 @@ def run_scenario(scenario: Scenario, bus: BusChoice, out_dir: Path, *, airframe_
                       + _last_line(paths.fcc_stderr))
     return {"errors": errors, "sim_status": sim_status, "flightsw_status": fcc_status,
             "wall_s": time.monotonic() - t_start, "flight_wall_s": t_flight_end - t_start,
-            "paths": {k: str(v) for k, v in vars(paths).items()}, "record_bus": record_bus}
+            "paths": {k: str(v) for k, v in vars(paths).items()}, "record_bus": record_bus,
+            "load": load.facts() if load is not None else None}
 
 
 def _wait(proc: subprocess.Popen, timeout_s: float, name: str, errors: list[str]) -> int | None:
@@ -525,6 +534,9 @@ def main(args: argparse.Namespace) -> int:
     try:
         facts = run_scenario(scenario, bus, out_dir, record_bus=args.record_bus, fcc_clock=args.fcc_clock,
                              show_progress=not args.no_progress, airframe_path=flight_cfg.airframe.source)
+    except ConfigError as exc:  # e.g. [faults.load] without stress-ng
+        print(f"hil run: config error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
     except (BusUnavailableError, OSError) as exc:
         print(f"hil run: cannot run: {exc}", file=sys.stderr)
         return EXIT_RUN

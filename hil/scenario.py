@@ -36,6 +36,9 @@ Layout (every key but ``schema`` and ``duration_s`` optional)::
     [faults.gyro]                    # the gyro node's own frames go wrong (hil.sim_node)
     bit_error_rate = 1e-3 ...        # see GyroFaultSection
 
+    [faults.load]                    # stress-ng on the machine (hil.load)
+    cpu_workers = 2 ...              # see hil.load.LoadSection
+
     [sim]                            # hil sim options (see hil.sim_node)
     fin_cmd_timeout_s = 0.25 ...
 
@@ -57,6 +60,7 @@ from pathlib import Path
 from typing import Any
 
 from flightsw.base.schema import ConfigError, build_section, load_toml, spec
+from hil.load import LoadSection
 
 __all__ = ["Scenario", "SensorSection", "InjectorSection", "SimSection", "AcceptanceSection", "load_scenario",
            "scenario_from_dict", "first_step", "flatten_overrides", "toml_value",
@@ -184,6 +188,7 @@ class Scenario:
     acceptance: AcceptanceSection
     flight_overrides: Mapping[str, Any]
     airframe_overrides: Mapping[str, Any]
+    load: LoadSection | None = None
 
     def with_changes(self, **changes) -> Scenario:
         """A copy with fields replaced (``--duration`` and friends of ``hil run``), re-checked."""
@@ -282,14 +287,19 @@ def scenario_from_dict(raw: Mapping[str, Any], source: str, name: str) -> Scenar
     schedule = (_schedule(reference["schedule"], f"{source}: [reference].schedule")
                 if "schedule" in reference else DEFAULT_SCHEDULE)
     faults = raw.get("faults", {})
-    if not isinstance(faults, Mapping) or set(faults) - {"gyro_dropout_s", "injector", "gyro"}:
-        raise ConfigError(f"{source}: [faults]: only gyro_dropout_s, [faults.injector] and [faults.gyro] are known")
+    if not isinstance(faults, Mapping) or set(faults) - {"gyro_dropout_s", "injector", "gyro", "load"}:
+        raise ConfigError(f"{source}: [faults]: only gyro_dropout_s, [faults.injector], [faults.gyro] and "
+                          "[faults.load] are known")
     gyro_faults = (build_section(GyroFaultSection, faults["gyro"], f"{source}: [faults.gyro]")
                    if "gyro" in faults else None)
     injector = (build_section(InjectorSection, faults["injector"], f"{source}: [faults.injector]")
                 if "injector" in faults else None)
     if injector is not None and injector.start_s >= top.duration_s:
         raise ConfigError(f"{source}: [faults.injector].start_s: {injector.start_s} s is not before "
+                          f"duration_s {top.duration_s}")
+    load = build_section(LoadSection, faults["load"], f"{source}: [faults.load]") if "load" in faults else None
+    if load is not None and load.start_s >= top.duration_s:
+        raise ConfigError(f"{source}: [faults.load].start_s: {load.start_s} s is not before "
                           f"duration_s {top.duration_s}")
     dropouts = _dropouts(faults.get("gyro_dropout_s", []), f"{source}: [faults].gyro_dropout_s",
                          top.duration_s)
@@ -312,7 +322,7 @@ def scenario_from_dict(raw: Mapping[str, Any], source: str, name: str) -> Scenar
         gyro_dropout_s=dropouts, injector=injector, gyro_faults=gyro_faults,
         sim=build_section(SimSection, raw.get("sim", {}), f"{source}: [sim]"),
         acceptance=build_section(AcceptanceSection, raw.get("acceptance", {}), f"{source}: [acceptance]"),
-        **overrides)
+        load=load, **overrides)
     _check_consistency(sc, source)
     return sc
 

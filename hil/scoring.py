@@ -167,6 +167,8 @@ def fault_figures(scenario: Scenario, cols: dict[str, np.ndarray], t_s: np.ndarr
         start = scenario.gyro_faults.start_s
     elif scenario.gyro_dropout_s:
         start = scenario.gyro_dropout_s[0][0]
+    elif scenario.load is not None:
+        start = scenario.load.start_s
     else:
         start = 0.0
     after = t_s >= start
@@ -267,6 +269,10 @@ def format_verdict(summary: dict[str, Any]) -> str:
         lines.append(f"{'flight-log digest':32s}{res['flight_log_digest'][:16]}...")
     for t_s, text in res.get("events", []):
         lines.append(f"simulator at t = {t_s:.2f} s: {text}")
+    load = summary.get("load")
+    if load and load.get("started_at_sim_s") is not None:
+        lines.append(f"load from t = {load['started_at_sim_s']:.1f} s: {' '.join(load['command'])} "
+                     f"(exit status {load['status']})")
     for err in summary["errors"]:
         lines.append(f"ERROR: {err}")
     n_fail = sum(not c["pass"] for c in summary["acceptance"])

@@ -13,6 +13,7 @@ real-time ones (the issue's 5,000 and 200 frames/s babbling nodes among them) ta
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -36,6 +37,8 @@ def _params():
 
 @pytest.mark.parametrize("name", _params())
 def test_fault_scenario_passes_its_criteria(name, tmp_path):
+    if load_scenario(f"faults/{name}").load is not None and shutil.which("stress-ng") is None:
+        pytest.skip("stress-ng is not installed (Debian: apt-get install stress-ng)")
     out = subprocess.run([sys.executable, "-m", "hil", "run", f"faults/{name}", "--out", str(tmp_path),
                           "--no-progress"], capture_output=True, text=True, timeout=600, cwd=tmp_path)
     summary = json.loads((Path(tmp_path) / "summary.json").read_text())
@@ -45,6 +48,8 @@ def test_fault_scenario_passes_its_criteria(name, tmp_path):
     sc = load_scenario(f"faults/{name}")
     if sc.injector is not None:
         assert res["injection"]["frames_sent"] > 0  # the fault really was on the bus
+    elif sc.load is not None:
+        assert summary["load"]["started_at_sim_s"] is not None and summary["load"]["status"] == 0, summary["load"]
     else:
         sim = res["sim"]
         assert sim["frames_corrupted"] + sim["samples_dropped"] > 0, sim
