@@ -17,7 +17,7 @@ from typing import Any
 from flightsw.base.schema import ConfigError, build_section, load_toml, merged, spec
 from flightsw.control.airframe import AirframeConfig, load_airframe
 from flightsw.control.settings import ControlSection, ModesSection, ReferenceSection, parse_schedule
-from flightsw.devices.settings import BusSection, DeviceLinkSection, GyroStreamSection
+from flightsw.devices.settings import BusHealthSection, BusSection, DeviceLinkSection, GyroStreamSection
 from flightsw.ground.settings import MavlinkSection
 from flightsw.timing.settings import ClockSection, RealtimeSection
 
@@ -48,6 +48,7 @@ class FlightConfig:
     bus: BusSection
     device_link: DeviceLinkSection
     gyro_stream: GyroStreamSection
+    bus_health: BusHealthSection
     clock: ClockSection
     realtime: RealtimeSection
     control: ControlSection
@@ -60,6 +61,7 @@ class FlightConfig:
 
 
 _SECTIONS = {"bus": BusSection, "device_link": DeviceLinkSection, "gyro_stream": GyroStreamSection,
+             "bus_health": BusHealthSection,
              "clock": ClockSection, "realtime": RealtimeSection, "control": ControlSection,
              "modes": ModesSection, "reference": ReferenceSection, "log": LogSection, "mavlink": MavlinkSection}
 

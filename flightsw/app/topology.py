@@ -24,9 +24,10 @@ from flightsw.base.events import Severity, Throttle
 from flightsw.control.law import build_controller
 from flightsw.control.modes import Mode, ModeRules
 from flightsw.control.pitch_loop import PitchLoop
+from flightsw.devices.bus_health import BusHealth, BusStatus
 from flightsw.devices.e2e import StreamState, StreamStateMachine
 from flightsw.devices.link import DeviceLink, NodeId, NodeState
-from flightsw.devices.settings import GyroStreamSection
+from flightsw.devices.settings import BusHealthSection, GyroStreamSection
 from flightsw.devices.transports import TRANSPORTS
 from flightsw.timing.clocks import CLOCK_SOURCES
 from flightsw.timing.executive import Executive, RateGroup
@@ -37,6 +38,11 @@ _log = logging.getLogger("flightsw")
 NODE_STATUS_TIMEOUT_S = 3.0
 #: What the health monitor watches for freshness: two nodes' NODE_STATUS, the servos' FIN_POS.
 _FRESHNESS_SOURCES = ("gyro", "fin servos", "fin positions")
+#: How a change of the bus's health is told (STATUSTEXT severity), and the FCC's state it gives.
+_BUS_STATUS_SEVERITY = {BusStatus.OK: Severity.INFO, BusStatus.DEGRADED: Severity.WARNING,
+                        BusStatus.FAULT: Severity.CRITICAL}
+_BUS_NODE_STATE = {BusStatus.OK: NodeState.BOOT, BusStatus.DEGRADED: NodeState.DEGRADED,
+                   BusStatus.FAULT: NodeState.FAULT}
 
 
 class HealthMonitor:
@@ -55,12 +61,22 @@ class HealthMonitor:
     started_ns : int
         CLOCK_MONOTONIC ns at start: uptime, and the grace before a device
         never heard from counts as missing.
+    period_s : float, optional
+        The control period: the bus-health judge's time is the larger of the
+        wall-clock and the control-cycle time elapsed (`flightsw.devices.bus_health`).
+
+    The link's ``bus_health`` judge (CAN), where there is one, is fed the
+    link's `bus_observation` each second; a change of its status is told
+    (with the reason) and sets the FCC's state.
     """
 
-    def __init__(self, loop: PitchLoop, link: DeviceLink, started_ns: int) -> None:
+    def __init__(self, loop: PitchLoop, link: DeviceLink, started_ns: int, period_s: float = 0.01) -> None:
         self.loop = loop
         self.link = link
         self.started_ns = started_ns
+        self.period_s = period_s
+        self._bus_time_s = 0.0
+        self._bus_mark: tuple[int, int | None] | None = None  # (monotonic ns, cycle index) of the last judgement
         # A source going stale is told once, and its return once: each event of a
         # pair is a throttled kind that the other one resets. Every source counts
         # as present at start, so only a loss is news.
@@ -75,14 +91,36 @@ class HealthMonitor:
         Returns
         -------
         NodeState
-            DEGRADED in failsafe (it flies nothing), BOOT in boot, OPERATIONAL otherwise.
+            DEGRADED in failsafe (it flies nothing), BOOT in boot, OPERATIONAL
+            otherwise; DEGRADED or FAULT at least while the bus is (bus health).
         """
         mode = self.loop.mode_state.mode
         if mode == Mode.FAILSAFE:
-            return NodeState.DEGRADED
-        if mode == Mode.BOOT:
-            return NodeState.BOOT
-        return NodeState.OPERATIONAL
+            state = NodeState.DEGRADED
+        elif mode == Mode.BOOT:
+            state = NodeState.BOOT
+        else:
+            state = NodeState.OPERATIONAL
+        bus = getattr(self.link, "bus_health", None)
+        if bus is not None:
+            state = max(state, _BUS_NODE_STATE[bus.status])
+        return state
+
+    def _judge_bus(self, bus: BusHealth, now_ns: int, info) -> None:
+        """Feed the bus-health judge one observation; tell a change of its status."""
+        index = getattr(info, "index", None)
+        mark = self._bus_mark
+        if mark is not None:
+            wall_s = (now_ns - mark[0]) * 1e-9
+            cycles_s = (index - mark[1]) * self.period_s if index is not None and mark[1] is not None else 0.0
+            self._bus_time_s += max(wall_s, cycles_s)
+        self._bus_mark = (now_ns, index)
+        before = bus.status
+        verdict = bus.update(self._bus_time_s, self.link.bus_observation())  # type: ignore[attr-defined]
+        if verdict.status != before:
+            why = verdict.reason if verdict.reason else f"no bad frames, every load nominal (was {before.name})"
+            self.loop.report(_BUS_STATUS_SEVERITY[verdict.status],
+                             f"{self.link.kind} bus {verdict.status.name}: {why}")
 
     def _freshness(self, source: str, stale: bool, lost: str, back: str) -> None:
         """Tell once that ``source`` went stale (``lost``), and once that it came back (``back``)."""
@@ -96,6 +134,9 @@ class HealthMonitor:
 
     def __call__(self, info) -> None:
         now = time.monotonic_ns()
+        bus = getattr(self.link, "bus_health", None)
+        if bus is not None:
+            self._judge_bus(bus, now, info)
         self.link.send_fcc_status(int((now - self.started_ns) // 1_000_000_000), int(self.fcc_state()))
         for node, name in ((NodeId.GYRO, "gyro"), (NodeId.FIN_SERVOS, "fin servos")):
             entry = self.link.node_status.get(int(node))
@@ -174,11 +215,14 @@ class FlightSoftware:
         -------
         dict
             ``cycles``, final ``mode``, the device link's counters (``can``),
+            the bus's health (``bus_health``, CAN only: status, worst, changes),
             the executive's statistics, the ground link's counters and the
             flight-log record count.
         """
+        bus = getattr(self.link, "bus_health", None)
         return {"cycles": self.loop.cycles, "mode": self.loop.mode_state.mode.name,
-                "can": self.link.counters(), "executive": self.executive.stats(),
+                "can": self.link.counters(), "bus_health": bus.summary() if bus is not None else None,
+                "executive": self.executive.stats(),
                 "ground_link": self.ground_link.counters() if self.ground_link is not None else {},
                 "log_records": self.flight_log.records if self.flight_log else 0}
 
@@ -202,6 +246,14 @@ def _protect_gyro_stream(link: DeviceLink, s: GyroStreamSection, loop: PitchLoop
 
     link.protect_gyro_stream(s.max_counter_delta, s.max_rate_step_rad_s,
                              s.max_samples_per_cycle + (1 if wall_clock else 0), machine, on_state)
+
+
+def _bus_health(link: Any, s: BusHealthSection, period_s: float) -> BusHealth:
+    """The bus-health judge of a CAN link: [bus_health]'s thresholds, the ICD's loads at ``period_s``."""
+    return BusHealth(s.window_s, link.expected_loads_hz(period_s), id_names=link.id_names(),
+                     degraded_rejected_per_s=s.degraded_rejected_per_s,
+                     fault_rejected_per_s=s.fault_rejected_per_s,
+                     degraded_load_ratio=s.degraded_load_ratio, fault_load_ratio=s.fault_load_ratio)
 
 
 def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
@@ -263,7 +315,9 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
                      flight_log=flight_log)
     if cfg.gyro_stream.protect:
         _protect_gyro_stream(link, cfg.gyro_stream, loop, wall_clock=cfg.clock.source == "wall")
-    health = HealthMonitor(loop, link, time.monotonic_ns())
+    if hasattr(link, "bus_observation"):
+        link.bus_health = _bus_health(link, cfg.bus_health, period_s)
+    health = HealthMonitor(loop, link, time.monotonic_ns(), period_s)
     base_hz = round(1.0 / period_s)
 
     ground = None

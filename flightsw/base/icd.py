@@ -11,3 +11,5 @@ from __future__ import annotations
 FIN_CMD_QUANTUM_RAD = 1e-4
 #: The largest |fin| FIN_CMD can carry: 2047 steps.
 FIN_CMD_LIMIT_RAD = 0.2047
+#: NODE_STATUS is sent once a second by every node.
+NODE_STATUS_RATE_HZ = 1.0

@@ -286,7 +286,10 @@ def open_bus(interface: str, channel: str, **kwargs: Any) -> can.BusABC:
     -------
     can.BusABC
         Own frames are not received back (python-can's default for
-        socketcan and virtual; enforced here for udp_multicast). Close it
+        socketcan and virtual; enforced here for udp_multicast). On
+        socketcan the controller's error frames are received (unless
+        ``ignore_rx_error_frames=True`` is passed): the kernel's receive
+        filters (`CAN_RAW_FILTER`) do not drop them, they have their own mask. Close it
         with ``shutdown()`` or use it as a context manager.
 
     Raises
@@ -304,6 +307,11 @@ def open_bus(interface: str, channel: str, **kwargs: Any) -> can.BusABC:
         )
     if interface == "udp_multicast":
         return _open_udp_multicast(channel, dict(kwargs))
+    if interface == "socketcan":
+        # The controller's error frames (error-warning, error-passive, bus-off, restarted) are
+        # the bus-health judge's view of the controller: python-can 4.6 enables them by
+        # default (CAN_RAW_ERR_FILTER = all classes); said here so that no default change loses them.
+        kwargs.setdefault("ignore_rx_error_frames", False)
     try:
         # ignore_config: the project's configs decide the bus, not ~/.canrc or CAN_* variables.
         return can.Bus(interface=interface, channel=channel, ignore_config=True, **kwargs)

@@ -7,6 +7,15 @@ there, never seen here) and typed commands into frames. It keeps the newest
 good gyro sample and its arrival time, the newest FIN_POS, and the last
 NODE_STATUS of every device. The receive loops are the base class's; this
 module reads one frame (`CanDeviceLink._receive`) and writes frames.
+
+For the bus-health judge (:mod:`~flightsw.devices.bus_health`) it also
+counts the frames of each identifier the FCC consumes (good or bad: the
+load), takes the controller's error frames before the receiver (SocketCAN
+reports error-warning, error-passive, bus-off and restarts as error frames;
+``open_bus`` keeps them enabled) and reads python-can's ``bus.state`` where
+the interface really reports one (pcan, ixxat, etas, systec; SocketCAN's is
+python-can's constant ACTIVE, so there the error frames tell the state).
+`bus_observation` hands the judge all of it once per health cycle.
 """
 
 from __future__ import annotations
@@ -19,11 +28,23 @@ from typing import Any
 import can
 
 from flightsw.base.events import Severity, Throttle, log_throttled
+from flightsw.base.icd import NODE_STATUS_RATE_HZ
+from flightsw.devices.bus_health import BusObservation, ControllerState, decode_error_frame
 from flightsw.devices.can_codec import FIN_CMD_ID, FIN_POS_ID, GYRO_PITCH_RATE_ID, FrameCodec, icd_codec, node_status_id
 from flightsw.devices.can_receiver import REJECTION_KINDS, FrameReceiver
 from flightsw.devices.link import STREAM_REJECTION_KINDS, DeviceLink, NodeId
 
 _log = logging.getLogger(__name__)
+
+#: python-can's states where an interface reports one, as controller states.
+_BUS_STATES = {can.BusState.ACTIVE: ControllerState.ERROR_ACTIVE,
+               can.BusState.PASSIVE: ControllerState.ERROR_PASSIVE,
+               can.BusState.ERROR: ControllerState.BUS_OFF}
+
+
+def _reports_state(bus: can.BusABC) -> bool:
+    """Whether the interface overrides python-can's constant ``BusABC.state`` (ACTIVE) with its own."""
+    return getattr(type(bus), "state", can.BusABC.state) is not can.BusABC.state
 
 
 def _filter_in_kernel(bus: can.BusABC, ids: Sequence[int]) -> bool:
@@ -82,6 +103,13 @@ class CanDeviceLink(DeviceLink):
         Whether the interface drops every other identifier itself (SocketCAN).
     send_errors : int
         Frames the bus refused.
+    id_counts : dict of int to int
+        Frames received per consumed identifier, good or bad (the load).
+    error_frames : int
+        Error frames the controller reported.
+    controller_state : ControllerState
+        The controller's state as its error frames (and ``bus.state``, where
+        the interface reports one) tell it.
     """
 
     rejection_kinds = REJECTION_KINDS + STREAM_REJECTION_KINDS
@@ -112,6 +140,11 @@ class CanDeviceLink(DeviceLink):
         self._fcc_status_id = node_status_id(NodeId.FCC)
         self._encode_fin_cmd = codec.encode_fin_cmd
         self._msg = can.Message(arbitration_id=FIN_CMD_ID, is_extended_id=False, dlc=8)
+        self.id_counts = dict.fromkeys(self.consumed_ids, 0)
+        self.error_frames = 0
+        self.controller_state = ControllerState.ERROR_ACTIVE
+        self._worst_state = ControllerState.ERROR_ACTIVE  # since the last bus_observation
+        self._reports_state = _reports_state(bus)
 
     # -- receive ---------------------------------------------------------------
     def _receive(self, timeout_s: float) -> bool:
@@ -135,6 +168,14 @@ class CanDeviceLink(DeviceLink):
         msg = self.bus.recv(timeout_s)
         if msg is None:
             return False
+        if msg.is_error_frame:  # the controller's report, not a frame of any node
+            self._error_frame(msg.arbitration_id, msg.data)
+            return True
+        frame_id = msg.arbitration_id
+        counts = self.id_counts
+        count = counts.get(frame_id)
+        if count is not None and not msg.is_extended_id:
+            counts[frame_id] = count + 1
         now_ns = self._clock_ns()
         # The receiver's type for this id: GyroSample, FinFrame or NodeStatus (per
         # frame: told apart by the id below, not by cast() calls).
@@ -156,6 +197,70 @@ class CanDeviceLink(DeviceLink):
         else:
             self.node_status[value.node] = (value, now_ns)
         return True
+
+    def _error_frame(self, can_id: int, data: bytes | bytearray) -> None:
+        self.error_frames += 1
+        state = self.controller_state = decode_error_frame(can_id, data, self.controller_state)
+        if state > self._worst_state:
+            self._worst_state = state
+
+    # -- bus health --------------------------------------------------------------
+    def expected_loads_hz(self, sample_time_s: float) -> dict[int, float]:
+        """The ICD's load of each consumed identifier, frames/s.
+
+        Parameters
+        ----------
+        sample_time_s : float
+            T_s: GYRO_PITCH_RATE comes once per sample, FIN_POS once per FIN_CMD (per cycle).
+
+        Returns
+        -------
+        dict of int to float
+            Per identifier of `consumed_ids`; NODE_STATUS at `NODE_STATUS_RATE_HZ` per node.
+        """
+        per_sample = 1.0 / sample_time_s
+        return {frame_id: (per_sample if frame_id in (self._gyro_id, self._fin_pos_id) else NODE_STATUS_RATE_HZ)
+                for frame_id in self.consumed_ids}
+
+    def id_names(self) -> dict[int, str]:
+        """Names of the consumed identifiers, for texts.
+
+        Returns
+        -------
+        dict of int to str
+            ``GYRO_PITCH_RATE``, ``FIN_POS``, ``NODE_STATUS gyro``, ``NODE_STATUS fin servos``.
+        """
+        names = {self._gyro_id: "GYRO_PITCH_RATE", self._fin_pos_id: "FIN_POS"}
+        for node, name in ((NodeId.GYRO, "gyro"), (NodeId.FIN_SERVOS, "fin servos")):
+            names[node_status_id(node)] = f"NODE_STATUS {name}"
+        return names
+
+    def bus_observation(self) -> BusObservation:
+        """What the bus-health judge needs, once per health cycle.
+
+        Reads ``bus.state`` where the interface reports one; the controller
+        state given is the worst since the previous call (a bus-off the
+        controller recovered from within the second is not lost).
+
+        Returns
+        -------
+        BusObservation
+            Rejected frames per kind, frames received, frames per consumed
+            identifier and error frames since start; the worst controller state.
+        """
+        if self._reports_state:
+            try:
+                reported = _BUS_STATES.get(self.bus.state, ControllerState.ERROR_ACTIVE)
+            except (can.CanError, OSError, NotImplementedError):
+                reported = ControllerState.ERROR_ACTIVE
+            if reported > self._worst_state:
+                self._worst_state = reported
+        counts = self.counters()
+        rejected = {k: counts[k] for k in self.rejection_kinds}
+        received = counts["accepted"] + sum(counts[k] for k in REJECTION_KINDS)
+        worst = self._worst_state
+        self._worst_state = self.controller_state
+        return BusObservation(rejected, received, dict(self.id_counts), self.error_frames, worst)
 
     # -- send ------------------------------------------------------------------
     def send_fin_cmd(self, fins_rad: Sequence[float], seq: int) -> bool:
@@ -214,11 +319,12 @@ class CanDeviceLink(DeviceLink):
         -------
         dict of str to int
             accepted (passed the receiver), each of `rejection_kinds`, seq_gap,
-            frames_lost, send_errors, and the stream rules' notes (withheld,
-            stream_invalid).
+            frames_lost, send_errors, error_frames (the controller's reports),
+            and the stream rules' notes (withheld, stream_invalid).
         """
         out = self.receiver.counters()
         out["send_errors"] = self.send_errors
+        out["error_frames"] = self.error_frames
         return self._add_stream_counters(out)
 
     def close(self) -> None:

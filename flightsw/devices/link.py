@@ -22,6 +22,7 @@ from collections.abc import Callable, Sequence
 from enum import IntEnum
 from typing import ClassVar, NamedTuple
 
+from flightsw.devices.bus_health import BusHealth
 from flightsw.devices.e2e import CycleStatus, SampleCheck, StreamState, StreamStateMachine
 
 __all__ = ["DeviceLink", "NodeId", "NodeState", "GyroSample", "FinFrame", "NodeStatus",
@@ -136,6 +137,9 @@ class DeviceLink(abc.ABC):
     provides_fin_position: ClassVar[bool]
     #: Resolution of a fin command on the wire, rad (0: sent as computed).
     fin_quantum_rad: float
+    #: The bus-health judge (`flightsw.devices.bus_health.BusHealth`) the health group feeds;
+    #: None where the transport has no bus to judge (set by the topology on a CAN link).
+    bus_health: BusHealth | None = None
 
     def __init__(self, clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
         self._clock_ns = clock_ns

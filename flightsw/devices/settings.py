@@ -1,4 +1,4 @@
-"""The devices layer's config sections: [bus], [device_link] and [gyro_stream]."""
+"""The devices layer's config sections: [bus], [device_link], [gyro_stream] and [bus_health]."""
 
 from __future__ import annotations
 
@@ -107,3 +107,33 @@ class GyroStreamSection:
     max_error_valid: int = spec(ge=0, le=255, default=2)
     min_ok_invalid: int = spec(ge=1, le=255, default=8)
     max_error_invalid: int = spec(ge=0, le=255, default=0)
+
+
+@dataclass(frozen=True)
+class BusHealthSection:
+    """[bus_health]: when the CAN bus counts as compromised (`flightsw.devices.bus_health`).
+
+    Judged once a second over the last `window_s`; a status change is told in
+    a STATUSTEXT, sets the FCC's NODE_STATUS state, and FAULT clears the gyro's
+    health bit in SYS_STATUS and denies arming.
+
+    Attributes
+    ----------
+    window_s : float
+        The sliding window, s.
+    degraded_rejected_per_s, fault_rejected_per_s : float
+        Bad frames a second (rejected of any kind, and error frames) above
+        which the bus is DEGRADED, FAULT. A healthy bus has none.
+    degraded_load_ratio, fault_load_ratio : float
+        A consumed identifier carrying more than this times its ICD load
+        (GYRO_PITCH_RATE and FIN_POS once per sample period, NODE_STATUS 1 Hz)
+        makes the bus DEGRADED, FAULT (a babbling node with that identifier).
+    """
+
+    window_s: float = spec(gt=0.0, le=60.0, default=5.0, doc="sliding window of the judge, s")
+    degraded_rejected_per_s: float = spec(gt=0.0, default=1.0, doc="bad frames/s above which the bus is DEGRADED")
+    fault_rejected_per_s: float = spec(gt=0.0, default=50.0, doc="bad frames/s above which the bus is FAULT")
+    degraded_load_ratio: float = spec(gt=1.0, default=1.5,
+                                      doc="a consumed id's load over its ICD rate above which the bus is DEGRADED")
+    fault_load_ratio: float = spec(gt=1.0, default=3.0,
+                                   doc="a consumed id's load over its ICD rate above which the bus is FAULT")

@@ -59,9 +59,11 @@ HEARTBEAT                1 Hz     MAV_TYPE_FIXED_WING, MAV_AUTOPILOT_GENERIC;
                                   STANDBY, ACTIVE, CRITICAL (failsafe)
 SYS_STATUS               1 Hz     load = executive busy time / period over the last
                                   second (d%); 3D_GYRO present+enabled, healthy when
-                                  good samples flow; MOTOR_OUTPUTS (fin servos, if
-                                  the device link has FIN_POS) healthy when FIN_POS
-                                  is fresh; errors_comm =
+                                  good samples flow and the CAN bus is not FAULT;
+                                  MOTOR_OUTPUTS (fin servos, if the device link has
+                                  FIN_POS) healthy when FIN_POS is fresh;
+                                  drop_rate_comm = CAN frames rejected / received over
+                                  the bus-health window (c%); errors_comm =
                                   bad ground packets; errors_count1 = CAN frames
                                   rejected; errors_count2 = cycle slips
 ATTITUDE                 10 Hz    pitch = Theta_s (integrated gyro), pitchspeed =
@@ -619,7 +621,7 @@ class GroundLink:
         self._load_mark = (s.cycles, s.busy_ns)
         present = _GYRO | (_FINS if s.has_fin_positions else 0)
         self._write(self._pack(_SYS_STATUS, present, present, health, load,
-                               0xFFFF, -1, 0, min(self.reader.bad + self.reader.truncated, 0xFFFF),
+                               0xFFFF, -1, s.bus_drop_rate_cpct, min(self.reader.bad + self.reader.truncated, 0xFFFF),
                                min(s.can_rejected, 0xFFFF), min(s.cycle_slips, 0xFFFF),
                                0, 0, -1, 0, 0, 0))
 

@@ -54,6 +54,10 @@ DENY_NO_GYRO = 1              # arming needs good gyro samples
 DENY_CONTROLLER_PENDING = 2   # a controller change waits for its safe point
 DENY_MODE = 3                 # that mode cannot be commanded
 DENY_BAD_PARAM = 4            # param1/param2 not understood
+DENY_BUS_FAULT = 5            # the CAN bus the gyro's data comes over is compromised (bus health FAULT)
+
+#: flightsw.devices.bus_health.BusStatus.FAULT, as the snapshot carries it.
+BUS_FAULT = 2
 
 #: FIN_POS is 100 Hz (ICD): older than 20 missed frames is stale.
 FIN_POS_STALE_NS = 200_000_000
@@ -92,13 +96,15 @@ class VehicleState(NamedTuple):
     ctl_exec: tuple            # control group exec time (last, max, count)
     ctl_period_error: tuple    # control group period error (last, max |.|, count)
     link_exec: tuple           # telemetry group exec time (last, max, count)
+    bus_status: int            # flightsw.devices.bus_health.BusStatus (0 OK: also without a bus to judge)
+    bus_drop_rate_cpct: int    # rejected / received frames over the bus-health window, c%
     params: tuple              # values, in flightsw.ground.params.SPECS order
 
 
 #: The flat wire layout of a VehicleState: (format, width) per field.
 STATE_WIRE = (("B", 1), ("?", 1), ("?", 1), ("?", 1), ("?", 1), ("d", 1), ("d", 1), ("d", 1),
               ("d", 1), ("d", 4), ("d", 4), ("Q", 1), ("Q", 1), ("Q", 1), ("I", 1), ("I", 1),
-              ("I", 1), ("q", 3), ("q", 3), ("q", 3), ("d", N_PARAMS))
+              ("I", 1), ("q", 3), ("q", 3), ("q", 3), ("B", 1), ("H", 1), ("d", N_PARAMS))
 assert len(STATE_WIRE) == len(VehicleState._fields)
 _SLICES = []
 _k = 0
@@ -276,7 +282,8 @@ class VehicleAccess:
 
     def gyro_healthy(self) -> bool:
         """Whether good gyro samples flow: the newest is valid, fewer are missed than failsafe takes,
-        and the gyro stream is not declared INVALID (SYS_STATUS's 3D_GYRO health).
+        the gyro stream is not declared INVALID, and the bus its data comes over is not
+        FAULT (SYS_STATUS's 3D_GYRO health).
 
         Returns
         -------
@@ -287,7 +294,25 @@ class VehicleAccess:
         st = self.loop.mode_state
         return (sample is not None and sample.valid and not sample.sensor_fault
                 and st.missed_run < self.loop.rules.missed_cycles_to_failsafe
-                and not getattr(self.link, "stream_invalid", False))
+                and not getattr(self.link, "stream_invalid", False)
+                and not self.bus_fault())
+
+    def bus_fault(self) -> bool:
+        """Whether the bus-health judge says FAULT (`flightsw.devices.bus_health`).
+
+        Returns
+        -------
+        bool
+            False also where the link has no bus to judge.
+        """
+        bus = getattr(self.link, "bus_health", None)
+        return bus is not None and bus.status == BUS_FAULT
+
+    def _bus_figures(self) -> tuple[int, int]:
+        bus = getattr(self.link, "bus_health", None)
+        if bus is None or bus.verdict is None:
+            return 0, 0
+        return int(bus.status), min(10000, round(bus.verdict.drop_rate * 10000))
 
     def fins_fresh(self) -> bool:
         """Whether a FIN_POS frame came within ``FIN_POS_STALE_NS``.
@@ -344,7 +369,7 @@ class VehicleAccess:
                       *((me.last_ns or 0, me.max_ns or 0, me.count) if me is not None else (0, 0, 0)))
         return (int(st.mode), st.armed, self.gyro_healthy(), fresh, self._has_fin_positions,
                 loop.ctrl_state.pitch_rad, rate, loop.reference_rad, loop.fin_limit_rad,
-                *loop.fins, *pos, *timing, *self._param_values)
+                *loop.fins, *pos, *timing, *self._bus_figures(), *self._param_values)
 
     def state(self) -> VehicleState:
         """The state now.
@@ -415,6 +440,8 @@ class VehicleAccess:
         loop = self.loop
         if loop.mode_state.armed and loop.pending_arm is not False:
             return RESULT_ACCEPTED, 0, ""
+        if self.bus_fault():
+            return self._bus_denied("arm")
         if not self.gyro_healthy():
             return RESULT_DENIED, DENY_NO_GYRO, "arm denied: no good gyro samples"
         if loop.pending_controller is not None:
@@ -424,6 +451,11 @@ class VehicleAccess:
         return (RESULT_ACCEPTED, 0,
                 f"armed by ground: active after {loop.rules.good_samples_to_activate} good samples")
 
+    def _bus_denied(self, what: str):
+        verdict = self.link.bus_health.verdict
+        why = verdict.reason if verdict is not None else ""
+        return RESULT_DENIED, DENY_BUS_FAULT, f"{what} denied: CAN bus FAULT ({why})"
+
     def _disarm(self):
         self.loop.pending_arm = False
         return RESULT_ACCEPTED, 0, "disarmed by ground: standby, fins neutral"
@@ -432,6 +464,8 @@ class VehicleAccess:
         if custom_mode == Mode.STANDBY:
             return self._disarm()
         if custom_mode == Mode.ACTIVE:
+            if self.bus_fault():
+                return self._bus_denied("active")
             if not self.gyro_healthy():  # armed or not, active needs the gyro now
                 return RESULT_DENIED, DENY_NO_GYRO, "active denied: no good gyro samples"
             return self._arm()
