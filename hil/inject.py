@@ -9,7 +9,17 @@ on GYRO_PITCH_RATE (0x100), the frame the pitch integral is built from:
   (``--value-rad-s``) and the injector's own alive counter (masquerade,
   insertion);
 - ``replay``: each genuine gyro frame sent again ``--delay-s`` later (repetition,
-  delay, wrong sequence).
+  delay, wrong sequence);
+- ``error_frames``: not a node but the FCC's own CAN controller, as SocketCAN
+  reports it: at the fault's start one error frame (``linux/can/error.h``)
+  saying ``--controller-state`` (``warning``: CAN_ERR_CRTL with the RX/TX
+  warning bits; ``passive``: the RX/TX passive bits; ``bus_off``:
+  CAN_ERR_BUSOFF), at its end one saying the controller is error-active again
+  (CAN_ERR_RESTARTED, with CAN_ERR_CRTL_ACTIVE). On the SIL bus every node
+  hears them, as python-can's udp_multicast carries ``is_error_frame``; the
+  frames keep flowing (a real bus-off would also silence the FCC's receive
+  side, and the gyro stream's rules would then take it to failsafe), so the
+  run shows the FCC's controller-state path alone.
 
 Pacing: ``wall`` sends ``--rate-hz`` frames per wall-clock second, spread
 evenly; ``samples`` ties the injector to simulated time for lockstep runs, where
@@ -35,7 +45,9 @@ from dataclasses import asdict, dataclass, field
 
 from flightsw.base.schema import ConfigError
 
-KINDS = ("babble", "masquerade", "replay")
+KINDS = ("babble", "masquerade", "replay", "error_frames")
+#: ``error_frames``: the controller states it can report, and the restart that ends them.
+CONTROLLER_STATES = ("warning", "passive", "bus_off")
 #: Largest advance of the gyro's counter taken as genuine (frames the injector missed).
 GENUINE_AHEAD_MAX = 128
 #: Wall time without a genuine gyro frame after which the run is over.
@@ -82,10 +94,13 @@ class Injector:
         Replay: how long after the genuine frame its copy goes out.
     seed : int
         Seed of the random data (babble) and of the masquerader's first counter.
+    controller_state : str
+        ``error_frames``: one of `CONTROLLER_STATES`.
     """
 
     def __init__(self, bus, kind: str, rate_hz: float, start_s: float, duration_s: float, pacing: str,
-                 sample_time_s: float, value_rad_s: float = 0.5, delay_s: float = 0.02, seed: int = 0) -> None:
+                 sample_time_s: float, value_rad_s: float = 0.5, delay_s: float = 0.02, seed: int = 0,
+                 controller_state: str = "bus_off") -> None:
         import can
 
         from flightsw.devices import can_codec, can_crc
@@ -106,6 +121,8 @@ class Injector:
         self.gyro_samples = 0          # genuine gyro frames seen: simulated time = samples x T_s
         self._last_genuine: int | None = None
         self.report = InjectionReport(kind, rate_hz)
+        self.controller_state = controller_state
+        self._state_sent = False
 
     def stop(self) -> None:
         """Ask :meth:`run` to return (safe from a signal handler)."""
@@ -128,8 +145,25 @@ class Injector:
             self.report.counters_used.append(seq)
         return self._codec.encode_gyro_pitch_rate(self.value_rad_s, seq)
 
-    def _send(self, data: bytes) -> None:
-        msg = self._can.Message(arbitration_id=self._gyro_id, data=data, is_extended_id=False)
+    def _error_frame(self, restart: bool) -> tuple[int, bytes]:
+        """The error frame's class bits and data for the state (or the restart), linux/can/error.h."""
+        from flightsw.devices import bus_health as bh
+        detail = 0
+        if restart:
+            can_id, detail = bh.CAN_ERR_RESTARTED | bh.CAN_ERR_CRTL, bh.CAN_ERR_CRTL_ACTIVE
+        elif self.controller_state == "bus_off":
+            can_id = bh.CAN_ERR_BUSOFF
+        elif self.controller_state == "passive":
+            can_id, detail = bh.CAN_ERR_CRTL, bh.CAN_ERR_CRTL_RX_PASSIVE | bh.CAN_ERR_CRTL_TX_PASSIVE
+        else:
+            can_id, detail = bh.CAN_ERR_CRTL, bh.CAN_ERR_CRTL_RX_WARNING | bh.CAN_ERR_CRTL_TX_WARNING
+        return can_id, bytes((0, detail, 0, 0, 0, 0, 0, 0))
+
+    def _send(self, data: bytes, error_id: int | None = None) -> None:
+        if error_id is None:
+            msg = self._can.Message(arbitration_id=self._gyro_id, data=data, is_extended_id=False)
+        else:
+            msg = self._can.Message(arbitration_id=error_id, data=data, is_extended_id=False, is_error_frame=True)
         try:
             self.bus.send(msg)
         except self._can.CanError:
@@ -188,7 +222,12 @@ class Injector:
             if self.gyro_samples and now - last_gyro > GYRO_GONE_S:
                 break  # the gyro stopped: the run is over
             wait = 0.05
-            if self.pacing == "wall" and period is not None and self._active() and self.kind != "replay":
+            if self.kind == "error_frames" and not self._state_sent and self._active():
+                can_id, data = self._error_frame(restart=False)
+                self._send(data, can_id)
+                self._state_sent = True
+            if (self.pacing == "wall" and period is not None and self._active()
+                    and self.kind not in ("replay", "error_frames")):
                 if next_wall is None:
                     next_wall = now
                 if now - next_wall > 10 * period:
@@ -206,7 +245,9 @@ class Injector:
                 self.gyro_samples += advance
                 self.report.gyro_frames_seen += 1
                 if self._active():
-                    if self.kind == "replay":
+                    if self.kind == "error_frames":
+                        pass
+                    elif self.kind == "replay":
                         self._replays.append((time.monotonic() + self.delay_s, bytes(msg.data)))
                     elif self.pacing == "samples":
                         # at most one sample's burst owed: behind (loaded), skip, don't pile up
@@ -218,6 +259,9 @@ class Injector:
             now = time.monotonic()
             while self._replays and self._replays[0][0] <= now:
                 self._send(self._replays.pop(0)[1])
+        if self._state_sent:  # the controller recovers: error-active again
+            can_id, data = self._error_frame(restart=True)
+            self._send(data, can_id)
         self.report.wall_s = time.monotonic() - t0
         return self.report
 
@@ -238,6 +282,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pacing", choices=PACINGS, default="wall",
                    help="wall: rate per wall second; samples: per simulated second (lockstep)")
     p.add_argument("--value-rad-s", type=float, default=0.5, metavar="R", help="masquerade: the rate sent")
+    p.add_argument("--controller-state", choices=CONTROLLER_STATES, default="bus_off",
+                   help="error_frames: the state reported at the start (default bus_off); a restart ends it")
     p.add_argument("--delay-s", type=float, default=0.02, metavar="S", help="replay: the delay (default 0.02)")
     p.add_argument("--sample-time-s", type=float, default=0.01, metavar="S", help="T_s (default 0.01)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
@@ -265,7 +311,7 @@ def main(args: argparse.Namespace) -> int:
         if not (args.rate_hz >= 0 and args.duration_s > 0 and args.start_s >= 0 and args.delay_s >= 0
                 and args.sample_time_s > 0):
             raise ConfigError("rates, times and delays must be >= 0 (duration and T_s > 0)")
-        if args.kind != "replay" and not args.rate_hz > 0:
+        if args.kind not in ("replay", "error_frames") and not args.rate_hz > 0:
             raise ConfigError(f"--rate-hz must be > 0 for {args.kind}")
     except ConfigError as exc:
         print(f"hil inject: {exc}", file=sys.stderr)
@@ -279,7 +325,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"hil inject: cannot open the bus: {exc}", file=sys.stderr)
         return 3
     inj = Injector(bus, args.kind, args.rate_hz, args.start_s, args.duration_s, args.pacing,
-                   args.sample_time_s, args.value_rad_s, args.delay_s, args.seed)
+                   args.sample_time_s, args.value_rad_s, args.delay_s, args.seed, args.controller_state)
     signal.signal(signal.SIGTERM, lambda *_: inj.stop())
     signal.signal(signal.SIGINT, lambda *_: inj.stop())
     try:

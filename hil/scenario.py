@@ -85,9 +85,11 @@ class SensorSection:
 class InjectorSection:
     """[faults.injector]: a faulty node on the bus beside the gyro (``hil inject``, see hil.inject)."""
 
-    kind: str = spec(choices=("babble", "masquerade", "replay"),
+    kind: str = spec(choices=("babble", "masquerade", "replay", "error_frames"),
                      doc="babble: random frames on 0x100; masquerade: CRC-correct frames with a wrong "
-                         "rate and their own counter; replay: each gyro frame again, delay_s later")
+                         "rate and their own counter; replay: each gyro frame again, delay_s later; "
+                         "error_frames: the controller's error frames, controller_state at the start, "
+                         "a restart at the end")
     rate_hz: float = spec(ge=0.0, le=100_000.0, default=200.0,
                           doc="frames per simulated second (babble, masquerade)")
     start_s: float = spec(ge=0.0, default=2.0, doc="simulated time the fault starts")
@@ -95,6 +97,9 @@ class InjectorSection:
     value_rad_s: float = spec(gt=-20.0, lt=20.0, default=0.5, doc="masquerade: the rate its frames carry")
     delay_s: float = spec(ge=0.0, le=1.0, default=0.02, doc="replay: delay of each copy, s")
     seed: int = spec(ge=0, default=0, doc="seed of the random data and the masquerader's first counter")
+    controller_state: str = spec(choices=("warning", "passive", "bus_off"), default="bus_off",
+                                 doc="error_frames: the controller state reported (error-warning, "
+                                     "error-passive, bus-off)")
 
 
 @dataclass(frozen=True)
@@ -160,6 +165,8 @@ class AcceptanceSection:
     time_to_detect_s_max: float | None = spec(gt=0.0, default=None)
     #: Mode of the flight software at the end of the run (BOOT, STANDBY, ACTIVE, FAILSAFE).
     final_mode: str | None = spec(choices=("BOOT", "STANDBY", "ACTIVE", "FAILSAFE", None), default=None)
+    #: The worst CAN bus health the flight software judged during the run (OK, DEGRADED, FAULT).
+    bus_worst_status: str | None = spec(choices=("OK", "DEGRADED", "FAULT", None), default=None)
 
 
 @dataclass(frozen=True)
@@ -401,6 +408,7 @@ _CRITERIA = {
     "pitch_error_rad_max": ("worst_pitch_error_rad", "max"),
     "time_to_detect_s_max": ("time_to_detect_s", "max"),
     "final_mode": ("final_mode", "equal"),
+    "bus_worst_status": ("bus_worst_status", "equal"),
 }
 
 

@@ -69,6 +69,9 @@ def score_run(scenario: Scenario, paths: RunPaths, fin_limit_rad: float) -> dict
         out["fcc_cycle_slips"] = ex["cycle_slips"]
         out["cycle_slips"] = ex["cycle_slips"] + sim.get("realtime_slips", 0)
         out["final_mode_at_stop"] = fcc["mode"]
+        bus = fcc.get("bus_health")
+        out["bus_worst_status"] = bus["worst"] if bus else None
+        out["bus_status_changes"] = bus["history"] if bus else None
     if paths.flight_log.is_file():
         _, cols = read_flight_log(paths.flight_log)
         # Judge the flight, not the stop: records after the last sample's period (the
@@ -242,6 +245,7 @@ def format_verdict(summary: dict[str, Any]) -> str:
         ("watchdog releases", _fmt(res.get("watchdog_releases")), ()),
         ("failsafe entries", _fmt(res.get("failsafe_entries")), ("failsafe_entries_min", "failsafe_entries_max")),
         ("final mode", _fmt(res.get("final_mode")), ("final_mode",)),
+        ("bus health, worst", _fmt(res.get("bus_worst_status")), ("bus_worst_status",)),
         ("foreign gyro samples used", _fmt(res.get("foreign_samples_used")), ("foreign_samples_used_max",)),
         ("worst pitch error from fault", _fmt(res.get("worst_pitch_error_rad"), ".3g", " rad"),
          ("pitch_error_rad_max",)),
@@ -282,7 +286,7 @@ def _criterion_text(c: dict[str, Any]) -> str:
         return "must be stable"
     if name == "must_be_unstable":
         return "must lose stability"
-    if name == "final_mode":
+    if name in ("final_mode", "bus_worst_status"):
         return f"== {limit}"
     op = "<=" if name.endswith("_max") else ">="
     return f"{op} {limit:g}" if isinstance(limit, (int, float)) else f"{op} {limit}"
