@@ -5,7 +5,9 @@ Each case is one ``hil run`` (the simulator, the unmodified flight software and
 and written as ``faults.md`` and ``faults.json`` in ``--out``:
 
 fault, intensity, detected as (the rejection kinds the flight software
-counted), time to detect (fault start -> first failsafe cycle), time in
+counted, watchdog cycles without a sample, the actuator monitor's reports),
+time to detect (fault start -> first failsafe cycle; for a fin-servo fault,
+-> the actuator monitor's first report), time in
 failsafe, worst pitch error (truth, from the fault's start on), foreign gyro
 samples used, verdict (the scenario's criteria).
 
@@ -87,26 +89,90 @@ def run_case(name: str, out_dir: Path, rate_hz: float | None = None, ber: float 
     summary = json.loads(summary_path.read_text())
     res = summary.get("results", {})
     sc = summary["scenario"]
-    inj = sc.get("injector") or {}
     gyro = sc.get("gyro_faults") or {}
     counters = (res.get("flightsw") or {}).get("can", {})
-    kinds = ("crc", "length", "stale_counter", "range", "wrong_sequence", "implausible", "insertion")
-    detected = sorted(((counters.get(k, 0), k) for k in kinds if counters.get(k)), reverse=True)
+    kind, intensity = fault_kind(sc)
     return {
-        "fault": sc["name"], "kind": inj.get("kind") or ("bit errors" if gyro.get("bit_error_rate") else "drops"),
-        "intensity": (inj.get("rate_hz") if inj and inj.get("kind") != "replay"
-                      else f"delay {inj.get('delay_s')} s" if inj
-                      else f"BER {gyro.get('bit_error_rate'):g}" if gyro.get("bit_error_rate")
-                      else f"p_drop {gyro.get('drop_probability', 0):g}"),
+        "fault": sc["name"], "kind": kind, "intensity": intensity,
         "ber": gyro.get("bit_error_rate"),
         "time_mode": sc["time_mode"],
-        "detected_as": ", ".join(f"{k} {n}" for n, k in detected[:3]) or "nothing rejected",
+        "detected_as": detected_as(res),
         "stream_invalid": counters.get("stream_invalid"),
         "time_to_detect_s": res.get("time_to_detect_s"), "time_in_failsafe_s": res.get("time_in_failsafe_s"),
         "worst_pitch_error_rad": res.get("worst_pitch_error_rad"),
         "foreign_samples_used": res.get("foreign_samples_used"),
         "verdict": "PASS" if summary.get("passed") else "FAIL", "out_dir": str(out_dir),
     }
+
+
+def fault_kind(sc: dict[str, Any]) -> tuple[str, Any]:
+    """The fault of a scenario and its intensity, as the report names them.
+
+    Parameters
+    ----------
+    sc : dict
+        The scenario as ``summary.json`` holds it (:meth:`hil.scenario.Scenario.to_dict`).
+
+    Returns
+    -------
+    (kind, intensity) : tuple
+        E.g. ``("babble", 5000.0)``, ``("delayed frames", "10 periods")``, ``("servo stuck", "fin 1")``.
+    """
+    inj = sc.get("injector") or {}
+    gyro = sc.get("gyro_faults") or {}
+    servo = sc.get("servo_faults") or {}
+    off = sc.get("bus_off") or {}
+    if inj:
+        return inj["kind"], (inj.get("rate_hz") if inj["kind"] != "replay" else f"delay {inj.get('delay_s')} s")
+    if servo:
+        extra = f", slew {servo['slew_rad_s']:g} rad/s" if servo["kind"] == "slow" else ""
+        return f"servo {servo['kind']}", f"fin {servo['fin']}{extra}, {servo['duration_s']:g} s"
+    if off:
+        return f"{off['node']} bus-off", f"{off['duration_s']:g} s"
+    if gyro.get("delay_periods"):
+        return "delayed frames", f"{gyro['delay_periods']} periods, {gyro['duration_s']:g} s"
+    if gyro.get("stuck"):
+        return "stuck gyro", f"{gyro['duration_s']:g} s"
+    if gyro.get("bias_step_rad_s"):
+        return "gyro bias step", f"{gyro['bias_step_rad_s']:g} rad/s, {gyro['duration_s']:g} s"
+    if gyro.get("bit_error_rate"):
+        return "bit errors", f"BER {gyro['bit_error_rate']:g}"
+    if gyro:
+        return "drops", f"p_drop {gyro.get('drop_probability', 0):g}"
+    if sc.get("gyro_dropout_s"):
+        return "gyro dropout", f"{len(sc['gyro_dropout_s'])} window(s)"
+    return "none", None
+
+
+#: The flight software's rejection counters that say how a gyro fault was seen.
+REJECTION_KINDS = ("crc", "length", "stale_counter", "range", "wrong_sequence", "implausible", "insertion",
+                   "stuck")
+
+
+def detected_as(res: dict[str, Any]) -> str:
+    """Which rules fired: the largest rejection counts, watchdog cycles, the actuator monitor's reports.
+
+    Parameters
+    ----------
+    res : dict
+        A run's ``results`` (:func:`hil.scoring.score_run`).
+
+    Returns
+    -------
+    str
+        E.g. ``"insertion 9, wrong_sequence 1"``, ``"fin not following 1"``, or ``"nothing detected"``.
+    """
+    fcc = res.get("flightsw") or {}
+    counters = fcc.get("can", {})
+    found = sorted(((counters.get(k, 0), k) for k in REJECTION_KINDS if counters.get(k)), reverse=True)
+    parts = [f"{k} {n}" for n, k in found[:3]]
+    if res.get("watchdog_releases"):
+        parts.append(f"no sample (watchdog cycles) {res['watchdog_releases']}")
+    monitor = fcc.get("actuator_monitor") or {}
+    for key, text in (("fin_not_following", "fin not following"), ("fin_pos_lost", "FIN_POS lost")):
+        if monitor.get(key):
+            parts.append(f"{text} {monitor[key]}")
+    return ", ".join(parts) or "nothing detected"
 
 
 def _fmt(v: Any, spec: str = ".3g") -> str:
@@ -128,12 +194,13 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     str
         The table.
     """
-    head = ("fault", "intensity (frames/s, or as named)", "time mode", "detected as", "time to detect (s)",
+    head = ("fault", "kind", "intensity (frames/s, or as named)", "time mode", "detected as", "time to detect (s)",
             "time in failsafe (s)", "worst pitch error (rad)", "foreign samples used", "verdict")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         lines.append("| " + " | ".join((
-            r["fault"], _fmt(r.get("intensity")), _fmt(r.get("time_mode")), r.get("detected_as", r.get("error", "")),
+            r["fault"], _fmt(r.get("kind")), _fmt(r.get("intensity")), _fmt(r.get("time_mode")),
+            r.get("detected_as", r.get("error", "")),
             _fmt(r.get("time_to_detect_s")), _fmt(r.get("time_in_failsafe_s")),
             _fmt(r.get("worst_pitch_error_rad")), _fmt(r.get("foreign_samples_used")), r["verdict"])) + " |")
     return "\n".join(lines)

@@ -34,7 +34,13 @@ Layout (every key but ``schema`` and ``duration_s`` optional)::
     rate_hz = 5000.0 ...             # see InjectorSection
 
     [faults.gyro]                    # the gyro node's own frames go wrong (hil.sim_node)
-    bit_error_rate = 1e-3 ...        # see GyroFaultSection
+    bit_error_rate = 1e-3 ...        # see GyroFaultSection (also delay_periods, stuck, bias_step_rad_s)
+
+    [faults.servo]                   # one fin servo stuck or slow (sim.actuator), see ServoFaultSection
+    fin = 1 ...
+
+    [faults.bus_off]                 # a device node neither sends nor receives, see BusOffSection
+    node = "gyro" ...
 
     [sim]                            # hil sim options (see hil.sim_node)
     fin_cmd_timeout_s = 0.25 ...
@@ -58,7 +64,8 @@ from typing import Any
 
 from flightsw.base.schema import ConfigError, build_section, load_toml, spec
 
-__all__ = ["Scenario", "SensorSection", "InjectorSection", "SimSection", "AcceptanceSection", "load_scenario",
+__all__ = ["Scenario", "SensorSection", "InjectorSection", "GyroFaultSection", "ServoFaultSection",
+           "BusOffSection", "SimSection", "AcceptanceSection", "load_scenario",
            "scenario_from_dict", "first_step", "flatten_overrides", "toml_value",
            "evaluate_acceptance", "SCENARIO_DIR", "DEFAULT_SCHEDULE"]
 
@@ -107,6 +114,35 @@ class GyroFaultSection:
                                  doc="each of the frame's 64 data bits flips with this probability")
     drop_probability: float = spec(ge=0.0, le=1.0, default=0.0, doc="each frame is lost with this probability")
     seed: int = spec(ge=0, default=0, doc="seed of the flips and drops")
+    delay_periods: int = spec(ge=0, le=100, default=0,
+                              doc="each frame goes out this many sample periods late (a delay line: the "
+                                  "window's first periods are silent, its end releases the held frames at once)")
+    stuck: bool = spec(default=False, doc="the frames keep the rate measured at start_s (counter and CRC right)")
+    bias_step_rad_s: float = spec(gt=-20.0, lt=20.0, default=0.0, doc="added to the measured rate, rad/s")
+
+
+@dataclass(frozen=True)
+class ServoFaultSection:
+    """[faults.servo]: one fin servo of the simulator (sim.actuator) stuck or slow, in a window."""
+
+    fin: int = spec(ge=1, le=4, doc="the fin, 1..4 (numbering of sim.actuator)")
+    kind: str = spec(choices=("stuck", "slow"),
+                     doc="stuck: the fin stays where it was at start_s; slow: the servo's command "
+                         "moves at most slew_rad_s")
+    start_s: float = spec(ge=0.0, default=2.0, doc="simulated time the fault starts")
+    duration_s: float = spec(gt=0.0, default=5.0, doc="how long it lasts, s")
+    slew_rad_s: float = spec(gt=0.0, le=100.0, default=0.05, doc="slow: the servo's slew limit, rad/s")
+
+
+@dataclass(frozen=True)
+class BusOffSection:
+    """[faults.bus_off]: a device node goes bus-off: it neither sends nor receives, in a window."""
+
+    node: str = spec(choices=("gyro", "fin_servos"),
+                     doc="gyro: no GYRO_PITCH_RATE, no NODE_STATUS; fin_servos: FIN_CMD ignored (the "
+                         "fins hold their commands), no FIN_POS, no NODE_STATUS")
+    start_s: float = spec(gt=0.0, default=2.0, doc="simulated time the node goes bus-off")
+    duration_s: float = spec(gt=0.0, default=1.0, doc="how long it stays off, s")
 
 
 @dataclass(frozen=True)
@@ -156,8 +192,15 @@ class AcceptanceSection:
     foreign_samples_used_max: int | None = spec(ge=0, default=None)
     #: Largest |theta - reference| of the truth from the fault's start on.
     pitch_error_rad_max: float | None = spec(gt=0.0, default=None)
-    #: From the fault's start to the first failsafe cycle.
+    #: From the fault's start to its detection: the first failsafe cycle, or for a fin-servo fault
+    #: the actuator monitor's first report.
     time_to_detect_s_max: float | None = spec(gt=0.0, default=None)
+    #: The flight software's actuator monitor must have reported at least this many losses (a fin
+    #: not following its commands, FIN_POS gone).
+    actuator_reports_min: int | None = spec(ge=0, default=None)
+    #: Samples the simulated gyro sent faulty (stuck, biased, delayed) that the flight software
+    #: used after it detected the fault: a command computed from a frame it should have rejected.
+    faulty_samples_used_after_detect_max: int | None = spec(ge=0, default=None)
     #: Mode of the flight software at the end of the run (BOOT, STANDBY, ACTIVE, FAILSAFE).
     final_mode: str | None = spec(choices=("BOOT", "STANDBY", "ACTIVE", "FAILSAFE", None), default=None)
 
@@ -184,6 +227,22 @@ class Scenario:
     acceptance: AcceptanceSection
     flight_overrides: Mapping[str, Any]
     airframe_overrides: Mapping[str, Any]
+    servo_faults: ServoFaultSection | None = None
+    bus_off: BusOffSection | None = None
+
+    def fault_start_s(self) -> float | None:
+        """When the scenario's fault starts, simulated s (None: no fault).
+
+        Returns
+        -------
+        float or None
+            The injector's, [faults.gyro]'s, [faults.servo]'s, [faults.bus_off]'s or the first
+            dropout's start, in that order.
+        """
+        for section in (self.injector, self.gyro_faults, self.servo_faults, self.bus_off):
+            if section is not None:
+                return section.start_s
+        return self.gyro_dropout_s[0][0] if self.gyro_dropout_s else None
 
     def with_changes(self, **changes) -> Scenario:
         """A copy with fields replaced (``--duration`` and friends of ``hil run``), re-checked."""
@@ -264,6 +323,13 @@ def _check_consistency(sc: Scenario, source: str) -> None:
         if b > sc.duration_s:
             raise ConfigError(f"{source}: [faults].gyro_dropout_s[{i}]: ends at {b} s, "
                               f"after duration_s {sc.duration_s}")
+    if sc.bus_off is not None and sc.bus_off.node == "gyro" and sc.time_mode == "lockstep":
+        raise ConfigError(f"{source}: [faults.bus_off]: a gyro gone bus-off in lockstep stops the flight "
+                          "software's only clock (it would see a counter jump, nothing else); use real time")
+    g = sc.gyro_faults
+    if g is not None and g.delay_periods and sc.time_mode == "lockstep" and g.start_s <= 0.0:
+        raise ConfigError(f"{source}: [faults.gyro].delay_periods: lockstep starts on the answer to sample 0, "
+                          "so a delay cannot start at 0 s")
 
 
 def scenario_from_dict(raw: Mapping[str, Any], source: str, name: str) -> Scenario:
@@ -282,8 +348,9 @@ def scenario_from_dict(raw: Mapping[str, Any], source: str, name: str) -> Scenar
     schedule = (_schedule(reference["schedule"], f"{source}: [reference].schedule")
                 if "schedule" in reference else DEFAULT_SCHEDULE)
     faults = raw.get("faults", {})
-    if not isinstance(faults, Mapping) or set(faults) - {"gyro_dropout_s", "injector", "gyro"}:
-        raise ConfigError(f"{source}: [faults]: only gyro_dropout_s, [faults.injector] and [faults.gyro] are known")
+    if not isinstance(faults, Mapping) or set(faults) - {"gyro_dropout_s", "injector", "gyro", "servo", "bus_off"}:
+        raise ConfigError(f"{source}: [faults]: only gyro_dropout_s, [faults.injector], [faults.gyro], "
+                          "[faults.servo] and [faults.bus_off] are known")
     gyro_faults = (build_section(GyroFaultSection, faults["gyro"], f"{source}: [faults.gyro]")
                    if "gyro" in faults else None)
     injector = (build_section(InjectorSection, faults["injector"], f"{source}: [faults.injector]")
@@ -291,6 +358,10 @@ def scenario_from_dict(raw: Mapping[str, Any], source: str, name: str) -> Scenar
     if injector is not None and injector.start_s >= top.duration_s:
         raise ConfigError(f"{source}: [faults.injector].start_s: {injector.start_s} s is not before "
                           f"duration_s {top.duration_s}")
+    servo_faults = (build_section(ServoFaultSection, faults["servo"], f"{source}: [faults.servo]")
+                    if "servo" in faults else None)
+    bus_off = (build_section(BusOffSection, faults["bus_off"], f"{source}: [faults.bus_off]")
+               if "bus_off" in faults else None)
     dropouts = _dropouts(faults.get("gyro_dropout_s", []), f"{source}: [faults].gyro_dropout_s",
                          top.duration_s)
     overrides = {}
@@ -312,7 +383,7 @@ def scenario_from_dict(raw: Mapping[str, Any], source: str, name: str) -> Scenar
         gyro_dropout_s=dropouts, injector=injector, gyro_faults=gyro_faults,
         sim=build_section(SimSection, raw.get("sim", {}), f"{source}: [sim]"),
         acceptance=build_section(AcceptanceSection, raw.get("acceptance", {}), f"{source}: [acceptance]"),
-        **overrides)
+        servo_faults=servo_faults, bus_off=bus_off, **overrides)
     _check_consistency(sc, source)
     return sc
 
@@ -400,6 +471,8 @@ _CRITERIA = {
     "foreign_samples_used_max": ("foreign_samples_used", "max"),
     "pitch_error_rad_max": ("worst_pitch_error_rad", "max"),
     "time_to_detect_s_max": ("time_to_detect_s", "max"),
+    "actuator_reports_min": ("actuator_reports", "min"),
+    "faulty_samples_used_after_detect_max": ("faulty_samples_used_after_detect", "max"),
     "final_mode": ("final_mode", "equal"),
 }
 

@@ -98,7 +98,60 @@ def score_run(scenario: Scenario, paths: RunPaths, fin_limit_rad: float) -> dict
         out["injection"] = injection
         out.update(fault_figures(scenario, cols, t, trace["theta_rad"],
                                  injection.get("first_sent_ns") if injection else None))
+        out["faulty_samples_used_after_detect"] = faulty_samples_used_after(
+            cols, trace, out["fault_start_s"] + out["time_to_detect_s"]
+            if out.get("time_to_detect_s") is not None else None)
+    monitor = (fcc or {}).get("actuator_monitor")
+    out["actuator_reports"] = monitor["losses_reported"] if monitor else None
+    if monitor and _servo_fault(scenario) and "fault_start_s" in out:
+        # a fin-servo fault is detected by the actuator monitor, not by a failsafe
+        first = monitor.get("first_loss_flight_time_s")
+        out["time_to_detect_s"] = (max(0.0, first - out["fault_start_s"])
+                                   if first is not None and first >= out["fault_start_s"] else None)
     return out
+
+
+def _servo_fault(scenario: Scenario) -> bool:
+    return scenario.servo_faults is not None or (scenario.bus_off is not None
+                                                 and scenario.bus_off.node == "fin_servos")
+
+
+def faulty_samples_used_after(cols: dict[str, np.ndarray], trace: dict[str, np.ndarray],
+                              detected_s: float | None) -> int | None:
+    """Cycles from the detection on that used a sample the simulated gyro sent faulty (stuck, biased, delayed).
+
+    Parameters
+    ----------
+    cols : dict of ndarray
+        The flight log's columns.
+    trace : dict of ndarray
+        The simulator's trace (``sample_faulty`` marks the faulty samples; older traces have none).
+    detected_s : float or None
+        Flight time of the detection (None: never detected, nothing is counted).
+
+    Returns
+    -------
+    int or None
+        How many cycles used one, matched by seq, rate (to the 1e-6 rad/s quantum) and time
+        (within 1 s: the counter wraps every 256 samples); None
+        when the trace does not mark faulty samples or the fault was not detected.
+    """
+    if "sample_faulty" not in trace or detected_s is None:
+        return None
+    faulty: dict[int, list[tuple[float, float]]] = {}
+    marked = (trace["sample_faulty"] > 0) & (trace["sample_sent"] > 0)
+    for t_s, seq, rate in zip(trace["sample_t_s"][marked], trace["sample_seq"][marked].astype(int),
+                              trace["sample_gyro_rad_s"][marked]):
+        faulty.setdefault(int(seq), []).append((float(t_s), float(rate)))
+    used = (cols["sample_fresh"] > 0) & (cols["flight_time_s"] >= detected_s)
+    # the 8-bit counter wraps every 2.56 s at 100 Hz: a genuine sample of a later lap may carry the
+    # same seq and, by chance, the same rate; the flight time tells the laps apart
+    n = 0
+    for t_s, seq, rate in zip(cols["flight_time_s"][used], cols["gyro_seq"][used].astype(int),
+                              cols["gyro_rate_rad_s"][used]):
+        if any(abs(rate - r) <= 1.5e-6 and abs(t_s - ft) < 1.0 for ft, r in faulty.get(int(seq), ())):
+            n += 1
+    return n
 
 
 def foreign_samples_used(cols: dict[str, np.ndarray], trace: dict[str, np.ndarray]) -> int:
@@ -139,7 +192,7 @@ def fault_figures(scenario: Scenario, cols: dict[str, np.ndarray], t_s: np.ndarr
     Parameters
     ----------
     scenario : Scenario
-        Its ``injector``, ``gyro_faults`` or first gyro dropout gives the fault's start (none: 0 s).
+        Its fault's start (:meth:`Scenario.fault_start_s`; none: 0 s).
     cols : dict of ndarray
         The flight log's columns (flight time, mode).
     t_s, theta_rad : ndarray
@@ -161,14 +214,8 @@ def fault_figures(scenario: Scenario, cols: dict[str, np.ndarray], t_s: np.ndarr
     flight_t = cols["flight_time_s"]
     if first_injected_ns is not None and (cols["release_ns"] >= first_injected_ns).any():
         start = float(flight_t[np.argmax(cols["release_ns"] >= first_injected_ns)])
-    elif scenario.injector is not None:
-        start = scenario.injector.start_s
-    elif scenario.gyro_faults is not None:
-        start = scenario.gyro_faults.start_s
-    elif scenario.gyro_dropout_s:
-        start = scenario.gyro_dropout_s[0][0]
     else:
-        start = 0.0
+        start = scenario.fault_start_s() or 0.0
     after = t_s >= start
     reference = np.array([reference_at(scenario.schedule, x) for x in t_s[after]])
     worst = float(np.abs(theta_rad[after] - reference).max()) if after.any() else None
@@ -245,7 +292,10 @@ def format_verdict(summary: dict[str, Any]) -> str:
         ("foreign gyro samples used", _fmt(res.get("foreign_samples_used")), ("foreign_samples_used_max",)),
         ("worst pitch error from fault", _fmt(res.get("worst_pitch_error_rad"), ".3g", " rad"),
          ("pitch_error_rad_max",)),
-        ("time to detect (failsafe)", _fmt(res.get("time_to_detect_s"), ".3g", " s"), ("time_to_detect_s_max",)),
+        ("time to detect", _fmt(res.get("time_to_detect_s"), ".3g", " s"), ("time_to_detect_s_max",)),
+        ("actuator monitor reports", _fmt(res.get("actuator_reports")), ("actuator_reports_min",)),
+        ("faulty samples used after detection", _fmt(res.get("faulty_samples_used_after_detect")),
+         ("faulty_samples_used_after_detect_max",)),
         ("time in failsafe", _fmt(res.get("time_in_failsafe_s"), ".3g", " s"), ()),
         ("gyro->fin latency p50/p99/max", _fmt_pcts(res.get("latency_ms")), ("latency_p99_ms_max",)),
         ("sim round trip p50/p99/max", _fmt_pcts(res.get("sim_round_trip_ms")), ()),

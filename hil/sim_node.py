@@ -50,6 +50,7 @@ import signal
 import sys
 import time
 from array import array
+from collections import deque
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -99,8 +100,11 @@ class SimOptions:
     gyro_bias_rad_s: float = 0.0
     seed: int = 0
     gyro_dropout_s: tuple[tuple[float, float], ...] = ()
-    #: [faults.gyro] of the scenario (bit errors, drops in a window), or None.
+    #: [faults.gyro] of the scenario (bit errors, drops, delay, stuck, bias step in a window), or None.
     gyro_faults: Any = None
+    #: [faults.servo] (one fin stuck or slow) and [faults.bus_off] (a node gone from the bus), or None.
+    servo_faults: Any = None
+    bus_off: Any = None
     fin_cmd_timeout_s: float = 0.25
     not_answering_after_misses: int = 5
     startup_timeout_s: float = 60.0
@@ -238,7 +242,8 @@ class TruthRecorder:
         self.events: list[tuple[float, str]] = []  # (sim time, text) of warnings
 
     SAMPLE_FIELDS = ("t_s", "k", "seq", "gyro_rad_s", "sent", "sent_ns", "answered", "answer_rx_ns",
-                     "cmd_fin1_rad", "cmd_fin2_rad", "cmd_fin3_rad", "cmd_fin4_rad", "late_answers")
+                     "cmd_fin1_rad", "cmd_fin2_rad", "cmd_fin3_rad", "cmd_fin4_rad", "late_answers",
+                     "faulty")  # faulty: the frame was stuck, biased or delayed ([faults.gyro])
 
     def physics_point(self, plant: Plant) -> None:
         s = plant.state
@@ -268,6 +273,9 @@ class TruthRecorder:
 _ANSWERED = TruthRecorder.SAMPLE_FIELDS.index("answered")
 _ANSWER_RX_NS = TruthRecorder.SAMPLE_FIELDS.index("answer_rx_ns")
 _CMD_FIN1 = TruthRecorder.SAMPLE_FIELDS.index("cmd_fin1_rad")
+_SENT = TruthRecorder.SAMPLE_FIELDS.index("sent")
+_SENT_NS = TruthRecorder.SAMPLE_FIELDS.index("sent_ns")
+_NFIELDS = len(TruthRecorder.SAMPLE_FIELDS)
 
 
 def load_trace(path: str | Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
@@ -299,6 +307,12 @@ class _Counters:
     samples_sent: int = 0
     samples_dropped: int = 0          # gyro dropout windows, [faults.gyro] drops
     frames_corrupted: int = 0         # [faults.gyro] frames sent with flipped bits
+    frames_delayed: int = 0           # [faults.gyro].delay_periods: frames held in the delay line
+    frames_stuck: int = 0             # [faults.gyro].stuck: frames carrying the value of start_s
+    frames_biased: int = 0            # [faults.gyro].bias_step_rad_s: frames with the bias added
+    servo_fault_samples: int = 0      # [faults.servo]: sample periods with the fin stuck or slow
+    bus_off_samples: int = 0          # [faults.bus_off]: sample periods with the node off the bus
+    fin_cmds_ignored: int = 0         # FIN_CMD received while the fin servos were bus-off
     answered: int = 0
     missed_cycles: int = 0            # samples without their FIN_CMD (in time)
     late_answers: int = 0             # FIN_CMD for an earlier sample
@@ -360,6 +374,10 @@ class SimNode:
         self.fin_limit_rad = cfg.actuator.fin_limit_rad
         faults = options.gyro_faults
         self._fault_rng = np.random.default_rng(faults.seed if faults is not None else 0)
+        # [faults.gyro]: the delay line (seq, rate, over_range, fault, row, flips) and the stuck value
+        self._held: deque[tuple[int, float, bool, bool, int, int]] = deque()
+        self._stuck: tuple[float, bool, bool] | None = None
+        self._row_faulty = 0.0
         self._stop = False
         self._last_applied_seq = 0
         # Lockstep: seq = k from 0, so that the flight log is the same in every run. Real time:
@@ -388,7 +406,30 @@ class SimNode:
         for a, b in self.options.gyro_dropout_s:
             if a <= t_s < b:
                 return True
-        return False
+        return self._bus_off("gyro", t_s)
+
+    def _bus_off(self, node: str, t_s: float) -> bool:
+        """[faults.bus_off]: ``node`` ("gyro", "fin_servos") is off the bus at ``t_s``."""
+        off = self.options.bus_off
+        return off is not None and off.node == node and off.start_s <= t_s < off.start_s + off.duration_s
+
+    def _update_faults(self, t_s: float) -> None:
+        """At each sample: the servo fault's window ([faults.servo]) and the fault counters."""
+        sf = self.options.servo_faults
+        if sf is not None:
+            servo = self.plant.actuators.servos[sf.fin - 1]
+            active = sf.start_s <= t_s < sf.start_s + sf.duration_s
+            if active:
+                self.counters.servo_fault_samples += 1
+                if servo.fault is None:
+                    servo.set_fault(sf.kind, sf.slew_rad_s)
+                    self.recorder.event(t_s, f"fin {sf.fin} servo {sf.kind}")
+            elif servo.fault is not None:
+                servo.set_fault(None)
+                self.recorder.event(t_s, f"fin {sf.fin} servo healthy again")
+        off = self.options.bus_off
+        if off is not None and self._bus_off(off.node, t_s):
+            self.counters.bus_off_samples += 1
 
     def _step(self, n: int) -> None:
         plant, rec = self.plant, self.recorder
@@ -397,42 +438,101 @@ class SimNode:
             rec.physics_point(plant)
 
     def _apply(self, fin_cmd) -> None:
+        if self._bus_off("fin_servos", self.plant.time_s):  # bus-off: the servos hear nothing
+            self.counters.fin_cmds_ignored += 1
+            return
         self.plant.set_fin_commands(*fin_cmd.fins_rad)
         self._last_applied_seq = fin_cmd.seq
 
     def _device_frames(self, k: int, t_s: float, fin_pos: bool = True) -> None:
         """FIN_POS every sample, NODE_STATUS of both devices once per simulated second."""
         frames = self.frames
-        if fin_pos:
+        servos_on = not self._bus_off("fin_servos", t_s)  # a bus-off node sends nothing at all
+        if fin_pos and servos_on:
             frames.send_fin_pos(self.plant.fin_positions_rad, self._last_applied_seq)
         per_second = max(1, round(1.0 / self.sample_time_s))
         if k % per_second == 0:
             if not self._dropped(t_s):  # a silent gyro node sends nothing at all
                 frames.send_status(NodeId.GYRO, int(t_s), NodeState.OPERATIONAL)
-            frames.send_status(NodeId.FIN_SERVOS, int(t_s), NodeState.OPERATIONAL)
+            if servos_on:
+                frames.send_status(NodeId.FIN_SERVOS, int(t_s), NodeState.OPERATIONAL)
 
-    def _send_sample(self, k: int, t_s: float) -> tuple[float, bool, int]:
-        """Sample the gyro at t_k and send it unless in a dropout: (value, sent, sent_ns)."""
+    def _send_sample(self, k: int, t_s: float) -> tuple[float, bool, int, int | None]:
+        """Sample the gyro at t_k and send what the faults leave of it.
+
+        Returns (value, sent, sent_ns, answer_seq): the value sample k's frame
+        carries, whether it went out now, when the last frame went out, and the
+        seq of the FIN_CMD to wait for (None: nothing went out, no answer is due).
+        ``self._row_faulty`` says whether sample k's frame is stuck, biased or delayed.
+
+        [faults.gyro].delay_periods is a delay line: in the window each frame
+        goes out that many periods late (so its first periods are silent), and
+        the first sample after the window releases the frames still held at once,
+        before its own. The answer due is the last frame's.
+        """
         sample = self.plant.sample_gyro()  # a dropped frame was still measured: same noise stream
+        c = self.counters
+        self._row_faulty = 0.0
         if self._dropped(t_s):
-            self.counters.samples_dropped += 1
-            return sample.rate_rad_s, False, 0
+            if self._bus_off("gyro", t_s):
+                pass  # counted by _update_faults
+            else:
+                c.samples_dropped += 1
+            return sample.rate_rad_s, False, 0, None
+        rate, over_range, sensor_fault = sample.rate_rad_s, sample.over_range, sample.fault
         flips = 0
         faults = self.options.gyro_faults
-        if faults is not None and faults.start_s <= t_s < faults.start_s + faults.duration_s:
+        in_window = faults is not None and faults.start_s <= t_s < faults.start_s + faults.duration_s
+        if in_window:
             rng = self._fault_rng
             if faults.drop_probability and rng.random() < faults.drop_probability:
-                self.counters.samples_dropped += 1
-                return sample.rate_rad_s, False, 0
+                c.samples_dropped += 1
+                return rate, False, 0, None
             if faults.bit_error_rate:
                 bits = rng.random(64) < faults.bit_error_rate
                 flips = int(np.packbits(bits, bitorder="little").view("<u8")[0]) if bits.any() else 0
-                self.counters.frames_corrupted += 1 if flips else 0
+                c.frames_corrupted += 1 if flips else 0
+            if faults.stuck:  # the value of start_s; the counter runs on, the CRC is right
+                if self._stuck is None:
+                    self._stuck = (rate, over_range, sensor_fault)
+                rate, over_range, sensor_fault = self._stuck
+                c.frames_stuck += 1
+                self._row_faulty = 1.0
+            if faults.bias_step_rad_s:
+                rate += faults.bias_step_rad_s
+                c.frames_biased += 1
+                self._row_faulty = 1.0
+        else:
+            self._stuck = None
+        seq = self._seq(k)
+        held = self._held
+        if in_window and faults.delay_periods:
+            held.append((seq, rate, over_range, sensor_fault, len(self.recorder.samples) // _NFIELDS, flips))
+            c.frames_delayed += 1
+            self._row_faulty = 1.0
+            if len(held) <= faults.delay_periods:
+                return rate, False, 0, None  # the delay line's first periods: silence
+            sent_ns = time.monotonic_ns()
+            answer_seq = self._send_held(held.popleft(), t_s, sent_ns)
+            return rate, False, sent_ns, answer_seq
         sent_ns = time.monotonic_ns()  # before the send: the round trip includes our own send
-        self.frames.send_gyro(sample.rate_rad_s, self._seq(k), over_range=sample.over_range,
-                              sensor_fault=sample.fault, t_s=t_s, flip_mask=flips)
+        while held:  # the delay window is over: what it still holds goes out at once
+            self._send_held(held.popleft(), t_s, sent_ns)
+        self.frames.send_gyro(rate, seq, over_range=over_range, sensor_fault=sensor_fault, t_s=t_s,
+                              flip_mask=flips)
+        c.samples_sent += 1
+        return rate, True, sent_ns, seq
+
+    def _send_held(self, frame: tuple[int, float, bool, bool, int, int], t_s: float, sent_ns: int) -> int:
+        """Send a frame of the delay line; its truth row is marked sent now. Returns its seq."""
+        seq, rate, over_range, sensor_fault, row, flips = frame
+        self.frames.send_gyro(rate, seq, over_range=over_range, sensor_fault=sensor_fault, t_s=t_s,
+                              flip_mask=flips)
         self.counters.samples_sent += 1
-        return sample.rate_rad_s, True, sent_ns
+        samples = self.recorder.samples
+        samples[row * _NFIELDS + _SENT] = 1.0
+        samples[row * _NFIELDS + _SENT_NS] = sent_ns
+        return seq
 
     def _miss(self, t_s: float) -> None:
         c = self.counters
@@ -492,8 +592,9 @@ class SimNode:
         while self.frames.receive(0.0)[1]:
             pass
         # No FIN_POS yet: its seq (the last FIN_CMD applied) would repeat at sample 1.
+        self._update_faults(0.0)
         self._device_frames(0, 0.0, fin_pos=False)
-        rate, _, sent_ns = self._send_sample(0, 0.0)
+        rate, _, sent_ns, _ = self._send_sample(0, 0.0)
         while True:
             answer, rx_ns, late = self._wait_answer(0, HANDSHAKE_REPEAT_S)
             if answer is not None:
@@ -524,13 +625,14 @@ class SimNode:
             if k == 0:  # (scenarios refuse a lockstep dropout at t = 0: no handshake then)
                 answer, rx_ns, sent_ns, rate = self._handshake()
                 loop_start = time.perf_counter()
-                sent, late = True, 0
+                sent, late, answer_seq = True, 0, self._seq(0)
             else:
+                self._update_faults(t_s)
                 self._device_frames(k, t_s)
-                rate, sent, sent_ns = self._send_sample(k, t_s)
+                rate, sent, sent_ns, answer_seq = self._send_sample(k, t_s)
                 answer, rx_ns, late = (None, 0, 0)
-                if sent:
-                    answer, rx_ns, late = self._wait_answer(self._seq(k), opts.fin_cmd_timeout_s)
+                if answer_seq is not None:
+                    answer, rx_ns, late = self._wait_answer(answer_seq, opts.fin_cmd_timeout_s)
             c.late_answers += late
             if answer is not None:
                 self._apply(answer)
@@ -538,12 +640,13 @@ class SimNode:
                 if k:  # sample 0 waited for the flight software to start: not a latency
                     c.latency_ns.append(rx_ns - sent_ns)
                 f = answer.fins_rad
-                rec.sample_row(t_s, k, self._seq(k), rate, 1.0, sent_ns, 1.0, rx_ns, f[0], f[1], f[2], f[3], late)
+                rec.sample_row(t_s, k, self._seq(k), rate, 1.0 if sent else 0.0, sent_ns if sent else 0, 1.0,
+                               rx_ns, f[0], f[1], f[2], f[3], late, self._row_faulty)
             else:
-                if sent:
+                if answer_seq is not None:
                     self._miss(t_s)
-                rec.sample_row(t_s, k, self._seq(k), rate, 1.0 if sent else 0.0, sent_ns, 0.0, 0, nan, nan,
-                               nan, nan, late)
+                rec.sample_row(t_s, k, self._seq(k), rate, 1.0 if sent else 0.0, sent_ns if sent else 0, 0.0, 0,
+                               nan, nan, nan, nan, late, self._row_faulty)
             self._step(n_sub)
             k += 1
             self._report_progress(k * ts)
@@ -639,11 +742,13 @@ class SimNode:
             t_s = k * ts
             if k * n_sub > plant.step_count:
                 self._step(k * n_sub - plant.step_count)
-            rate, sent, sent_ns = self._send_sample(k, t_s)
+            self._update_faults(t_s)
+            rate, sent, sent_ns, answer_seq = self._send_sample(k, t_s)
             self._device_frames(k, t_s)
-            if sent:
-                pending = _Pending(k, self._seq(k), sent_ns, len(rec.samples) // nfields)
-            rec.sample_row(t_s, k, self._seq(k), rate, 1.0 if sent else 0.0, sent_ns, 0.0, 0, nan, nan, nan, nan, 0)
+            if answer_seq is not None:
+                pending = _Pending(k, answer_seq, sent_ns, len(rec.samples) // nfields)
+            rec.sample_row(t_s, k, self._seq(k), rate, 1.0 if sent else 0.0, sent_ns if sent else 0, 0.0, 0,
+                           nan, nan, nan, nan, 0, self._row_faulty)
             k += 1
             self._report_progress(t_s)
         # bring the physics up to the end of the last sample period
@@ -794,6 +899,7 @@ def options_from_args(args: argparse.Namespace) -> tuple[AirframeConfig, SimOpti
             time_mode=sc.time_mode, duration_s=sc.duration_s, dispersion_case=sc.dispersion_case,
             gyro_noise_std_rad_s=sc.sensor.gyro_noise_std_rad_s, gyro_bias_rad_s=sc.sensor.gyro_bias_rad_s,
             seed=sc.sensor.seed, gyro_dropout_s=sc.gyro_dropout_s, gyro_faults=sc.gyro_faults,
+            servo_faults=sc.servo_faults, bus_off=sc.bus_off,
             fin_cmd_timeout_s=sc.sim.fin_cmd_timeout_s,
             not_answering_after_misses=sc.sim.not_answering_after_misses,
             startup_timeout_s=sc.sim.startup_timeout_s, computational_delay_s=sc.sim.computational_delay_s,

@@ -103,7 +103,8 @@ class FinServo:
         Physics step, s; the command is held over each step.
     """
 
-    __slots__ = ("fin_limit_rad", "_dynamics", "position_rad")
+    __slots__ = ("fin_limit_rad", "_dynamics", "position_rad", "fault", "_step_s", "_slew_step_rad",
+                 "_slow_command_rad")
 
     def __init__(self, params: ActuatorParams, step_s: float) -> None:
         a, b, c = params.state_space()
@@ -112,6 +113,44 @@ class FinServo:
             raise ValueError(f"fin limit must be finite and > 0 rad, got {params.fin_limit_rad!r}")
         self._dynamics = DiscreteThirdOrder.zoh(a, b, c, step_s)
         self.position_rad = 0.0
+        #: None (healthy), "stuck" or "slow"; see set_fault.
+        self.fault: str | None = None
+        self._step_s = float(step_s)
+        self._slew_step_rad = 0.0
+        self._slow_command_rad = 0.0
+
+    def set_fault(self, kind: str | None, slew_rad_s: float = 0.0) -> None:
+        """Make the servo faulty, or healthy again (``kind`` None).
+
+        ``stuck``: the fin stays where it is (the dynamics stop; they resume
+        from there when the fault clears). ``slow``: the command the servo's
+        dynamics follow moves towards the real command at most ``slew_rad_s``
+        (a servo short of speed), starting from the fin's present position.
+        """
+        if kind not in (None, "stuck", "slow"):
+            raise ValueError(f"servo fault {kind!r} is not None, 'stuck' or 'slow'")
+        if kind == "slow":
+            if not slew_rad_s > 0.0:
+                raise ValueError(f"slew_rad_s must be > 0, got {slew_rad_s!r}")
+            if self.fault != "slow":
+                self._slow_command_rad = self.position_rad
+            self._slew_step_rad = slew_rad_s * self._step_s
+        self.fault = kind
+
+    def _faulty_step(self, command_rad: float) -> float:
+        if self.fault == "stuck":
+            return self.position_rad
+        slow = self._slow_command_rad
+        step = self._slew_step_rad
+        if command_rad > slow + step:
+            slow += step
+        elif command_rad < slow - step:
+            slow -= step
+        else:
+            slow = command_rad
+        self._slow_command_rad = slow
+        self.position_rad = position = self._dynamics.step(slow)
+        return position
 
     def reset(self, position_rad: float = 0.0) -> None:
         """Put the servo at rest at ``position_rad`` (limited)."""
@@ -125,6 +164,8 @@ class FinServo:
             command_rad = limit
         elif command_rad < -limit:
             command_rad = -limit
+        if self.fault is not None:
+            return self._faulty_step(command_rad)
         self.position_rad = position = self._dynamics.step(command_rad)
         return position
 

@@ -16,7 +16,13 @@ from typing import Any
 
 from flightsw.base.schema import ConfigError, build_section, load_toml, merged, spec
 from flightsw.control.airframe import AirframeConfig, load_airframe
-from flightsw.control.settings import ControlSection, ModesSection, ReferenceSection, parse_schedule
+from flightsw.control.settings import (
+    ActuatorMonitorSection,
+    ControlSection,
+    ModesSection,
+    ReferenceSection,
+    parse_schedule,
+)
 from flightsw.devices.settings import BusSection, DeviceLinkSection, GyroStreamSection
 from flightsw.ground.settings import MavlinkSection
 from flightsw.timing.settings import ClockSection, RealtimeSection
@@ -57,11 +63,13 @@ class FlightConfig:
     mavlink: MavlinkSection
     airframe: AirframeConfig
     source: str = "<memory>"
+    actuator_monitor: ActuatorMonitorSection = ActuatorMonitorSection()
 
 
 _SECTIONS = {"bus": BusSection, "device_link": DeviceLinkSection, "gyro_stream": GyroStreamSection,
              "clock": ClockSection, "realtime": RealtimeSection, "control": ControlSection,
-             "modes": ModesSection, "reference": ReferenceSection, "log": LogSection, "mavlink": MavlinkSection}
+             "modes": ModesSection, "reference": ReferenceSection, "log": LogSection, "mavlink": MavlinkSection,
+             "actuator_monitor": ActuatorMonitorSection}
 
 
 def flight_from_dict(raw: Mapping[str, Any], source: str, base_dir: Path,

@@ -21,10 +21,11 @@ from typing import Any
 from flightsw.app.config import FlightConfig
 from flightsw.app.flight_log import FlightLogWriter
 from flightsw.base.events import Severity, Throttle
+from flightsw.control.actuator_monitor import ActuatorMonitor, ActuatorMonitorTask, servo_model
 from flightsw.control.law import build_controller
 from flightsw.control.modes import Mode, ModeRules
 from flightsw.control.pitch_loop import PitchLoop
-from flightsw.devices.e2e import StreamState, StreamStateMachine
+from flightsw.devices.e2e import StreamState, StreamStateMachine, StuckCheck
 from flightsw.devices.link import DeviceLink, NodeId, NodeState
 from flightsw.devices.settings import GyroStreamSection
 from flightsw.devices.transports import TRANSPORTS
@@ -155,6 +156,7 @@ class FlightSoftware:
     flight_log: FlightLogWriter | None
     ground_link: Any = None
     realtime_report: list[str] = field(default_factory=list)
+    actuator_monitor: ActuatorMonitorTask | None = None
 
     def close(self) -> None:
         """Shutdown: neutral fins, then the flight log, the ground link and the device link closed."""
@@ -180,7 +182,8 @@ class FlightSoftware:
         return {"cycles": self.loop.cycles, "mode": self.loop.mode_state.mode.name,
                 "can": self.link.counters(), "executive": self.executive.stats(),
                 "ground_link": self.ground_link.counters() if self.ground_link is not None else {},
-                "log_records": self.flight_log.records if self.flight_log else 0}
+                "log_records": self.flight_log.records if self.flight_log else 0,
+                "actuator_monitor": self.actuator_monitor.summary() if self.actuator_monitor else None}
 
 
 #: How a change of the gyro stream's state is told (STATUSTEXT severity).
@@ -200,8 +203,10 @@ def _protect_gyro_stream(link: DeviceLink, s: GyroStreamSection, loop: PitchLoop
     def on_state(state: StreamState, text: str) -> None:
         loop.report(_STREAM_STATE_SEVERITY[state], text)
 
+    stuck = StuckCheck(s.stuck_samples, s.stuck_min_fin_motion_rad) if s.detect_stuck else None
     link.protect_gyro_stream(s.max_counter_delta, s.max_rate_step_rad_s,
-                             s.max_samples_per_cycle + (1 if wall_clock else 0), machine, on_state)
+                             s.max_samples_per_cycle + (1 if wall_clock else 0), machine, on_state,
+                             stuck=stuck, fin_command=lambda: loop.last_pitch_command_rad)
 
 
 def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
@@ -268,7 +273,17 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
 
     ground = None
     url = cfg.mavlink.ground_url if ground_url is None else ground_url
-    groups = [RateGroup("control", 1, [loop])]
+    control_tasks: list = [loop]
+    actuators = None
+    am = cfg.actuator_monitor
+    if am.enabled and link.provides_fin_position:  # after the loop: this cycle's FIN_POS and command
+        actuators = ActuatorMonitorTask(ActuatorMonitor(
+            servo_model(af.actuator, period_s), tolerance_rad=am.tolerance_rad,
+            persistence_cycles=am.persistence_cycles, max_delay_periods=am.max_delay_periods,
+            fin_pos_timeout_cycles=am.fin_pos_timeout_cycles, recover_motion_rad=am.recover_motion_rad),
+            loop, link)
+        control_tasks.append(actuators)
+    groups = [RateGroup("control", 1, control_tasks)]
     health_tasks = [health]
     access = None
     if url:
@@ -295,7 +310,7 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
         raise
     if access is not None:
         access.executive = executive
-    return FlightSoftware(cfg, link, loop, executive, flight_log, ground)
+    return FlightSoftware(cfg, link, loop, executive, flight_log, ground, actuator_monitor=actuators)
 
 
 def _ground_link(cfg: FlightConfig, url: str, loop: PitchLoop):

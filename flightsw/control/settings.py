@@ -55,6 +55,28 @@ class ModesSection:
 
 
 @dataclass(frozen=True)
+class ActuatorMonitorSection:
+    """[actuator_monitor]: FIN_POS against the servo model (:mod:`flightsw.control.actuator_monitor`)."""
+
+    enabled: bool = spec(default=True, doc="watch the fins where the transport reports their positions (FIN_POS)")
+    tolerance_rad: float = spec(gt=0.0, le=0.5, default=0.003,
+                                doc="largest residual of a following fin against the servo model, rad "
+                                    "(the nominal lockstep run's is 1e-19)")
+    persistence_cycles: int = spec(ge=1, le=10000, default=5,
+                                   doc="FIN_POS in a row outside (inside) the tolerance before a fin is "
+                                       "reported not following (following again)")
+    max_delay_periods: int = spec(ge=0, le=20, default=3,
+                                  doc="command delays the residual allows, 0 .. this many sample periods "
+                                      "(T_d, bus latency, a FIN_POS seen one cycle late)")
+    fin_pos_timeout_cycles: int = spec(ge=1, le=100000, default=10,
+                                       doc="control cycles without a new FIN_POS (100 Hz) before it is "
+                                           "reported lost")
+    recover_motion_rad: float = spec(ge=0.0, le=0.5, default=0.0002,
+                                     doc="how far a reported fin must have moved before it can be cleared, rad "
+                                         "(two FIN_POS quanta)")
+
+
+@dataclass(frozen=True)
 class ReferenceSection:
     """[reference]: the pitch reference w(k) the flight follows unless the ground sets one.
 

@@ -304,3 +304,100 @@ class SampleCheck:
             return "implausible"
         self.ref_seq, self.ref_rate_rad_s = seq, rate_rad_s
         return None
+
+
+class StuckCheck:
+    """A stuck gyro: its value does not change although the fins moved (a frozen sensor, counter still right).
+
+    A frozen sensor behind a healthy bus interface sends well-formed frames
+    whose counter advances and whose CRC is right; only its value stops
+    changing. An unchanged value alone is no fault: a noiseless vehicle at
+    rest (the lockstep simulator's nominal runs) reads the very same
+    1e-6 rad/s quantum for hundreds of samples, and so may a coarse real gyro.
+    What a real gyro cannot do is keep its value while the vehicle is made to
+    move: a change of the commanded fins reaches the body rate through the
+    servo (Eq. 11, G_a), the airframe and the gyro within a few samples, and
+    a small fin motion changes the rate by far more than one quantum (the
+    nominal run: the 0.028 rad fin step at 1.0 s moves the gyro's output three
+    samples later; 5e-4 rad of pitch deflection moves the rate by hundreds of
+    quanta). So the rule is:
+
+        the value has been identical (to the bit) since some sample s, the
+        commanded pitch deflection has moved by more than ``min_motion_rad``
+        from the command in force when sample s came, and ``min_samples``
+        more samples have come with the same value since it did.
+
+    It cannot false-alarm on a vehicle at rest (no fin motion) nor on a gyro
+    with noise (no two values alike); a gyro stuck while nothing moves is not
+    told (nothing could tell it). Once it has fired it holds (every further
+    sample with the same value is stuck) until the value changes; that first
+    new value is accepted.
+
+    The commanded pitch deflection is read from ``command_rad()`` at each
+    sample: the command of the cycle before it. A model-based residual (the
+    rate the linear model predicts from the fins against the gyro's) was the
+    other choice; it needs the model's error bound over the dispersed
+    airframes, gusts and the nonlinear model to stay quiet, where this rule
+    needs only the physics' sign: motion in, change out.
+
+    Parameters
+    ----------
+    min_samples : int
+        Samples with the same value after the fins moved before it fires.
+    min_motion_rad : float
+        How far the commanded pitch deflection must move, rad.
+
+    Attributes
+    ----------
+    stuck : bool
+        Fired, and the value has not changed since.
+    """
+
+    __slots__ = ("min_samples", "min_motion_rad", "stuck", "_value", "_count", "_ref_command", "_moved_at")
+
+    def __init__(self, min_samples: int, min_motion_rad: float) -> None:
+        if min_samples < 1:
+            raise ValueError(f"min_samples = {min_samples!r} must be >= 1")
+        if not min_motion_rad > 0.0:
+            raise ValueError(f"min_motion_rad = {min_motion_rad!r} must be > 0")
+        self.min_samples = min_samples
+        self.min_motion_rad = min_motion_rad
+        self.stuck = False
+        self._value: float | None = None
+        self._count = 0              # samples with the present value
+        self._ref_command = 0.0      # the command when the present value first came
+        self._moved_at = -1          # _count when the command had moved (-1: not yet)
+
+    def check(self, rate_rad_s: float, command_rad: float) -> bool:
+        """Judge one accepted sample; True when it is stuck.
+
+        Parameters
+        ----------
+        rate_rad_s : float
+            Its pitch rate, as decoded (identical raw values give identical floats).
+        command_rad : float
+            The commanded pitch deflection when it came (the last cycle's).
+
+        Returns
+        -------
+        bool
+            True: the value is stuck (reject it).
+        """
+        if rate_rad_s != self._value:
+            self._value = rate_rad_s
+            self._count = 1
+            self._ref_command = command_rad
+            self._moved_at = -1
+            self.stuck = False
+            return False
+        self._count += 1
+        if self.stuck:
+            return True
+        if self._moved_at < 0:
+            if abs(command_rad - self._ref_command) > self.min_motion_rad:
+                self._moved_at = self._count
+            return False
+        if self._count - self._moved_at >= self.min_samples:
+            self.stuck = True
+            return True
+        return False

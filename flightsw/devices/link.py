@@ -22,7 +22,7 @@ from collections.abc import Callable, Sequence
 from enum import IntEnum
 from typing import ClassVar, NamedTuple
 
-from flightsw.devices.e2e import CycleStatus, SampleCheck, StreamState, StreamStateMachine
+from flightsw.devices.e2e import CycleStatus, SampleCheck, StreamState, StreamStateMachine, StuckCheck
 
 __all__ = ["DeviceLink", "NodeId", "NodeState", "GyroSample", "FinFrame", "NodeStatus",
            "STREAM_REJECTION_KINDS", "STREAM_NOTES"]
@@ -31,8 +31,9 @@ __all__ = ["DeviceLink", "NodeId", "NodeState", "GyroSample", "FinFrame", "NodeS
 _OK, _ERROR, _NO_NEW_DATA = int(CycleStatus.OK), int(CycleStatus.ERROR), int(CycleStatus.NO_NEW_DATA)
 _VALID = int(StreamState.VALID)
 
-#: Rejections of the gyro stream's rules (e2e.SampleCheck and insertion), beside a transport's own.
-STREAM_REJECTION_KINDS = ("wrong_sequence", "implausible", "insertion")
+#: Rejections of the gyro stream's rules (e2e.SampleCheck, insertion, e2e.StuckCheck), beside a
+#: transport's own.
+STREAM_REJECTION_KINDS = ("wrong_sequence", "implausible", "insertion", "stuck")
 #: Notes of the stream rules: samples not handed out, entries into INVALID.
 STREAM_NOTES = ("withheld", "stream_invalid")
 
@@ -157,6 +158,10 @@ class DeviceLink(abc.ABC):
         self.stream_errors = 0
         self._errors_seen = 0
         self._tainted = False  # the last cycle had a rejected frame of the stream
+        # A stuck gyro (e2e.StuckCheck): its frames are well-formed, only their value is not trusted.
+        self._stuck_check: StuckCheck | None = None
+        self._fin_command: Callable[[], float] | None = None
+        self._stuck_sample = False  # the fresh sample's value is stuck
         # (plus a repeat the transport did not catch itself, added to its own stale_counter)
         self._stream_counts = dict.fromkeys(("stale_counter", *STREAM_REJECTION_KINDS, *STREAM_NOTES), 0)
         self._on_stream_state: Callable[[StreamState, str], None] | None = None
@@ -298,7 +303,10 @@ class DeviceLink(abc.ABC):
             # One verdict per control cycle for the stream state machine (e2e).
             errors = self.stream_errors
             before = stream.state
-            if errors != self._errors_seen:
+            stuck = self._stuck_sample
+            self._stuck_sample = False
+            frame_error = errors != self._errors_seen
+            if frame_error:
                 status = _ERROR
                 # Each rejected frame beyond the cycle's first is a verdict of its own: where
                 # an attack leaves few cycles (a gyro clock released only by its watchdog),
@@ -306,6 +314,8 @@ class DeviceLink(abc.ABC):
                 for _ in range(min(errors - self._errors_seen, stream.window_size) - 1):
                     stream.step(_ERROR)
                 self._errors_seen = errors
+            elif stuck:
+                status = _ERROR
             else:
                 status = _OK if self._fresh else _NO_NEW_DATA
             self._samples_since_take = 0
@@ -313,8 +323,8 @@ class DeviceLink(abc.ABC):
             if state != before:
                 self._stream_state_changed(state)
             tainted = self._tainted
-            self._tainted = status == _ERROR
-            if self._fresh and (status == _ERROR or tainted):
+            self._tainted = frame_error
+            if self._fresh and (frame_error or tainted):
                 # No command, and no flight time, from a cycle with a rejected frame, nor
                 # from the cycle after it: a sample that passed every rule may still be
                 # another node's, and one that follows a resynchronised counter (a
@@ -322,10 +332,12 @@ class DeviceLink(abc.ABC):
                 self._fresh = False
                 self._stream_counts["withheld"] += 1
                 return None, 0.0
-            if self._fresh and state != _VALID:
+            if self._fresh and (state != _VALID or stuck):
                 # A clean cycle of a stream not (yet, or no longer) trusted: the sample
                 # goes out marked invalid, so that the loop does not use its rate but
                 # keeps its seq (flight time, the FIN_CMD echo a lockstep simulator waits for).
+                # So does a stuck sample: its frame is the gyro's own, only its value is not
+                # trusted (an ERROR verdict, but no taint on the next cycle).
                 self._fresh = False
                 self._stream_counts["withheld"] += 1
                 self.taken_time_usec = self.sample_time_usec
@@ -340,7 +352,9 @@ class DeviceLink(abc.ABC):
     # -- end-to-end protection of the gyro stream --------------------------------
     def protect_gyro_stream(self, max_counter_delta: int, max_rate_step_rad_s: float, max_samples_per_cycle: int,
                             machine: StreamStateMachine,
-                            on_state: Callable[[StreamState, str], None] | None = None) -> None:
+                            on_state: Callable[[StreamState, str], None] | None = None,
+                            stuck: StuckCheck | None = None,
+                            fin_command: Callable[[], float] | None = None) -> None:
         """Judge the gyro's samples as a stream (docs/icd-revision-3.md); off until called.
 
         From then on a sample must pass `SampleCheck` (counter delta,
@@ -361,7 +375,16 @@ class DeviceLink(abc.ABC):
         on_state : callable, optional
             ``on_state(state, text)`` at each change of the stream's state (for the
             flight software's events).
+        stuck : StuckCheck, optional
+            The stuck-gyro rule; a sample it calls stuck is counted as ``stuck``, makes its
+            cycle an ERROR verdict and is handed out with ``valid=False`` (its seq counts).
+        fin_command : callable, optional
+            ``fin_command()``: the commanded pitch deflection now, rad (needed with ``stuck``).
         """
+        if stuck is not None and fin_command is None:
+            raise ValueError("protect_gyro_stream: a stuck check needs fin_command")
+        self._stuck_check = stuck
+        self._fin_command = fin_command
         self._check = SampleCheck(max_counter_delta, max_rate_step_rad_s)
         self._stream = machine
         self._max_samples_per_cycle = max_samples_per_cycle
@@ -405,6 +428,13 @@ class DeviceLink(abc.ABC):
                 self.stream_errors += 1
                 return False
             self._samples_since_take += 1
+            stuck = self._stuck_check
+            if stuck is not None:
+                assert self._fin_command is not None
+                is_stuck = stuck.check(sample.pitch_rate_rad_s, self._fin_command())
+                if is_stuck:
+                    self._stream_counts["stuck"] += 1
+                self._stuck_sample = is_stuck
         self.sample = sample
         self.sample_timestamp_s = timestamp_s
         self.sample_time_usec = time_usec

@@ -94,6 +94,18 @@ class GyroStreamSection:
     min_ok_init, max_error_init, min_ok_valid, max_error_valid, min_ok_invalid, max_error_invalid : int
         Its thresholds (`flightsw.devices.e2e.StreamStateMachine`): INIT ->
         VALID, VALID staying VALID, INVALID -> VALID (a clean window).
+    detect_stuck : bool
+        Apply the stuck-gyro rule (`flightsw.devices.e2e.StuckCheck`): a value
+        identical for ``stuck_samples`` samples after the commanded pitch
+        deflection moved by more than ``stuck_min_fin_motion_rad`` is ``stuck``.
+    stuck_samples : int
+        Samples with the same value after the fins moved; a real gyro answers
+        within about 3 (T_d, servo, airframe and gyro lags), so 10 leaves 3x.
+    stuck_min_fin_motion_rad : float
+        Motion of the commanded pitch deflection, rad, that a real gyro cannot
+        help seeing: 5e-4 rad (5 FIN_CMD quanta, 1 % of the fin limit) moves the
+        body rate by hundreds of the frame's 1e-6 rad/s quanta; on the nominal
+        lockstep run no value stayed for more than 2 samples after even 1e-4.
     """
 
     protect: bool = spec(default=True)
@@ -107,3 +119,6 @@ class GyroStreamSection:
     max_error_valid: int = spec(ge=0, le=255, default=2)
     min_ok_invalid: int = spec(ge=1, le=255, default=8)
     max_error_invalid: int = spec(ge=0, le=255, default=0)
+    detect_stuck: bool = spec(default=True)
+    stuck_samples: int = spec(ge=1, le=10000, default=10)
+    stuck_min_fin_motion_rad: float = spec(gt=0.0, le=1.0, default=0.0005)
