@@ -11,9 +11,10 @@ import pytest
 
 from flightsw.app.config import LogSection
 from flightsw.control import airframe
-from flightsw.control.settings import ControlSection, ModesSection, ReferenceSection
+from flightsw.control.settings import ActuatorMonitorSection, ControlSection, ModesSection, ReferenceSection
 
-SECTIONS = (ControlSection, ModesSection, ReferenceSection, LogSection, airframe.Environment, airframe.Airframe,
+SECTIONS = (ControlSection, ModesSection, ReferenceSection, ActuatorMonitorSection, LogSection,
+            airframe.Environment, airframe.Airframe,
             airframe.Actuator, airframe.Gyro, airframe.Timing, airframe.DmpfcTuning, airframe.Compensator,
             airframe.Dispersion, airframe.Simulation)
 

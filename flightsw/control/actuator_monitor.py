@@ -71,6 +71,10 @@ def servo_model(actuator: Actuator, sample_time_s: float) -> ServoModel:
     -------
     ServoModel
         Plain floats, for the per-cycle update.
+    References
+    ----------
+    I. Škrjanc, "A Decomposed-model Predictive Functional Control Approach to
+    Air-vehicle Pitch-angle Control", J. Intell. Robot. Syst. (2006), Eq. 11.
     """
     import control
 

@@ -351,6 +351,10 @@ class StuckCheck:
     ----------
     stuck : bool
         Fired, and the value has not changed since.
+    References
+    ----------
+    I. Škrjanc, "A Decomposed-model Predictive Functional Control Approach to
+    Air-vehicle Pitch-angle Control", J. Intell. Robot. Syst. (2006), Eq. 11.
     """
 
     __slots__ = ("min_samples", "min_motion_rad", "stuck", "_value", "_count", "_ref_command", "_moved_at")
