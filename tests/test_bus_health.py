@@ -313,7 +313,7 @@ def test_a_babbling_node_makes_the_fcc_report_a_bus_fault(bus_config, tmp_path):
     babble = range(100, 400)            # 20 random frames on 0x100 after each of these samples
     try:
         for k in range(1100):           # 11 s of cycles: 3 s of babble, then its 5 s window passes
-            fcc.send_gyro(0.0, k)
+            fcc.send_gyro(1e-4 * (k % 5), k)  # a live gyro: never the same value long (the stuck rule)
             if k in babble:
                 for _ in range(20):
                     fcc.send_raw(GYRO, rng.randbytes(8))

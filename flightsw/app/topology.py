@@ -21,11 +21,12 @@ from typing import Any
 from flightsw.app.config import FlightConfig
 from flightsw.app.flight_log import FlightLogWriter
 from flightsw.base.events import Severity, Throttle
+from flightsw.control.actuator_monitor import ActuatorMonitor, ActuatorMonitorTask, servo_model
 from flightsw.control.law import build_controller
 from flightsw.control.modes import Mode, ModeRules
 from flightsw.control.pitch_loop import PitchLoop
 from flightsw.devices.bus_health import BusHealth, BusStatus
-from flightsw.devices.e2e import StreamState, StreamStateMachine
+from flightsw.devices.e2e import StreamState, StreamStateMachine, StuckCheck
 from flightsw.devices.link import DeviceLink, NodeId, NodeState
 from flightsw.devices.settings import BusHealthSection, GyroStreamSection
 from flightsw.devices.transports import TRANSPORTS
@@ -75,6 +76,8 @@ class HealthMonitor:
         self.link = link
         self.started_ns = started_ns
         self.period_s = period_s
+        #: The control group's actuator monitor (ActuatorMonitorTask), where there is one.
+        self.actuators: ActuatorMonitorTask | None = None
         self._bus_time_s = 0.0
         self._bus_mark: tuple[int, int | None] | None = None  # (monotonic ns, cycle index) of the last judgement
         # A source going stale is told once, and its return once: each event of a
@@ -92,7 +95,9 @@ class HealthMonitor:
         -------
         NodeState
             DEGRADED in failsafe (it flies nothing), BOOT in boot, OPERATIONAL
-            otherwise; DEGRADED or FAULT at least while the bus is (bus health).
+            otherwise; DEGRADED or FAULT at least while the bus is (bus health);
+            DEGRADED at least while a fin is not following its commands or FIN_POS
+            is lost (the actuator monitor, `actuators`).
         """
         mode = self.loop.mode_state.mode
         if mode == Mode.FAILSAFE:
@@ -104,6 +109,9 @@ class HealthMonitor:
         bus = getattr(self.link, "bus_health", None)
         if bus is not None:
             state = max(state, _BUS_NODE_STATE[bus.status])
+        am = self.actuators
+        if am is not None and (am.monitor.fin_pos_lost or any(am.monitor.not_following)):
+            state = max(state, NodeState.DEGRADED)  # it flies on, with less authority than it thinks
         return state
 
     def _judge_bus(self, bus: BusHealth, now_ns: int, info) -> None:
@@ -196,6 +204,7 @@ class FlightSoftware:
     flight_log: FlightLogWriter | None
     ground_link: Any = None
     realtime_report: list[str] = field(default_factory=list)
+    actuator_monitor: ActuatorMonitorTask | None = None
 
     def close(self) -> None:
         """Shutdown: neutral fins, then the flight log, the ground link and the device link closed."""
@@ -224,7 +233,8 @@ class FlightSoftware:
                 "can": self.link.counters(), "bus_health": bus.summary() if bus is not None else None,
                 "executive": self.executive.stats(),
                 "ground_link": self.ground_link.counters() if self.ground_link is not None else {},
-                "log_records": self.flight_log.records if self.flight_log else 0}
+                "log_records": self.flight_log.records if self.flight_log else 0,
+                "actuator_monitor": self.actuator_monitor.summary() if self.actuator_monitor else None}
 
 
 #: How a change of the gyro stream's state is told (STATUSTEXT severity).
@@ -244,8 +254,10 @@ def _protect_gyro_stream(link: DeviceLink, s: GyroStreamSection, loop: PitchLoop
     def on_state(state: StreamState, text: str) -> None:
         loop.report(_STREAM_STATE_SEVERITY[state], text)
 
+    stuck = StuckCheck(s.stuck_samples, s.stuck_min_fin_motion_rad) if s.detect_stuck else None
     link.protect_gyro_stream(s.max_counter_delta, s.max_rate_step_rad_s,
-                             s.max_samples_per_cycle + (1 if wall_clock else 0), machine, on_state)
+                             s.max_samples_per_cycle + (1 if wall_clock else 0), machine, on_state,
+                             stuck=stuck, fin_command=lambda: loop.last_pitch_command_rad)
 
 
 def _bus_health(link: Any, s: BusHealthSection, period_s: float) -> BusHealth:
@@ -322,7 +334,18 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
 
     ground = None
     url = cfg.mavlink.ground_url if ground_url is None else ground_url
-    groups = [RateGroup("control", 1, [loop])]
+    control_tasks: list = [loop]
+    actuators = None
+    am = cfg.actuator_monitor
+    if am.enabled and link.provides_fin_position:  # after the loop: this cycle's FIN_POS and command
+        actuators = ActuatorMonitorTask(ActuatorMonitor(
+            servo_model(af.actuator, period_s), tolerance_rad=am.tolerance_rad,
+            persistence_cycles=am.persistence_cycles, max_delay_periods=am.max_delay_periods,
+            fin_pos_timeout_cycles=am.fin_pos_timeout_cycles, recover_motion_rad=am.recover_motion_rad),
+            loop, link)
+        control_tasks.append(actuators)
+        health.actuators = actuators
+    groups = [RateGroup("control", 1, control_tasks)]
     health_tasks = [health]
     access = None
     if url:
@@ -349,7 +372,7 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
         raise
     if access is not None:
         access.executive = executive
-    return FlightSoftware(cfg, link, loop, executive, flight_log, ground)
+    return FlightSoftware(cfg, link, loop, executive, flight_log, ground, actuator_monitor=actuators)
 
 
 def _ground_link(cfg: FlightConfig, url: str, loop: PitchLoop):

@@ -42,6 +42,11 @@ _BUS_STATES = {can.BusState.ACTIVE: ControllerState.ERROR_ACTIVE,
                can.BusState.ERROR: ControllerState.BUS_OFF}
 
 
+#: Rejections that judge the gyro's data, not the bus: a value that does not change
+#: (the stuck-gyro rule) is the sensor's fault, and says nothing of the frames around it.
+_NOT_BUS_KINDS = ("stuck",)
+
+
 def _reports_state(bus: can.BusABC) -> bool:
     """Whether the interface overrides python-can's constant ``BusABC.state`` (ACTIVE) with its own."""
     return getattr(type(bus), "state", can.BusABC.state) is not can.BusABC.state
@@ -256,7 +261,7 @@ class CanDeviceLink(DeviceLink):
             if reported > self._worst_state:
                 self._worst_state = reported
         counts = self.counters()
-        rejected = {k: counts[k] for k in self.rejection_kinds}
+        rejected = {k: counts[k] for k in self.rejection_kinds if k not in _NOT_BUS_KINDS}
         received = counts["accepted"] + sum(counts[k] for k in REJECTION_KINDS)
         worst = self._worst_state
         self._worst_state = self.controller_state
