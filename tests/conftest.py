@@ -105,3 +105,21 @@ def vcan_channel() -> str:
     if not vcan_available(DEFAULT_VCAN_CHANNEL):
         pytest.skip(NO_VCAN_REASON)
     return DEFAULT_VCAN_CHANNEL
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _design_cache(tmp_path_factory):
+    """One design cache for the session (flightsw.app.designer), never the user's own.
+
+    Every `flightsw run` the tests start finds its design there after the first
+    one made it (through a designer process, as on a first boot).
+    """
+    from flightsw.app.designer import DESIGN_CACHE_ENV
+
+    old = os.environ.get(DESIGN_CACHE_ENV)
+    os.environ[DESIGN_CACHE_ENV] = str(tmp_path_factory.mktemp("design-cache"))
+    yield
+    if old is None:
+        os.environ.pop(DESIGN_CACHE_ENV, None)
+    else:
+        os.environ[DESIGN_CACHE_ENV] = old

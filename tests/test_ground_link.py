@@ -179,6 +179,9 @@ def _in_process(tmp_path, url: str, name: str, **mavlink_cfg):
                  "modes": {"auto_arm": False}, "mavlink": {"process": "inline", **mavlink_cfg}}
     cfg = load_flight(overrides=overrides)
     fs = build_flight_software(cfg, ground_url=url)
+    # The tests set parameters at once: a redesign needs the designer process up (at boot
+    # it starts in the background; a set before it is ready is refused, see test_params_*).
+    assert fs.designer is not None and fs.designer.wait_ready()
     return cfg, fs
 
 
@@ -801,8 +804,9 @@ def _wait_flood_over(gs: GroundStation, heard: list, timeout_s: float = 10.0) ->
 
 
 def _ground_process(proc: subprocess.Popen) -> int:
-    """The ground-link process of a ``flightsw run`` (its one child)."""
-    children = open(f"/proc/{proc.pid}/task/{proc.pid}/children").read().split()
+    """The ground-link process of a ``flightsw run`` (its one child beside its designer process)."""
+    children = [c for c in open(f"/proc/{proc.pid}/task/{proc.pid}/children").read().split()
+                if b"flightsw.ground.process" in open(f"/proc/{c}/cmdline", "rb").read()]
     assert len(children) == 1, children
     return int(children[0])
 
@@ -1133,8 +1137,16 @@ def test_sil_ground_station_against_flightsw_run(tmp_path, bus_config):
         assert gs.param("DMPFC_TR_S").param_value == 1.5
         assert gs.wait("SYS_STATUS", 5, lambda m: m.onboard_control_sensors_health
                        & mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO) is not None
-        gs.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
-        assert gs.wait("COMMAND_ACK").result == mavlink.MAV_RESULT_ACCEPTED
+        # The T_r change is designed by the designer process, which may still be starting:
+        # arming is "temporarily rejected" until the new controller is in, so try again.
+        deadline = time.monotonic() + 60.0
+        while True:
+            gs.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+            result = gs.wait("COMMAND_ACK").result
+            if result != mavlink.MAV_RESULT_TEMPORARILY_REJECTED or time.monotonic() > deadline:
+                break
+            time.sleep(0.2)
+        assert result == mavlink.MAV_RESULT_ACCEPTED
         assert gs.wait("HEARTBEAT", 3, lambda m: m.custom_mode == Mode.ACTIVE) is not None
         gs.mav.param_set_send(1, 1, b"PITCH_REF_RAD", 0.05, mavlink.MAV_PARAM_TYPE_REAL32)
         assert gs.param("PITCH_REF_RAD").param_value == pytest.approx(0.05)

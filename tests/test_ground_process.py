@@ -278,14 +278,26 @@ def test_ground_link_process_ends_with_the_flight_software(tmp_path):
 
 
 def _children(pid: int) -> list[int]:
-    """The child processes of every thread of ``pid``."""
+    """The ground-link processes among the children of every thread of ``pid``.
+
+    Told by their command line (``-m flightsw.ground.process``): the other child a
+    ``flightsw run`` with a ground link has is its designer process (flightsw.app.designer),
+    and a child caught between its fork and its exec still shows the parent's.
+    """
     out = []
     for task in os.listdir(f"/proc/{pid}/task"):
         try:
             out += open(f"/proc/{pid}/task/{task}/children").read().split()
         except FileNotFoundError:  # the thread ended
             pass
-    return [int(c) for c in out]
+    return [int(c) for c in out if _is_ground_link(int(c))]
+
+
+def _is_ground_link(pid: int) -> bool:
+    try:
+        return b"flightsw.ground.process" in open(f"/proc/{pid}/cmdline", "rb").read()
+    except OSError:  # gone
+        return False
 
 
 def _cpu_load() -> subprocess.Popen:

@@ -13,7 +13,37 @@ import sys
 from flightsw.base.errors import FlightSwError
 
 
+def _write_designs(args: argparse.Namespace) -> int:
+    """``flightsw design --write``: the flight config's designs into the design cache."""
+    from pathlib import Path
+
+    from flightsw.app.config import load_flight
+    from flightsw.app.designer import DesignCache, compute_record, default_cache_dir, inputs_for
+    from flightsw.app.run import parse_sets
+    from flightsw.control.settings import CONTROL_LAWS
+
+    try:
+        overrides = parse_sets(args.set)
+        airframe_overrides = overrides.pop("airframe_overrides", None)
+        cfg = load_flight(args.flight_config, overrides, airframe_overrides)
+        cache = DesignCache(Path(args.cache) if args.cache else default_cache_dir())
+        # Every law, so that a CTRL_LAW change in flight is served from the cache too.
+        for law in (cfg.control.law, *(x for x in CONTROL_LAWS if x != cfg.control.law)):
+            record = compute_record(inputs_for(cfg.airframe, law))
+            path = cache.store(record)
+            if path is None:
+                print(f"flightsw design: cannot write to {cache.directory}", file=sys.stderr)
+                return 3
+            print(f"{law} (tuning {cfg.airframe.tuning_name}, {cfg.airframe.source}): {path}")
+    except FlightSwError as exc:
+        print(f"flightsw design: {exc.label}: {exc}", file=sys.stderr)
+        return exc.exit_status
+    return 0
+
+
 def _cmd_design(args: argparse.Namespace) -> int:
+    if args.write:
+        return _write_designs(args)
     from flightsw.control.airframe import load_airframe
     from flightsw.control.design_report import design_report, format_design_report
     try:
@@ -52,6 +82,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="F", help="airframe config (default: configs/airframe.toml)")
     p.add_argument("--tuning", metavar="NAME", help="a [dmpfc.tunings.NAME] table (default: the config's choice)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    p.add_argument("--write", action="store_true",
+                   help="instead: design what `flightsw run` with --flight-config and --set would fly "
+                        "(each law) and store it in the design cache, so that boot needs no design tools")
+    p.add_argument("--flight-config", metavar="F",
+                   help="with --write: the flight config (default: configs/flight.toml)")
+    p.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                   help="with --write: the same overrides as flightsw run --set (repeatable)")
+    p.add_argument("--cache", metavar="DIR",
+                   help="with --write: the design cache (default $FLIGHTSW_DESIGN_CACHE, else "
+                        "~/.cache/dmpfc-pitch/designs)")
     p.set_defaults(func=_cmd_design)
 
     from flightsw.app.run import add_run_arguments

@@ -19,9 +19,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from flightsw.app.config import FlightConfig
+from flightsw.app.designer import DesignCache, Designer, default_cache_dir
 from flightsw.app.flight_log import FlightLogWriter
 from flightsw.base.events import Severity, Throttle
-from flightsw.control.law import build_controller
 from flightsw.control.modes import Mode, ModeRules
 from flightsw.control.pitch_loop import PitchLoop
 from flightsw.devices.e2e import StreamState, StreamStateMachine
@@ -146,6 +146,8 @@ class FlightSoftware:
         The telemetry group's task, if there is a ground link.
     realtime_report : list of str
         What the real-time settings achieved (``flightsw run`` fills it in).
+    designer : Designer or None
+        Where its designs came from, and its designer process (closed with it).
     """
 
     config: FlightConfig
@@ -155,6 +157,7 @@ class FlightSoftware:
     flight_log: FlightLogWriter | None
     ground_link: Any = None
     realtime_report: list[str] = field(default_factory=list)
+    designer: Designer | None = None
 
     def close(self) -> None:
         """Shutdown: neutral fins, then the flight log, the ground link and the device link closed."""
@@ -165,6 +168,8 @@ class FlightSoftware:
                 self.flight_log.close()
             if self.ground_link is not None:
                 self.ground_link.close()
+            if self.designer is not None:
+                self.designer.close()
             self.link.close()
 
     def summary(self) -> dict[str, Any]:
@@ -174,13 +179,34 @@ class FlightSoftware:
         -------
         dict
             ``cycles``, final ``mode``, the device link's counters (``can``),
-            the executive's statistics, the ground link's counters and the
-            flight-log record count.
+            the executive's statistics, the ground link's counters, the
+            flight-log record count, where the designs came from
+            (``design_sources``) and which of the heavy packages this process
+            has loaded (``heavy_modules``: none of them, in a lean flight process).
         """
         return {"cycles": self.loop.cycles, "mode": self.loop.mode_state.mode.name,
                 "can": self.link.counters(), "executive": self.executive.stats(),
                 "ground_link": self.ground_link.counters() if self.ground_link is not None else {},
-                "log_records": self.flight_log.records if self.flight_log else 0}
+                "log_records": self.flight_log.records if self.flight_log else 0,
+                "design_sources": dict(self.designer.sources) if self.designer is not None else {},
+                "heavy_modules": heavy_modules_loaded()}
+
+
+#: Packages a flight process does not need: the design tools and plotting (numpy too, on the hot path).
+HEAVY_PACKAGES = ("numpy", "scipy", "control", "matplotlib")
+
+
+def heavy_modules_loaded() -> list[str]:
+    """Which of `HEAVY_PACKAGES` this process has imported.
+
+    Returns
+    -------
+    list of str
+        Their names, in `HEAVY_PACKAGES` order.
+    """
+    import sys
+
+    return [name for name in HEAVY_PACKAGES if name in sys.modules]
 
 
 #: How a change of the gyro stream's state is told (STATUSTEXT severity).
@@ -205,10 +231,10 @@ def _protect_gyro_stream(link: DeviceLink, s: GyroStreamSection, loop: PitchLoop
 
 
 def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
-                          ground_url: str | None = None) -> FlightSoftware:
+                          ground_url: str | None = None, designer: Designer | None = None) -> FlightSoftware:
     """Wire the components for ``cfg``; nothing runs until ``executive.run``.
 
-    Designs the controller, opens the device link, the flight log, the clock
+    Gets the controller's design (flightsw.app.designer), opens the device link, the flight log, the clock
     and the ground link, and puts the tasks in their rate groups (control
     100 Hz, telemetry, health 1 Hz). What was opened is closed again when a
     later part fails.
@@ -221,6 +247,9 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
         Overrides ``[log].path`` (``""``: no log).
     ground_url : str, optional
         Overrides ``[mavlink].ground_url`` (``""``: no ground link).
+    designer : Designer, optional
+        Where designs come from; default the design cache (`default_cache_dir`)
+        and a designer process for what it lacks.
 
     Returns
     -------
@@ -238,7 +267,11 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
         A device, file or permission the system refused.
     """
     af = cfg.airframe
-    controller = build_controller(af, cfg.control.law)
+    if designer is None:
+        designer = Designer(DesignCache(default_cache_dir()))
+    # Boot waits for its design (from the cache, else a designer process): control never
+    # closes without one, and the design tools never load in this process.
+    controller = designer.controller(af, cfg.control.law, wait=True)
     link = TRANSPORTS[cfg.device_link.transport].open(  # pymavlink, python-can only when chosen
         cfg.bus, cfg.device_link, fin_limit_rad=cfg.control.fin_limit_rad,
         sample_time_s=af.timing.sample_time_s, lockstep=cfg.clock.source == "gyro")
@@ -273,7 +306,7 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
     access = None
     if url:
         try:
-            ground, access = _ground_link(cfg, url, loop)
+            ground, access = _ground_link(cfg, url, loop, designer)
         except BaseException:
             link.close()  # the bus is open already: release it before the error goes up
             if flight_log is not None:
@@ -295,17 +328,18 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
         raise
     if access is not None:
         access.executive = executive
-    return FlightSoftware(cfg, link, loop, executive, flight_log, ground)
+    return FlightSoftware(cfg, link, loop, executive, flight_log, ground, designer=designer)
 
 
-def _ground_link(cfg: FlightConfig, url: str, loop: PitchLoop):
+def _ground_link(cfg: FlightConfig, url: str, loop: PitchLoop, designer: Designer):
     """The telemetry group's task, started by the placement ``[mavlink].process`` names
     (flightsw.ground.placement: a `GroundPort` to a ground-link process, or the
-    `GroundLink` itself)."""
+    `GroundLink` itself). A parameter that needs a redesign goes to the designer
+    (its process starts at the first such request, not at boot)."""
     from flightsw.ground.placement import PLACEMENTS
     from flightsw.ground.vehicle import VehicleAccess, ground_settings
     settings = ground_settings(cfg, url, time.monotonic_ns())
-    access = VehicleAccess(cfg, loop)
+    access = VehicleAccess(cfg, loop, build=lambda airframe, law, tuning: designer.controller(airframe, law, tuning))
     return PLACEMENTS[cfg.mavlink.process](settings, access), access
 
 

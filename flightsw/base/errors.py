@@ -46,6 +46,10 @@ class DesignError(FlightSwError, ValueError):
     label = "config error"
 
 
+class DesignPending(DesignError):
+    """No design yet: the designer process (flightsw.app.designer) is still starting; ask again later."""
+
+
 class BusUnavailableError(FlightSwError, RuntimeError):
     """The requested bus cannot or must not be opened here; the message says why and what to do."""
 

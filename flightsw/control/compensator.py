@@ -19,43 +19,13 @@ fin limit like the DMPFC's (Eq. 25).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import NamedTuple
-
-import control
-import numpy as np
+from typing import TYPE_CHECKING, NamedTuple
 
 from flightsw.control.airframe import Compensator
+from flightsw.control.gains import CompensatorDesign
 
-
-@dataclass(frozen=True)
-class CompensatorDesign:
-    """The compensator as the 100 Hz step uses it: the gains and the discrete rate filter.
-
-    Attributes
-    ----------
-    pitch_gain : float
-        K_p of Eq. 29, rad of fin per rad of pitch error.
-    rate_gain : float
-        K_r of Eq. 29, rad of fin per rad/s of filtered pitch rate.
-    b : tuple of float
-        Numerator of the Tustin-discretised G_f, coefficients of z^0, z^-1, z^-2.
-    a : tuple of float
-        Its denominator's a1, a2 (a0 = 1).
-    sample_time_s : float
-        T_s the filter was discretised at, s.
-
-    References
-    ----------
-    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
-    Pitch-angle Control, 2006: Eq. 29-30.
-    """
-
-    pitch_gain: float          # K_p
-    rate_gain: float           # K_r
-    b: tuple[float, float, float]  # Tustin G_f numerator, z^0 z^-1 z^-2
-    a: tuple[float, float]         # Tustin G_f denominator a1, a2 (a0 = 1)
-    sample_time_s: float
+if TYPE_CHECKING:  # the design tools: design time only, never in the flight process
+    import control
 
 
 class CompensatorState(NamedTuple):
@@ -106,6 +76,8 @@ def rate_filter_tf(comp: Compensator) -> control.TransferFunction:
     I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
     Pitch-angle Control, 2006: Eq. 30.
     """
+    import control
+
     w = 2.0 * math.pi * comp.filter_frequency_hz
     return control.tf([w * w], [1.0, 2.0 * comp.filter_damping_ratio * w, w * w])
 
@@ -131,6 +103,9 @@ def design_compensator(comp: Compensator, sample_time_s: float) -> CompensatorDe
     I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
     Pitch-angle Control, 2006: Eq. 29-30.
     """
+    import control
+    import numpy as np
+
     gf_d = control.c2d(rate_filter_tf(comp), sample_time_s, method="tustin")
     num = np.asarray(gf_d.num[0][0], dtype=float)
     den = np.asarray(gf_d.den[0][0], dtype=float)

@@ -10,8 +10,10 @@ Steps, each a function so it can be tested on its own:
 3. :func:`dmpfc_gains` - g0 (Eq. 22), K_d and K_xm1 (Eq. 24), with the
    realisability check H >= relative order.
 
-The result, :class:`DmpfcDesign`, holds plain Python floats and tuples so the
-100 Hz step (:mod:`flightsw.control.dmpfc`) never touches numpy.
+The result, :class:`~flightsw.control.gains.DmpfcDesign`, holds plain Python floats and
+tuples so the 100 Hz step (:mod:`flightsw.control.dmpfc`) never touches numpy, and the
+flight process never imports this module (:mod:`flightsw.app.designer` runs it in a
+process of its own).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import numpy as np
 
 from flightsw.base.errors import DesignError
 from flightsw.control.airframe import AirframeConfig, DmpfcTuning
+from flightsw.control.gains import DmpfcDesign
 from flightsw.control.linear_model import design_model_polynomials
 
 #: K_d the paper publishes for T_r = 7 s, H = 5, T_s = 0.01 s (Sec. 4).
@@ -230,63 +233,6 @@ def relative_order(model: DiscreteModel, max_order: int = 50) -> int:
             return i
         power = a @ power
     raise DesignError("the design model has no non-zero Markov parameter: zero gain")
-
-
-@dataclass(frozen=True)
-class DmpfcDesign:
-    """Everything the DMPFC step needs, as plain floats and tuples (see the module docstring).
-
-    Attributes
-    ----------
-    sample_time_s : float
-        T_s, s.
-    coincidence_horizon : int
-        H, samples.
-    reference_time_s : float
-        T_r, s.
-    reference_pole : float
-        a_r (Eq. 18), from T_r by `reference_pole_convention`.
-    reference_pole_convention : str
-        ``"time_constant"`` or ``"response_time"``.
-    delay_samples : int
-        d = round(T_d / T_s) (Eq. 23).
-    g0 : float
-        g0 of Eq. 22.
-    k_d : float
-        K_d of Eq. 24, rad of fin per rad of pitch error.
-    k_xm1 : tuple of float
-        K_xm1 of Eq. 24, in `basis`.
-    a_m1, b_m1, c_m1 : tuple
-        The proportional part's model, A_m1 by rows.
-    b_m2, c_m2 : float
-        The integrating part's B_m2 = T_s and C_m2 = K.
-    relative_order : int
-        rho of the design model.
-    basis : str
-        The state basis of x_m1 and K_xm1, in words.
-
-    References
-    ----------
-    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
-    Pitch-angle Control, 2006: Eq. 18, 22-24.
-    """
-
-    sample_time_s: float
-    coincidence_horizon: int          # H
-    reference_time_s: float           # T_r
-    reference_pole: float             # a_r
-    reference_pole_convention: str
-    delay_samples: int                # d = round(T_d / T_s)
-    g0: float                         # Eq. 22
-    k_d: float                        # Eq. 24
-    k_xm1: tuple[float, ...]          # Eq. 24, in `basis`
-    a_m1: tuple[tuple[float, ...], ...]
-    b_m1: tuple[float, ...]
-    c_m1: tuple[float, ...]
-    b_m2: float
-    c_m2: float
-    relative_order: int
-    basis: str
 
 
 def dmpfc_gains(model: DiscreteModel, tuning: DmpfcTuning, delay_samples: int) -> DmpfcDesign:

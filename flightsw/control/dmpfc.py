@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from flightsw.control.design import DmpfcDesign
+from flightsw.control.gains import DmpfcDesign
 
 
 class DmpfcState(NamedTuple):

@@ -20,15 +20,13 @@ from typing import NamedTuple
 from flightsw.base.errors import ConfigError
 from flightsw.control.airframe import AirframeConfig, DmpfcTuning
 from flightsw.control.compensator import (
-    CompensatorDesign,
     CompensatorOutput,
     CompensatorState,
     compensator_initial_state,
     compensator_step,
-    design_compensator,
 )
-from flightsw.control.design import DmpfcDesign, design_dmpfc
 from flightsw.control.dmpfc import DmpfcOutput, DmpfcState, dmpfc_initial_state, dmpfc_step
+from flightsw.control.gains import CompensatorDesign, DmpfcDesign
 from flightsw.control.settings import CONTROL_LAWS  # the names [control].law allows
 
 
@@ -228,6 +226,11 @@ def build_controller(cfg: AirframeConfig, law: str = "dmpfc",
     """
     if law not in CONTROL_LAWS:
         raise ConfigError(f"control law {law!r} is not one of {CONTROL_LAWS}")
+    # The design tools (python-control, scipy): here only, never at import. The flight
+    # process gets its designs as records from flightsw.app.designer instead.
+    from flightsw.control.compensator import design_compensator
+    from flightsw.control.design import design_dmpfc
+
     ts = cfg.timing.sample_time_s
     return PitchController(law=law, sample_time_s=ts,
                            dmpfc=design_dmpfc(cfg, tuning) if law == "dmpfc" else None,

@@ -210,11 +210,16 @@ class FlightParameters:
     specs = SPECS
 
     def __init__(self, cfg, loop, build: Callable | None = None) -> None:
-        # The design stack (scipy, python-control) only where parameters are
-        # set: the ground-link process reads this table without it.
-        from flightsw.control.design import DesignError
+        # The design stack (scipy, python-control) only where a redesign runs: the
+        # ground-link process reads this table without it, and the flight process
+        # passes a `build` that asks its designer process (flightsw.app.designer).
+        from flightsw.base.errors import DesignError, DesignPending
         from flightsw.control.law import build_controller
         self._design_error = DesignError
+        self._design_pending = DesignPending
+        # A redesign the designer process could not take yet (still starting):
+        # (law, tuning, law before, tuning before), retried by `poll`.
+        self._deferred: tuple | None = None
         self.loop = loop
         self._airframe = cfg.airframe
         self._build = build_controller if build is None else build
@@ -363,17 +368,65 @@ class FlightParameters:
         self.loop.rules = self.loop.rules._replace(good_samples_to_activate=value)
         return ""
 
-    def _redesign(self, law: str, tuning) -> str:
+    def _design(self, law: str, tuning):
         # The DMPFC tuning is checked even while the compensator flies, so a
         # later switch to DMPFC cannot fail.
         controller = self._build(self._airframe, law, tuning)
         if law != "dmpfc":
             self._build(self._airframe, "dmpfc", tuning)
-        self._law, self._tuning = law, tuning
-        self.loop.pending_controller = controller
+        return controller
+
+    def _when(self) -> str:
         if self.loop.mode_state.mode == Mode.ACTIVE:
             return "pending: applied at the next safe point, when not in active control"
         return "applied at the next cycle (not in active control)"
+
+    def _redesign(self, law: str, tuning) -> str:
+        try:
+            controller = self._design(law, tuning)
+        except self._design_pending:
+            # The designer process is still starting: the value is taken and its design
+            # follows (`poll`); should the design then fail, the value goes back.
+            before = self._deferred[2:] if self._deferred is not None else (self._law, self._tuning)
+            self._deferred = (law, tuning, *before)
+            self._law, self._tuning = law, tuning
+            return "pending: designed once the designer process is up, then applied at the next safe point"
+        self._deferred = None
+        self._law, self._tuning = law, tuning
+        self.loop.pending_controller = controller
+        return self._when()
+
+    @property
+    def redesign_waiting(self) -> bool:
+        """True while a controller change waits for the designer process (arming waits too)."""
+        return self._deferred is not None
+
+    def poll(self) -> bool:
+        """Retry a redesign deferred while the designer process was starting (once per telemetry tick).
+
+        Returns
+        -------
+        bool
+            True when a value changed back (its design failed; the operator is told).
+        """
+        deferred = self._deferred
+        if deferred is None:
+            return False
+        law, tuning, law_before, tuning_before = deferred
+        try:
+            controller = self._design(law, tuning)
+        except self._design_pending:
+            return False
+        except self._design_error as exc:
+            self._deferred = None
+            self._law, self._tuning = law_before, tuning_before
+            self.loop.report(Severity.WARNING, f"controller change refused by the designer: {exc}; "
+                                               "the parameters are back to the controller flown")
+            return True
+        self._deferred = None
+        self.loop.pending_controller = controller
+        self.loop.report(Severity.NOTICE, f"controller designed: {self._when()}")
+        return False
 
 
 def _unit(spec: ParamSpec) -> str:

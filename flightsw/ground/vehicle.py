@@ -311,11 +311,16 @@ class VehicleAccess:
     def flat(self) -> tuple:
         """The state in its flat form, from plain attribute reads (no objects built).
 
+        Called once per telemetry tick, it also retries a redesign that waited for the
+        designer process (`FlightParameters.poll`).
+
         Returns
         -------
         tuple
             The `VehicleState` fields in `STATE_WIRE` order, tuple fields spread.
         """
+        if self.params.poll():  # once per telemetry tick: a redesign that waited for the designer
+            self._param_values = self._read_params()
         loop = self.loop
         link = self.link
         st = loop.mode_state
@@ -417,7 +422,7 @@ class VehicleAccess:
             return RESULT_ACCEPTED, 0, ""
         if not self.gyro_healthy():
             return RESULT_DENIED, DENY_NO_GYRO, "arm denied: no good gyro samples"
-        if loop.pending_controller is not None:
+        if loop.pending_controller is not None or self.params.redesign_waiting:
             return (RESULT_TEMPORARILY_REJECTED, DENY_CONTROLLER_PENDING,
                     "arm rejected: controller change not applied yet, try again")
         loop.pending_arm = True
