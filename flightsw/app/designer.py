@@ -461,6 +461,7 @@ def _serve() -> int:
     out.write(json.dumps({"ready": True}) + "\n")
     out.flush()
     for line in sys.stdin:
+        reply: dict[str, Any]
         try:
             reply = {"record": compute_record(json.loads(line)["inputs"])}
         except (FlightSwError, ValueError, KeyError, TypeError) as exc:
