@@ -19,6 +19,12 @@ from hil.orchestrator import SIL_FLIGHT_SETS  # the same overrides as hil run's
 REPO = Path(__file__).resolve().parent.parent
 
 
+def live_rate(k: int) -> float:
+    """A gyro at rest that is alive: a zero-mean pattern of 1e-4 rad/s steps, never the same value twice
+    in a row (a value frozen while the fins move is a stuck gyro: [gyro_stream].detect_stuck)."""
+    return 1e-4 * ((k % 4) - 1.5)
+
+
 class FlightSoftwareUnderTest:
     """`flightsw run` as a subprocess plus the test's own connection to the bus."""
 

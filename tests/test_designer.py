@@ -16,6 +16,7 @@ import pytest
 
 from flightsw.app.designer import DesignCache, Designer, DesignPending, compute_record, inputs_for
 from flightsw.base.errors import DesignError
+from flightsw.control.actuator_monitor import servo_model
 from flightsw.control.airframe import load_airframe
 from flightsw.control.gains import design_key, designs_from_record
 from flightsw.control.law import build_controller
@@ -27,9 +28,10 @@ TS = AIRFRAME.timing.sample_time_s
 def test_a_record_rebuilds_the_design_to_the_bit():
     for law in ("dmpfc", "compensator"):
         record = json.loads(json.dumps(compute_record(inputs_for(AIRFRAME, law))))  # through JSON text
-        dmpfc, comp = designs_from_record(record, record["key"], TS)
+        designs = designs_from_record(record, record["key"], TS)
         direct = build_controller(AIRFRAME, law)
-        assert (dmpfc, comp) == (direct.dmpfc, direct.compensator)
+        assert (designs.dmpfc, designs.compensator) == (direct.dmpfc, direct.compensator)
+        assert designs.servo == servo_model(AIRFRAME.actuator, TS)
 
 
 def _record():
@@ -55,6 +57,8 @@ def test_a_record_of_other_inputs_is_refused():
     (("dmpfc", "coincidence_horizon"), 0, "integer"),
     (("dmpfc", "sample_time_s"), 0.02, "designed for T_s"),
     (("format",), "other/1", "not a"),
+    (("servo", "a"), [[0.0, 0.0, 0.0]], r"servo.a is not 3 x 3"),
+    (("servo", "c"), [0.0, math.nan, 0.0], "out of bounds"),
 ])
 def test_a_broken_record_is_refused(path, value, match):
     record = _record()
@@ -148,7 +152,7 @@ def test_a_running_flight_process_never_loads_the_design_tools(tmp_path):
         assert out.returncode == 0, out.stderr
         s = json.loads(summary.read_text())
         assert s["design_sources"][expected_source] == 1, s["design_sources"]
-        assert not {"scipy", "control", "matplotlib"} & set(s["heavy_modules"]), s["heavy_modules"]
+        assert s["heavy_modules"] == [], s["heavy_modules"]  # numpy too: the hot path is plain floats
 
 
 class _Loop:

@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 import pytest
-from fcc_harness import REPO, FlightSoftwareUnderTest
+from fcc_harness import REPO, FlightSoftwareUnderTest, live_rate
 
 from flightsw.app.flight_log import read_flight_log
 from flightsw.control.airframe import load_airframe
@@ -174,7 +174,7 @@ def test_failsafe_when_gyro_stops_and_recovery_wall_clock(bus_config, tmp_path):
         def play(seconds, start_seq, seen):
             seq, t0 = start_seq, time.monotonic()
             while time.monotonic() - t0 < seconds:
-                fcc.send_gyro(0.0, seq)
+                fcc.send_gyro(live_rate(seq), seq)
                 seq += 1
                 time.sleep(0.01)
                 seen += fcc.pending()

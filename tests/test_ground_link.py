@@ -192,9 +192,11 @@ class GyroPlayer:
         self.bus = can.Bus(interface="virtual", channel=channel)
         self.seq = 0
 
-    def sample(self, rate_rad_s: float = 0.0) -> None:
+    def sample(self, rate_rad_s: float | None = None) -> None:
+        """One sample: ``rate_rad_s``, or by default a gyro at rest that is alive (never frozen)."""
+        rate = 1e-4 * ((self.seq % 4) - 1.5) if rate_rad_s is None else rate_rad_s
         self.bus.send(can.Message(arbitration_id=GYRO_PITCH_RATE_ID, is_extended_id=False,
-                                  data=CODEC.encode_gyro_pitch_rate(rate_rad_s, self.seq & 0xFF)))
+                                  data=CODEC.encode_gyro_pitch_rate(rate, self.seq & 0xFF)))
         self.seq += 1
 
     def close(self) -> None:

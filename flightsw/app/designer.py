@@ -46,16 +46,16 @@ import tempfile
 import time
 from importlib.util import find_spec
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from flightsw.base.errors import DesignError, DesignPending, FlightSwError
 from flightsw.control.airframe import AirframeConfig, DmpfcTuning
-from flightsw.control.gains import design_inputs, design_key, design_record, designs_from_record
+from flightsw.control.gains import Designs, ServoModel, design_inputs, design_key, design_record, designs_from_record
 from flightsw.control.law import PitchController
 
 _log = logging.getLogger("flightsw.designer")
 
-__all__ = ["DESIGN_CACHE_ENV", "DesignCache", "DesignPending", "Designer", "DesignerProcess",
+__all__ = ["DESIGN_CACHE_ENV", "Design", "DesignCache", "DesignPending", "Designer", "DesignerProcess",
            "compute_record", "default_cache_dir", "design_code_version"]
 
 #: Environment variable naming the design cache directory.
@@ -147,12 +147,21 @@ def compute_record(inputs: dict[str, Any]) -> dict[str, Any]:
     ConfigError
         The inputs are no valid airframe config.
     """
+    from flightsw.control.actuator_monitor import servo_model
     from flightsw.control.airframe import airframe_from_dict
     from flightsw.control.law import build_controller
 
     cfg = airframe_from_dict(inputs["airframe"], "<design inputs>")
     controller = build_controller(cfg, inputs["law"], DmpfcTuning(**inputs["tuning"]))
-    return design_record(inputs, controller.dmpfc, controller.compensator)
+    servo = servo_model(cfg.actuator, cfg.timing.sample_time_s)
+    return design_record(inputs, Designs(controller.dmpfc, controller.compensator, servo))
+
+
+class Design(NamedTuple):
+    """What the flight process gets from the designer: the controller, and the fin servo's model."""
+
+    controller: PitchController
+    servo_model: ServoModel  # for the actuator monitor (flightsw.control.actuator_monitor)
 
 
 class DesignCache:
@@ -348,7 +357,7 @@ class Designer:
 
     def __init__(self, cache: DesignCache | None) -> None:
         self.cache = cache
-        self._held: dict[str, PitchController] = {}
+        self._held: dict[str, Design] = {}
         self._process: DesignerProcess | None = None
         #: Where each design came from: ``held``, ``cache`` or ``designer`` counts.
         self.sources = {"held": 0, "cache": 0, "designer": 0}
@@ -377,6 +386,28 @@ class Designer:
 
     def controller(self, airframe: AirframeConfig, law: str, tuning: DmpfcTuning | None = None, *,
                    wait: bool = False) -> PitchController:
+        """`design`'s controller (the parameters' redesigns).
+
+        Parameters
+        ----------
+        airframe : AirframeConfig
+            The airframe as flown.
+        law : str
+            The control law.
+        tuning : DmpfcTuning, optional
+            Default the airframe's own.
+        wait : bool
+            See `design`.
+
+        Returns
+        -------
+        PitchController
+            Checked against the inputs.
+        """
+        return self.design(airframe, law, tuning, wait=wait).controller
+
+    def design(self, airframe: AirframeConfig, law: str, tuning: DmpfcTuning | None = None, *,
+               wait: bool = False) -> Design:
         """The controller of ``law`` for ``airframe`` and ``tuning``, designed outside this process.
 
         Parameters
@@ -393,8 +424,8 @@ class Designer:
 
         Returns
         -------
-        PitchController
-            Checked against the inputs.
+        Design
+            The controller and the servo model, checked against the inputs.
 
         Raises
         ------
@@ -424,10 +455,11 @@ class Designer:
             designs = designs_from_record(record, key, ts)
             if self.cache is not None:
                 self.cache.store(record)
-        controller = PitchController(law=law, sample_time_s=ts, dmpfc=designs[0], compensator=designs[1])
-        self._held[key] = controller
+        design = Design(PitchController(law=law, sample_time_s=ts, dmpfc=designs.dmpfc,
+                                        compensator=designs.compensator), designs.servo)
+        self._held[key] = design
         self.sources[source] += 1
-        return controller
+        return design
 
     def _from_process(self, inputs: dict[str, Any], wait: bool) -> dict[str, Any]:
         self.start_process()

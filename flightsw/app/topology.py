@@ -22,7 +22,7 @@ from flightsw.app.config import FlightConfig
 from flightsw.app.designer import DesignCache, Designer, default_cache_dir
 from flightsw.app.flight_log import FlightLogWriter
 from flightsw.base.events import Severity, Throttle
-from flightsw.control.actuator_monitor import ActuatorMonitor, ActuatorMonitorTask, servo_model
+from flightsw.control.actuator_monitor import ActuatorMonitor, ActuatorMonitorTask
 from flightsw.control.modes import Mode, ModeRules
 from flightsw.control.pitch_loop import PitchLoop
 from flightsw.devices.bus_health import BusHealth, BusStatus
@@ -336,7 +336,8 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
         designer = Designer(DesignCache(default_cache_dir()))
     # Boot waits for its design (from the cache, else a designer process): control never
     # closes without one, and the design tools never load in this process.
-    controller = designer.controller(af, cfg.control.law, wait=True)
+    design = designer.design(af, cfg.control.law, wait=True)
+    controller = design.controller
     link = TRANSPORTS[cfg.device_link.transport].open(  # pymavlink, python-can only when chosen
         cfg.bus, cfg.device_link, fin_limit_rad=cfg.control.fin_limit_rad,
         sample_time_s=af.timing.sample_time_s, lockstep=cfg.clock.source == "gyro")
@@ -373,7 +374,7 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
     am = cfg.actuator_monitor
     if am.enabled and link.provides_fin_position:  # after the loop: this cycle's FIN_POS and command
         actuators = ActuatorMonitorTask(ActuatorMonitor(
-            servo_model(af.actuator, period_s), tolerance_rad=am.tolerance_rad,
+            design.servo_model, tolerance_rad=am.tolerance_rad,
             persistence_cycles=am.persistence_cycles, max_delay_periods=am.max_delay_periods,
             fin_pos_timeout_cycles=am.fin_pos_timeout_cycles, recover_motion_rad=am.recover_motion_rad),
             loop, link)

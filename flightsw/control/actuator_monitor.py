@@ -36,25 +36,14 @@ interval), no allocation while nothing is reported.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import NamedTuple
-
-import numpy as np
 
 from flightsw.base.events import Severity
 from flightsw.control.airframe import Actuator
+from flightsw.control.gains import ServoModel
 
 __all__ = ["ServoModel", "servo_model", "ActuatorMonitor"]
 
 _NO_EVENTS: tuple[tuple[Severity, str], ...] = ()
-
-
-class ServoModel(NamedTuple):
-    """One fin servo, discretised at the sample time: x' = A x + B u, y = C x (G_a is strictly proper)."""
-
-    a: tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
-    b: tuple[float, float, float]
-    c: tuple[float, float, float]
-    rest_state_per_rad: tuple[float, float, float]  # the state at rest with u = y = 1 rad
 
 
 def servo_model(actuator: Actuator, sample_time_s: float) -> ServoModel:
@@ -76,7 +65,9 @@ def servo_model(actuator: Actuator, sample_time_s: float) -> ServoModel:
     I. Škrjanc, "A Decomposed-model Predictive Functional Control Approach to
     Air-vehicle Pitch-angle Control", J. Intell. Robot. Syst. (2006), Eq. 11.
     """
+    # Design time (the designer process, flightsw.app.designer): never in the flight process.
     import control
+    import numpy as np
 
     from flightsw.control.linear_model import actuator_tf
 

@@ -18,12 +18,12 @@ import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 from flightsw.base.errors import DesignError
 
-__all__ = ["DmpfcDesign", "CompensatorDesign", "RECORD_FORMAT", "design_inputs", "design_key",
-           "design_record", "designs_from_record"]
+__all__ = ["DmpfcDesign", "CompensatorDesign", "ServoModel", "Designs", "RECORD_FORMAT", "design_inputs",
+           "design_key", "design_record", "designs_from_record"]
 
 #: The record's format; a record of another format is not read (recomputed instead).
 RECORD_FORMAT = "dmpfc-pitch-design/1"
@@ -120,6 +120,23 @@ class CompensatorDesign:
     sample_time_s: float
 
 
+class ServoModel(NamedTuple):
+    """One fin servo, discretised at the sample time: x' = A x + B u, y = C x (G_a is strictly proper)."""
+
+    a: tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
+    b: tuple[float, float, float]
+    c: tuple[float, float, float]
+    rest_state_per_rad: tuple[float, float, float]  # the state at rest with u = y = 1 rad
+
+
+class Designs(NamedTuple):
+    """What a design record holds: the law's design (the other None) and the fin servo's model."""
+
+    dmpfc: DmpfcDesign | None
+    compensator: CompensatorDesign | None
+    servo: ServoModel
+
+
 def design_inputs(airframe_raw: Mapping[str, Any], law: str, tuning: Any, version: str) -> dict[str, Any]:
     """The design's inputs as one JSON-ready document (what the hash is taken of).
 
@@ -160,25 +177,26 @@ def design_key(inputs: Mapping[str, Any]) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def design_record(inputs: Mapping[str, Any], dmpfc: DmpfcDesign | None,
-                  compensator: CompensatorDesign | None) -> dict[str, Any]:
-    """The record of a design: inputs, their key, the gains.
+def design_record(inputs: Mapping[str, Any], designs: Designs) -> dict[str, Any]:
+    """The record of a design: inputs, their key, the gains and the servo model.
 
     Parameters
     ----------
     inputs : mapping
         From :func:`design_inputs`.
-    dmpfc, compensator : DmpfcDesign or CompensatorDesign or None
-        The law's design (the other None).
+    designs : Designs
+        The law's design (the other None) and the servo model (the actuator monitor's).
 
     Returns
     -------
     dict
         JSON-ready.
     """
+    dmpfc, compensator, servo = designs
     return {"format": RECORD_FORMAT, "key": design_key(inputs), "inputs": dict(inputs),
             "dmpfc": dataclasses.asdict(dmpfc) if dmpfc is not None else None,
-            "compensator": dataclasses.asdict(compensator) if compensator is not None else None}
+            "compensator": dataclasses.asdict(compensator) if compensator is not None else None,
+            "servo": servo._asdict()}
 
 
 def _number(where: str, value: Any, *, positive: bool = False) -> float:
@@ -247,8 +265,19 @@ def _compensator_from(c: Any, sample_time_s: float) -> CompensatorDesign:
                              (b[0], b[1], b[2]), (a[0], a[1]), ts)
 
 
-def designs_from_record(record: Any, expected_key: str,
-                        sample_time_s: float) -> tuple[DmpfcDesign | None, CompensatorDesign | None]:
+def _servo_from(v: Any) -> ServoModel:
+    if not isinstance(v, Mapping):
+        raise DesignError("design record: servo is not a table")
+    a_raw = v.get("a")
+    if not isinstance(a_raw, list) or len(a_raw) != 3:
+        raise DesignError("design record: servo.a is not 3 x 3")
+    a = tuple(_vector(f"servo.a[{i}]", row, 3) for i, row in enumerate(a_raw))
+    b, c, rest = (_vector(f"servo.{k}", v.get(k), 3) for k in ("b", "c", "rest_state_per_rad"))
+    return ServoModel((a[0], a[1], a[2]), (b[0], b[1], b[2]), (c[0], c[1], c[2]),  # type: ignore[arg-type]
+                      (rest[0], rest[1], rest[2]))
+
+
+def designs_from_record(record: Any, expected_key: str, sample_time_s: float) -> Designs:
     """Check a design record and rebuild its designs.
 
     Parameters
@@ -262,8 +291,9 @@ def designs_from_record(record: Any, expected_key: str,
 
     Returns
     -------
-    (DmpfcDesign or None, CompensatorDesign or None)
-        The law's design; exactly one is not None, the one ``inputs.law`` names.
+    Designs
+        The law's design (exactly one of ``dmpfc`` and ``compensator``, the one
+        ``inputs.law`` names) and the servo model.
 
     Raises
     ------
@@ -280,8 +310,9 @@ def designs_from_record(record: Any, expected_key: str,
     if record.get("key") != expected_key or design_key(inputs) != expected_key:
         raise DesignError("design record: made for other inputs (its hash does not match the config flown)")
     law = inputs.get("law")
+    servo = _servo_from(record.get("servo"))
     if law == "dmpfc":
-        return _dmpfc_from(record.get("dmpfc"), sample_time_s), None
+        return Designs(_dmpfc_from(record.get("dmpfc"), sample_time_s), None, servo)
     if law == "compensator":
-        return None, _compensator_from(record.get("compensator"), sample_time_s)
+        return Designs(None, _compensator_from(record.get("compensator"), sample_time_s), servo)
     raise DesignError(f"design record: unknown law {law!r}")
