@@ -5,7 +5,8 @@ Each case is one ``hil run`` (the simulator, the unmodified flight software and
 and written as ``faults.md`` and ``faults.json`` in ``--out``:
 
 fault, intensity, detected as (the rejection kinds the flight software
-counted, watchdog cycles without a sample, the actuator monitor's reports),
+counted, watchdog cycles without a sample, the actuator monitor's reports,
+the bus-health judge's worst status),
 time to detect (fault start -> first failsafe cycle; for a fin-servo fault,
 -> the actuator monitor's first report), time in
 failsafe, worst pitch error (truth, from the fault's start on), foreign gyro
@@ -122,8 +123,14 @@ def fault_kind(sc: dict[str, Any]) -> tuple[str, Any]:
     gyro = sc.get("gyro_faults") or {}
     servo = sc.get("servo_faults") or {}
     off = sc.get("bus_off") or {}
+    load = sc.get("load") or {}
     if inj:
+        if inj["kind"] == "error_frames":
+            return "controller error frames", f"{inj.get('controller_state')}, {inj['duration_s']:g} s"
         return inj["kind"], (inj.get("rate_hz") if inj["kind"] != "replay" else f"delay {inj.get('delay_s')} s")
+    if load:
+        return "CPU and memory load", (f"{load['cpu_workers']} CPU x {load['cpu_load_percent']} %, "
+                                       f"{load['vm_workers']} x {load['vm_bytes_mib']} MiB, {load['duration_s']:g} s")
     if servo:
         extra = f", slew {servo['slew_rad_s']:g} rad/s" if servo["kind"] == "slow" else ""
         return f"servo {servo['kind']}", f"fin {servo['fin']}{extra}, {servo['duration_s']:g} s"
@@ -160,7 +167,8 @@ def detected_as(res: dict[str, Any]) -> str:
     Returns
     -------
     str
-        E.g. ``"insertion 9, wrong_sequence 1"``, ``"fin not following 1"``, or ``"nothing detected"``.
+        E.g. ``"insertion 9, wrong_sequence 1, bus FAULT"``, ``"fin not following 1"``, or
+        ``"nothing detected"``.
     """
     fcc = res.get("flightsw") or {}
     counters = fcc.get("can", {})
@@ -172,6 +180,9 @@ def detected_as(res: dict[str, Any]) -> str:
     for key, text in (("fin_not_following", "fin not following"), ("fin_pos_lost", "FIN_POS lost")):
         if monitor.get(key):
             parts.append(f"{text} {monitor[key]}")
+    bus = fcc.get("bus_health") or {}
+    if bus.get("worst") not in (None, "OK"):
+        parts.append(f"bus {bus['worst']}")
     return ", ".join(parts) or "nothing detected"
 
 
