@@ -273,3 +273,28 @@ def test_wall_clock_30_s_no_slips_p99_under_1_ms(tmp_path):
     assert ex["cycle_slips"] <= base["stalls"], (base, out.stderr)
     assert control["period_error_us"]["p99"] < 1000.0 + base["p99_us"], (base, out.stderr)
     assert control["count"] + ex["cycle_slips"] >= 2990  # every release point run or counted
+
+
+@pytest.mark.bus
+def test_a_restart_after_sigkill_flies_again_only_after_good_samples(bus_config, tmp_path):
+    """The restart path of a supervised service: SIGKILL mid-flight, started again at once
+    (systemd's Restart=always). The new process boots like any other: neutral fins until its
+    gyro stream is trusted again and good_samples_to_activate good samples came; then it flies."""
+    first = FlightSoftwareUnderTest(bus_config, tmp_path, clock="gyro", sets=LOCKSTEP_SETS, log_name="a.log")
+    try:
+        answers = first.play_lockstep(60, rate_of=live_rate)
+        assert any(any(f != 0.0 for f in a.fins_rad) for a in answers)  # it was flying
+        code, _, _ = first.stop(signal.SIGKILL)
+        assert code == -signal.SIGKILL
+    finally:
+        first.close()
+    second = FlightSoftwareUnderTest(bus_config, tmp_path, clock="gyro", sets=LOCKSTEP_SETS, log_name="b.log")
+    try:
+        answers = second.play_lockstep(60, rate_of=live_rate)
+    finally:
+        second.close()
+    flying = [i for i, a in enumerate(answers) if any(f != 0.0 for f in a.fins_rad)]
+    assert flying, "the restarted process never flew"
+    # the stream needs its first samples (INIT -> VALID), then the mode its good samples
+    assert flying[0] >= GOOD_TO_ACTIVATE
+    assert all(a.fins_rad == (0.0, 0.0, 0.0, 0.0) for a in answers[:flying[0]])

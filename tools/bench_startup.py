@@ -22,7 +22,13 @@ median, p90 and max, and each median's ratio to both references.
 Runs inside a private network namespace (it re-executes itself in one unless
 vcan0 exists), as the ICD's network rule requires for udp_multicast.
 
-    python tools/bench_startup.py [--runs 5] [--ground]
+With ``--restart`` it also kills a flying `flightsw run` (SIGKILL) and starts
+it again at once, as systemd's ``Restart=always`` would, and measures kill ->
+first FIN_CMD of the new process, kill -> its first non-neutral FIN_CMD, and
+how many neutral commands came first (it must not fly before the gyro stream
+is good again).
+
+    python tools/bench_startup.py [--runs 5] [--ground] [--restart]
 """
 
 from __future__ import annotations
@@ -146,6 +152,58 @@ def one_run(bus, iface: str, channel: str, port: int | None, lock: bool, ground:
             "ground_rss_mib": ground_mem["VmRSS"], "ground_lck_mib": ground_mem["VmLck"]}
 
 
+def restart_run(bus, iface: str, channel: str, tmp: Path, cache: Path) -> dict:
+    """SIGKILL a flying `flightsw run` and start it again at once (systemd ``Restart=always``,
+    ``RestartSec=0``): kill -> first FIN_CMD of the new process, and what it commands first."""
+    args = [sys.executable, "-m", "flightsw", "run", "--can-interface", iface, "--can-channel", channel,
+            "--clock", "gyro", "--log", "", "--set", "realtime.sched_fifo_priority=0"]
+    env = {**os.environ, "FLIGHTSW_DESIGN_CACHE": str(cache)}
+    k = [0]
+
+    def gyro() -> None:  # a live gyro at rest, 100 Hz
+        data = CODEC.encode_gyro_pitch_rate(1e-4 * ((k[0] % 4) - 1.5), k[0] & 0xFF)
+        bus.send(can.Message(arbitration_id=GYRO_PITCH_RATE_ID, data=data, is_extended_id=False))
+        k[0] += 1
+
+    def fly_until(pred, limit_s: float) -> list:
+        """Play the gyro; collect FIN_CMDs (time, fins) until pred(list) or the limit."""
+        got: list = []
+        t0 = time.perf_counter()
+        nxt = t0
+        while time.perf_counter() - t0 < limit_s and not pred(got):
+            if time.perf_counter() >= nxt:
+                gyro()
+                nxt += 0.01
+            msg = bus.recv(max(0.0, nxt - time.perf_counter()))
+            if msg is not None and msg.arbitration_id == FIN_CMD_ID:
+                got.append((time.perf_counter(), CODEC.decode_fin_frame(msg.data).fins_rad))
+        return got
+
+    first = subprocess.Popen(args, cwd=tmp, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL, env=env)
+    # flying: commands that are not neutral (the reference schedule's step, auto-arm)
+    fly_until(lambda got: len(got) > 300, 30.0)
+    first.kill()
+    t_kill = time.perf_counter()
+    first.wait()
+    second = subprocess.Popen(args, cwd=tmp, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL, env=env)
+    try:
+        got = fly_until(lambda got: any(any(f != 0.0 for f in fins) for _, fins in got), 30.0)
+    finally:
+        second.terminate()
+        second.wait(30)
+    if not got:
+        raise RuntimeError("no FIN_CMD after the restart")
+    neutral = 0
+    for _, fins in got:
+        if any(f != 0.0 for f in fins):
+            break
+        neutral += 1
+    return {"kill_to_first_fin_s": got[0][0] - t_kill, "neutral_commands_first": neutral,
+            "kill_to_control_s": got[neutral][0] - t_kill if neutral < len(got) else float("nan")}
+
+
 def _p(values: list[float], q: float) -> float:
     vals = sorted(v for v in values if v == v)
     if not vals:
@@ -158,6 +216,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=5, help="runs per configuration (default 5)")
     ap.add_argument("--ground", action="store_true", help="with a ground link (UDP to loopback): its process too")
+    ap.add_argument("--restart", action="store_true",
+                    help="also: SIGKILL a flying process and restart it at once, as systemd would")
     args = ap.parse_args()
     if not vcan_available() and os.environ.get("DMPFC_PRIVATE_NETNS") != "1":
         from hil.netns import reexec_in_private_netns
@@ -181,6 +241,7 @@ def main() -> int:
             # a first boot: an empty cache, so the design comes from a designer process
             rows["no cached design"].append(one_run(bus, iface, channel, port, True, args.ground, tmp,
                                                     tmp / f"empty-{i}"))
+        restarts = [restart_run(bus, iface, channel, tmp, warm) for _ in range(args.runs)] if args.restart else []
     bus.shutdown()
     ref_t = {k: statistics.median(t for t, _ in v) for k, v in refs.items()}
     ref_m = {k: statistics.median(m for _, m in v) for k, v in refs.items()}
@@ -207,6 +268,15 @@ def main() -> int:
             med = statistics.median(vals)
             print(f"{name + ': ' + label:42s}{med:9.3f}{_p(vals, 90):9.3f}{max(vals):9.3f}"
                   f"{med / r_pass:9.2f}{med / r_np:9.2f}")
+    if restarts:
+        print("restart after SIGKILL (lock_memory on, cached design; the gyro plays on):")
+        for label, key in (("kill->first FIN_CMD, s", "kill_to_first_fin_s"),
+                           ("kill->first non-neutral FIN_CMD, s", "kill_to_control_s"),
+                           ("neutral FIN_CMDs before control", "neutral_commands_first")):
+            vals = [float(r[key]) for r in restarts]
+            med = statistics.median(vals)
+            print(f"{'  ' + label:42s}{med:9.3f}{_p(vals, 90):9.3f}{max(vals):9.3f}"
+                  + (f"{med / t_pass:9.2f}{med / t_np:9.2f}" if key != "neutral_commands_first" else ""))
     return 0
 
 
