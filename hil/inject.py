@@ -50,7 +50,7 @@ KINDS = ("babble", "masquerade", "replay", "error_frames")
 CONTROLLER_STATES = ("warning", "passive", "bus_off")
 #: Largest advance of the gyro's counter taken as genuine (frames the injector missed).
 GENUINE_AHEAD_MAX = 128
-#: Wall time without a genuine gyro frame after which the run is over.
+#: Wall time without any frame of the gyro after which the run is over.
 GYRO_GONE_S = 2.0
 PACINGS = ("wall", "samples")
 
@@ -241,8 +241,12 @@ class Injector:
                 wait = min(wait, max(0.0, self._replays[0][0] - now))
             msg = self.bus.recv(timeout=wait)
             advance = self._genuine_advance(msg) if msg is not None else 0
-            if advance:
+            if msg is not None and msg.arbitration_id == self._gyro_id:
+                # Alive, even when its counter stands still: a lockstep simulator repeats
+                # sample 0 until the flight software is up (its first boot may design for
+                # seconds). This node's own frames never come back (no echo on the bus).
                 last_gyro = time.monotonic()
+            if advance:
                 self.gyro_samples += advance
                 self.report.gyro_frames_seen += 1
                 if self._active():

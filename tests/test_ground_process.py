@@ -258,6 +258,10 @@ def test_ground_link_process_ends_with_the_flight_software(tmp_path):
         assert len(children) == 1
         child = children[0]
         assert "flightsw.ground.process" in open(f"/proc/{child}/cmdline").read()
+        # Lean like the flight process: pymavlink, never numpy or the design stack (their
+        # compiled parts would be mapped; python-control itself needs scipy's).
+        mapped = open(f"/proc/{child}/maps").read()
+        assert "/numpy/" not in mapped and "/scipy/" not in mapped and "/matplotlib/" not in mapped
         proc.kill()  # no clean shutdown: the socket pair's end of file stops the child
         proc.wait()
         deadline = time.monotonic() + 5
