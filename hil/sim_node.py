@@ -563,8 +563,15 @@ class SimNode:
             self.progress(t_s, self.options.duration_s)
 
     # -- lockstep ------------------------------------------------------------------------------
-    def _wait_answer(self, seq: int, timeout_s: float):
-        """FIN_CMD with ``seq`` within ``timeout_s``.
+    def _wait_answer(self, seq: int, timeout_s: float, hold_seq: int | None = None):
+        """FIN_CMD with ``seq`` (or a hold: ``hold_seq``) within ``timeout_s``.
+
+        A flight software that withholds the sample (a cycle with a rejected
+        frame: the stream rules) answers with the seq of the last sample it
+        used, which is the last answer applied here (``hold_seq``, given when
+        the previous sample was answered): that is its answer to this cycle, a
+        hold, and no other will come. Without this rule every withheld cycle
+        would cost the whole timeout.
 
         Returns (FinFrame, rx_ns, late) or (None, 0, late); ``late`` counts
         answers to earlier samples that came in meanwhile (not applied).
@@ -576,7 +583,7 @@ class SimNode:
             remaining = deadline - time.monotonic()
             value, rx_ns = frames.receive(remaining if remaining > 0.0 else 0.0)
             if value is not None:
-                if value.seq == seq:
+                if value.seq == seq or (hold_seq is not None and value.seq == hold_seq):
                     return value, rx_ns, late
                 late += 1  # an answer to an earlier sample, after we gave up on it
                 continue
@@ -632,7 +639,8 @@ class SimNode:
                 rate, sent, sent_ns, answer_seq = self._send_sample(k, t_s)
                 answer, rx_ns, late = (None, 0, 0)
                 if answer_seq is not None:
-                    answer, rx_ns, late = self._wait_answer(answer_seq, opts.fin_cmd_timeout_s)
+                    hold = self._last_applied_seq if self._misses_in_row == 0 else None
+                    answer, rx_ns, late = self._wait_answer(answer_seq, opts.fin_cmd_timeout_s, hold)
             c.late_answers += late
             if answer is not None:
                 self._apply(answer)
