@@ -65,8 +65,9 @@ _DESIGN_MODULES = ("flightsw.control.design", "flightsw.control.linear_model", "
                    "flightsw.control.gains", "flightsw.control.airframe")
 #: Longest wait for a designer process to import its tools and answer, s.
 STARTUP_TIMEOUT_S = 120.0
-#: Longest wait for one design from a ready designer process, s.
-DESIGN_TIMEOUT_S = 5.0
+#: Longest wait for one design from a ready designer process at a redesign, s: the wait is
+#: the ground-link task's, in the executive's thread (a design takes about a millisecond).
+DESIGN_TIMEOUT_S = 0.2
 
 _code_version: str | None = None
 
@@ -470,7 +471,7 @@ class Designer:
                 raise DesignError(f"designer process not ready within {STARTUP_TIMEOUT_S:g} s")
             raise DesignPending(f"the designer process is still starting "
                                 f"({time.monotonic() - proc.started_s:.1f} s so far): send it again")
-        return proc.design(inputs)
+        return proc.design(inputs, STARTUP_TIMEOUT_S if wait else DESIGN_TIMEOUT_S)
 
     def close(self) -> None:
         """End the designer process, if one runs."""
