@@ -337,6 +337,7 @@ def main(args: argparse.Namespace) -> int:
                    args.sample_time_s, args.value_rad_s, args.delay_s, args.seed, args.controller_state)
     signal.signal(signal.SIGTERM, lambda *_: inj.stop())
     signal.signal(signal.SIGINT, lambda *_: inj.stop())
+    print("ready", flush=True)  # listening: hil run starts the simulator only now
     try:
         report = inj.run(args.timeout_s)
     finally:

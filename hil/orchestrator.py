@@ -42,6 +42,7 @@ import argparse
 import json
 import math
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -69,6 +70,8 @@ SIL_FLIGHT_SETS = ("realtime.sched_fifo_priority=0", "realtime.lock_memory=false
 #: Environment marker of a process re-executed by ``--netns fresh`` (loop guard).
 FRESH_NETNS_ENV = "HIL_RUN_FRESH_NETNS"
 EXIT_PASS, EXIT_FAIL, EXIT_CONFIG, EXIT_RUN = 0, 1, 2, 3
+#: How long ``hil inject`` may take to listen on the bus before the run is given up.
+INJECTOR_START_TIMEOUT_S = 60.0
 
 
 # ---------------------------------------------------------------------------------- the bus
@@ -368,7 +371,10 @@ def run_scenario(scenario: Scenario, bus: BusChoice, out_dir: Path, *, airframe_
     try:
         if scenario.injector is not None:  # first: it keeps simulated time by the gyro's frames
             injector = subprocess.Popen(inject_command(scenario, bus, paths), stdin=subprocess.DEVNULL,
-                                        stdout=subprocess.DEVNULL, stderr=inj_err)
+                                        stdout=subprocess.PIPE, stderr=inj_err)
+            # Its start-up (imports, the DBC) may take longer than a whole lockstep flight:
+            # the simulator starts once it listens, or the fault would be flown without it.
+            _wait_ready(injector, INJECTOR_START_TIMEOUT_S, "hil inject", paths.inject_stderr)
         # The simulator first: in lockstep it repeats sample 0 until the flight software is up.
         sim = subprocess.Popen(sim_command(scenario, bus, paths, airframe_path, progress_fd=write_fd),
                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=sim_err,
@@ -433,6 +439,18 @@ def run_scenario(scenario: Scenario, bus: BusChoice, out_dir: Path, *, airframe_
             "wall_s": time.monotonic() - t_start, "flight_wall_s": t_flight_end - t_start,
             "paths": {k: str(v) for k, v in vars(paths).items()}, "record_bus": record_bus,
             "load": load.facts() if load is not None else None}
+
+
+def _wait_ready(proc: subprocess.Popen, timeout_s: float, name: str, stderr_path: Path) -> None:
+    """Wait for a child's "ready" line on its stdout; OSError (a run that cannot start) if none comes."""
+    assert proc.stdout is not None
+    ready, _, _ = select.select([proc.stdout], [], [], timeout_s)
+    line = proc.stdout.readline() if ready else b""
+    if line.strip() != b"ready":
+        proc.kill()
+        proc.wait()
+        raise OSError(f"{name} did not start within {timeout_s:g} s (see {stderr_path}): "
+                      + _last_line(stderr_path))
 
 
 def _wait(proc: subprocess.Popen, timeout_s: float, name: str, errors: list[str]) -> int | None:
