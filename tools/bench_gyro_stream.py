@@ -24,7 +24,7 @@ import can  # noqa: E402
 
 from flightsw.devices.can_codec import GYRO_PITCH_RATE_ID, icd_codec  # noqa: E402
 from flightsw.devices.can_link import CanDeviceLink  # noqa: E402
-from flightsw.devices.e2e import StreamStateMachine  # noqa: E402
+from flightsw.devices.e2e import StreamStateMachine, StuckCheck  # noqa: E402
 from flightsw.devices.settings import GyroStreamSection  # noqa: E402
 
 
@@ -32,10 +32,13 @@ def _link(channel: str, protect: bool) -> tuple[CanDeviceLink, can.BusABC]:
     link = CanDeviceLink(can.Bus(interface="virtual", channel=channel), max_pitch_rate_rad_s=20.0)
     if protect:
         s = GyroStreamSection()
+        # as the flight software flies it: every rule on, the stuck-value rule too
         link.protect_gyro_stream(s.max_counter_delta, s.max_rate_step_rad_s, s.max_samples_per_cycle,
                                  StreamStateMachine(s.window_size, s.min_ok_init, s.max_error_init,
                                                     s.min_ok_valid, s.max_error_valid, s.min_ok_invalid,
-                                                    s.max_error_invalid))
+                                                    s.max_error_invalid),
+                                 stuck=StuckCheck(s.stuck_samples, s.stuck_min_fin_motion_rad),
+                                 fin_command=lambda: 0.0)
     return link, can.Bus(interface="virtual", channel=channel)
 
 
