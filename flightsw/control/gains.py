@@ -220,12 +220,18 @@ def _vector(where: str, value: Any, n: int | None = None) -> tuple[float, ...]:
     return tuple(_number(f"{where}[{i}]", v) for i, v in enumerate(value))
 
 
-def _dmpfc_from(d: Any, sample_time_s: float) -> DmpfcDesign:
-    if not isinstance(d, Mapping):
-        raise DesignError("design record: dmpfc is not a table")
-    ts = _number("dmpfc.sample_time_s", d.get("sample_time_s"), positive=True)
+def _law_table(name: str, table: Any, sample_time_s: float) -> tuple[Mapping[str, Any], float]:
+    """A law's table of a record and its T_s, which must be the config's."""
+    if not isinstance(table, Mapping):
+        raise DesignError(f"design record: {name} is not a table")
+    ts = _number(f"{name}.sample_time_s", table.get("sample_time_s"), positive=True)
     if abs(ts - sample_time_s) > 1e-12:
         raise DesignError(f"design record: designed for T_s = {ts} s, the config flies {sample_time_s} s")
+    return table, ts
+
+
+def _dmpfc_from(table: Any, sample_time_s: float) -> DmpfcDesign:
+    d, ts = _law_table("dmpfc", table, sample_time_s)
     b_m1 = _vector("dmpfc.b_m1", d.get("b_m1"))
     n = len(b_m1)
     a_raw = d.get("a_m1")
@@ -252,12 +258,8 @@ def _dmpfc_from(d: Any, sample_time_s: float) -> DmpfcDesign:
         basis=d["basis"])
 
 
-def _compensator_from(c: Any, sample_time_s: float) -> CompensatorDesign:
-    if not isinstance(c, Mapping):
-        raise DesignError("design record: compensator is not a table")
-    ts = _number("compensator.sample_time_s", c.get("sample_time_s"), positive=True)
-    if abs(ts - sample_time_s) > 1e-12:
-        raise DesignError(f"design record: designed for T_s = {ts} s, the config flies {sample_time_s} s")
+def _compensator_from(table: Any, sample_time_s: float) -> CompensatorDesign:
+    c, ts = _law_table("compensator", table, sample_time_s)
     b = _vector("compensator.b", c.get("b"), 3)
     a = _vector("compensator.a", c.get("a"), 2)
     return CompensatorDesign(_number("compensator.pitch_gain", c.get("pitch_gain")),
