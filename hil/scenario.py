@@ -66,6 +66,7 @@ from pathlib import Path
 from typing import Any
 
 from flightsw.base.schema import ConfigError, build_section, load_toml, spec
+from flightsw.configs import SCENARIO_DIR as SHIPPED_SCENARIO_DIR
 from hil.load import LoadSection
 
 __all__ = ["Scenario", "SensorSection", "InjectorSection", "GyroFaultSection", "ServoFaultSection",
@@ -73,7 +74,7 @@ __all__ = ["Scenario", "SensorSection", "InjectorSection", "GyroFaultSection", "
            "scenario_from_dict", "first_step", "flatten_overrides", "toml_value",
            "evaluate_acceptance", "SCENARIO_DIR", "DEFAULT_SCHEDULE"]
 
-SCENARIO_DIR = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
+SCENARIO_DIR = SHIPPED_SCENARIO_DIR
 #: The offline study's step (hil study): 0.02 rad at 1 s.
 DEFAULT_SCHEDULE = ((0.0, 0.0), (1.0, 0.02))
 

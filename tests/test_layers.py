@@ -123,4 +123,4 @@ def test_the_layer_test_catches_a_module_outside_the_layers(tmp_path):
     shutil.copytree(FLIGHTSW, copy, ignore=shutil.ignore_patterns("__pycache__"))
     (copy / "stray.py").write_text("import math\n")
     assert layer_violations(copy) == ["stray.py: a module outside every layer; put it in one of "
-                                      "['app', 'base', 'control', 'devices', 'ground', 'timing']"]
+                                      "['app', 'base', 'configs', 'control', 'devices', 'ground', 'timing']"]

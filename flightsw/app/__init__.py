@@ -4,5 +4,5 @@ The one place that knows every other layer: the flight config assembled from
 each layer's sections, the topology, the flight log, ``flightsw run`` and the
 command line.
 
-Allowed imports: flightsw.base, flightsw.control, flightsw.timing, flightsw.devices, flightsw.ground.
+Allowed imports: flightsw.base, flightsw.control, flightsw.timing, flightsw.devices, flightsw.ground, flightsw.configs.
 """

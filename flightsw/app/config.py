@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from flightsw.base.schema import ConfigError, build_section, load_toml, merged, spec
+from flightsw.configs import FLIGHT_TOML
 from flightsw.control.airframe import AirframeConfig, load_airframe
 from flightsw.control.settings import (
     ActuatorMonitorSection,
@@ -28,7 +29,7 @@ from flightsw.ground.settings import MavlinkSection
 from flightsw.timing.settings import ClockSection, RealtimeSection
 
 #: The flight config ``flightsw run`` flies unless ``--config`` names another.
-DEFAULT_FLIGHT_PATH = Path(__file__).resolve().parents[2] / "configs" / "flight.toml"
+DEFAULT_FLIGHT_PATH = FLIGHT_TOML
 
 
 @dataclass(frozen=True)

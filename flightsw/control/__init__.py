@@ -6,5 +6,5 @@ compensator (Eq. 29-30), the control law as a pure step, the mixer, the mode
 machine and the control group's task
 (:class:`~flightsw.control.pitch_loop.PitchLoop`). No I/O and no clock.
 
-Allowed imports: flightsw.base.
+Allowed imports: flightsw.base, flightsw.configs.
 """

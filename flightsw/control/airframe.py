@@ -22,9 +22,10 @@ from typing import Any
 
 from flightsw.base.icd import FIN_CMD_LIMIT_RAD
 from flightsw.base.schema import ConfigError, build_section, load_toml, merged, spec
+from flightsw.configs import AIRFRAME_TOML
 
 #: The airframe config flown unless another is named (the flight config names one).
-DEFAULT_AIRFRAME_PATH = Path(__file__).resolve().parents[2] / "configs" / "airframe.toml"
+DEFAULT_AIRFRAME_PATH = AIRFRAME_TOML
 
 
 @dataclass(frozen=True)

@@ -42,7 +42,7 @@ Modules: ``link`` (the interface and its values), ``transports`` (by name),
 ``can_link`` with ``can_bus``, ``can_codec``, ``can_crc`` and ``can_receiver``
 (CAN), ``mavlink_hil`` (MAVLink HIL), ``settings`` ([bus], [device_link]).
 
-Allowed imports: flightsw.base, flightsw.timing.
+Allowed imports: flightsw.base, flightsw.timing, flightsw.configs.
 """
 
 from flightsw.devices.link import DeviceLink

@@ -32,6 +32,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple, cast
 
+from flightsw.configs import DBC_FILE
 from flightsw.devices.can_crc import CRC_TABLE, CRC_XOROUT, crc_seed
 from flightsw.devices.link import FinFrame, GyroSample, NodeId, NodeState, NodeStatus
 
@@ -58,8 +59,8 @@ __all__ = [
     "decode_node_status",
 ]
 
-#: The machine-readable ICD; configs/ sits next to the flightsw package.
-DBC_PATH = Path(__file__).resolve().parents[2] / "configs" / "pitch_axis.dbc"
+#: The machine-readable ICD, shipped as package data (flightsw.configs).
+DBC_PATH = DBC_FILE
 
 FRAME_LENGTH_BYTES = 8  # icd.md: classic CAN, 8 data bytes
 GYRO_PITCH_RATE_ID = 0x100
