@@ -21,3 +21,17 @@ if [ ! -f "$stamp" ]; then
     rm -f .venv/.installed-*
     touch "$stamp"
 fi
+# A wheelhouse of the dependencies (and the build backend) for this machine, so
+# that the packaging tests build and install an offline bundle (tools/make-bundle
+# --no-index) inside the private network namespace the tests run in.
+wheelhouse=.venv/wheelhouse
+wstamp=$wheelhouse/.complete-$(sha1sum pyproject.toml | cut -c1-12)
+if [ ! -f "$wstamp" ]; then
+    echo "bootstrap: downloading the dependencies' wheels into $wheelhouse" >&2
+    mapfile -t deps < <(.venv/bin/python -c 'import tomllib; print("\n".join(
+        tomllib.load(open("pyproject.toml", "rb"))["project"]["dependencies"]))')
+    rm -rf "$wheelhouse"
+    .venv/bin/python -m pip download --quiet --disable-pip-version-check --only-binary=:all: \
+        --dest "$wheelhouse" "${deps[@]}" "setuptools>=68" wheel
+    touch "$wstamp"
+fi

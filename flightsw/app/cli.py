@@ -1,7 +1,8 @@
 """``flightsw``: the flight software's command line.
 
 Subcommands: ``design`` (print the DMPFC design), ``run`` (fly: the 100 Hz
-executive on the bus; see :mod:`flightsw.app.run`).
+executive on the bus; see :mod:`flightsw.app.run`), ``config init`` (the
+shipped configs written out for editing).
 """
 
 from __future__ import annotations
@@ -58,6 +59,34 @@ def _cmd_design(args: argparse.Namespace) -> int:
     return 0
 
 
+#: What ``flightsw config init`` writes: the configs a flight computer flies with.
+_INIT_FILES = ("flight.toml", "airframe.toml", "pitch_axis.dbc")
+
+
+def _cmd_config_init(args: argparse.Namespace) -> int:
+    """``flightsw config init DIR``: the shipped configs written out for editing."""
+    from pathlib import Path
+
+    from flightsw.configs import CONFIG_DIR
+    target = Path(args.directory)
+    existing = [n for n in _INIT_FILES if (target / n).exists()]
+    if existing and not args.force:
+        print(f"flightsw config init: {target}: {', '.join(existing)} exist(s); not overwritten "
+              "(--force to replace)", file=sys.stderr)
+        return 1
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+        for name in _INIT_FILES:
+            (target / name).write_bytes((CONFIG_DIR / name).read_bytes())
+    except OSError as exc:
+        print(f"flightsw config init: cannot write {target}: {exc.strerror or exc}", file=sys.stderr)
+        return 3
+    flight = (target / "flight.toml").absolute()
+    print(f"wrote {', '.join(_INIT_FILES)} to {target.absolute()}")
+    print(f"next: edit [bus] in {flight} (interface, channel), then: flightsw preflight --config {flight}")
+    return 0
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from flightsw.app.run import run_from_args
     return run_from_args(args)
@@ -93,6 +122,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --write: the design cache (default $FLIGHTSW_DESIGN_CACHE, else "
                         "~/.cache/dmpfc-pitch/designs)")
     p.set_defaults(func=_cmd_design)
+
+    p = sub.add_parser("config", help="the shipped configs: write them out for editing",
+                       description="The configs flightsw and hil fly by default ship inside the package. "
+                                   "`config init DIR` writes flight.toml, airframe.toml and the DBC to DIR; "
+                                   "fly them with `flightsw run --config DIR/flight.toml`.")
+    config_sub = p.add_subparsers(dest="config_command", required=True, metavar="ACTION")
+    q = config_sub.add_parser("init", help="write the shipped flight and airframe configs and the DBC to DIR",
+                              description="Write the shipped flight.toml, airframe.toml and pitch_axis.dbc to "
+                                          "DIR (created), for editing: onboard, /etc/dmpfc-pitch.")
+    q.add_argument("directory", metavar="DIR", help="where to write them (relative to the working directory)")
+    q.add_argument("--force", action="store_true", help="replace files that exist")
+    q.set_defaults(func=_cmd_config_init)
 
     from flightsw.app.run import add_run_arguments
     p = sub.add_parser("run", help="fly: run the 100 Hz pitch loop on the bus",
