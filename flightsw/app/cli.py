@@ -1,7 +1,8 @@
 """``flightsw``: the flight software's command line.
 
 Subcommands: ``design`` (print the DMPFC design), ``run`` (fly: the 100 Hz
-executive on the bus; see :mod:`flightsw.app.run`).
+executive on the bus; see :mod:`flightsw.app.run`), ``preflight`` (go/no-go
+checks of the target; see :mod:`flightsw.app.preflight`).
 """
 
 from __future__ import annotations
@@ -63,8 +64,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return run_from_args(args)
 
 
+def _cmd_preflight(args: argparse.Namespace) -> int:
+    from flightsw.app.preflight import preflight_from_args
+    return preflight_from_args(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The ``flightsw`` argument parser with its ``design`` and ``run`` subcommands.
+    """The ``flightsw`` argument parser with its ``design``, ``run`` and ``preflight`` subcommands.
 
     Returns
     -------
@@ -101,6 +107,16 @@ def build_parser() -> argparse.ArgumentParser:
                                    "simulation), ground link over MAVLink.")
     add_run_arguments(p)
     p.set_defaults(func=_cmd_run)
+
+    from flightsw.app.preflight import add_preflight_arguments
+    p = sub.add_parser("preflight", help="go/no-go checks of the target before a flight",
+                       description="Check the target before a flight: the CAN interface and the nodes "
+                                   "on it, real-time permissions, CPU governor and isolation, "
+                                   "PREEMPT_RT, log space, the config and its design, timing jitter. "
+                                   "Each check is PASS, WARN or FAIL with its fix; the exit status is 0 "
+                                   "only when nothing FAILs.")
+    add_preflight_arguments(p)
+    p.set_defaults(func=_cmd_preflight)
     return parser
 
 
