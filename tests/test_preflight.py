@@ -299,3 +299,11 @@ def test_ip_link_details_parses_the_real_ip_output():
     lo = pf.ip_link_details("lo")
     assert lo is not None and lo["ifname"] == "lo"
     assert pf.ip_link_details("nosuchif0") is None
+
+
+def test_affinity_to_a_cpu_the_machine_lacks_fails(tmp_path):
+    _cpus(tmp_path, None, "1")
+    c = pf.check_isolated_cpus(tmp_path, [7])
+    assert c.status == pf.FAIL and "[7]" in c.detail and "cpu_affinity = [1]" in c.fix
+    jitter = pf.check_jitter(0.2, 0.01, 0.0, 0, [os.cpu_count() or 1])
+    assert jitter.status == pf.FAIL and "cpu_affinity" in jitter.fix

@@ -44,7 +44,8 @@ Checks
 ``cpu.isolated``
     ``<sys>/devices/system/cpu/isolated`` is not empty (else WARN: isolcpus=
     and nohz_full= on the kernel command line) and ``[realtime].cpu_affinity``
-    lies within it (else WARN).
+    lies within it (else WARN); a CPU in it that the machine lacks FAILs
+    (``flightsw run`` would refuse it).
 ``log.space``
     The flight log's directory exists and a file can be created in it (else
     FAIL), with at least `FAIL_FREE_BYTES` (FAIL) and `WARN_FREE_BYTES` (WARN)
@@ -559,6 +560,11 @@ def check_isolated_cpus(sys_root: Path, cpu_affinity: list[int]) -> Check:
         isolated = []
     present = sorted(int(p.name[3:]) for p in cpu_dir.glob("cpu[0-9]*"))
     last = present[-1] if present else 1
+    absent = sorted(set(cpu_affinity) - set(present)) if present else []
+    if absent:
+        # apply_realtime refuses a CPU that does not exist: flightsw run would not start.
+        return Check("cpu.isolated", FAIL, f"[realtime].cpu_affinity names CPU(s) {absent}; this machine has "
+                                           f"{present[0]}..{last}", f"set [realtime].cpu_affinity = [{last}]")
     if not isolated:
         return Check("cpu.isolated", WARN, "no isolated CPUs",
                      f"add isolcpus={last} nohz_full={last} rcu_nocbs={last} to the kernel command line "
@@ -674,7 +680,11 @@ def check_jitter(duration_s: float, period_s: float, spin_s: float, priority: in
     saved_param = os.sched_getparam(0)
     saved_cpus = os.sched_getaffinity(0)
     try:
-        lines = apply_realtime(priority or None, list(cpus) or None, False)
+        try:
+            lines = apply_realtime(priority or None, list(cpus) or None, False)
+        except ValueError as exc:  # a CPU this machine lacks (cpu.isolated says so too)
+            return Check("timing.jitter", FAIL, f"[realtime] cannot be applied: {exc}",
+                         "correct [realtime].cpu_affinity")
         policy = "; ".join(line for line in lines[:2])
 
         def trivial(info: Any) -> None:
