@@ -282,15 +282,27 @@ def test_nodes_heard_and_not_heard(bus_config):
     assert "candump" in next(c.fix for c in checks if c.status == "FAIL")
 
 
-def test_go_on_a_simulation_bus_where_the_nodes_are_heard(bus_config, tmp_path):
-    args = ["--json", "--skip-jitter", "--log-dir", str(tmp_path), "--listen-s", "20",
+def test_go_on_a_simulation_bus_where_the_simulator_is_heard(bus_config, tmp_path):
+    """The real simulator process (``hil sim``, realtime) plays the gyro and the servos."""
+    port = ["--bus-port", str(bus_config.options["port"])] if "port" in bus_config.options else []
+    sim = subprocess.Popen([sys.executable, "-m", "hil", "sim", "--time-mode", "realtime", "--no-wait-for-fcc",
+                            "--duration", "120", "--bus-interface", bus_config.interface,
+                            "--bus-channel", bus_config.channel, *port, "--trace", str(tmp_path / "trace.npz")],
+                           cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                           env={**os.environ, "PYTHONPATH": str(REPO)})
+    args = ["--json", "--skip-jitter", "--log-dir", str(tmp_path), "--listen-s", "60",  # ends once all heard
             "--can-interface", bus_config.interface, "--can-channel", bus_config.channel]
-    if "port" in bus_config.options:
-        args += ["--set", f"bus.udp_port={bus_config.options['port']}"]
-    with _Nodes(bus_config, (0x100, 0x102, 0x702, 0x703)):
+    if port:
+        args += ["--set", f"bus.udp_port={port[1]}"]
+    try:
         out = _preflight(*args)
+    finally:
+        sim.terminate()
+        sim.wait(30)
     assert out.returncode == 0, out.stdout + out.stderr[-2000:]
-    by_name = {c["name"]: c for c in json.loads(out.stdout)["checks"]}
+    doc = json.loads(out.stdout)
+    by_name = {c["name"]: c for c in doc["checks"]}
+    assert doc["go"] is True and by_name["can.interface"]["status"] in ("WARN", "PASS")
     assert all(by_name[f"can.heard.{k}"]["status"] == "PASS"
                for k in ("gyro_pitch_rate", "fin_pos", "node_status.gyro", "node_status.fin_servos"))
 
@@ -307,3 +319,20 @@ def test_affinity_to_a_cpu_the_machine_lacks_fails(tmp_path):
     assert c.status == pf.FAIL and "[7]" in c.detail and "cpu_affinity = [1]" in c.fix
     jitter = pf.check_jitter(0.2, 0.01, 0.0, 0, [os.cpu_count() or 1])
     assert jitter.status == pf.FAIL and "cpu_affinity" in jitter.fix
+
+
+def test_command_reads_the_prepared_trees(tmp_path):
+    sys_root, proc_root = tmp_path / "sys", tmp_path / "proc"
+    make_can(sys_root, state="BUS-OFF")
+    _cpus(sys_root, ["performance", "performance"], "1")
+    (sys_root / "kernel").mkdir()
+    (sys_root / "kernel" / "realtime").write_text("1\n")
+    make_proc(proc_root, cap_eff=0)
+    (proc_root / "version").write_text("Linux version 6.1.0-rt\n")
+    out = _preflight("--json", "--skip-jitter", "--sys-root", str(sys_root), "--proc-root", str(proc_root),
+                     "--log-dir", str(tmp_path), "--set", "realtime.cpu_affinity=[1]")
+    assert out.returncode == 1, out.stderr[-2000:]
+    status = {c["name"]: c["status"] for c in json.loads(out.stdout)["checks"]}
+    assert status["can.interface"] == "FAIL" and status["can.heard.fin_pos"] == "WARN"
+    assert status["rt.sched_fifo"] == status["rt.memlock"] == "WARN"
+    assert status["cpu.governor"] == status["kernel.preempt_rt"] == status["cpu.isolated"] == "PASS"
