@@ -1,7 +1,8 @@
 """``flightsw``: the flight software's command line.
 
 Subcommands: ``design`` (print the DMPFC design), ``run`` (fly: the 100 Hz
-executive on the bus; see :mod:`flightsw.app.run`).
+executive on the bus; see :mod:`flightsw.app.run`), ``log`` (list, summarise,
+export flight logs; see :mod:`flightsw.app.log_cli`).
 """
 
 from __future__ import annotations
@@ -63,8 +64,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return run_from_args(args)
 
 
+def _cmd_log(args: argparse.Namespace) -> int:
+    from flightsw.app.log_cli import log_from_args
+    return log_from_args(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The ``flightsw`` argument parser with its ``design`` and ``run`` subcommands.
+    """The ``flightsw`` argument parser with its ``design``, ``run`` and ``log`` subcommands.
 
     Returns
     -------
@@ -101,6 +107,13 @@ def build_parser() -> argparse.ArgumentParser:
                                    "simulation), ground link over MAVLink.")
     add_run_arguments(p)
     p.set_defaults(func=_cmd_run)
+
+    from flightsw.app.log_cli import add_log_arguments
+    p = sub.add_parser("log", help="list, summarise and export flight logs",
+                       description="The flight logs of a log directory (flightsw run --log-dir, "
+                                   "[log].directory): list them, summarise one, export one as CSV/JSON.")
+    add_log_arguments(p)
+    p.set_defaults(func=_cmd_log)
     return parser
 
 

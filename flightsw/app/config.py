@@ -36,7 +36,21 @@ DEFAULT_FLIGHT_PATH = FLIGHT_TOML
 class LogSection:
     """[log]: where the flight log goes (:mod:`flightsw.app.flight_log`)."""
 
-    path: str = spec(default="", doc='flight log file, relative to the working directory; "" = no log')
+    path: str = spec(default="", doc='flight log file, relative to the working directory; "" = no log '
+                                     '(or one new log per run in `directory`)')
+    directory: str = spec(default="", doc='with path = "": a new log per run here, '
+                                          'flight-YYYYMMDDTHHMMSSZ-PID.log, never overwriting one; '
+                                          'relative to the working directory; "" = none')
+    keep_newest: int = spec(default=50, ge=1, doc="directory mode: at start, the oldest logs are deleted so that "
+                                                  "the directory holds at most this many with the new one")
+    max_total_mb: float = spec(default=1024.0, ge=0.0, doc="directory mode: at start, the oldest logs are "
+                                                           "deleted until the old ones total at most this, "
+                                                           "MB (1e6 B); 0 = no limit")
+    min_free_mb: float = spec(default=100.0, ge=0.0, doc="logging stops (the flight goes on) when the log's file "
+                                                         "system has less free, MB, checked once a second; "
+                                                         "0 = never")
+    max_file_mb: float = spec(default=0.0, ge=0.0, doc="logging stops (the flight goes on) before this run's log "
+                                                       "passes this size, MB; 0 = no cap")
 
 
 @dataclass(frozen=True)

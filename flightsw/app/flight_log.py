@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import os
 import struct
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -74,49 +74,147 @@ class FlightLogWriter:
     The header (magic, then one JSON line with the fields, the struct
     format, the record size, each field's unit and ``meta``) is written at once.
 
+    Logging can stop before the flight does (:meth:`stop`): when the file
+    would pass ``max_bytes``, when a write fails (ENOSPC, EIO) or when
+    :meth:`check_space` finds the file system short of ``min_free_bytes``.
+    The file then ends on the last whole record and is closed; later
+    :meth:`write` calls do nothing, and ``on_stop`` is told the reason once.
+
     Parameters
     ----------
     path : str or Path
-        The file; created, or truncated if it exists.
+        The file; created, or truncated if it exists (unless ``exclusive``).
     meta : mapping, optional
         What the run was (config, law, clock, ...), stored in the header.
+    exclusive : bool, optional
+        Refuse an existing file (``O_EXCL``: ``FileExistsError``) instead of truncating it.
+    max_bytes : int, optional
+        The file's size cap, header included; 0 = none.
+    min_free_bytes : int, optional
+        :meth:`check_space` stops logging below this much space free for
+        unprivileged users in the file's file system; 0 = never.
 
     Attributes
     ----------
     records : int
         Records written so far.
+    stopped : str or None
+        Why logging stopped before the end of the run; None while it goes on
+        (and after a normal :meth:`close`).
+    on_stop : callable or None
+        Called with the reason when logging stops early (the topology tells it
+        to the ground station).
     """
 
-    def __init__(self, path: str | Path, meta: Mapping[str, Any] | None = None) -> None:
+    def __init__(self, path: str | Path, meta: Mapping[str, Any] | None = None, *,
+                 exclusive: bool = False, max_bytes: int = 0, min_free_bytes: int = 0) -> None:
         self.path = Path(path)
-        self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        flags = os.O_WRONLY | os.O_CREAT | (os.O_EXCL if exclusive else os.O_TRUNC)
+        self._fd = os.open(self.path, flags, 0o644)
         header = {"fields": list(FIELD_NAMES), "struct": STRUCT_FORMAT,
                   "record_size": RECORD.size,
                   "units": {n: u for n, _, u in FIELDS}, "meta": dict(meta or {})}
-        os.write(self._fd, MAGIC + json.dumps(header).encode() + b"\n")
+        first = MAGIC + json.dumps(header).encode() + b"\n"
+        try:
+            os.write(self._fd, first)
+        except OSError:
+            os.close(self._fd)
+            raise
         self._buf = bytearray(RECORD.size)
         self._pack_into = RECORD.pack_into
         self._write = os.write
         self.records = 0
+        self.stopped: str | None = None
+        self.on_stop: Callable[[str], None] | None = None
+        self.min_free_bytes = int(min_free_bytes)
+        self._size = len(first)
+        self._max_bytes = int(max_bytes)
+        # The size after which one more record would pass the cap: one comparison per cycle.
+        self._last_start = (int(max_bytes) - RECORD.size) if max_bytes else 1 << 62
 
     def write(self, *values) -> None:
         """Append one record: pack it and hand it to the kernel in one ``os.write``.
+
+        Does nothing once logging has stopped; stops it (see the class) when
+        this record would pass the size cap or its write fails.
 
         Parameters
         ----------
         *values : int or float
             One value per field of :data:`FIELDS`, in that order.
         """
+        if self._size > self._last_start:
+            if self.stopped is None:
+                self.stop(f"log file size cap reached ({self._max_bytes / 1e6:g} MB, "
+                          f"{self.records} records)")
+            return
         self._pack_into(self._buf, 0, *values)
-        self._write(self._fd, self._buf)
+        try:
+            n = self._write(self._fd, self._buf)
+        except OSError as exc:
+            self.stop(f"write error: {exc.strerror or exc} (errno {exc.errno})")
+            return
+        if n != RECORD.size:  # a short write: the device is full
+            self.stop(f"short write ({n} of {RECORD.size} B): device full")
+            return
+        self._size += n
         self.records += 1
+
+    def check_space(self) -> str | None:
+        """Stop logging if the file system has less than ``min_free_bytes`` free; one ``fstatvfs``.
+
+        Meant for the 1 Hz health group, not for every cycle.
+
+        Returns
+        -------
+        str or None
+            Why logging is stopped (now or before), None while it goes on.
+        """
+        if self.stopped is None and self.min_free_bytes and self._fd >= 0:
+            try:
+                st = os.fstatvfs(self._fd)
+            except OSError as exc:
+                self.stop(f"cannot check free space: {exc.strerror or exc}")
+                return self.stopped
+            free = st.f_bavail * st.f_frsize
+            if free < self.min_free_bytes:
+                self.stop(f"disk space low ({free / 1e6:.0f} MB free < {self.min_free_bytes / 1e6:g} MB)")
+        return self.stopped
+
+    def stop(self, reason: str) -> None:
+        """Stop logging for the rest of the run: cut any partial record, close the file, tell ``on_stop``.
+
+        Parameters
+        ----------
+        reason : str
+            Why, as the log, the ground station and the summary say it.
+        """
+        if self.stopped is not None:
+            return
+        self.stopped = reason
+        self._last_start = -1  # every later write() returns at its first comparison
+        if self._fd >= 0:
+            try:  # a short write may have left part of a record: the file ends on a whole one
+                os.ftruncate(self._fd, self._size)
+            except OSError:
+                pass
+            self._close_fd()
+        if self.on_stop is not None:
+            self.on_stop(reason)
+
+    def _close_fd(self) -> None:
+        fd, self._fd = self._fd, -1
+        try:
+            os.fsync(fd)
+        except OSError:
+            pass  # EIO/ENOSPC at the flush: the data the kernel has stays; close anyway
+        finally:
+            os.close(fd)
 
     def close(self) -> None:
         """Flush the log to the device (``fsync``) and close it; a second call does nothing."""
         if self._fd >= 0:
-            os.fsync(self._fd)
-            os.close(self._fd)
-            self._fd = -1
+            self._close_fd()
 
 
 def read_flight_log(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:

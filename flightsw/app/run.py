@@ -43,7 +43,12 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help="wall: 100 Hz CLOCK_MONOTONIC deadlines; gyro: each gyro sample releases the cycle")
     p.add_argument("--duration", type=float, metavar="S",
                    help="stop cleanly after S seconds (default: until SIGINT/SIGTERM)")
-    p.add_argument("--log", metavar="PATH", help="flight log path (overrides [log].path; '' = none)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--log", metavar="PATH", help="flight log path (overrides [log].path; '' = none)")
+    where.add_argument("--log-dir", metavar="DIR",
+                       help="write a new flight log in DIR, flight-<UTC time>-<pid>.log, never overwriting "
+                            "one, old ones pruned by [log].keep_newest/max_total_mb (overrides [log].directory "
+                            "and [log].path; '' = none)")
     p.add_argument("--mavlink", metavar="URL",
                    help="ground link: udpout:127.0.0.1:14550, /dev/ttyUSB0, ... ('' = none); it runs "
                         "in its own process unless --set mavlink.process=\"inline\"")
@@ -129,7 +134,7 @@ def run_from_args(args: argparse.Namespace) -> int:
         cfg = load_flight(args.config, overrides, airframe_overrides)
         if args.duration is not None and not args.duration > 0:
             raise ConfigError(f"--duration must be > 0 s, got {args.duration}")
-        fs = build_flight_software(cfg, log_path=args.log, ground_url=args.mavlink)
+        fs = build_flight_software(cfg, log_path=args.log, log_dir=args.log_dir, ground_url=args.mavlink)
     except FlightSwError as exc:  # its class says which exit status (flightsw.base.errors)
         print(f"flightsw run: {exc.label}: {exc}", file=sys.stderr)
         return exc.exit_status
@@ -141,6 +146,8 @@ def run_from_args(args: argparse.Namespace) -> int:
     fs.realtime_report = apply_realtime(rt.sched_fifo_priority or None,
                                         list(rt.cpu_affinity) or None, rt.lock_memory)
     _log.info("started: %s", describe(fs))
+    if fs.flight_log is not None:
+        _log.info("flight log: %s", fs.flight_log.path)
 
     def on_signal(signum, frame):  # only sets a flag: safe in a handler
         fs.executive.request_stop()
@@ -160,6 +167,10 @@ def run_from_args(args: argparse.Namespace) -> int:
     print("device link rx/tx counters: " + json.dumps(summary["can"]), file=sys.stderr)
     print(f"cycles {summary['cycles']}, final mode {summary['mode']}, "
           f"log records {summary['log_records']}", file=sys.stderr)
+    if summary["log"] is not None:
+        stopped = summary["log"]["stopped"]
+        print(f"flight log {summary['log']['path']}: "
+              + (f"stopped early: {stopped}" if stopped else "complete"), file=sys.stderr)
     if args.summary_json:
         with open(args.summary_json, "w") as fh:
             json.dump(summary, fh, indent=1, default=str)

@@ -21,6 +21,7 @@ from typing import Any
 from flightsw.app.config import FlightConfig
 from flightsw.app.designer import DesignCache, Designer, default_cache_dir
 from flightsw.app.flight_log import FlightLogWriter
+from flightsw.app.log_store import open_new_log
 from flightsw.base.events import Severity, Throttle
 from flightsw.control.actuator_monitor import ActuatorMonitor, ActuatorMonitorTask
 from flightsw.control.modes import Mode, ModeRules
@@ -197,6 +198,8 @@ class FlightSoftware:
         What the real-time settings achieved (``flightsw run`` fills it in).
     designer : Designer or None
         Where its designs came from, and its designer process (closed with it).
+    logs_removed : list of str
+        The old logs the log directory's retention deleted at start.
     """
 
     config: FlightConfig
@@ -208,6 +211,7 @@ class FlightSoftware:
     realtime_report: list[str] = field(default_factory=list)
     actuator_monitor: ActuatorMonitorTask | None = None
     designer: Designer | None = None
+    logs_removed: list[str] = field(default_factory=list)
 
     def close(self) -> None:
         """Shutdown: neutral fins, then the flight log, the ground link and the device link closed."""
@@ -231,7 +235,9 @@ class FlightSoftware:
             ``cycles``, final ``mode``, the device link's counters (``can``),
             the bus's health (``bus_health``, CAN only: status, worst, changes),
             the executive's statistics, the ground link's counters, the
-            flight-log record count, the actuator monitor's reports, where the
+            flight-log record count (``log_records``) and the log's ``path``,
+            ``records``, why it ``stopped`` early (None: it did not) and the old logs
+            ``removed`` at start (``log``), the actuator monitor's reports, where the
             designs came from (``design_sources``) and which of the heavy
             packages this process has loaded (``heavy_modules``: none of them,
             in a lean flight process).
@@ -242,6 +248,9 @@ class FlightSoftware:
                 "executive": self.executive.stats(),
                 "ground_link": self.ground_link.counters() if self.ground_link is not None else {},
                 "log_records": self.flight_log.records if self.flight_log else 0,
+                "log": ({"path": str(self.flight_log.path), "records": self.flight_log.records,
+                         "stopped": self.flight_log.stopped, "removed": list(self.logs_removed)}
+                        if self.flight_log is not None else None),
                 "actuator_monitor": self.actuator_monitor.summary() if self.actuator_monitor else None,
                 "design_sources": dict(self.designer.sources) if self.designer is not None else {},
                 "heavy_modules": heavy_modules_loaded()}
@@ -295,7 +304,32 @@ def _bus_health(link: Any, s: BusHealthSection, period_s: float) -> BusHealth:
                      degraded_load_ratio=s.degraded_load_ratio, fault_load_ratio=s.fault_load_ratio)
 
 
-def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
+def _open_flight_log(cfg: FlightConfig, path: str, directory: str,
+                     meta: dict[str, Any]) -> tuple[FlightLogWriter | None, list[str]]:
+    """This run's flight log: the file ``path``, else a new one in ``directory``, else none.
+
+    Returns the writer and the names of the old logs retention deleted.
+    """
+    s = cfg.log
+    max_bytes, min_free_bytes = int(s.max_file_mb * 1e6), int(s.min_free_mb * 1e6)
+    if path:
+        return FlightLogWriter(path, meta, max_bytes=max_bytes, min_free_bytes=min_free_bytes), []
+    if directory:
+        writer, removed = open_new_log(directory, meta, keep_newest=s.keep_newest,
+                                       max_total_bytes=int(s.max_total_mb * 1e6), max_bytes=max_bytes,
+                                       min_free_bytes=min_free_bytes)
+        return writer, [p.name for p in removed]
+    return None, []
+
+
+def _check_log_space(flight_log: FlightLogWriter):
+    """The health group's task: the flight log's free-space check, once a second."""
+    def check_log_space(info) -> None:
+        flight_log.check_space()
+    return check_log_space
+
+
+def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None, log_dir: str | None = None,
                           ground_url: str | None = None, designer: Designer | None = None) -> FlightSoftware:
     """Wire the components for ``cfg``; nothing runs until ``executive.run``.
 
@@ -310,6 +344,9 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
         The validated flight config.
     log_path : str, optional
         Overrides ``[log].path`` (``""``: no log).
+    log_dir : str, optional
+        Overrides ``[log].directory``, and ``[log].path`` with ``""`` unless
+        ``log_path`` is given too (``""``: no log).
     ground_url : str, optional
         Overrides ``[mavlink].ground_url`` (``""``: no ground link).
     designer : Designer, optional
@@ -325,7 +362,8 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
     ------
     FlightSwError
         A design that cannot be realised, a bus or ground link that cannot be
-        opened (the class says which; :mod:`flightsw.base.errors`).
+        opened, a log directory that cannot be created or written (the class
+        says which; :mod:`flightsw.base.errors`).
     ValueError
         A driver refused its arguments (an unknown CAN interface, a malformed channel).
     OSError
@@ -343,13 +381,18 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
         sample_time_s=af.timing.sample_time_s, lockstep=cfg.clock.source == "gyro")
 
     path = cfg.log.path if log_path is None else log_path
-    flight_log = None
-    if path:
-        flight_log = FlightLogWriter(path, meta={
-            "config": cfg.source, "law": cfg.control.law, "clock": cfg.clock.source,
-            "bus": _link_name(cfg), "sample_time_s": af.timing.sample_time_s,
-            "fin_limit_rad": cfg.control.fin_limit_rad, "tuning": af.tuning_name,
-            "started_unix_s": time.time()})
+    if log_dir is not None and log_path is None:
+        path = ""  # --log-dir: a new log in the directory, not the config's file
+    try:
+        flight_log, logs_removed = _open_flight_log(
+            cfg, path, cfg.log.directory if log_dir is None else log_dir, meta={
+                "config": cfg.source, "law": cfg.control.law, "clock": cfg.clock.source,
+                "bus": _link_name(cfg), "sample_time_s": af.timing.sample_time_s,
+                "fin_limit_rad": cfg.control.fin_limit_rad, "tuning": af.tuning_name,
+                "started_unix_s": time.time()})
+    except BaseException:
+        link.close()  # the bus is open already: release it before the error goes up
+        raise
 
     period_s = af.timing.sample_time_s
     clock = CLOCK_SOURCES[cfg.clock.source](cfg.clock, period_s, link.wait_for_sample)
@@ -365,6 +408,11 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
     if hasattr(link, "bus_observation"):
         link.bus_health = _bus_health(link, cfg.bus_health, period_s)
     health = HealthMonitor(loop, link, time.monotonic_ns(), period_s)
+    if flight_log is not None:
+        # Logging may stop before the flight (disk full, size cap): told once, as every other event.
+        flight_log.on_stop = lambda reason: loop.report(Severity.WARNING,
+                                                        f"flight log stopped: {reason}; flying on")
+        flight_log.check_space()  # a disk already too full stops logging at start
     base_hz = round(1.0 / period_s)
 
     ground = None
@@ -381,7 +429,9 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
         control_tasks.append(actuators)
         health.actuators = actuators
     groups = [RateGroup("control", 1, control_tasks)]
-    health_tasks = [health]
+    health_tasks: list = [health]
+    if flight_log is not None and flight_log.min_free_bytes:
+        health_tasks.append(_check_log_space(flight_log))
     access = None
     if url:
         try:
@@ -408,7 +458,7 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
     if access is not None:
         access.executive = executive
     return FlightSoftware(cfg, link, loop, executive, flight_log, ground, actuator_monitor=actuators,
-                          designer=designer)
+                          designer=designer, logs_removed=logs_removed)
 
 
 def _ground_link(cfg: FlightConfig, url: str, loop: PitchLoop, designer: Designer):
