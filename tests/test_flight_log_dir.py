@@ -339,3 +339,66 @@ def test_log_list_default_dir_is_the_configs(tmp_path):
     assert out.returncode == 0, out.stderr
     assert "mylogs ([log].directory of" in out.stdout and w.path.name in out.stdout
     assert "2026-12-15T14:03:12Z" in out.stdout
+
+
+# ---------------------------------------------------------------- a real small file system
+
+
+_IN_TMPFS = r"""
+mnt=$1; size=$2; out=$3; shift 3
+mount -t tmpfs -o size="$size" tmpfs "$mnt" || exit 97
+"$@"; rc=$?
+cp -a "$mnt/logs" "$out/" || exit 98
+exit $rc
+"""
+
+
+def _flightsw_on_tmpfs(tmp_path, size, *extra, channel):
+    """`flightsw run --log-dir` on a tmpfs of ``size`` in a private mount namespace (gone with it):
+    the log is copied out before. Skipped where mounting is not permitted."""
+    mnt = tmp_path / "mnt"
+    mnt.mkdir()
+    summary = tmp_path / "s.json"
+    cmd = ["unshare", "-m", "--propagation", "private", "sh", "-c", _IN_TMPFS, "sh", str(mnt), size,
+           str(tmp_path), sys.executable, "-m", "flightsw", "run", "--can-interface", "virtual",
+           "--can-channel", f"{channel}{os.getpid()}", "--clock", "wall", "--duration", str(DURATION_S),
+           "--summary-json", str(summary), "--set", "realtime.lock_memory=false",
+           "--log-dir", str(mnt / "logs"), *extra]
+    try:
+        out = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
+    except FileNotFoundError:
+        pytest.skip("no unshare here")
+    if out.returncode == 97 or "unshare failed" in out.stderr:
+        pytest.skip(f"cannot mount a tmpfs here: {out.stderr.strip()[-300:]}")
+    assert out.returncode != 98, out.stderr
+    summary_doc = json.loads(summary.read_text()) if summary.exists() else None
+    logs = sorted((tmp_path / "logs").iterdir()) if (tmp_path / "logs").is_dir() else []
+    return out, summary_doc, logs
+
+
+def test_a_full_file_system_mid_flight_stops_logging_flight_goes_on(tmp_path):
+    """A 16 kB tmpfs holds about 95 records of a 200-cycle flight: the kernel's ENOSPC (or a
+    short write first), no free-space threshold (min_free_mb = 0) to see it coming."""
+    out, summary, logs = _flightsw_on_tmpfs(tmp_path, "16k", "--set", "log.min_free_mb=0", channel="enospc")
+    _flew_to_the_end(out, summary)
+    stopped = summary["log"]["stopped"]
+    assert stopped.startswith("short write") or "No space left on device" in stopped, stopped
+    assert len(logs) == 1
+    header, cols = read_flight_log(logs[0])
+    records = summary["log"]["records"]
+    assert header["torn_bytes"] == 0 and cols["cycle"].tolist() == list(range(records))
+    assert 0 < records < summary["cycles"]
+    assert "WARNING flight log stopped:" in out.stderr
+
+
+def test_free_space_falling_in_flight_is_seen_by_the_1_hz_check(tmp_path):
+    """128 kB tmpfs, stop below 110 kB free: fine at the first check (cycle 50, <= 3 pages used),
+    below it by the second (cycle 150, >= 5 pages): logging stops there, the flight goes on."""
+    out, summary, logs = _flightsw_on_tmpfs(tmp_path, "128k", "--set", "log.min_free_mb=0.11", channel="low")
+    _flew_to_the_end(out, summary)
+    assert summary["log"]["stopped"].startswith("disk space low (")
+    records = summary["log"]["records"]
+    assert 51 < records < summary["cycles"]  # not at start, not at the first check: a later one
+    header, cols = read_flight_log(logs[0])
+    assert header["torn_bytes"] == 0 and cols["cycle"].tolist() == list(range(records))
+    assert "WARNING flight log stopped: disk space low" in out.stderr

@@ -178,7 +178,7 @@ class FlightLogWriter:
                 return self.stopped
             free = st.f_bavail * st.f_frsize
             if free < self.min_free_bytes:
-                self.stop(f"disk space low ({free / 1e6:.0f} MB free < {self.min_free_bytes / 1e6:g} MB)")
+                self.stop(f"disk space low ({free / 1e6:.3g} MB free < {self.min_free_bytes / 1e6:g} MB)")
         return self.stopped
 
     def stop(self, reason: str) -> None:
