@@ -176,11 +176,10 @@ print("records", w.records)
 def test_a_write_error_mid_flight_stops_logging_without_a_partial_record(tmp_path):
     """The kernel refuses the file past RLIMIT_FSIZE: first a short write, then EFBIG."""
     path = tmp_path / "f.log"
-    header_size = 1500  # measured below: the limit falls inside a record
     probe = FlightLogWriter(tmp_path / "probe.log")
     probe.close()
     header_size = _header_size(tmp_path / "probe.log")
-    limit = header_size + 40 * RECORD.size + RECORD.size // 2
+    limit = header_size + 40 * RECORD.size + RECORD.size // 2  # inside the 41st record
     out = subprocess.run([sys.executable, "-c", _FSIZE_CHILD, str(path), str(limit)], cwd=REPO,
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
