@@ -3,7 +3,8 @@
 Subcommands: ``design`` (print the DMPFC design), ``run`` (fly: the 100 Hz
 executive on the bus; see :mod:`flightsw.app.run`), ``config init`` (the
 shipped configs written out for editing), ``preflight`` (go/no-go checks of
-the target; see :mod:`flightsw.app.preflight`).
+the target; see :mod:`flightsw.app.preflight`), ``log`` (list, summarise,
+export flight logs; see :mod:`flightsw.app.log_cli`).
 """
 
 from __future__ import annotations
@@ -98,8 +99,13 @@ def _cmd_preflight(args: argparse.Namespace) -> int:
     return preflight_from_args(args)
 
 
+def _cmd_log(args: argparse.Namespace) -> int:
+    from flightsw.app.log_cli import log_from_args
+    return log_from_args(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The ``flightsw`` argument parser with its ``design``, ``run`` and ``preflight`` subcommands.
+    """The ``flightsw`` argument parser with its subcommands (design, run, config, preflight, log).
 
     Returns
     -------
@@ -158,6 +164,13 @@ def build_parser() -> argparse.ArgumentParser:
                                    "only when nothing FAILs.")
     add_preflight_arguments(p)
     p.set_defaults(func=_cmd_preflight)
+
+    from flightsw.app.log_cli import add_log_arguments
+    p = sub.add_parser("log", help="list, summarise and export flight logs",
+                       description="The flight logs of a log directory (flightsw run --log-dir, "
+                                   "[log].directory): list them, summarise one, export one as CSV/JSON.")
+    add_log_arguments(p)
+    p.set_defaults(func=_cmd_log)
     return parser
 
 
