@@ -375,6 +375,9 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None, log
     # Boot waits for its design (from the cache, else a designer process): control never
     # closes without one, and the design tools never load in this process.
     design = designer.design(af, cfg.control.law, wait=True)
+    # A designer process that made the boot design holds the design stack (~150 MB): end it. A
+    # redesign in flight starts a new one (the request is refused as pending until it is up).
+    designer.close()
     controller = design.controller
     link = TRANSPORTS[cfg.device_link.transport].open(  # pymavlink, python-can only when chosen
         cfg.bus, cfg.device_link, fin_limit_rad=cfg.control.fin_limit_rad,
