@@ -102,3 +102,17 @@ def test_design_with_an_unknown_tuning_exits_2():
     out = _flightsw("design", "--tuning", "nosuch")
     assert out.returncode == EXIT_BAD_INPUT, out.stderr
     assert "flightsw design: " in out.stderr and "has no tuning 'nosuch'" in out.stderr
+
+
+@pytest.mark.parametrize("make, text", [
+    (lambda d: d, "is a directory"),
+    (lambda d: (d / "bin.toml").write_bytes(b"schema = \xd0\xff\n") and d / "bin.toml", "not valid TOML"),
+    (lambda d: d / "absent.toml", "no such config file"),
+], ids=["directory", "binary", "missing"])
+def test_run_with_a_config_it_cannot_read_says_so_in_one_line_and_exits_2(tmp_path, make, text):
+    path = make(tmp_path)
+    out = subprocess.run([sys.executable, "-m", "flightsw", "run", "--config", str(path), "--duration", "0.1"],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and text in lines[0] and str(path) in lines[0], out.stderr
