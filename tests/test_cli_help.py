@@ -10,6 +10,7 @@ REPO = Path(__file__).resolve().parent.parent
 COMMANDS = [
     ["-m", "hil"], ["-m", "hil", "study"], ["-m", "hil", "sim"], ["-m", "hil", "run"],
     ["-m", "flightsw"], ["-m", "flightsw", "design"], ["-m", "flightsw", "run"],
+    ["-m", "flightsw", "service"],
     ["tools/monitor.py"], ["tools/plot_flightlog.py"], ["tools/bench_control.py"], ["tools/bench_sim.py"],
     ["tools/bench_can.py"], ["tools/bench_executive.py"], ["tools/bench_flightsw.py"], ["tools/bench_sil.py"],
     ["tools/bench_ground_link.py"], ["tools/bench_gyro_stream.py"], ["-m", "hil", "inject"], ["-m", "hil", "faults"],

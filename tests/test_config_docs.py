@@ -9,11 +9,11 @@ import dataclasses
 
 import pytest
 
-from flightsw.app.config import LogSection
+from flightsw.app.config import DebugSection, LogSection
 from flightsw.control import airframe
 from flightsw.control.settings import ActuatorMonitorSection, ControlSection, ModesSection, ReferenceSection
 
-SECTIONS = (ControlSection, ModesSection, ReferenceSection, ActuatorMonitorSection, LogSection,
+SECTIONS = (ControlSection, ModesSection, ReferenceSection, ActuatorMonitorSection, LogSection, DebugSection,
             airframe.Environment, airframe.Airframe,
             airframe.Actuator, airframe.Gyro, airframe.Timing, airframe.DmpfcTuning, airframe.Compensator,
             airframe.Dispersion, airframe.Simulation)

@@ -1,7 +1,8 @@
 """``flightsw``: the flight software's command line.
 
 Subcommands: ``design`` (print the DMPFC design), ``run`` (fly: the 100 Hz
-executive on the bus; see :mod:`flightsw.app.run`).
+executive on the bus; see :mod:`flightsw.app.run`), ``service`` (its systemd
+unit; :mod:`flightsw.app.service`).
 """
 
 from __future__ import annotations
@@ -64,7 +65,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The ``flightsw`` argument parser with its ``design`` and ``run`` subcommands.
+    """The ``flightsw`` argument parser with its ``design``, ``run`` and ``service`` subcommands.
 
     Returns
     -------
@@ -101,6 +102,13 @@ def build_parser() -> argparse.ArgumentParser:
                                    "simulation), ground link over MAVLink.")
     add_run_arguments(p)
     p.set_defaults(func=_cmd_run)
+
+    from flightsw.app.service import add_service_arguments, service_from_args
+    p = sub.add_parser("service", help="print or install the systemd unit that supervises `flightsw run`",
+                       description="The systemd unit (Type=notify, watchdog, real-time limits, "
+                                   "hardening) for this install: print it, or install it.")
+    add_service_arguments(p)
+    p.set_defaults(func=service_from_args)
     return parser
 
 

@@ -2,7 +2,7 @@
 
 Assembled from each layer's sections: [bus] and [device_link] (devices),
 [clock] and [realtime] (timing), [control], [modes] and [reference] (control),
-[mavlink] (ground), and [log] here; ``airframe`` names the airframe config,
+[mavlink] (ground), and [log] and [debug] here; ``airframe`` names the airframe config,
 loaded with it.
 """
 
@@ -40,6 +40,18 @@ class LogSection:
 
 
 @dataclass(frozen=True)
+class DebugSection:
+    """[debug]: fault injection for tests of the supervision (:mod:`flightsw.app.debug_stall`); never in flight."""
+
+    stall_control_after_s: float = spec(ge=0.0, default=0.0,
+                                        doc="test only: from this many seconds after the first control "
+                                            "cycle, every control cycle overruns; 0 = off (nothing wired)")
+    stall_cycle_s: float = spec(gt=0.0, le=60.0, default=0.03,
+                                doc="test only: sleep per stalled control cycle, s (longer than the "
+                                    "period: overruns; seconds: a hung loop)")
+
+
+@dataclass(frozen=True)
 class FlightConfig:
     """The whole flight config: one section per table and the airframe it names.
 
@@ -66,13 +78,14 @@ class FlightConfig:
     airframe: AirframeConfig
     source: str = "<memory>"
     actuator_monitor: ActuatorMonitorSection = ActuatorMonitorSection()
+    debug: DebugSection = DebugSection()
 
 
 _SECTIONS = {"bus": BusSection, "device_link": DeviceLinkSection, "gyro_stream": GyroStreamSection,
              "bus_health": BusHealthSection,
              "clock": ClockSection, "realtime": RealtimeSection, "control": ControlSection,
              "modes": ModesSection, "reference": ReferenceSection, "log": LogSection, "mavlink": MavlinkSection,
-             "actuator_monitor": ActuatorMonitorSection}
+             "actuator_monitor": ActuatorMonitorSection, "debug": DebugSection}
 
 
 def flight_from_dict(raw: Mapping[str, Any], source: str, base_dir: Path,

@@ -2,8 +2,9 @@
 
 Start-up: load and validate the config (errors name the key and exit 2),
 design the controller, open the bus, apply real-time settings where
-permitted, build the topology. Run: the executive until SIGINT/SIGTERM or
-``--duration``. Shutdown: neutral fins, flight log flushed, the timing table
+permitted, build the topology; under systemd (``$NOTIFY_SOCKET``) READY=1.
+Run: the executive until SIGINT/SIGTERM or ``--duration``; STOPPING=1 then
+(flightsw.app.sd_notify). Shutdown: neutral fins, flight log flushed, the timing table
 and the rejection counters printed.
 """
 
@@ -121,6 +122,7 @@ def run_from_args(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s flightsw %(levelname)s %(message)s", stream=sys.stderr)
     from flightsw.app.config import load_flight
+    from flightsw.app.sd_notify import Notifier
     from flightsw.app.topology import build_flight_software, describe
     from flightsw.timing.realtime import apply_realtime
 
@@ -129,7 +131,9 @@ def run_from_args(args: argparse.Namespace) -> int:
         cfg = load_flight(args.config, overrides, airframe_overrides)
         if args.duration is not None and not args.duration > 0:
             raise ConfigError(f"--duration must be > 0 s, got {args.duration}")
-        fs = build_flight_software(cfg, log_path=args.log, ground_url=args.mavlink)
+        notifier, watchdog_period_s = Notifier.from_env()  # under systemd (Type=notify)
+        fs = build_flight_software(cfg, log_path=args.log, ground_url=args.mavlink,
+                                   notifier=notifier, watchdog_period_s=watchdog_period_s)
     except FlightSwError as exc:  # its class says which exit status (flightsw.base.errors)
         print(f"flightsw run: {exc.label}: {exc}", file=sys.stderr)
         return exc.exit_status
@@ -151,9 +155,13 @@ def run_from_args(args: argparse.Namespace) -> int:
     # still waiting for its first sample): a lockstep simulator waits for this.
     from flightsw.devices.link import NodeState
     fs.link.send_fcc_status(0, int(NodeState.BOOT))
+    if fs.notify is not None:
+        fs.notify.ready()
     try:
         fs.executive.run(duration_s=args.duration)
     finally:
+        if fs.notify is not None:
+            fs.notify.stopping()
         fs.close()
     summary = fs.summary()
     print(fs.executive.format_table(), file=sys.stderr)

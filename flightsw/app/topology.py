@@ -8,6 +8,7 @@ cycle::
                                                     +--record--> FlightLogWriter
     clock: WallClock (poll the link each cycle) or TriggerClock(link.wait_for_sample)
     rate groups: control 100 Hz | telemetry (ground link) | health 1 Hz (NODE_STATUS, monitors)
+                 | notify (under systemd: STATUS, WATCHDOG=1 while control keeps time)
 """
 
 from __future__ import annotations
@@ -19,8 +20,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from flightsw.app.config import FlightConfig
+from flightsw.app.debug_stall import ControlStall
 from flightsw.app.designer import DesignCache, Designer, default_cache_dir
 from flightsw.app.flight_log import FlightLogWriter
+from flightsw.app.sd_notify import Notifier, WatchdogTask, watchdog_divisor
 from flightsw.base.events import Severity, Throttle
 from flightsw.control.actuator_monitor import ActuatorMonitor, ActuatorMonitorTask
 from flightsw.control.modes import Mode, ModeRules
@@ -197,6 +200,8 @@ class FlightSoftware:
         What the real-time settings achieved (``flightsw run`` fills it in).
     designer : Designer or None
         Where its designs came from, and its designer process (closed with it).
+    notify : WatchdogTask or None
+        The sd_notify task (under systemd): ``flightsw run`` sends READY and STOPPING through it.
     """
 
     config: FlightConfig
@@ -208,6 +213,7 @@ class FlightSoftware:
     realtime_report: list[str] = field(default_factory=list)
     actuator_monitor: ActuatorMonitorTask | None = None
     designer: Designer | None = None
+    notify: WatchdogTask | None = None
 
     def close(self) -> None:
         """Shutdown: neutral fins, then the flight log, the ground link and the device link closed."""
@@ -232,7 +238,8 @@ class FlightSoftware:
             the bus's health (``bus_health``, CAN only: status, worst, changes),
             the executive's statistics, the ground link's counters, the
             flight-log record count, the actuator monitor's reports, where the
-            designs came from (``design_sources``) and which of the heavy
+            designs came from (``design_sources``), the sd_notify counters
+            (``sd_notify``, under systemd) and which of the heavy
             packages this process has loaded (``heavy_modules``: none of them,
             in a lean flight process).
         """
@@ -244,6 +251,7 @@ class FlightSoftware:
                 "log_records": self.flight_log.records if self.flight_log else 0,
                 "actuator_monitor": self.actuator_monitor.summary() if self.actuator_monitor else None,
                 "design_sources": dict(self.designer.sources) if self.designer is not None else {},
+                "sd_notify": self.notify.counters() if self.notify is not None else None,
                 "heavy_modules": heavy_modules_loaded()}
 
 
@@ -296,7 +304,9 @@ def _bus_health(link: Any, s: BusHealthSection, period_s: float) -> BusHealth:
 
 
 def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
-                          ground_url: str | None = None, designer: Designer | None = None) -> FlightSoftware:
+                          ground_url: str | None = None, designer: Designer | None = None,
+                          notifier: Notifier | None = None,
+                          watchdog_period_s: float | None = None) -> FlightSoftware:
     """Wire the components for ``cfg``; nothing runs until ``executive.run``.
 
     Gets the controller's design (flightsw.app.designer), opens the device link, the flight log, the clock
@@ -315,6 +325,12 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
     designer : Designer, optional
         Where designs come from; default the design cache (`default_cache_dir`)
         and a designer process for what it lacks.
+    notifier : Notifier, optional
+        The sd_notify socket (``$NOTIFY_SOCKET``): a "notify" group sends the
+        mode as STATUS and, with ``watchdog_period_s``, the watchdog pings
+        while the control group keeps time (flightsw.app.sd_notify).
+    watchdog_period_s : float, optional
+        ``$WATCHDOG_USEC`` in s: ping `PINGS_PER_PERIOD` times in it.
 
     Returns
     -------
@@ -380,6 +396,8 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
             loop, link)
         control_tasks.append(actuators)
         health.actuators = actuators
+    if cfg.debug.stall_control_after_s > 0:  # test only: nothing wired otherwise
+        control_tasks.append(ControlStall(cfg.debug.stall_control_after_s, cfg.debug.stall_cycle_s))
     groups = [RateGroup("control", 1, control_tasks)]
     health_tasks = [health]
     access = None
@@ -396,6 +414,13 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
         if hasattr(ground, "check"):
             health_tasks.append(ground.check)
     groups.append(RateGroup("health", base_hz, health_tasks, phase=base_hz // 2))
+    notify = None
+    if notifier is not None:
+        divisor = watchdog_divisor(watchdog_period_s, period_s)
+        status = f"{base_hz} Hz, clock {cfg.clock.source}, law {cfg.control.law}, bus {_link_name(cfg)}"
+        notify = WatchdogTask(notifier, groups[0], period_s, lambda: f"mode {loop.mode_state.mode.name}, {status}",
+                              watchdog=watchdog_period_s is not None)
+        groups.append(RateGroup("notify", divisor, [notify], phase=2 % divisor))
     # Lockstep intervals are the simulator's, not ours: count only real slips there.
     slip = float("inf") if cfg.clock.source == "gyro" else None
     try:
@@ -408,7 +433,7 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None,
     if access is not None:
         access.executive = executive
     return FlightSoftware(cfg, link, loop, executive, flight_log, ground, actuator_monitor=actuators,
-                          designer=designer)
+                          designer=designer, notify=notify)
 
 
 def _ground_link(cfg: FlightConfig, url: str, loop: PitchLoop, designer: Designer):
