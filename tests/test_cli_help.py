@@ -12,6 +12,7 @@ COMMANDS = [
     ["-m", "flightsw"], ["-m", "flightsw", "design"], ["-m", "flightsw", "run"], ["-m", "flightsw", "preflight"],
     ["-m", "flightsw", "log"], ["-m", "flightsw", "log", "list"], ["-m", "flightsw", "log", "summary"],
     ["-m", "flightsw", "log", "export"],
+    ["-m", "flightsw", "service"],
     ["tools/monitor.py"], ["tools/plot_flightlog.py"], ["tools/bench_control.py"], ["tools/bench_sim.py"],
     ["tools/bench_can.py"], ["tools/bench_executive.py"], ["tools/bench_flightsw.py"], ["tools/bench_sil.py"],
     ["tools/bench_ground_link.py"], ["tools/bench_gyro_stream.py"], ["-m", "hil", "inject"], ["-m", "hil", "faults"],

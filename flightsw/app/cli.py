@@ -4,7 +4,8 @@ Subcommands: ``design`` (print the DMPFC design), ``run`` (fly: the 100 Hz
 executive on the bus; see :mod:`flightsw.app.run`), ``config init`` (the
 shipped configs written out for editing), ``preflight`` (go/no-go checks of
 the target; see :mod:`flightsw.app.preflight`), ``log`` (list, summarise,
-export flight logs; see :mod:`flightsw.app.log_cli`).
+export flight logs; see :mod:`flightsw.app.log_cli`), ``service`` (its systemd
+unit; :mod:`flightsw.app.service`).
 """
 
 from __future__ import annotations
@@ -105,7 +106,7 @@ def _cmd_log(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The ``flightsw`` argument parser with its subcommands (design, run, config, preflight, log).
+    """The ``flightsw`` argument parser with its subcommands (design, run, config, preflight, log, service).
 
     Returns
     -------
@@ -171,6 +172,13 @@ def build_parser() -> argparse.ArgumentParser:
                                    "[log].directory): list them, summarise one, export one as CSV/JSON.")
     add_log_arguments(p)
     p.set_defaults(func=_cmd_log)
+
+    from flightsw.app.service import add_service_arguments, service_from_args
+    p = sub.add_parser("service", help="print or install the systemd unit that supervises `flightsw run`",
+                       description="The systemd unit (Type=notify, watchdog, real-time limits, "
+                                   "hardening) for this install: print it, or install it.")
+    add_service_arguments(p)
+    p.set_defaults(func=service_from_args)
     return parser
 
 
