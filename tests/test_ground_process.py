@@ -33,7 +33,7 @@ from flightsw.control.modes import Mode  # noqa: E402
 from flightsw.ground import vehicle as gv  # noqa: E402
 from flightsw.ground import wire as gw  # noqa: E402
 from flightsw.ground.placement import PLACEMENTS  # noqa: E402
-from flightsw.ground.process import GroundPort, RemoteVehicle  # noqa: E402
+from flightsw.ground.process import EarlyGroundProcess, GroundPort, RemoteVehicle  # noqa: E402
 from flightsw.ground.settings import MavlinkSection  # noqa: E402
 from flightsw.ground.signing import install_signing, write_signing_key  # noqa: E402
 
@@ -178,6 +178,32 @@ def test_ground_link_process_serves_the_station(port):
     counters = g.counters()
     assert counters["rx_messages"] >= 4 and counters["tx_messages"] > 10
     assert counters["events_dropped"] == counters["replies_dropped"] == counters["restarts"] == 0
+
+
+def test_a_ground_link_process_started_early_is_taken_over_or_ends_unused():
+    """flightsw run starts the ground-link process before it builds the rest (pymavlink loads meanwhile).
+    Taken over, it serves the station like one started by the port; left unused (boot failed
+    first), it ends when its socket closes."""
+    unused = EarlyGroundProcess()
+    _, _, proc = unused._parts  # the process, to watch it end
+    unused.close()
+    assert proc.poll() == 0
+    gs = GroundStation()
+    cfg = load_flight(overrides={"bus": {"interface": "virtual", "channel": f"early-{os.getpid()}"},
+                                 "log": {"path": ""}, "modes": {"auto_arm": False}})
+    early = EarlyGroundProcess()
+    early_pid = early._parts[2].pid
+    fs = build_flight_software(cfg, ground_url=gs.url, early_ground=early)
+    try:
+        assert isinstance(fs.ground_link, GroundPort) and fs.ground_link.pid == early_pid
+        assert _fly_until(fs, gs, _is("HEARTBEAT", lambda m: m.custom_mode == Mode.STANDBY),
+                          START_TIMEOUT_S) is not None
+        early.close()  # taken over: closing it does nothing
+        assert fs.ground_link.counters()["state_torn_reads"] == 0  # its first state came before its settings
+        assert _fly_until(fs, gs, _is("ATTITUDE"), START_TIMEOUT_S) is not None
+    finally:
+        fs.close()
+        gs.close()
 
 
 def test_ground_link_process_is_restarted_after_a_crash(port):

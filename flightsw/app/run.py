@@ -110,6 +110,16 @@ def _overrides(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, Any]
     return ov, airframe
 
 
+def _start_ground_process_early(cfg, url_option: str | None):
+    """With a separate ground-link process: start it now, so that its interpreter and
+    pymavlink load while this process builds the rest (boot then waits for it less)."""
+    url = cfg.mavlink.ground_url if url_option is None else url_option
+    if not url or cfg.mavlink.process != "separate":
+        return None
+    from flightsw.ground.process import EarlyGroundProcess
+    return EarlyGroundProcess()
+
+
 def run_from_args(args: argparse.Namespace) -> int:
     """``flightsw run``: start, fly until stopped, stop cleanly (see the module docstring).
 
@@ -128,23 +138,29 @@ def run_from_args(args: argparse.Namespace) -> int:
                         format="%(asctime)s flightsw %(levelname)s %(message)s", stream=sys.stderr)
     from flightsw.app.config import load_flight
     from flightsw.app.sd_notify import Notifier
-    from flightsw.app.topology import build_flight_software, describe
-    from flightsw.timing.realtime import apply_realtime
 
+    early = None
     try:
         overrides, airframe_overrides = _overrides(args)
         cfg = load_flight(args.config, overrides, airframe_overrides)
         if args.duration is not None and not args.duration > 0:
             raise ConfigError(f"--duration must be > 0 s, got {args.duration}")
+        early = _start_ground_process_early(cfg, args.mavlink)
+        from flightsw.app.topology import build_flight_software  # the bus drivers: after that start
         notifier, watchdog_period_s = Notifier.from_env()  # under systemd (Type=notify)
         fs = build_flight_software(cfg, log_path=args.log, log_dir=args.log_dir, ground_url=args.mavlink,
-                                   notifier=notifier, watchdog_period_s=watchdog_period_s)
+                                   notifier=notifier, watchdog_period_s=watchdog_period_s, early_ground=early)
     except FlightSwError as exc:  # its class says which exit status (flightsw.base.errors)
         print(f"flightsw run: {exc.label}: {exc}", file=sys.stderr)
         return exc.exit_status
     except (ValueError, OSError) as exc:  # a driver refused its arguments; a device, a file, a permission
         print(f"flightsw run: cannot start: {exc}", file=sys.stderr)
         return EXIT_CANNOT_START
+    finally:
+        if early is not None:
+            early.close()  # a no-op once the ground link took it over
+    from flightsw.app.topology import describe
+    from flightsw.timing.realtime import apply_realtime
 
     rt = cfg.realtime
     fs.realtime_report = apply_realtime(rt.sched_fifo_priority or None,

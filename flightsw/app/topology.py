@@ -340,7 +340,7 @@ def _check_log_space(flight_log: FlightLogWriter):
 def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None, log_dir: str | None = None,
                           ground_url: str | None = None, designer: Designer | None = None,
                           notifier: Notifier | None = None,
-                          watchdog_period_s: float | None = None) -> FlightSoftware:
+                          watchdog_period_s: float | None = None, early_ground: Any = None) -> FlightSoftware:
     """Wire the components for ``cfg``; nothing runs until ``executive.run``.
 
     Gets the controller's design (flightsw.app.designer), opens the device link, the flight log, the clock
@@ -368,6 +368,10 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None, log
         while the control group keeps time (flightsw.app.sd_notify).
     watchdog_period_s : float, optional
         ``$WATCHDOG_USEC`` in s: ping `PINGS_PER_PERIOD` times in it.
+    early_ground : flightsw.ground.process.EarlyGroundProcess, optional
+        The ground-link process `flightsw.app.run` started at the beginning of
+        boot (separate placement), taken over by the ground link; the caller
+        closes it if this fails before.
 
     Returns
     -------
@@ -456,7 +460,7 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None, log
     access = None
     if url:
         try:
-            ground, access = _ground_link(cfg, url, loop, designer)
+            ground, access = _ground_link(cfg, url, loop, designer, early_ground)
         except BaseException:
             link.close()  # the bus is open already: release it before the error goes up
             if flight_log is not None:
@@ -489,7 +493,7 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None, log
                           designer=designer, logs_removed=logs_removed, notify=notify)
 
 
-def _ground_link(cfg: FlightConfig, url: str, loop: PitchLoop, designer: Designer):
+def _ground_link(cfg: FlightConfig, url: str, loop: PitchLoop, designer: Designer, early: Any = None):
     """The telemetry group's task, started by the placement ``[mavlink].process`` names
     (flightsw.ground.placement: a `GroundPort` to a ground-link process, or the
     `GroundLink` itself). A parameter that needs a redesign goes to the designer
@@ -498,6 +502,9 @@ def _ground_link(cfg: FlightConfig, url: str, loop: PitchLoop, designer: Designe
     from flightsw.ground.vehicle import VehicleAccess, ground_settings
     settings = ground_settings(cfg, url, time.monotonic_ns())
     access = VehicleAccess(cfg, loop, build=lambda airframe, law, tuning: designer.controller(airframe, law, tuning))
+    if early is not None:  # started at the beginning of boot (run.py): "separate" only
+        from flightsw.ground.placement import start_separate
+        return start_separate(settings, access, early=early), access
     return PLACEMENTS[cfg.mavlink.process](settings, access), access
 
 

@@ -52,7 +52,7 @@ class GroundTask(Protocol):
         ...
 
 
-def start_separate(settings: GroundSettings, access: VehicleAccess) -> GroundTask:
+def start_separate(settings: GroundSettings, access: VehicleAccess, early: Any = None) -> GroundTask:
     """Start the ground-link process and return the flight side's task for it.
 
     Parameters
@@ -61,6 +61,8 @@ def start_separate(settings: GroundSettings, access: VehicleAccess) -> GroundTas
         What the link needs of the config.
     access : VehicleAccess
         The vehicle the task publishes and serves requests on.
+    early : flightsw.ground.process.EarlyGroundProcess, optional
+        A ground-link process started early in boot, taken over instead of a new one.
 
     Returns
     -------
@@ -68,7 +70,7 @@ def start_separate(settings: GroundSettings, access: VehicleAccess) -> GroundTas
         A `flightsw.ground.process.GroundPort`, once the process reports its link up.
     """
     from flightsw.ground.process import GroundPort  # no pymavlink: that is in the child
-    return GroundPort(settings, access)
+    return GroundPort(settings, access, early=early)
 
 
 def start_inline(settings: GroundSettings, access: VehicleAccess) -> GroundTask:

@@ -60,6 +60,7 @@ from flightsw.ground.wire import (
     TAG_READY,
     TAG_REPLY,
     TAG_REQUEST,
+    TAG_SETTINGS,
     pack_counters,
     pack_event,
     pack_reply,
@@ -92,6 +93,81 @@ _U32_MASK = 0xFFFFFFFF
 
 
 # ------------------------------------------------------------ flight side
+def _spawn_process(settings_json: str | None, publish: Callable[[mmap.mmap], None] | None = None
+                   ) -> tuple[mmap.mmap, socket.socket, subprocess.Popen[bytes]]:
+    """Shared memory, a socket pair and a ground-link process on them; returns at once.
+
+    ``settings_json`` None: the process imports the link's modules, then waits
+    for a TAG_SETTINGS record (`spawn_early`). ``publish`` writes the first
+    state into the shared memory before the process starts.
+    """
+    fd = os.memfd_create("flightsw-ground", os.MFD_CLOEXEC)
+    shm = mine = theirs = None
+    try:
+        os.ftruncate(fd, SHM_SIZE)
+        shm = mmap.mmap(fd, SHM_SIZE)
+        mine, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        if publish is not None:
+            publish(shm)
+        cmd = [sys.executable, "-m", "flightsw.ground.process", "--shm-fd", str(fd),
+               "--ctl-fd", str(theirs.fileno()),
+               "--log-level", str(logging.getLogger("flightsw").getEffectiveLevel())]
+        if settings_json is not None:
+            cmd += ["--settings", settings_json]
+        proc = subprocess.Popen(cmd, pass_fds=(fd, theirs.fileno()), stdin=subprocess.DEVNULL)
+    except BaseException:
+        if mine is not None:
+            mine.close()
+        if shm is not None:
+            shm.close()
+        raise
+    finally:
+        os.close(fd)  # the mapping and the child keep it
+        if theirs is not None:
+            theirs.close()
+    mine.setblocking(False)
+    return shm, mine, proc
+
+
+class EarlyGroundProcess:
+    """A ground-link process started at the very beginning of boot, before its settings are final.
+
+    Its interpreter start and pymavlink import (~0.3 s here) then overlap the
+    flight software's own start-up instead of following it; `GroundPort` takes
+    it over (``early=``). Closed unused (boot failed first), it sees its
+    socket close and exits.
+    """
+
+    def __init__(self) -> None:
+        self._parts: tuple[mmap.mmap, socket.socket, subprocess.Popen[bytes]] | None = _spawn_process(None)
+
+    def take(self) -> tuple[mmap.mmap, socket.socket, subprocess.Popen[bytes]]:
+        """Hand the shared memory, the socket and the process over (once).
+
+        Returns
+        -------
+        tuple
+            ``(shm, socket, process)``.
+        """
+        assert self._parts is not None, "taken already"
+        parts, self._parts = self._parts, None
+        return parts
+
+    def close(self) -> None:
+        """End the process if nobody took it over."""
+        if self._parts is None:
+            return
+        shm, sock, proc = self._parts
+        self._parts = None
+        sock.close()
+        try:
+            proc.wait(timeout=STOP_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        shm.close()
+
+
 class GroundPort:
     """The flight software's end of a separate ground-link process: the telemetry group's task.
 
@@ -105,6 +181,9 @@ class GroundPort:
         The vehicle published to it and the requests it sends carried out on.
     clock_ns : callable, default time.monotonic_ns
         Monotonic time in ns (the restart back-off).
+    early : EarlyGroundProcess, optional
+        A process `spawn_early` started while the flight software booted: it is
+        taken over instead of starting one (a restart later starts anew).
 
     Raises
     ------
@@ -126,7 +205,8 @@ class GroundPort:
     """
 
     def __init__(self, settings: GroundSettings, access: VehicleAccess, *,
-                 clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
+                 clock_ns: Callable[[], int] = time.monotonic_ns,
+                 early: EarlyGroundProcess | None = None) -> None:
         self.settings = settings
         self.access = access
         self.rate_hz = settings.rate_hz
@@ -149,41 +229,35 @@ class GroundPort:
         self._shm: mmap.mmap | None = None
         self._starting = False     # spawned, its start record not taken yet
         self._final: dict[str, int] | None = None
-        self._spawn()
+        if early is not None:
+            self._adopt(early)
+        else:
+            self._spawn()
         self._await_start_record()
 
     # ------------------------------------------------------------- process
     def _spawn(self) -> None:
         """New shared memory, socket pair and ground-link process; returns at once."""
-        fd = os.memfd_create("flightsw-ground", os.MFD_CLOEXEC)
-        mine = theirs = None
-        try:
-            os.ftruncate(fd, SHM_SIZE)
-            self._shm = mmap.mmap(fd, SHM_SIZE)
-            self._counters_seen = dict.fromkeys(COUNTER_NAMES, 0)
-            mine, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-            self._requests_seen = 0
-            self._publish()
-            cmd = [sys.executable, "-m", "flightsw.ground.process", "--shm-fd", str(fd),
-                   "--ctl-fd", str(theirs.fileno()),
-                   "--settings", json.dumps(self.settings._asdict()),
-                   "--log-level", str(logging.getLogger("flightsw").getEffectiveLevel())]
-            self._proc = subprocess.Popen(cmd, pass_fds=(fd, theirs.fileno()),
-                                          stdin=subprocess.DEVNULL)
-        except BaseException:
-            if mine is not None:
-                mine.close()
-            if self._shm is not None:
-                self._shm.close()
-                self._shm = None
-            raise
-        finally:
-            os.close(fd)  # the mapping and the child keep it
-            if theirs is not None:
-                theirs.close()
-        mine.setblocking(False)
-        self._sock = mine
+        self._counters_seen = dict.fromkeys(COUNTER_NAMES, 0)
+        self._requests_seen = 0
+        self._shm, self._sock, self._proc = _spawn_process(json.dumps(self.settings._asdict()), self._publish_to)
         self._starting = True
+
+    def _adopt(self, early: EarlyGroundProcess) -> None:
+        """Take over a process `spawn_early` started: publish the first state, then send it its settings."""
+        self._counters_seen = dict.fromkeys(COUNTER_NAMES, 0)
+        self._requests_seen = 0
+        self._shm, self._sock, self._proc = early.take()
+        self._publish()
+        try:
+            self._sock.send(TAG_SETTINGS + json.dumps(self.settings._asdict()).encode())
+        except OSError:
+            pass  # it died: the start record's wait says why
+        self._starting = True
+
+    def _publish_to(self, shm: mmap.mmap) -> None:
+        self._shm = shm
+        self._publish()
 
     def _await_start_record(self) -> None:
         """At start-up: wait for the ground-link process to say it is up, or why not."""
@@ -212,7 +286,8 @@ class GroundPort:
         self._stop_process()
         self._shm.close()
         self._shm = None
-        raise error(f"ground link {self.settings.url!r}: {why}")
+        prefix = f"ground link {self.settings.url!r}: "
+        raise error(why if why.startswith(prefix) else prefix + why)  # the child's text may name it already
 
     def _take_start_record(self, record: bytes) -> bool:
         """A READY record: note what the process reports (its link, its UDP port)."""
@@ -595,7 +670,7 @@ def main(argv: list[str] | None = None) -> int:
                                             "(started by flightsw run; not for direct use).")
     p.add_argument("--shm-fd", type=int, required=True)
     p.add_argument("--ctl-fd", type=int, required=True)
-    p.add_argument("--settings", required=True, help="GroundSettings as JSON")
+    p.add_argument("--settings", help="GroundSettings as JSON; absent: the first record on --ctl-fd")
     p.add_argument("--log-level", type=int, default=logging.INFO)
     args = p.parse_args(argv)
     logging.basicConfig(level=args.log_level, stream=sys.stderr,
@@ -611,11 +686,16 @@ def main(argv: list[str] | None = None) -> int:
     sock = socket.socket(fileno=args.ctl_fd)
     shm = mmap.mmap(args.shm_fd, SHM_SIZE)
     os.close(args.shm_fd)
-    vehicle = RemoteVehicle(shm, sock)
-
     from flightsw.ground.link import GroundLink  # pymavlink: here only
+    settings_json = args.settings
+    if settings_json is None:  # started early: the import above overlapped the flight side's boot
+        record = sock.recv(RECORD_MAX)
+        if record[:1] != TAG_SETTINGS:
+            return 0  # the flight software gave up before the link was needed
+        settings_json = record[1:].decode()
+    vehicle = RemoteVehicle(shm, sock)
     try:
-        link = GroundLink(GroundSettings(**json.loads(args.settings)), vehicle)
+        link = GroundLink(GroundSettings(**json.loads(settings_json)), vehicle)
     except Exception as exc:  # noqa: BLE001 - reported to the flight software, which raises it
         kind = FAILED_CONFIG if isinstance(exc, ConfigError) else FAILED_SYSTEM
         sock.send(TAG_FAILED + kind + str(exc).encode("utf-8", "replace")[:RECORD_MAX - 2])

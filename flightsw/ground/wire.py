@@ -54,6 +54,7 @@ TAG_REPLY = b"A"      # flight -> ground: request id, result, reason, parameter 
 TAG_EVENT = b"S"      # flight -> ground: severity, UTF-8 text
 TAG_READY = b"H"      # ground -> flight, once: the link is up; its description
 TAG_FAILED = b"E"     # ground -> flight, once: the link could not start; a FAILED_* byte, why
+TAG_SETTINGS = b"G"   # flight -> ground, once, to a process started early: GroundSettings as JSON
 FAILED_CONFIG = b"C"  # its settings were refused (ConfigError)
 FAILED_SYSTEM = b"S"  # the port or the OS refused (GroundLinkStartError)
 _REQUEST = struct.Struct("<cIBid")
