@@ -198,14 +198,17 @@ class FlightLogWriter:
                 os.ftruncate(self._fd, self._size)
             except OSError:
                 pass
-            self._close_fd()
+            # No fsync: this runs in a control cycle, and a flush to an SD card can take
+            # 100 ms. What the kernel has stays in the file; the device gets it in its time.
+            self._close_fd(flush=False)
         if self.on_stop is not None:
             self.on_stop(reason)
 
-    def _close_fd(self) -> None:
+    def _close_fd(self, flush: bool = True) -> None:
         fd, self._fd = self._fd, -1
         try:
-            os.fsync(fd)
+            if flush:
+                os.fsync(fd)
         except OSError:
             pass  # EIO/ENOSPC at the flush: the data the kernel has stays; close anyway
         finally:
