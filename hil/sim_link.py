@@ -50,6 +50,12 @@ class SimDeviceLink(abc.ABC):
         self.fcc_status_rx_ns = 0
         self.fcc_heard_ns = 0
 
+    #: Real time: whether the flight software sends commands before it has a sample. CAN: yes
+    #: (its watchdog cycles send FIN_CMD), so the simulator waits for one before its first sample.
+    #: A transport that answers only samples (PX4's HIL convention) sets False: the simulator then
+    #: streams samples on its own clock from the start (hil.sim_node, real time).
+    commands_before_samples: bool = True
+
     @abc.abstractmethod
     def send_gyro(self, rate_rad_s: float, seq: int, *, over_range: bool, sensor_fault: bool,
                   t_s: float = 0.0, flip_mask: int = 0) -> bool:

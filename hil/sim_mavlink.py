@@ -49,8 +49,13 @@ class MavlinkDeviceFrames(SimDeviceLink):
 
     Real time needs no seq offset (the base's `realtime_seq_offset`, 0): an
     answer's seq is made from the ``time_usec`` it echoes, so a command from
-    before the start cannot pass for the answer to sample 0.
+    before the start cannot pass for the answer to sample 0. The flight
+    software answers HIL_SENSOR only (`commands_before_samples` False), so in
+    real time the simulator streams HIL_SENSOR from the start, as a PX4 SITL
+    simulator does; lockstep keeps its handshake (sample 0 until answered).
     """
+
+    commands_before_samples = False
 
     def __init__(self, url: str, *, sample_time_s: float, fin_limit_rad: float,
                  clock_ns=time.monotonic_ns) -> None:

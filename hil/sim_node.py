@@ -22,6 +22,10 @@ realtime
     latency is whatever it really is (the plant has no T_d delay line here).
     Simulated time starts when the flight software's first FIN_CMD is heard
     (it is cycling then; its NODE_STATUS may come before its executive runs).
+    A transport whose flight software answers only samples (MAVLink HIL) gets
+    them from the start instead: samples of the plant at rest stream on the
+    simulator's clock, and simulated time starts at the first answer, at the
+    sample answered (the flight software's flight time 0), so both agree.
 
 The node writes its truth trace (1 kHz body pitch, rate and fin positions;
 per sample: gyro value sent, answer, latency; counters) to an ``.npz`` file at
@@ -321,6 +325,7 @@ class _Counters:
     realtime_skipped_samples: int = 0
     max_deadline_late_us: float = 0.0
     handshake_repeats: int = 0
+    startup_samples: int = 0          # real time, MAVLink: samples streamed before the first answer
     latency_ns: list = field(default_factory=list, repr=False)
 
 
@@ -383,6 +388,10 @@ class SimNode:
         # Lockstep: seq = k from 0, so that the flight log is the same in every run. Real time:
         # what the transport says (frames.realtime_seq_offset: CAN starts past the last FIN_CMD heard).
         self._seq_offset = 0
+        # Real time, streamed start: the transport's time stamp of sample k is (k + this) T_s,
+        # and the loop starts at sample _first_k (the samples before it were streamed at rest).
+        self._stamp_offset_s = 0.0
+        self._first_k = 0
         self._misses_in_row = 0
         self._silent = False
         self._last_progress = 0.0
@@ -518,7 +527,8 @@ class SimNode:
         sent_ns = time.monotonic_ns()  # before the send: the round trip includes our own send
         while held:  # the delay window is over: what it still holds goes out at once
             self._send_held(held.popleft(), t_s, sent_ns)
-        self.frames.send_gyro(rate, seq, over_range=over_range, sensor_fault=sensor_fault, t_s=t_s,
+        self.frames.send_gyro(rate, seq, over_range=over_range, sensor_fault=sensor_fault,
+                              t_s=t_s + self._stamp_offset_s,
                               flip_mask=flips)
         c.samples_sent += 1
         return rate, True, sent_ns, seq
@@ -526,7 +536,8 @@ class SimNode:
     def _send_held(self, frame: tuple[int, float, bool, bool, int, int], t_s: float, sent_ns: int) -> int:
         """Send a frame of the delay line; its truth row is marked sent now. Returns its seq."""
         seq, rate, over_range, sensor_fault, row, flips = frame
-        self.frames.send_gyro(rate, seq, over_range=over_range, sensor_fault=sensor_fault, t_s=t_s,
+        self.frames.send_gyro(rate, seq, over_range=over_range, sensor_fault=sensor_fault,
+                              t_s=t_s + self._stamp_offset_s,
                               flip_mask=flips)
         self.counters.samples_sent += 1
         samples = self.recorder.samples
@@ -682,12 +693,57 @@ class SimNode:
                 break
         self.startup_wait_s = time.monotonic() - t_start
 
+    def _stream_until_answered(self) -> None:
+        """Real time on a transport that answers only samples: stream them until one is answered.
+
+        The samples go out every T_s on the simulator's own clock (a late one
+        skips periods, as a free-running gyro would), carrying the plant at
+        rest without noise (the noise stream starts with the flight), and the
+        devices' status once a second. The first answer names the sample the
+        flight software took first, its flight time 0: simulated time is
+        aligned on it, and the loop goes on with the next sample to send.
+        """
+        frames, plant = self.frames, self.plant
+        ts = self.sample_time_s
+        ts_ns = round(ts * 1e9)
+        per_second = max(1, round(1.0 / ts))
+        mono = time.monotonic_ns
+        t_start = time.monotonic()
+        deadline_ns = mono() + round(self.options.startup_timeout_s * 1e9)
+        t0 = mono()
+        j = 0
+        while not self._stop:
+            if mono() > deadline_ns:
+                raise StartupTimeout(f"no answer from the flight software to the samples streamed for "
+                                     f"{self.options.startup_timeout_s:g} s; is `flightsw run` listening?")
+            if j % per_second == 0:
+                frames.send_status(NodeId.GYRO, 0, NodeState.OPERATIONAL)
+            frames.send_gyro(plant.sensor_rate_rad_s, j & 0xFF, over_range=False, sensor_fault=False, t_s=j * ts)
+            self.counters.startup_samples += 1
+            next_ns = t0 + (j + 1) * ts_ns
+            while (remaining := next_ns - mono()) > 0:
+                value, _ = frames.receive(remaining * 1e-9)
+                if value is None:
+                    continue
+                answered = j - ((j - value.seq) & 0xFF)  # the sample answered, within the last 256
+                _log.info("flight software answered streamed sample %d after %.2f s; starting the clock",
+                          answered, time.monotonic() - t_start)
+                self._seq_offset = answered & 0xFF
+                self._stamp_offset_s = answered * ts
+                self._first_k = j + 1 - answered
+                self.startup_wait_s = time.monotonic() - t_start
+                return
+            j = max(j + 1, (mono() - t0) // ts_ns)
+
     def run_realtime(self) -> None:
         """Follow the wall clock until ``duration_s`` or a stop request (see module docstring)."""
         opts, c, rec, frames, plant = self.options, self.counters, self.recorder, self.frames, self.plant
-        if opts.wait_for_fcc:
-            self._wait_for_fcc()
-        self._seq_offset = frames.realtime_seq_offset()
+        if opts.wait_for_fcc and not frames.commands_before_samples:
+            self._stream_until_answered()
+        else:
+            if opts.wait_for_fcc:
+                self._wait_for_fcc()
+            self._seq_offset = frames.realtime_seq_offset()
         ts, n_sub = self.sample_time_s, self.steps_per_sample
         ts_ns = round(ts * 1e9)
         h_ns = round(self.physics_step_s * 1e9)
@@ -695,9 +751,9 @@ class SimNode:
         n_samples = self._n_samples()
         rec.physics_point(plant)
         mono = time.monotonic_ns
-        t0 = mono() + 1_000_000
+        k = self._first_k  # the samples before it were streamed with the plant at rest
+        t0 = mono() + 1_000_000 - k * ts_ns
         loop_start = time.perf_counter()
-        k = 0
         pending: _Pending | None = None  # the last sample sent, until its period ends
         nan = math.nan
         nfields = len(TruthRecorder.SAMPLE_FIELDS)

@@ -1,15 +1,20 @@
 """The MAVLink HIL device link (HIL_SENSOR in, HIL_ACTUATOR_CONTROLS out) on a real UDP socket."""
 
+import json
 import math
 import os
 import socket
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from flightsw.app.flight_log import read_flight_log  # noqa: E402
 from flightsw.devices.mavlink_hil import YGYRO_UPDATED, MavlinkHilLink, parse_hil_url  # noqa: E402
 
 
@@ -109,3 +114,53 @@ def test_bad_samples_are_counted_and_never_taken(pair):
     sample, _ = link.take_sample()
     assert sample.pitch_rate_rad_s == pytest.approx(0.05)
     assert link.counters()["seq_gap"] == 1  # 10 ms -> 60 ms: samples were lost
+
+
+# ---------------------------------------------------------------------------------- real time, end to end
+REPO = Path(__file__).resolve().parent.parent
+
+#: A short real-time flight: long enough for the flight software to close the loop,
+#: patient at start-up (a deadlock shows as the simulator's start-up timeout, exit 3).
+REALTIME_SCENARIO = """
+schema = "scenario/1"
+description = "real time over MAVLink HIL, short"
+duration_s = 3.0
+time_mode = "realtime"
+law = "dmpfc"
+fcc_clock = "gyro"
+
+[reference]
+schedule = [[0.0, 0.0], [1.0, 0.02]]
+
+[acceptance]
+final_mode = "ACTIVE"
+
+[sim]
+startup_timeout_s = 30.0
+"""
+
+
+def test_realtime_hil_run_over_mavlink_streams_from_the_start(tmp_path):
+    """`hil run --transport mavlink` in real time: the flight software answers only
+    HIL_SENSOR, so a simulator waiting for a command first would deadlock (exit 3,
+    "no FIN_CMD ... within" the start-up timeout). It streams HIL_SENSOR instead."""
+    scenario = tmp_path / "rt_mavlink.toml"
+    scenario.write_text(REALTIME_SCENARIO)
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "hil", "run", str(scenario), "--json", "--no-progress",
+                           "--out", str(out), "--transport", "mavlink", "--bus-port", str(free_port())],
+                          cwd=REPO, capture_output=True, text=True, timeout=180)
+    assert proc.returncode in (0, 1), proc.stderr[-2000:]  # a verdict, not a failed run
+    summary = json.loads(proc.stdout)
+    assert summary["errors"] == [], summary["errors"]
+    sim = summary["results"]["sim"]
+    assert sim["startup_samples"] >= 1  # streamed before the first answer
+    assert sim["sim_time_s"] == pytest.approx(3.0, abs=0.02)
+    # Most samples answered (a stalled shared host may miss a few; none answered = deadlock).
+    assert sim["answered"] >= 0.5 * sim["samples_sent"] > 0
+    assert summary["results"]["final_mode"] == "ACTIVE"
+    # The flight software's flight time is aligned on the simulator's: the step at 1 s shows
+    # in the flight log's reference at the same sample as in the schedule.
+    _, cols = read_flight_log(out / "flight.log")
+    stepped = cols["flight_time_s"][cols["reference_rad"] > 0.01]
+    assert stepped.size and stepped[0] == pytest.approx(1.0, abs=1e-6)
