@@ -123,10 +123,13 @@ def _reexec_fresh_netns() -> None:
     os.execvp(command[0], command)
 
 
-def ensure_network_rule(bus: BusChoice, netns: str) -> None:
+def ensure_network_rule(bus: BusChoice, netns: str, ground_url: str | None = None) -> None:
     """udp_multicast only in a private network namespace: re-execute into one when needed.
 
     Returns in the namespace the run may use; may replace the process (exec).
+    With a UDP ``ground_url`` (``--mavlink``), the ground link's host-side relay
+    is started first (:mod:`hil.ground_relay`), so that a ground station on
+    the host reaches the flight software in the namespace.
     """
     if bus.interface != "udp_multicast":
         return  # SocketCAN, or MAVLink on 127.0.0.1: nothing can leave the machine
@@ -136,10 +139,23 @@ def ensure_network_rule(bus: BusChoice, netns: str) -> None:
                "this namespace has other interfaces than lo, and multicast must not leave the machine")
         print(f"hil run: udp_multicast needs a private network namespace ({why}); re-executing in a new one",
               file=sys.stderr)
+        if ground_url and _is_udp(ground_url):
+            from hil.ground_relay import start_host_side
+            start_host_side(ground_url)
+            print(f"hil run: ground link {ground_url} relayed out of the namespace (hil/ground_relay.py)",
+                  file=sys.stderr)
         if fresh:
             _reexec_fresh_netns()
         from hil.netns import reexec_in_private_netns
         reexec_in_private_netns()
+
+
+#: ``--mavlink`` without a value: where QGroundControl and MAVProxy listen by default.
+DEFAULT_GROUND_URL = "udpout:127.0.0.1:14550"
+
+
+def _is_udp(url: str) -> bool:
+    return url.split(":", 1)[0] in ("udpout", "udpin", "udp")
 
 
 # ---------------------------------------------------------------------------------- commands
@@ -158,6 +174,7 @@ class RunPaths:
         self.summary = self.out_dir / "summary.json"
         self.injection = self.out_dir / "injection.json"
         self.inject_stderr = self.out_dir / "inject.stderr.log"
+        self.ground_relay = self.out_dir / "ground_relay.json"
 
 
 def _bus_args(bus: BusChoice, flag_prefix: str) -> list[str]:
@@ -213,14 +230,23 @@ def flight_sets(scenario: Scenario) -> list[str]:
 
 
 def flightsw_command(scenario: Scenario, bus: BusChoice, paths: RunPaths, *,
-                     fcc_clock: str | None = None) -> list[str]:
-    """The ``flightsw run`` command line: the flight software as onboard, plus config overrides."""
+                     fcc_clock: str | None = None, ground_url: str | None = None) -> list[str]:
+    """The ``flightsw run`` command line: the flight software as onboard, plus config overrides.
+
+    With ``ground_url``, the flight software's ground link (``--mavlink``); in
+    lockstep it runs inline in the telemetry rate group, so that its streams
+    keep simulated time (rates per simulated second).
+    """
     cmd = [sys.executable, "-m", "flightsw", "run", *_bus_args(bus, "can"),
            "--clock", fcc_clock or scenario.fcc_clock, "--log", str(paths.flight_log),
            "--summary-json", str(paths.fcc_summary)]
     if scenario.flight_config:
         cmd += ["--config", scenario.flight_config]
     sets = flight_sets(scenario) + _link_sets(bus)
+    if ground_url:
+        cmd += ["--mavlink", ground_url]
+        if scenario.time_mode == "lockstep":
+            sets.append('mavlink.process="inline"')
     for s in sets:
         cmd += ["--set", s]
     return cmd
@@ -325,7 +351,7 @@ def _start_recorder(bus: BusChoice, path: str):
 
 def run_scenario(scenario: Scenario, bus: BusChoice, out_dir: Path, *, airframe_path: str,
                  record_bus: str | None = None, fcc_clock: str | None = None,
-                 show_progress: bool = True) -> dict[str, Any]:
+                 show_progress: bool = True, ground_url: str | None = None) -> dict[str, Any]:
     """Start both processes, wait for the simulated flight, stop both; returns run facts.
 
     Parameters
@@ -341,11 +367,16 @@ def run_scenario(scenario: Scenario, bus: BusChoice, out_dir: Path, *, airframe_
     fcc_clock : str, optional
         Overrides the scenario's fcc_clock.
     show_progress : bool
+    ground_url : str, optional
+        The flight software's ground link (``--mavlink``). Behind the host-side
+        relay of a re-executed run (`hil.ground_relay.RELAY_DIR_ENV`), the
+        namespace's side of the relay is started and the flight software talks
+        to it; otherwise the URL goes to the flight software as it is.
 
     Returns
     -------
     dict
-        ``errors`` (list of str), exit statuses, wall times, paths.
+        ``errors`` (list of str), exit statuses, wall times, paths, ``ground_link``.
 
     Raises
     ------
@@ -354,9 +385,12 @@ def run_scenario(scenario: Scenario, bus: BusChoice, out_dir: Path, *, airframe_
     """
     paths = RunPaths(out_dir)
     paths.out_dir.mkdir(parents=True, exist_ok=True)
-    for stale in (paths.flight_log, paths.fcc_summary, paths.sim_trace, paths.sim_summary, paths.injection):
+    for stale in (paths.flight_log, paths.fcc_summary, paths.sim_trace, paths.sim_summary, paths.injection,
+                  paths.ground_relay):
         stale.unlink(missing_ok=True)
     errors: list[str] = []
+    relay = _start_netns_relay(ground_url, paths) if ground_url else None
+    flight_url = relay[2] if relay else ground_url
     recorder = _start_recorder(bus, record_bus) if record_bus else None
     read_fd, write_fd = os.pipe()
     progress = _Progress(read_fd, scenario.name, show_progress)
@@ -381,7 +415,7 @@ def run_scenario(scenario: Scenario, bus: BusChoice, out_dir: Path, *, airframe_
                                pass_fds=(write_fd,))
         os.close(write_fd)
         write_fd = -1
-        fcc = subprocess.Popen(flightsw_command(scenario, bus, paths, fcc_clock=fcc_clock),
+        fcc = subprocess.Popen(flightsw_command(scenario, bus, paths, fcc_clock=fcc_clock, ground_url=flight_url),
                                stdin=subprocess.DEVNULL, stdout=fcc_err, stderr=fcc_err)
         try:
             while not progress.ended.wait(0.05):
@@ -427,6 +461,7 @@ def run_scenario(scenario: Scenario, bus: BusChoice, out_dir: Path, *, airframe_
                 notifier.stop()  # stops the logger too (python-can stops every listener)
             finally:
                 rec_bus.shutdown()
+        ground = _stop_netns_relay(relay, paths, errors) if relay else None
     if load is not None and load.started_at_sim_s is None:
         errors.append(f"[faults.load]: the flight ended before the load's start ({scenario.load.start_s} s)")
     if sim_status not in (0, None):
@@ -438,7 +473,34 @@ def run_scenario(scenario: Scenario, bus: BusChoice, out_dir: Path, *, airframe_
     return {"errors": errors, "sim_status": sim_status, "flightsw_status": fcc_status,
             "wall_s": time.monotonic() - t_start, "flight_wall_s": t_flight_end - t_start,
             "paths": {k: str(v) for k, v in vars(paths).items()}, "record_bus": record_bus,
-            "load": load.facts() if load is not None else None}
+            "load": load.facts() if load is not None else None,
+            "ground_link": ({"url": ground_url, "flight_url": flight_url,
+                             "relay": {"netns_side": ground} if relay else None} if ground_url else None)}
+
+
+def _start_netns_relay(ground_url: str, paths: RunPaths):
+    """The namespace's side of the ground-link relay, when the host side is waiting for it."""
+    from hil.ground_relay import RELAY_DIR_ENV, start_netns_side
+    directory = os.environ.get(RELAY_DIR_ENV)
+    if not directory or not _is_udp(ground_url) or not Path(directory).is_dir():
+        return None
+    return start_netns_side(directory, paths.ground_relay)
+
+
+def _stop_netns_relay(relay, paths: RunPaths, errors: list[str]) -> dict | None:
+    """Close its stop pipe, wait for it, and read its counts."""
+    proc, stop_write, _ = relay
+    os.close(stop_write)
+    try:
+        proc.wait(10.0)
+    except subprocess.TimeoutExpired:
+        errors.append("the ground-link relay did not stop within 10 s; killed")
+        proc.kill()
+        proc.wait()
+    try:
+        return json.loads(paths.ground_relay.read_text())
+    except (OSError, ValueError):
+        return None
 
 
 def _wait_ready(proc: subprocess.Popen, timeout_s: float, name: str, stderr_path: Path) -> None:
@@ -498,6 +560,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--netns", choices=("auto", "fresh"), default="auto",
                    help="udp_multicast: auto = re-execute into a private network namespace only when not "
                         "in one; fresh = always a new one (isolates concurrent runs)")
+    p.add_argument("--mavlink", metavar="URL", nargs="?", const=DEFAULT_GROUND_URL,
+                   help="give the flight software a ground link a ground station on the host reaches "
+                        f"(default URL {DEFAULT_GROUND_URL}, where QGroundControl listens); relayed out of "
+                        "the private network namespace of a udp_multicast bus; in lockstep its telemetry "
+                        "keeps simulated time")
     p.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
 
 
@@ -532,6 +599,9 @@ def main(args: argparse.Namespace) -> int:
             raise ConfigError("--record-bus and --bus-interface are CAN options; --transport mavlink has no bus")
         if args.bus_port is not None and not 0 < args.bus_port < 65536:
             raise ConfigError(f"--bus-port must be 1..65535, got {args.bus_port}")
+        if args.mavlink:
+            from flightsw.ground.transport import parse_ground_url
+            parse_ground_url(args.mavlink, 57600)  # a malformed URL is a config error here, not in flightsw
         if args.record_bus and Path(args.record_bus).suffix.lower() not in (".asc", ".blf", ".log", ".csv",
                                                                             ".trc", ".mf4", ".db"):
             raise ConfigError(f"--record-bus {args.record_bus}: use a python-can logger suffix (.asc, .blf, ...)")
@@ -544,21 +614,27 @@ def main(args: argparse.Namespace) -> int:
         print(f"hil run: config error: {scenario.source} applied to the flight config: {exc}", file=sys.stderr)
         return EXIT_CONFIG
     try:
-        ensure_network_rule(bus, args.netns)
-    except RuntimeError as exc:
+        ensure_network_rule(bus, args.netns, args.mavlink)
+    except (RuntimeError, OSError) as exc:
         print(f"hil run: cannot use {bus.describe()}: {exc}", file=sys.stderr)
         return EXIT_RUN
     out_dir = Path(args.out) if args.out else Path("out") / scenario.name
     print(f"hil run {scenario.name}: bus {bus.describe()}; output in {out_dir}", file=sys.stderr)
     try:
         facts = run_scenario(scenario, bus, out_dir, record_bus=args.record_bus, fcc_clock=args.fcc_clock,
-                             show_progress=not args.no_progress, airframe_path=flight_cfg.airframe.source)
+                             show_progress=not args.no_progress, airframe_path=flight_cfg.airframe.source,
+                             ground_url=args.mavlink)
     except ConfigError as exc:  # e.g. [faults.load] without stress-ng
         print(f"hil run: config error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
     except (BusUnavailableError, OSError) as exc:
         print(f"hil run: cannot run: {exc}", file=sys.stderr)
         return EXIT_RUN
+    finally:
+        from hil.ground_relay import stop_host_side
+        host_counts = stop_host_side()  # None unless this run was re-executed behind one
+    if facts.get("ground_link") and facts["ground_link"]["relay"] is not None:
+        facts["ground_link"]["relay"]["host_side"] = host_counts
     paths = RunPaths(out_dir)
     results: dict[str, Any] = {}
     if paths.sim_trace.is_file():

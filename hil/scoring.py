@@ -21,7 +21,12 @@ from hil.scenario import Scenario, evaluate_acceptance, first_step
 if TYPE_CHECKING:  # the orchestrator imports this module
     from hil.orchestrator import RunPaths
 
-__all__ = ["score_run", "judge", "format_verdict"]
+__all__ = ["score_run", "flown_reference", "judge", "format_verdict"]
+
+#: A flight-log reference further than this from the schedule's was not the schedule's (rad).
+REFERENCE_TOLERANCE_RAD = 1e-9
+#: At most this many reference changes are listed in summary.json.
+MAX_LISTED_CHANGES = 100
 
 
 # ---------------------------------------------------------------------------------- figures
@@ -33,8 +38,58 @@ def _percentiles_ms(values_ns: np.ndarray) -> dict[str, float] | None:
             "max": float(ms.max()), "n": int(ms.size)}
 
 
+def flown_reference(schedule: tuple[tuple[float, float], ...], flight_time_s: np.ndarray,
+                    reference_rad: np.ndarray) -> dict[str, Any]:
+    """The reference the flight software flew (its log) against the scenario's schedule.
+
+    A reference set from the ground (PITCH_REF_RAD, REF_SOURCE) shows in the
+    flight log's ``reference_rad`` and not in the schedule.
+
+    Parameters
+    ----------
+    schedule : tuple of (time_s, pitch_rad)
+        The scenario's [reference].schedule.
+    flight_time_s, reference_rad : ndarray
+        The flight log's columns.
+
+    Returns
+    -------
+    dict
+        ``source``: "schedule" (the log follows it) or "flight_log" (it does not);
+        ``differs_from_s``: the first flight time at which it does not (None);
+        ``changes``: [time_s, pitch_rad] of each change of the logged reference
+        (the first value included; at most MAX_LISTED_CHANGES), ``n_changes``;
+        ``scored_step``: (time_s, initial_rad, size_rad) of the step to score, None if none:
+        the schedule's first step, or with "flight_log" the last change flown.
+    """
+    times = np.array([t for t, _ in schedule], dtype=float)
+    values = np.array([0.0] + [p for _, p in schedule], dtype=float)
+    planned = values[np.searchsorted(times, flight_time_s, side="right")]  # as reference_at
+    differs = np.abs(reference_rad - planned) > REFERENCE_TOLERANCE_RAD
+    at = np.flatnonzero(np.diff(reference_rad) != 0.0) + 1
+    changes = [[float(flight_time_s[0]), float(reference_rad[0])]] if reference_rad.size else []
+    changes += [[float(flight_time_s[i]), float(reference_rad[i])] for i in at]
+    out: dict[str, Any] = {"source": "flight_log" if differs.any() else "schedule",
+                           "differs_from_s": float(flight_time_s[np.argmax(differs)]) if differs.any() else None,
+                           "n_changes": len(changes), "changes": changes[:MAX_LISTED_CHANGES]}
+    if differs.any():
+        last = at[-1] if at.size else None
+        out["scored_step"] = (None if last is None else
+                              (float(flight_time_s[last]), float(reference_rad[last - 1]),
+                               float(reference_rad[last] - reference_rad[last - 1])))
+    else:
+        out["scored_step"] = first_step(schedule)
+    return out
+
+
 def score_run(scenario: Scenario, paths: RunPaths, fin_limit_rad: float) -> dict[str, Any]:
-    """Figures of merit of a finished run from the truth trace, the flight log and both summaries."""
+    """Figures of merit of a finished run from the truth trace, the flight log and both summaries.
+
+    The step response is scored against the reference flown: the schedule's
+    first step, or, when the flight log's reference differs from the schedule
+    (set from the ground during the run), the last step the flight log shows,
+    on the record from that step on (``results["reference"]`` says which).
+    """
     from flightsw.app.flight_log import deterministic_digest, read_flight_log
     from flightsw.control.modes import Mode
     from hil.metrics import step_metrics
@@ -46,6 +101,20 @@ def score_run(scenario: Scenario, paths: RunPaths, fin_limit_rad: float) -> dict
     t = trace["t_s"]
     keep = t > 0.0  # the same grid as hil study (its record starts one physics step in)
     step = first_step(scenario.schedule)
+    flown_schedule = scenario.schedule
+    if paths.flight_log.is_file():
+        try:
+            _, log_cols = read_flight_log(paths.flight_log)
+        except (OSError, ValueError):
+            log_cols = None
+        if log_cols is not None and log_cols["reference_rad"].size:
+            reference = flown_reference(scenario.schedule, log_cols["flight_time_s"], log_cols["reference_rad"])
+            out["reference"] = reference
+            if reference["source"] == "flight_log":
+                step = reference["scored_step"]
+                flown_schedule = tuple((a, b) for a, b in reference["changes"])
+                if step is not None:
+                    keep &= t >= step[0]  # the response to what was asked last, from then on
     if step is not None and keep.sum() > 10:
         t_step, initial, size = step
         m = step_metrics(t[keep], trace["theta_rad"][keep], trace["omega_rad_s"][keep],
@@ -100,7 +169,7 @@ def score_run(scenario: Scenario, paths: RunPaths, fin_limit_rad: float) -> dict
         injection = json.loads(paths.injection.read_text()) if paths.injection.is_file() else None
         out["injection"] = injection
         out.update(fault_figures(scenario, cols, t, trace["theta_rad"],
-                                 injection.get("first_sent_ns") if injection else None))
+                                 injection.get("first_sent_ns") if injection else None, flown_schedule))
         out["faulty_samples_used_after_detect"] = faulty_samples_used_after(
             cols, trace, out["fault_start_s"] + out["time_to_detect_s"]
             if out.get("time_to_detect_s") is not None else None)
@@ -189,7 +258,8 @@ def foreign_samples_used(cols: dict[str, np.ndarray], trace: dict[str, np.ndarra
 
 
 def fault_figures(scenario: Scenario, cols: dict[str, np.ndarray], t_s: np.ndarray, theta_rad: np.ndarray,
-                  first_injected_ns: int | None = None) -> dict[str, Any]:
+                  first_injected_ns: int | None = None,
+                  schedule: tuple[tuple[float, float], ...] | None = None) -> dict[str, Any]:
     """Worst pitch error, time to detect and time in failsafe, from the fault's start on.
 
     Parameters
@@ -203,6 +273,8 @@ def fault_figures(scenario: Scenario, cols: dict[str, np.ndarray], t_s: np.ndarr
     first_injected_ns : int, optional
         CLOCK_MONOTONIC of the injector's first frame: the fault's true start
         (the injector's own simulated time may lag the flight's).
+    schedule : tuple of (time_s, pitch_rad), optional
+        The reference flown (default the scenario's schedule; `flown_reference` when set from the ground).
 
     Returns
     -------
@@ -220,7 +292,7 @@ def fault_figures(scenario: Scenario, cols: dict[str, np.ndarray], t_s: np.ndarr
     else:
         start = scenario.fault_start_s() or 0.0
     after = t_s >= start
-    reference = np.array([reference_at(scenario.schedule, x) for x in t_s[after]])
+    reference = np.array([reference_at(schedule or scenario.schedule, x) for x in t_s[after]])
     worst = float(np.abs(theta_rad[after] - reference).max()) if after.any() else None
     failsafe = cols["mode"] == Mode.FAILSAFE
     detected = flight_t[failsafe & (flight_t >= start)]
@@ -321,6 +393,12 @@ def format_verdict(summary: dict[str, Any]) -> str:
         lines.append(f"{'flight-log digest':32s}{res['flight_log_digest'][:16]}...")
     for t_s, text in res.get("events", []):
         lines.append(f"simulator at t = {t_s:.2f} s: {text}")
+    ref = res.get("reference")
+    if ref and ref["source"] == "flight_log":
+        step = ref["scored_step"]
+        lines.append(f"reference: not the schedule's from t = {ref['differs_from_s']:.2f} s (set from the ground); "
+                     + ("scored against the flight log's last step" + (
+                         f", {step[1]:g} -> {step[1] + step[2]:g} rad at t = {step[0]:.2f} s" if step else "")))
     load = summary.get("load")
     if load and load.get("started_at_sim_s") is not None:
         lines.append(f"load from t = {load['started_at_sim_s']:.1f} s: {' '.join(load['command'])} "
