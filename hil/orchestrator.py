@@ -14,10 +14,19 @@ python-can's ``udp_multicast`` inside a private network namespace, into which
 rule: multicast never leaves the machine). ``--bus-interface``/``--bus-channel``
 override the choice; ``--netns fresh`` always makes a new namespace.
 
+``--mavlink [URL]`` gives the flight software a ground link (default
+``udpout:127.0.0.1:14550``). Where ``hil run`` re-executes into a private
+namespace, a relay carries it out to the host (:mod:`hil.ground_relay`); on
+vcan0 or ``--transport mavlink`` the URL goes to the flight software as it is.
+In lockstep the link runs inline, in the telemetry rate group, so its
+streams keep simulated time.
+
 Scoring (summary.json in the output directory):
 
 - step response: :func:`hil.metrics.step_metrics` (as ``hil study``) on the
   simulator's truth at the physics step, for the first step of the reference;
+  when the flight log's reference differs from the schedule (set from the
+  ground), for the last step it shows, from then on (``results.reference``);
 - cycles, cycle slips, watchdog releases: the flight software's --summary-json
   (plus the simulator's own late gyro deadlines in real time);
 - missed cycles: samples the simulator sent that got no FIN_CMD (in time);
@@ -34,6 +43,7 @@ Examples::
     hil run nominal                        # configs/scenarios/nominal.toml, results in out/nominal/
     hil run configs/scenarios/plus40.toml --plots out/plus40 --record-bus out/plus40/bus.asc
     hil run realtime_nominal --json
+    hil run nominal --mavlink              # QGroundControl / MAVProxy on the host, udp 14550
 """
 
 from __future__ import annotations
@@ -478,13 +488,18 @@ def run_scenario(scenario: Scenario, bus: BusChoice, out_dir: Path, *, airframe_
                              "relay": {"netns_side": ground} if relay else None} if ground_url else None)}
 
 
+def _host_relay_waiting() -> bool:
+    from hil.ground_relay import RELAY_DIR_ENV
+    directory = os.environ.get(RELAY_DIR_ENV)
+    return bool(directory) and Path(directory).is_dir()
+
+
 def _start_netns_relay(ground_url: str, paths: RunPaths):
     """The namespace's side of the ground-link relay, when the host side is waiting for it."""
     from hil.ground_relay import RELAY_DIR_ENV, start_netns_side
-    directory = os.environ.get(RELAY_DIR_ENV)
-    if not directory or not _is_udp(ground_url) or not Path(directory).is_dir():
+    if not _is_udp(ground_url) or not _host_relay_waiting():
         return None
-    return start_netns_side(directory, paths.ground_relay)
+    return start_netns_side(os.environ[RELAY_DIR_ENV], paths.ground_relay)
 
 
 def _stop_netns_relay(relay, paths: RunPaths, errors: list[str]) -> dict | None:
@@ -620,6 +635,10 @@ def main(args: argparse.Namespace) -> int:
         return EXIT_RUN
     out_dir = Path(args.out) if args.out else Path("out") / scenario.name
     print(f"hil run {scenario.name}: bus {bus.describe()}; output in {out_dir}", file=sys.stderr)
+    if args.mavlink and bus.interface == "udp_multicast" and not _host_relay_waiting():
+        print(f"hil run: ground link {args.mavlink} inside this network namespace (not re-executed: no relay "
+              "to the host; run hil run outside a namespace, or with --netns fresh, to reach one)",
+              file=sys.stderr)
     try:
         facts = run_scenario(scenario, bus, out_dir, record_bus=args.record_bus, fcc_clock=args.fcc_clock,
                              show_progress=not args.no_progress, airframe_path=flight_cfg.airframe.source,
