@@ -46,7 +46,7 @@ from flightsw.ground import framing as gf  # noqa: E402
 from flightsw.ground import link as gl  # noqa: E402
 from flightsw.ground import transport as gt  # noqa: E402
 from flightsw.ground import vehicle as gv  # noqa: E402
-from flightsw.ground.params import SPECS, FlightParameters  # noqa: E402
+from flightsw.ground.params import SPECS, FlightParameters, param_of_value_field  # noqa: E402
 from flightsw.ground.signing import install_signing, load_signing_key, write_signing_key  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
@@ -109,7 +109,8 @@ class GroundStation:
             if msg.get_type() == "BAD_DATA":
                 self.bad += 1
                 continue
-            self.raw_flags.append(msg._header.incompat_flags)
+            if not msg.get_type().startswith("UNKNOWN"):  # ids outside common (CURRENT_MODE)
+                self.raw_flags.append(msg._header.incompat_flags)
             msg.rx_monotonic_s = time.monotonic()
             out.append(msg)
         return out
@@ -146,6 +147,13 @@ def _past_boot(heartbeat) -> bool:
 
 def _text(field) -> str:
     return (field.decode() if isinstance(field, bytes) else field).rstrip("\x00")
+
+
+def _value(m) -> float:
+    """PARAM_VALUE's value as a client decodes it: INT32 byte-wise (AUTOPILOT_VERSION says so)."""
+    if m.param_type == mavlink.MAV_PARAM_TYPE_INT32:
+        return float(param_of_value_field(m.param_value))
+    return m.param_value
 
 
 def _flightsw(tmp_path: Path, *args: str, name: str = "fcc") -> tuple[subprocess.Popen, Path, Path]:
@@ -412,7 +420,7 @@ def test_parameter_protocol_and_commands(link):
     # Accepted set: both the parameter and the one it switched.
     gs.mav.param_set_send(1, 1, b"PITCH_REF_RAD", 0.04, mavlink.MAV_PARAM_TYPE_REAL32)
     pv = [m for m in _run_ticks(fs, gs, 15) if m.get_type() == "PARAM_VALUE"]
-    assert [(_text(m.param_id), round(m.param_value, 6)) for m in pv] == [("PITCH_REF_RAD", 0.04),
+    assert [(_text(m.param_id), round(_value(m), 6)) for m in pv] == [("PITCH_REF_RAD", 0.04),
                                                                           ("REF_SOURCE", 1.0)]
     assert fs.loop.reference_override == pytest.approx(0.04)
 
@@ -726,7 +734,7 @@ def test_ground_link_over_a_pseudo_terminal(tmp_path):
                     assert m.param_count == 8
         assert names == set(PARAM_NAMES)
         gs.mav.param_set_send(1, 1, b"ACT_GOOD_SMP", 0, mavlink.MAV_PARAM_TYPE_INT32)
-        assert gs.param("ACT_GOOD_SMP").param_value == 10
+        assert _value(gs.param("ACT_GOOD_SMP")) == 10
         gs.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
         ack = gs.wait("COMMAND_ACK")
         assert (ack.result, ack.result_param2) == (mavlink.MAV_RESULT_DENIED, gv.DENY_NO_GYRO)

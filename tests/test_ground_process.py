@@ -32,6 +32,7 @@ from flightsw.base.errors import GroundLinkStartError  # noqa: E402
 from flightsw.control.modes import Mode  # noqa: E402
 from flightsw.ground import vehicle as gv  # noqa: E402
 from flightsw.ground import wire as gw  # noqa: E402
+from flightsw.ground.params import param_of_value_field  # noqa: E402
 from flightsw.ground.placement import PLACEMENTS  # noqa: E402
 from flightsw.ground.process import GroundPort, RemoteVehicle  # noqa: E402
 from flightsw.ground.settings import MavlinkSection  # noqa: E402
@@ -141,7 +142,8 @@ def test_ground_link_process_serves_the_station(port):
     seen = []
     assert _fly_until(fs, gs, _is("PARAM_VALUE", lambda m: _text(m.param_id) == "REF_SOURCE"),
                       seen=seen) is not None
-    values = {_text(m.param_id): m.param_value for m in seen if m.get_type() == "PARAM_VALUE"}
+    values = {_text(m.param_id): float(param_of_value_field(m.param_value)) if m.param_type == 6
+              else m.param_value for m in seen if m.get_type() == "PARAM_VALUE"}
     assert values["PITCH_REF_RAD"] == pytest.approx(0.04) and values["REF_SOURCE"] == 1.0
     assert fs.loop.reference_override == pytest.approx(0.04)
     # Refused set: the unchanged value; arm without gyro: denied with its reason and text.

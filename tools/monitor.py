@@ -34,6 +34,7 @@ os.environ["MAVLINK20"] = "1"  # before pymavlink is imported: MAVLink 2 framing
 from pymavlink import mavutil  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from flightsw.ground.params import MAV_PARAM_TYPE_INT32, param_of_value_field, param_to_wire  # noqa: E402
 from flightsw.ground.signing import install_signing, load_signing_key  # noqa: E402
 
 mavlink = mavutil.mavlink
@@ -92,7 +93,10 @@ class VehicleView:
         elif kind in ("NAMED_VALUE_FLOAT", "NAMED_VALUE_INT"):
             self.named[_text(msg.name)] = msg.value
         elif kind == "PARAM_VALUE":
-            self.params[_text(msg.param_id)] = (msg.param_index, msg.param_value, msg.param_type)
+            value = msg.param_value
+            if msg.param_type == MAV_PARAM_TYPE_INT32:  # byte-wise, as AUTOPILOT_VERSION declares
+                value = float(param_of_value_field(value))
+            self.params[_text(msg.param_id)] = (msg.param_index, value, msg.param_type)
             self.param_count = msg.param_count
         elif kind == "STATUSTEXT":
             self._statustext(msg)
@@ -200,13 +204,15 @@ class Monitor:
             return False
         ptype = self.view.params[name][2]
         for _ in range(RETRIES):
-            self.conn.mav.param_set_send(*self.target, name.encode(), value, ptype)
+            wire = param_to_wire(value) if ptype == MAV_PARAM_TYPE_INT32 else value
+            self.conn.mav.param_set_send(*self.target, name.encode(), wire, ptype)
             reply = self.wait_for(lambda m: m.get_type() == "PARAM_VALUE"
                                   and _text(m.param_id) == name, REPLY_TIMEOUT_S)
             if reply is not None:
-                ok = math.isclose(reply.param_value, value, rel_tol=1e-6, abs_tol=1e-9)
-                print(f"{name} = {reply.param_value:g}" if ok else
-                      f"{name} refused: stays {reply.param_value:g} (asked {value:g})")
+                got = self.view.params.get(name, (0, reply.param_value))[1]
+                ok = math.isclose(got, value, rel_tol=1e-6, abs_tol=1e-9)
+                print(f"{name} = {got:g}" if ok else
+                      f"{name} refused: stays {got:g} (asked {value:g})")
                 return ok
         print(f"{name}: no answer to PARAM_SET")
         return False

@@ -47,7 +47,7 @@ class FrameReader:
     Parameters
     ----------
     wanted_ids : collection of int
-        Message ids to decode; their classes must have no numeric arrays.
+        Message ids to decode (a numeric array comes out as a list, as from pymavlink).
     datagram : bool
         True for UDP: a frame cut short at the end of a datagram is dropped
         (counted as truncated) instead of swallowing the next datagram's
@@ -75,10 +75,9 @@ class FrameReader:
         self._wanted = {}
         for msg_id in wanted_ids:
             cls = mavlink.mavlink_map[msg_id]
-            if any(n != 1 for n in cls.lengths):
-                raise ValueError(f"{cls.msgname} has array fields: FrameReader cannot decode it")
             strings = tuple(k for k, f in enumerate(cls.fieldtypes) if f == "char")
-            self._wanted[msg_id] = (cls, cls.unpacker, cls.unpacker.size, tuple(cls.orders), strings)
+            self._wanted[msg_id] = (cls, cls.unpacker, cls.unpacker.size, tuple(cls.orders), strings,
+                                    _array_slices(cls))
         self.messages = 0
         self.bad = 0
         self.truncated = 0
@@ -160,11 +159,13 @@ class FrameReader:
                 continue
             if policy is not None and not policy.judge(msg_id, bool(flags), good):
                 continue
-            cls, unpacker, size, orders, strings = wanted
+            cls, unpacker, size, orders, strings, arrays = wanted
             payload = buf[j + head:end]
             if length < size:  # MAVLink 2 drops trailing zero bytes
                 payload += bytes(size - length)
             wire = unpacker.unpack(payload[:size])
+            if arrays is not None:  # numeric arrays: one field per array, as pymavlink gives
+                wire = [wire[k] if isinstance(k, int) else list(wire[k]) for k in arrays]
             fields = [wire[k] for k in orders]
             for k in strings:
                 fields[k] = fields[k].rstrip(b"\0")
@@ -194,6 +195,26 @@ class FrameReader:
                 return k
             start = k + 1
         return None
+
+
+def _array_slices(cls) -> tuple | None:
+    """Where each wire field of ``cls`` is in its unpacked tuple (a slice for a
+    numeric array), or None when it has no numeric array."""
+    kinds = dict(zip(cls.fieldnames, cls.fieldtypes))
+    lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))  # wire order
+    if all(lengths[n] == 0 or kinds[n] == "char" for n in cls.ordered_fieldnames):
+        return None
+    out: list = []
+    k = 0
+    for name in cls.ordered_fieldnames:
+        n = lengths[name]
+        if n and kinds[name] != "char":
+            out.append(slice(k, k + n))
+            k += n
+        else:
+            out.append(k)
+            k += 1
+    return tuple(out)
 
 
 _NOT_YET = (0, 0, 0, 0, 0)

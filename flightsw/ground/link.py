@@ -108,9 +108,12 @@ tx_messages, tx_dropped, link_errors, handler_errors.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
 import os
+import socket
+import struct
 import time
 from collections import deque
 from collections.abc import Callable
@@ -121,8 +124,10 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from flightsw.base.events import Severity, Throttle, log_throttled  # noqa: E402
 from flightsw.control.modes import Mode  # noqa: E402
+from flightsw.ground import messages as extra  # noqa: E402
 from flightsw.ground.framing import FrameReader, TelemetryFramer  # noqa: E402
-from flightsw.ground.params import SPECS  # noqa: E402
+from flightsw.ground.params import MAV_PARAM_TYPE_INT32, SPECS, param_from_wire, param_to_wire  # noqa: E402
+from flightsw.ground.rates import RateRefused, link_budget_bytes_s, rate_for_hz, rate_for_interval  # noqa: E402
 from flightsw.ground.signing import install_signing, load_signing_key, refresh_timestamp  # noqa: E402
 from flightsw.ground.transport import open_transport  # noqa: E402
 from flightsw.ground.vehicle import (  # noqa: E402
@@ -311,9 +316,47 @@ class GroundLink:
             mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ: self._on_param_request_read,
             mavlink.MAVLINK_MSG_ID_PARAM_SET: self._on_param_set,
             mavlink.MAVLINK_MSG_ID_COMMAND_LONG: self._on_command_long,
-            mavlink.MAVLINK_MSG_ID_COMMAND_INT: self._on_command_int,
+            mavlink.MAVLINK_MSG_ID_COMMAND_INT: self._on_command_long,  # same params 1-4
+            mavlink.MAVLINK_MSG_ID_PING: self._on_ping,
+            mavlink.MAVLINK_MSG_ID_REQUEST_DATA_STREAM: self._on_request_data_stream,
+            mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: self._on_mission_request_list,
+            mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: self._on_mission_clear_all,
+            mavlink.MAVLINK_MSG_ID_MISSION_COUNT: self._on_mission_count,
+            mavlink.MAVLINK_MSG_ID_MISSION_ITEM: self._on_mission_item,
+            mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT: self._on_mission_item,
+            mavlink.MAVLINK_MSG_ID_MISSION_REQUEST: self._on_mission_item,
+            mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_INT: self._on_mission_item,
+            mavlink.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL: self._on_ftp,
+        }
+        # Telemetry message id -> (its senders, rate in Hz; 0 = off): what
+        # SET_MESSAGE_INTERVAL and REQUEST_DATA_STREAM change.
+        hz = self.stream_hz
+        self._streams: dict[int, tuple[tuple[Callable[[], None], ...], int]] = {
+            _HEARTBEAT.id: ((self._send_heartbeat,), 1),
+            _SYS_STATUS.id: ((self._send_sys_status,), 1),
+            _SYSTEM_TIME.id: ((self._send_system_time,), 1),
+            _ATTITUDE.id: ((self._send_attitude,), hz),
+            _ACTUATOR_OUTPUT_STATUS.id: ((self._send_actuators,), hz),
+            _SERVO_OUTPUT_RAW.id: ((self._send_servo_raw,), hz),
+            _NAMED_VALUE_FLOAT.id: ((self._send_reference,), hz),
+            _NAMED_VALUE_INT.id: ((self._send_executive_counters, self._send_rx_counters,
+                                   self._send_link_counters), 1),
+            # Sent on every change; streamed only when asked for (its id is outside
+            # the common dialect most clients parse with).
+            extra.CURRENT_MODE.id: ((self._send_current_mode,), 0),
+        }
+        self._default_rates = {k: rate for k, (_, rate) in self._streams.items()}
+        self._uid = _vehicle_uid()
+        self._services = {
+            mavlink.MAV_CMD_REQUEST_MESSAGE: self._on_request_message,
+            mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._on_request_capabilities,
+            mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION: self._on_request_protocol_version,
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: self._on_set_message_interval,
+            mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: self._on_get_message_interval,
+            mavlink.MAV_CMD_DO_SET_STANDARD_MODE: self._on_set_standard_mode,
         }
         self._slots, self._serve = self._build_schedule()
+        self._current_mode_sent = -1
         self.reader = FrameReader(self._handlers, self.transport.datagram, self.signing)
         self.flood = FloodDetector(settings.flood_bad_per_s, self._report, clock_ns(),
                                    "" if self.signing else "; other addresses than the station's "
@@ -334,19 +377,32 @@ class GroundLink:
         port (one read, plus one write only when there is something to
         answer). At the default 50 Hz / 10 Hz, of every 5 ticks: 0 ATTITUDE +
         pitch_ref + pitch_err; 2 ACTUATOR_OUTPUT_STATUS + SERVO_OUTPUT_RAW; 4
-        one of the 1 Hz items; 1 and 3 read and answer (20 Hz).
+        one of the 1 Hz items; 1 and 3 read and answer (20 Hz). A rate a ground
+        station set (SET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM) keeps its
+        stream's offset; 0 Hz leaves it out.
         """
         n = self.rate_hz
         slots: list[list] = [[] for _ in range(n)]
-        once_a_second = (self._send_heartbeat, self._send_sys_status, self._send_control_exec,
-                         self._send_control_period_error, self._send_own_exec,
-                         self._send_executive_counters, self._send_rx_counters,
-                         self._send_link_counters, self._once_a_second)
-        hz = self.stream_hz
-        plan = [(self._send_attitude, hz, 0), (self._send_reference, hz, 0),
-                (self._send_actuators, hz, 2), (self._send_servo_raw, hz, 2)]
-        plan += [(send, 1, 4 + 5 * k) for k, send in enumerate(once_a_second)]
+        streams = self._streams
+        fixed = (self._send_control_exec, self._send_control_period_error, self._send_own_exec,
+                 self._once_a_second)
+        one_hz = [(_HEARTBEAT.id, 0), (_SYS_STATUS.id, 0), (None, fixed[0]), (None, fixed[1]),
+                  (None, fixed[2]), (_NAMED_VALUE_INT.id, 0), (_NAMED_VALUE_INT.id, 1),
+                  (_NAMED_VALUE_INT.id, 2), (None, fixed[3]), (_SYSTEM_TIME.id, 0),
+                  (extra.CURRENT_MODE.id, 0)]
+        plan = [(streams[_ATTITUDE.id][0][0], streams[_ATTITUDE.id][1], 0),
+                (streams[_NAMED_VALUE_FLOAT.id][0][0], streams[_NAMED_VALUE_FLOAT.id][1], 0),
+                (streams[_ACTUATOR_OUTPUT_STATUS.id][0][0], streams[_ACTUATOR_OUTPUT_STATUS.id][1], 2),
+                (streams[_SERVO_OUTPUT_RAW.id][0][0], streams[_SERVO_OUTPUT_RAW.id][1], 2)]
+        for k, (msg_id, which) in enumerate(one_hz):
+            if msg_id is None:
+                plan.append((which, 1, 4 + 5 * k))
+            else:
+                senders, rate = streams[msg_id]
+                plan.append((senders[which], rate, 4 + 5 * k))
         for send, rate, offset in plan:
+            if rate <= 0:
+                continue
             step = n // rate
             for k in range(rate):
                 slots[(offset + k * step) % n].append(send)
@@ -368,6 +424,9 @@ class GroundLink:
             if self._send_heartbeat not in sends:  # a mode change is told at once, not within 1 s
                 self._send_heartbeat()
                 wrote = True
+        if state is not None and state.mode != self._current_mode_sent:
+            self._send_current_mode()
+            wrote = True
         self.flood.roll(self._clock_ns())
         if self._serve[tick]:
             self._receive(self._clock_ns() + RX_BUDGET_NS, RX_MAX_READS)
@@ -525,11 +584,17 @@ class GroundLink:
                 if i != index and reply.reason >> i & 1:
                     self._send_param(i, reply.params)
 
-        self.vehicle.request(REQ_PARAM_SET, index, float(msg.param_value), answer)
+        value = float(msg.param_value)
+        if SPECS[index].param_type == MAV_PARAM_TYPE_INT32:
+            value = param_from_wire(value)
+        self.vehicle.request(REQ_PARAM_SET, index, value, answer)
 
     def _send_param(self, index: int, values) -> None:
         spec = SPECS[index]
-        self._write(self._pack(_PARAM_VALUE, values[index], len(SPECS), index,
+        value = values[index]
+        if spec.param_type == MAV_PARAM_TYPE_INT32:
+            value = param_to_wire(value)
+        self._write(self._pack(_PARAM_VALUE, value, len(SPECS), index,
                                spec.name.encode(), spec.param_type))
 
     def _stream_params(self) -> None:
@@ -566,6 +631,8 @@ class GroundLink:
                                              f"2 active can be commanded")
             else:
                 self._forward(REQ_SET_MODE, int(custom), msg)
+        elif command in self._services:
+            self._services[command](msg)
         else:
             self._ack(command, mavlink.MAV_RESULT_UNSUPPORTED, 0, msg)
 
@@ -583,13 +650,171 @@ class GroundLink:
         self._ack(msg.command, mavlink.MAV_RESULT_DENIED, reason, msg)
         self._report(Severity.WARNING, text)
 
-    def _on_command_int(self, msg) -> None:
-        if self._for_us(msg):
-            self._ack(msg.command, mavlink.MAV_RESULT_UNSUPPORTED, 0, msg)
-
     def _ack(self, command: int, result: int, reason: int, msg) -> None:
         self._write(self._pack(_COMMAND_ACK, command, result, 0, reason, msg.get_srcSystem(),
                                msg.get_srcComponent()))
+
+    # ------------------------------------------------------------ services
+    def _on_ping(self, msg) -> None:
+        if msg.target_system == 0 and msg.target_component == 0:  # a request; else someone's answer
+            self._write(self._pack(_PING, msg.time_usec, msg.seq, msg.get_srcSystem(),
+                                   msg.get_srcComponent()))
+
+    def _on_request_message(self, msg) -> None:
+        msg_id = int(msg.param1) if _is_small_int(msg.param1) else -1
+        send = {_AUTOPILOT_VERSION.id: self._send_autopilot_version,
+                extra.PROTOCOL_VERSION.id: self._send_protocol_version,
+                extra.AVAILABLE_MODES.id: lambda: self._send_available_modes(msg.param2),
+                extra.CURRENT_MODE.id: self._send_current_mode}.get(msg_id)
+        if send is None and msg_id in self._streams and self._state is not None:
+            send = self._send_stream_once(msg_id)
+        if send is None:
+            self._ack(msg.command, mavlink.MAV_RESULT_DENIED, 0, msg)
+            return
+        self._ack(msg.command, mavlink.MAV_RESULT_ACCEPTED, 0, msg)
+        send()
+
+    def _send_stream_once(self, msg_id: int) -> Callable[[], None]:
+        def send() -> None:
+            for sender in self._streams[msg_id][0]:
+                sender()
+        return send
+
+    def _on_request_capabilities(self, msg) -> None:
+        if msg.param1 == 1.0 or msg.param1 == 0.0:  # 0: MAVSDK's older form; 1: request
+            self._ack(msg.command, mavlink.MAV_RESULT_ACCEPTED, 0, msg)
+            self._send_autopilot_version()
+        else:
+            self._ack(msg.command, mavlink.MAV_RESULT_DENIED, 0, msg)
+
+    def _on_request_protocol_version(self, msg) -> None:
+        self._ack(msg.command, mavlink.MAV_RESULT_ACCEPTED, 0, msg)
+        self._send_protocol_version()
+
+    def _on_set_standard_mode(self, msg) -> None:
+        # None of MAV_STANDARD_MODE (position hold, orbit, cruise, ...) is a mode of a
+        # pitch-axis loop: AVAILABLE_MODES lists the custom ones.
+        self._refuse(msg, DENY_MODE, "set standard mode: this vehicle has none; "
+                                     "use MAV_CMD_DO_SET_MODE (1 STANDBY, 2 ACTIVE)")
+
+    def _on_get_message_interval(self, msg) -> None:
+        msg_id = int(msg.param1) if _is_small_int(msg.param1) else -1
+        self._ack(msg.command, mavlink.MAV_RESULT_ACCEPTED, 0, msg)
+        self._send_message_interval(msg_id)
+
+    def _on_set_message_interval(self, msg) -> None:
+        msg_id = int(msg.param1) if _is_small_int(msg.param1) else -1
+        if msg_id not in self._streams:
+            self._refuse(msg, DENY_BAD_PARAM, f"message interval: {msg.param1:g} is not a "
+                                              "message this link streams")
+            return
+        try:
+            rate = (self._default_rates[msg_id] if msg.param2 == 0
+                    else rate_for_interval(msg.param2, self.rate_hz))
+            self._set_rates({msg_id: rate})
+        except RateRefused as exc:
+            self._refuse(msg, DENY_BAD_PARAM, f"message interval {_MSG_NAMES.get(msg_id)}: {exc}")
+            return
+        self._ack(msg.command, mavlink.MAV_RESULT_ACCEPTED, 0, msg)
+        self._send_message_interval(msg_id)
+
+    def _on_request_data_stream(self, msg) -> None:
+        if not self._for_us(msg):
+            return
+        ids = _DATA_STREAMS.get(msg.req_stream_id)
+        if ids is None:
+            return
+        try:
+            rate = rate_for_hz(msg.req_message_rate, self.rate_hz) if msg.start_stop else 0
+            self._set_rates(dict.fromkeys(ids, rate))
+        except RateRefused as exc:
+            self._report(Severity.WARNING, f"data stream {msg.req_stream_id}: {exc}")
+
+    def _set_rates(self, rates: dict[int, int]) -> None:
+        """New stream rates, if the link can carry them (else RateRefused); the schedule is rebuilt."""
+        new = {k: (senders, rates.get(k, rate)) for k, (senders, rate) in self._streams.items()}
+        budget = link_budget_bytes_s(self.transport.datagram, self.settings.baud)
+        if budget is not None:
+            before, after = _stream_bytes_s(self._streams), _stream_bytes_s(new)
+            if after > budget and after > before:
+                raise RateRefused(f"{after:.0f} B/s of streams is over the radio's "
+                                  f"{budget:.0f} B/s budget ({self.settings.baud} baud)")
+        self._streams = new
+        self._slots, self._serve = self._build_schedule()
+
+    def _send_message_interval(self, msg_id: int) -> None:
+        stream = self._streams.get(msg_id)
+        interval_us = 0 if stream is None else -1 if stream[1] == 0 else 1_000_000 // stream[1]
+        self._write(self._pack(_MESSAGE_INTERVAL, interval_us, max(0, min(msg_id, 0xFFFF))))
+
+    def _send_autopilot_version(self) -> None:
+        self._write(self._pack(_AUTOPILOT_VERSION, CAPABILITIES, self._uid, _FLIGHT_SW_VERSION,
+                               0, 0, 0, 0, 0, *_VERSION_TEXT, *_ZEROS_8, *_ZEROS_8, *_ZEROS_18))
+
+    def _send_protocol_version(self) -> None:
+        self._write(self._pack(extra.PROTOCOL_VERSION, 200, 100, 200, *_ZEROS_8, *_ZEROS_8))
+
+    def _send_available_modes(self, index: float) -> None:
+        if _is_small_int(index) and 1 <= index <= len(_MODES):
+            which = [int(index)]
+        else:  # 0 (or anything else): all of them
+            which = list(range(1, len(_MODES) + 1))
+        for k in which:
+            mode, properties = _MODES[k - 1]
+            self._write(self._pack(extra.AVAILABLE_MODES, int(mode), properties, len(_MODES), k,
+                                   mavlink.MAV_STANDARD_MODE_NON_STANDARD, mode.name.encode()))
+
+    def _send_current_mode(self) -> None:
+        s = self._state
+        if s is None:
+            return
+        self._current_mode_sent = s.mode
+        self._write(self._pack(extra.CURRENT_MODE, s.mode, 0, mavlink.MAV_STANDARD_MODE_NON_STANDARD))
+
+    def _send_system_time(self) -> None:
+        self._write(self._pack(_SYSTEM_TIME, time.time_ns() // 1000, self._boot_ms()))
+
+    # -------------------------------------------------------------- missions
+    # No mission, fence or rally: lists are empty, uploads refused, so that
+    # a ground station stops asking (QGroundControl asks on every connect).
+    def _on_mission_request_list(self, msg) -> None:
+        if self._for_us(msg):
+            self._write(self._pack(_MISSION_COUNT, 0, msg.get_srcSystem(), msg.get_srcComponent(),
+                                   msg.mission_type))
+
+    def _on_mission_clear_all(self, msg) -> None:
+        if self._for_us(msg):
+            self._mission_ack(msg, mavlink.MAV_MISSION_ACCEPTED)
+
+    def _on_mission_count(self, msg) -> None:
+        if self._for_us(msg):
+            self._mission_ack(msg, mavlink.MAV_MISSION_ACCEPTED if msg.count == 0
+                              else mavlink.MAV_MISSION_UNSUPPORTED)
+
+    def _on_mission_item(self, msg) -> None:
+        if self._for_us(msg):
+            self._mission_ack(msg, mavlink.MAV_MISSION_UNSUPPORTED)
+
+    def _mission_ack(self, msg, result: int) -> None:
+        self._write(self._pack(_MISSION_ACK, msg.get_srcSystem(), msg.get_srcComponent(), result,
+                               msg.mission_type))
+
+    def _on_ftp(self, msg) -> None:
+        """MAVLink FTP: not served. Every request is NAKed at once (ERR_UnknownCommand),
+        so that a client falls back (MAVProxy's ``param fetch`` to PARAM_REQUEST_LIST)."""
+        if not self._for_us(msg):
+            return
+        payload = bytes(msg.payload)
+        seq = payload[0] | payload[1] << 8
+        session, opcode = payload[2], payload[3]
+        if opcode in (_FTP_TERMINATE_SESSION, _FTP_RESET_SESSIONS):
+            reply = struct.pack("<HBBBBBBI", (seq + 1) & 0xFFFF, session, _FTP_ACK, 0, opcode, 0, 0, 0)
+        else:
+            reply = struct.pack("<HBBBBBBIB", (seq + 1) & 0xFFFF, session, _FTP_NAK, 1, opcode, 0, 0,
+                                0, _FTP_ERR_UNKNOWN_COMMAND)
+        reply += bytes(251 - len(reply))
+        self._write(self._pack(_FILE_TRANSFER_PROTOCOL, 0, msg.get_srcSystem(),
+                               msg.get_srcComponent(), *reply))
 
     # ------------------------------------------------------------- telemetry
     # Fields go to TelemetryFramer.pack in wire order (pymavlink's
@@ -602,10 +827,8 @@ class GroundLink:
         assert s is not None
         self._announced = (s.mode, s.armed)
         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if s.armed:
-            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        if s.mode == Mode.ACTIVE:
-            base |= mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if s.mode == Mode.ACTIVE:  # armed = the loop is closed on the fins, not "may close"
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
         self._write(self._pack(_HEARTBEAT, s.mode, mavlink.MAV_TYPE_FIXED_WING,
                                mavlink.MAV_AUTOPILOT_GENERIC, base,
                                _SYSTEM_STATUS.get(s.mode, mavlink.MAV_STATE_UNINIT), 3))
@@ -768,6 +991,94 @@ _TIMESYNC = mavlink.MAVLink_timesync_message
 _STATUSTEXT = mavlink.MAVLink_statustext_message
 _ZEROS_8 = (0,) * 8
 _ZEROS_24 = (0.0,) * 24
+
+_SYSTEM_TIME = mavlink.MAVLink_system_time_message
+_PING = mavlink.MAVLink_ping_message
+_AUTOPILOT_VERSION = mavlink.MAVLink_autopilot_version_message
+_MESSAGE_INTERVAL = mavlink.MAVLink_message_interval_message
+_MISSION_COUNT = mavlink.MAVLink_mission_count_message
+_MISSION_ACK = mavlink.MAVLink_mission_ack_message
+_FILE_TRANSFER_PROTOCOL = mavlink.MAVLink_file_transfer_protocol_message
+_ZEROS_18 = (0,) * 18
+# MAVLink FTP opcodes and error (mavlink.io/en/services/ftp.html).
+_FTP_TERMINATE_SESSION = 1
+_FTP_RESET_SESSIONS = 2
+_FTP_ACK = 128
+_FTP_NAK = 129
+_FTP_ERR_UNKNOWN_COMMAND = 7
+
+#: AUTOPILOT_VERSION.capabilities: what this link does. Integer parameters go
+#: byte-wise (the int32's bytes in the float field), as PX4 does and MAVSDK and
+#: QGroundControl decode for a non-ArduPilot autopilot; sets are read either way
+#: (`param_from_wire`). Missions are answered (empty), so MISSION_INT.
+CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT)
+
+#: The modes, AVAILABLE_MODES index order (from 1); BOOT and FAILSAFE cannot be commanded.
+_NOT_USER_SELECTABLE = 2  # MAV_MODE_PROPERTY_NOT_USER_SELECTABLE (development dialect)
+_MODES = ((Mode.BOOT, _NOT_USER_SELECTABLE), (Mode.STANDBY, 0), (Mode.ACTIVE, 0),
+          (Mode.FAILSAFE, _NOT_USER_SELECTABLE))
+
+#: REQUEST_DATA_STREAM's stream ids (MAV_DATA_STREAM) -> the streams they set,
+#: after ArduPilot's grouping where a message of ours has a counterpart there.
+_DATA_STREAMS: dict[int, tuple[int, ...]] = {
+    mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: (_SYS_STATUS.id, _NAMED_VALUE_INT.id),
+    mavlink.MAV_DATA_STREAM_RC_CHANNELS: (_SERVO_OUTPUT_RAW.id,),
+    mavlink.MAV_DATA_STREAM_RAW_CONTROLLER: (_ACTUATOR_OUTPUT_STATUS.id,),
+    mavlink.MAV_DATA_STREAM_EXTRA1: (_ATTITUDE.id,),
+    mavlink.MAV_DATA_STREAM_EXTRA2: (_NAMED_VALUE_FLOAT.id,),
+    mavlink.MAV_DATA_STREAM_EXTRA3: (_SYSTEM_TIME.id, extra.CURRENT_MODE.id),
+}
+_DATA_STREAMS[mavlink.MAV_DATA_STREAM_ALL] = tuple(i for ids in _DATA_STREAMS.values() for i in ids)
+
+#: Packets a stream's senders write per turn, and their class (the radio budget).
+_STREAM_PACKETS = {_HEARTBEAT.id: (_HEARTBEAT, 1), _SYS_STATUS.id: (_SYS_STATUS, 1),
+                   _SYSTEM_TIME.id: (_SYSTEM_TIME, 1), _ATTITUDE.id: (_ATTITUDE, 1),
+                   _ACTUATOR_OUTPUT_STATUS.id: (_ACTUATOR_OUTPUT_STATUS, 1),
+                   _SERVO_OUTPUT_RAW.id: (_SERVO_OUTPUT_RAW, 1),
+                   _NAMED_VALUE_FLOAT.id: (_NAMED_VALUE_FLOAT, 2),
+                   _NAMED_VALUE_INT.id: (_NAMED_VALUE_INT, 6),
+                   extra.CURRENT_MODE.id: (extra.CURRENT_MODE, 1)}
+_MSG_NAMES = {k: cls.msgname for k, (cls, _) in _STREAM_PACKETS.items()}
+_FRAME_OVERHEAD = 12 + mavlink.MAVLINK_SIGNATURE_BLOCK_LEN  # header, CRC, a signature
+
+
+def _stream_bytes_s(streams) -> float:
+    """Bytes a second the streams send at their rates (whole, signed frames: an upper bound)."""
+    return sum(rate * _STREAM_PACKETS[k][1] * (_STREAM_PACKETS[k][0].unpacker.size + _FRAME_OVERHEAD)
+               for k, (_, rate) in streams.items())
+
+
+def _project_version() -> tuple[int, tuple[int, ...]]:
+    """AUTOPILOT_VERSION's flight_sw_version (major, minor, patch, FIRMWARE_VERSION_TYPE)
+    and flight_custom_version (the version text, 8 bytes) from the installed
+    distribution; 0.0.0 dev when run from a source tree without one."""
+    try:
+        from importlib.metadata import PackageNotFoundError, version
+        text = version("dmpfc-pitch")
+    except PackageNotFoundError:
+        text = "0.0.0"
+    parts = [int(p) if p.isdigit() else 0 for p in (text.split(".") + ["0", "0"])[:3]]
+    kind = mavlink.FIRMWARE_VERSION_TYPE_DEV if "dev" in text else mavlink.FIRMWARE_VERSION_TYPE_OFFICIAL
+    number = (min(parts[0], 255) << 24 | min(parts[1], 255) << 16 | min(parts[2], 255) << 8 | kind)
+    return number, tuple(text.encode()[:8].ljust(8, b"\0"))
+
+
+_FLIGHT_SW_VERSION, _VERSION_TEXT = _project_version()
+
+
+def _vehicle_uid() -> int:
+    """A uid stable across restarts of this computer: from /etc/machine-id (the host name without one)."""
+    try:
+        with open("/etc/machine-id", "rb") as f:
+            seed = f.read().strip()
+    except OSError:
+        seed = b""
+    seed = seed or socket.gethostname().encode()
+    return int.from_bytes(hashlib.blake2b(b"flightsw-uid:" + seed, digest_size=8).digest(), "little") or 1
+
+
 
 
 def _is_small_int(value: float) -> bool:

@@ -5,7 +5,10 @@ PARAM_VALUE's index and count are stable for a given build. Each entry takes
 its bounds from the spec of the config key it overrides (``dataclasses``
 field metadata), so a ground station can set nothing the config file could
 not; ``(`` and ``)`` mark a bound that is itself refused. Each has a MAVLink
-type (INT32 values travel C-cast in the float field) and a rule for when a
+type (INT32 values travel byte-wise in the float field: the int32's four
+bytes, `param_to_wire`, as AUTOPILOT_VERSION declares with
+MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE; a set is read byte-wise or
+C-cast, `param_from_wire`) and a rule for when a
 change takes effect ("now", or at the next safe point: outside active control):
 
 =============  ======  ======================  =======  ===============  =====================================
@@ -36,6 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import struct
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, NamedTuple
 
@@ -427,6 +431,68 @@ class FlightParameters:
         self.loop.pending_controller = controller
         self.loop.report(Severity.NOTICE, f"controller designed: {self._when()}")
         return False
+
+
+def param_to_wire(value: float) -> float:
+    """An INT32 parameter's value in PARAM_VALUE's float field, byte-wise (its int32 bytes).
+
+    Parameters
+    ----------
+    value : float
+        The whole-number value.
+
+    Returns
+    -------
+    float
+        The float whose 4 bytes are the little-endian int32 (a denormal for 1 ... 8388607).
+    """
+    return _F32.unpack(_I32.pack(int(value)))[0]
+
+
+def param_of_value_field(field: float) -> int:
+    """An INT32 parameter from PARAM_VALUE's float field, byte-wise (what a client does).
+
+    Parameters
+    ----------
+    field : float
+        PARAM_VALUE.param_value of an INT32 parameter.
+
+    Returns
+    -------
+    int
+        The int32 its 4 bytes are.
+    """
+    return _I32.unpack(_F32.pack(field))[0]
+
+
+def param_from_wire(field: float) -> float:
+    """An INT32 parameter's value from PARAM_SET's float field, byte-wise or C-cast.
+
+    A C-cast whole number (MAVProxy with a non-PX4 autopilot, pymavlink's
+    ``param_set_send(..., 6.0)``) is itself: its bytes as an int32 are 1.0e9 or
+    more, beyond every INT32 parameter's bound, so the two readings never
+    collide. Anything else is read byte-wise (MAVSDK, QGroundControl).
+
+    Parameters
+    ----------
+    field : float
+        PARAM_SET.param_value.
+
+    Returns
+    -------
+    float
+        The value meant (a non-integer is left as is, to be refused).
+    """
+    if math.isfinite(field) and field == int(field):
+        return field
+    bits = _I32.unpack(_F32.pack(field))[0]
+    if -(1 << 23) < bits < (1 << 23) or not math.isfinite(field):  # a denormal, or an int32 < 0
+        return float(bits)
+    return field
+
+
+_F32 = struct.Struct("<f")
+_I32 = struct.Struct("<i")
 
 
 def _unit(spec: ParamSpec) -> str:
