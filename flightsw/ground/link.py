@@ -91,7 +91,8 @@ MAV_CMD_COMPONENT_ARM_DISARM (param1 1 arm / 0 disarm) and MAV_CMD_DO_SET_MODE
 (param1 with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 = 1 standby / 2 active)
 answered with COMMAND_ACK ACCEPTED, DENIED or TEMPORARILY_REJECTED (reason in
 ``result_param2``, see ``flightsw.ground.vehicle.DENY_*``, and in a STATUSTEXT), anything else
-UNSUPPORTED; COMMAND_INT is answered UNSUPPORTED. Everything else (the ground
+UNSUPPORTED; COMMAND_INT is handled as COMMAND_LONG. Identity, intervals,
+missions (empty), FTP (NAKed), PING and modes: see the services section. Everything else (the ground
 station's HEARTBEAT, ...) is CRC-checked, counted and not decoded. Messages
 addressed to another system or component are ignored. With a signing key:
 :mod:`flightsw.ground.signing`.
@@ -117,6 +118,7 @@ import struct
 import time
 from collections import deque
 from collections.abc import Callable
+from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")  # for any mavutil user in this process
 
@@ -386,7 +388,7 @@ class GroundLink:
         streams = self._streams
         fixed = (self._send_control_exec, self._send_control_period_error, self._send_own_exec,
                  self._once_a_second)
-        one_hz = [(_HEARTBEAT.id, 0), (_SYS_STATUS.id, 0), (None, fixed[0]), (None, fixed[1]),
+        one_hz: list[tuple[Any, Any]] = [(_HEARTBEAT.id, 0), (_SYS_STATUS.id, 0), (None, fixed[0]), (None, fixed[1]),
                   (None, fixed[2]), (_NAMED_VALUE_INT.id, 0), (_NAMED_VALUE_INT.id, 1),
                   (_NAMED_VALUE_INT.id, 2), (None, fixed[3]), (_SYSTEM_TIME.id, 0),
                   (extra.CURRENT_MODE.id, 0)]

@@ -14,6 +14,7 @@ modes messages against the ``development`` dialect's classes.
 from __future__ import annotations
 
 import struct
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -52,13 +53,14 @@ def _wire_order(fields):
     return sorted(fields, key=lambda f: -_SIZES[f[0]])  # stable: XML order within a size
 
 
-def _message_class(msg_id: int, name: str, fields: tuple[tuple[str, str, int], ...]) -> type:
+def _message_class(msg_id: int, name: str, fields: tuple[tuple[str, str, int], ...]) -> Any:
     wire = _wire_order(fields)
     fmt = "<" + "".join((f"{n}s" if t == "char" else f"{n}{_FORMATS[t]}") if n else _FORMATS[t]
                         for t, _, n in wire)
-    return type(f"MAVLink_{name.lower()}_message", (), {
+    cls: Any = type(f"MAVLink_{name.lower()}_message", (), {
         "id": msg_id, "msgname": name, "crc_extra": crc_extra(name, fields),
         "unpacker": struct.Struct(fmt), "ordered_fieldnames": [f[1] for f in wire]})
+    return cls
 
 
 #: PROTOCOL_VERSION (300): version, min_version, max_version (100 MAVLink 1, 200 MAVLink 2), hashes.
