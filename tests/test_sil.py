@@ -278,8 +278,10 @@ def test_gyro_dropout_failsafe_and_recovery(bus_config, tmp_path):
     base = floor.result
     r = s["results"]
     failing = [c["criterion"] for c in s["acceptance"] if not c["pass"]]
-    # timing outliers as in test_realtime_30_s; everything else must hold
-    assert set(failing) <= {"missed_cycles_max", "cycle_slips_max"} and rc in (0, 1), failing
+    # timing outliers as in test_realtime_30_s, and an extra failsafe only for a host stall as
+    # long as a dropout (checked below); everything else must hold
+    host = {"missed_cycles_max", "cycle_slips_max"} | ({"failsafe_entries_max"} if base["long_stalls"] else set())
+    assert set(failing) <= host and rc in (0, 1), (failing, base)
     allowed = 3 + base["stalls"]
     assert r["missed_cycles"] <= allowed and r["cycle_slips"] <= allowed, (r["events"], base)
     # The scripted dropout's failsafe, and one more only for a stall of the host long
