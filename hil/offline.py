@@ -50,18 +50,21 @@ def fin_quantised(fins, quantum: float):
 def run_closed_loop(cfg: AirframeConfig, law: str, case: str, scenario: StepScenario, *,
                     fin_limit_rad: float | None = None, quantum_rad: float | None = None,
                     gyro_quantum_rad_s: float | None = None, plant_options: dict | None = None,
-                    record_physics: bool = True) -> Trace:
+                    record_physics: bool = True, plant: Plant | None = None) -> Trace:
     """Run one controller on one dispersion case of the nonlinear plant.
 
     ``quantum_rad`` / ``gyro_quantum_rad_s`` quantise fins and gyro as the CAN
-    frames do (1e-4 rad, 1e-6 rad/s), for comparison with a bus run.
+    frames do (1e-4 rad, 1e-6 rad/s), for comparison with a bus run. A
+    ``plant`` built by the caller (a campaign's draw) replaces the one of
+    ``case`` and ``plant_options``.
     """
     ts = cfg.timing.sample_time_s
     n_sub = round(ts / cfg.simulation.physics_step_s)
     limit = cfg.actuator.fin_limit_rad if fin_limit_rad is None else fin_limit_rad
     options = cfg.simulation.plant_options()
     options.update(plant_options or {})
-    plant = Plant.from_config(cfg.raw, dispersion_case=case, with_delay=True, **options)
+    if plant is None:
+        plant = Plant.from_config(cfg.raw, dispersion_case=case, with_delay=True, **options)
     ctrl = build_controller(cfg, law)
     state = ctrl.initial_state()
     n_ctrl = int(round(scenario.duration_s / ts))

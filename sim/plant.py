@@ -116,16 +116,17 @@ class Plant:
 
     # -- commands and time ------------------------------------------------
 
-    def reset(self, state: State | None = None) -> None:
+    def reset(self, state: State | None = None, trim_state: State | None = None) -> None:
         """Start over at ``state`` (default the paper's point) at rest, time zero.
 
         The servos sit at zero, the commands and the delay line are zero, the
         gyro reads the initial rate steadily, and the trim loads are
-        recomputed for ``state``.
+        recomputed for ``trim_state`` (default ``state``): a state with a
+        pitch rate trimmed at zero rate starts with that rate as a disturbance.
         """
         if state is None:
             state = self.airframe.params.linearisation_state()
-        self.airframe.reset(state)
+        self.airframe.reset(state if trim_state is None else trim_state)
         self._state = tuple(float(v) for v in state)
         self._rk4 = self.airframe.step_rk4
         self.actuators.reset(_ZERO_FINS)

@@ -17,7 +17,7 @@ fi
 stamp=.venv/.installed-$(sha1sum pyproject.toml | cut -c1-12)
 if [ ! -f "$stamp" ]; then
     echo "bootstrap: installing the project and its dependencies into .venv" >&2
-    .venv/bin/python -m pip install --quiet --disable-pip-version-check -e '.[test]'
+    .venv/bin/python -m pip install --quiet --disable-pip-version-check -e '.[test,campaign]'
     rm -f .venv/.installed-*
     touch "$stamp"
 fi
