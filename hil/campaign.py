@@ -282,7 +282,8 @@ class ResultStore:
             Rows of :func:`offline_task`.
         """
         self._n += 1
-        path = self.parts / f"part-{os.getpid()}-{self._n:06d}.{self.fmt}"
+        # Unique across runs and processes, and in write order when sorted (a resume never overwrites).
+        path = self.parts / f"part-{time.time_ns():020d}-{os.getpid()}-{self._n:06d}.{self.fmt}"
         tmp = path.with_suffix(".tmp")
         _write_rows(rows, tmp, self.fmt)
         tmp.rename(path)
@@ -362,9 +363,10 @@ def _client(scheduler: str | None, workers: int | None, processes: bool = True):
         except (OSError, TimeoutError) as exc:
             raise CannotRun(f"cannot reach the scheduler {scheduler}: {exc}") from None
     n = workers or os.cpu_count() or 1
-    # Loopback only: nothing of the campaign listens beyond this machine.
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=processes, host="127.0.0.1",
-                           dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
+    # Loopback only: nothing of the campaign listens beyond this machine (threads talk in-process).
+    where = {"host": "127.0.0.1"} if processes else {}
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=processes,
+                           dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR, **where)
     return Client(cluster), cluster
 
 
@@ -447,7 +449,10 @@ def run_campaign(campaign, out_root: Path, *, scheduler: str | None = None, work
             print(f"hil campaign: {campaign.name}: {campaign.cases} cases x {len(campaign.controllers)} "
                   f"controllers on {n_workers} worker(s) ({client.scheduler.address})"
                   + (f", {resumed} rows already done" if resumed else ""), file=sys.stderr)
-            print(f"hil campaign: dashboard {dashboard or 'unavailable (pip install bokeh)'}", file=sys.stderr)
+            import importlib.util
+            bokeh = importlib.util.find_spec("bokeh") is not None
+            print(f"hil campaign: dashboard {dashboard or 'none'}"
+                  + ("" if bokeh else " (its pages need bokeh: pip install 'bokeh>=3.1')"), file=sys.stderr)
         size = batch_size or max(1, min(500, math.ceil(max(len(v) for v in todo.values()) / (2 * n_workers))
                                         if any(todo.values()) else 1))
         raw = dict(cfg.raw)

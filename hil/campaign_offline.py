@@ -10,7 +10,8 @@ designed once on the NOMINAL airframe (as in the paper's robustness study and
 
 :func:`case_plant` and :func:`run_case` are the per-case reference: the
 ``sim.plant.Plant`` of one draw flown by ``hil.offline.run_closed_loop``.
-:func:`run_batch` must agree with it within 1e-9 rad (tests/test_campaign.py).
+:func:`run_batch` must agree with it within 1e-9 rad (tests/test_campaign.py; the
+gyro's product is a BLAS matmul, so the two differ in the last bits only).
 
 Modelling notes: the four fins get (d, d, -d, -d) with symmetric limits and
 identical servos, so fins 3 and 4 are exactly the negatives of fins 1 and 2,
@@ -238,9 +239,9 @@ def _batch_params(cfg: AirframeConfig, draws: list[dict[str, float]], gravity: b
     servo = _Third(np.array(servo_a), np.array(servo_b), servo_c)
     ga, gb, gc = gyro.state_space()
     gad, gbd = zoh_discretise(ga, gb, h)
-    gyro_sys = _Third(gad, gbd, gc)
     gyro_ss = np.linalg.solve(np.eye(3) - gad, gbd)
-    return p, servo, gyro_sys, gyro_ss, np.array(delays, dtype=np.int64), act.fin_limit_rad
+    return (p, servo, (gad, gbd[:, None], np.asarray(gc, dtype=float)), gyro_ss,
+            np.array(delays, dtype=np.int64), act.fin_limit_rad)
 
 
 def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scenario: StepScenario,
@@ -279,7 +280,7 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
     n_sub = round(ts / h)
     ctrl = controller or build_controller(cfg, law)
     n_cases = len(draws)
-    p, servo, gyro, gyro_ss, delays, fin_limit = _batch_params(cfg, draws, sim.gravity)
+    p, servo, gyro_mats, gyro_ss, delays, fin_limit = _batch_params(cfg, draws, sim.gravity)
     f = _derivatives(p, sim.gravity, sim.airspeed_hold)
     n_ctrl = int(round(scenario.duration_s / ts))
     n_phys = n_ctrl * n_sub
@@ -296,7 +297,9 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
     with np.errstate(all="ignore"):  # a diverging case goes to inf/nan; its metrics say so
         omega0 = np.array([d["initial_pitch_rate_rad_s"] for d in draws])
         state = (p["v"].copy(), np.zeros(n_cases), np.zeros(n_cases), omega0.copy())
-        gx = (gyro_ss[0] * omega0, gyro_ss[1] * omega0, gyro_ss[2] * omega0)
+        # The gyro is the same for every case: one (3, 3) @ (3, B) product per step.
+        gx = gyro_ss[:, None] * omega0[None, :]
+        g_ad, g_bd, g_c = gyro_mats
         sx = (np.zeros(n_cases), np.zeros(n_cases), np.zeros(n_cases))
         slow = np.zeros(n_cases)
         delta_a = np.zeros(n_cases)
@@ -304,9 +307,15 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
         hist = np.zeros((hist_len, n_cases))
         cols = np.arange(n_cases)
         theta_rec = np.empty((n_phys, n_cases))
-        omega_rec = np.empty((n_phys, n_cases))
-        fin_rec = np.empty((n_phys, n_cases))
+        # float32 is enough for the vibration index (rate ~1e-3 rad/s: 1e-10 rad/s of rounding) and
+        # halves the largest record; theta stays float64 (the 1e-9 rad agreement).
+        omega_rec = np.empty((n_phys, n_cases), dtype=np.float64 if return_traces else np.float32)
         t_phys = (np.arange(n_phys) + 1) * h
+        dt_phys = np.diff(t_phys)
+        fin_rate_max = np.zeros(n_cases)
+        limit_hits = np.zeros(n_cases)
+        fin_limit_hit = fin_limit * 0.999
+        prev_fin = np.zeros(n_cases)
         # The delay line as one gather per step: the flat index of the command
         # pushed delays[j] steps ago, for each ring position (zeros before time zero).
         gather = [((r - delays) % hist_len) * n_cases + cols for r in range(hist_len)]
@@ -326,7 +335,7 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
         i = 0
         lo_slew = hi_slew = None
         for k in range(n_ctrl):
-            rate = gyro.output(gx) + bias + noise[k]
+            rate = g_c @ gx + bias + noise[k]
             ref = scenario.size_rad if k >= step_k else 0.0
             pitch = pitch + ctrl.sample_time_s * 1 * rate
             if law == "dmpfc":
@@ -350,7 +359,8 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
             for _ in range(n_sub):
                 r = i % hist_len
                 hist[r] = command
-                c = np.clip(hist_flat.take(gather[r]), -fin_limit, fin_limit)
+                # The servo's own limit is a no-op here: the mixer already limited the command.
+                c = hist_flat.take(gather[r])
                 if any_limited:
                     # The slow servo: clip to [slow - step, slow + step]; an infinite step leaves c.
                     lo_slew = slow - slew_step
@@ -361,15 +371,15 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
                 delta_end = 0.25 * (fin + fin - -fin - -fin)
                 omega_before = state[3]
                 state = _rk4(f, state, delta_a, delta_end, h)
-                gx = gyro.step(gx, 0.5 * (omega_before + state[3]))
+                gx = g_ad @ gx + g_bd * (0.5 * (omega_before + state[3]))
                 theta_rec[i] = state[2]
                 omega_rec[i] = state[3]
-                fin_rec[i] = fin
+                if i:
+                    np.maximum(fin_rate_max, np.abs(fin - prev_fin) / dt_phys[i - 1], out=fin_rate_max)
+                limit_hits += np.abs(fin) >= fin_limit_hit
+                prev_fin = fin
                 delta_a = delta_end
                 i += 1
-        fin_rate_max = np.max(np.abs(np.diff(fin_rec, axis=0)) / np.diff(t_phys)[:, None], axis=0)
-        limit_hits = np.count_nonzero(np.abs(fin_rec) >= fin_limit * 0.999, axis=0)
-        del fin_rec
         metrics = batch_metrics(t_phys, theta_rec, omega_rec, scenario)
         for j, m in enumerate(metrics):
             m["max_fin_rate_rad_s"] = float(fin_rate_max[j])
@@ -399,7 +409,7 @@ def _rk4(f, state, delta_start, delta_end, step_s):
 
 
 def batch_metrics(t: np.ndarray, theta: np.ndarray, omega: np.ndarray,
-                  scenario: StepScenario) -> list[dict[str, Any]]:
+                  scenario: StepScenario, chunk: int = 256) -> list[dict[str, Any]]:
     """:func:`hil.metrics.step_metrics` of every column of (n, B) records, vectorised.
 
     Parameters
@@ -417,6 +427,14 @@ def batch_metrics(t: np.ndarray, theta: np.ndarray, omega: np.ndarray,
         Per case: stable, settling_time_s, overshoot_pct, rise_time_s,
         vibration_index, final_error_rad.
     """
+    out: list[dict[str, Any]] = []
+    for start in range(0, theta.shape[1], chunk):  # bounded temporaries for large batches
+        out += _metrics_block(t, theta[:, start:start + chunk], omega[:, start:start + chunk].astype(float),
+                              scenario)
+    return out
+
+
+def _metrics_block(t, theta, omega, scenario) -> list[dict[str, Any]]:
     import scipy.signal
 
     size, t_step = scenario.size_rad, scenario.step_time_s

@@ -17,6 +17,7 @@ COMMANDS = [
     ["tools/bench_can.py"], ["tools/bench_executive.py"], ["tools/bench_flightsw.py"], ["tools/bench_sil.py"],
     ["tools/bench_ground_link.py"], ["tools/bench_gyro_stream.py"], ["-m", "hil", "inject"], ["-m", "hil", "faults"],
     ["-m", "flightsw", "config"], ["-m", "flightsw", "config", "init"], ["tools/make-bundle"],
+    ["-m", "hil", "campaign"], ["tools/bench_campaign.py"],
 ]
 
 

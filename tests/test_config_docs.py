@@ -12,11 +12,14 @@ import pytest
 from flightsw.app.config import DebugSection, LogSection
 from flightsw.control import airframe
 from flightsw.control.settings import ActuatorMonitorSection, ControlSection, ModesSection, ReferenceSection
+from hil import campaign_file
 
 SECTIONS = (ControlSection, ModesSection, ReferenceSection, ActuatorMonitorSection, LogSection, DebugSection,
             airframe.Environment, airframe.Airframe,
             airframe.Actuator, airframe.Gyro, airframe.Timing, airframe.DmpfcTuning, airframe.Compensator,
-            airframe.Dispersion, airframe.Simulation)
+            airframe.Dispersion, airframe.Simulation,
+            campaign_file.Distribution, campaign_file.ReferenceStep, campaign_file.AcceptanceCriteria,
+            campaign_file.Requirement)
 
 
 @pytest.mark.parametrize("section", SECTIONS, ids=lambda c: c.__name__)

@@ -1,0 +1,230 @@
+"""hil campaign: campaign files, the batched offline tier against the per-case plant, Dask runs, resume, failures."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flightsw.base.schema import ConfigError
+from flightsw.control.airframe import load_airframe
+from hil.campaign_file import DEFAULT_CAMPAIGN, campaign_from_dict, draw_case, draw_cases, load_campaign
+from hil.campaign_offline import run_batch, run_case
+from hil.offline import StepScenario
+
+REPO = Path(__file__).resolve().parent.parent
+pytest.importorskip("dask.distributed")
+
+#: Every quantity dispersed, the servo rate limit low enough to bind, short flights (fast tests).
+ALL_DISPERSED = {
+    "lift_slope_fraction": {"distribution": "uniform", "low": -0.4, "high": 0.4},
+    "control_lift_slope_fraction": {"distribution": "uniform", "low": -0.4, "high": 0.4},
+    "moment_slope_fraction": {"distribution": "normal", "mean": 0.0, "std": 0.1},
+    "mass_fraction": {"distribution": "truncated_normal", "mean": 0.0, "std": 0.02, "low": -0.05, "high": 0.05},
+    "pitch_inertia_fraction": {"distribution": "uniform", "low": -0.1, "high": 0.1},
+    "airspeed_fraction": {"distribution": "uniform", "low": -0.1, "high": 0.1},
+    "air_density_fraction": {"distribution": "uniform", "low": -0.18, "high": 0.0},
+    "computational_delay_s": {"distribution": "uniform", "low": 0.008, "high": 0.022},
+    "servo_bandwidth_fraction": {"distribution": "uniform", "low": -0.2, "high": 0.2},
+    "servo_rate_limit_rad_s": {"distribution": "uniform", "low": 0.05, "high": 0.5},
+    "gyro_noise_std_rad_s": {"distribution": "uniform", "low": 0.0, "high": 5e-4},
+    "gyro_bias_rad_s": {"distribution": "normal", "mean": 0.0, "std": 1e-5},
+    "initial_pitch_rate_rad_s": {"distribution": "normal", "mean": 0.0, "std": 0.01},
+}
+
+
+def _raw(**changes):
+    raw = {"schema": "campaign/1", "cases": 6, "seed": 11, "controllers": ["dmpfc", "compensator"],
+           "reference": {"size_rad": 0.02, "step_time_s": 0.5, "duration_s": 3.0},
+           "acceptance": {"must_be_stable": True, "overshoot_pct_max": 40.0},
+           "dispersions": ALL_DISPERSED}
+    raw.update(changes)
+    return raw
+
+
+def _write(tmp_path: Path, name: str, raw: dict) -> Path:
+    import tomllib  # noqa: F401  (the file must parse back as TOML)
+
+    def value(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return f'"{v}"'
+        if isinstance(v, list):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        return repr(v)
+
+    lines = [f"{k} = {value(v)}" for k, v in raw.items() if not isinstance(v, dict)]
+    for k, v in raw.items():
+        if isinstance(v, dict):
+            if k == "dispersions":
+                for q, d in v.items():
+                    lines += [f"[dispersions.{q}]"] + [f"{kk} = {value(vv)}" for kk, vv in d.items()]
+            else:
+                lines += [f"[{k}]"] + [f"{kk} = {value(vv)}" for kk, vv in v.items()]
+    path = tmp_path / f"{name}.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_shipped_campaign_loads_and_draws_reproducibly():
+    c = load_campaign(DEFAULT_CAMPAIGN)
+    assert c.name == "paper_dispersions" and c.cases >= 1000 and c.moment_follows_lift
+    d = draw_case(c, 7)
+    assert draw_case(c, 7) == d                      # the same case, the same draw
+    assert d != draw_case(c, 8)
+    assert -0.4 <= d["lift_slope_fraction"] <= 0.4 and d["moment_slope_fraction"] == d["lift_slope_fraction"]
+    # A draw does not depend on the other quantities: dropping one leaves the rest unchanged.
+    raw = _raw()
+    fewer = dict(ALL_DISPERSED)
+    del fewer["mass_fraction"]
+    a, b = draw_case(campaign_from_dict(raw), 3), draw_case(campaign_from_dict(_raw(dispersions=fewer)), 3)
+    assert b["mass_fraction"] == 0.0
+    assert all(a[k] == b[k] for k in a if k != "mass_fraction")
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"cases": 0}, "cases: 0 out of range"),
+    ({"casess": 3}, "unknown key(s) casess"),
+    ({"dispersions": {"lift_slope": {"distribution": "uniform", "low": 0.0, "high": 0.1}}},
+     "[dispersions.lift_slope]: unknown quantity"),
+    ({"dispersions": {"mass_fraction": {"distribution": "uniform", "low": 0.1, "high": -0.1}}},
+     "low 0.1 must be < high -0.1"),
+    ({"dispersions": {"lift_slope_fraction": {"distribution": "uniform", "low": -1.5, "high": 0.4}}},
+     "leave the possible range"),
+    ({"dispersions": {"mass_fraction": {"distribution": "normal", "mean": 0.0, "std": 0.5}}},
+     "use truncated_normal"),
+    ({"dispersions": {"mass_fraction": {"distribution": "truncated_normal", "mean": 0.0, "std": 0.01,
+                                        "low": 0.5, "high": 0.6}}}, "holds no probability"),
+    ({"dispersions": {"mass_fraction": {"distribution": "uniform", "low": -0.1}}}, "uniform needs high"),
+    ({"dispersions": {"mass_fraction": {"distribution": "fixed", "value": 0.0, "std": 1.0}}},
+     "std not used by fixed"),
+    ({"dispersions": {"mass_fraction": {"distribution": "lognormal"}}}, "is not one of"),
+    ({"controllers": ["pid"]}, "'pid' is not one of"),
+    ({"reference": {"duration_s": 1.0}}, "[reference].duration_s: 1.0 out of range"),
+])
+def test_bad_campaign_files_are_config_errors_naming_the_key(tmp_path, change, message):
+    raw = _raw(**change)
+    with pytest.raises(ConfigError) as info:
+        campaign_from_dict(raw, "bad.toml")
+    assert message in str(info.value)
+    # Through the command: exit 2 and one line naming the file.
+    path = _write(tmp_path, "bad", raw)
+    from hil.cli import main
+    assert main(["campaign", str(path), "--no-progress"]) == 2
+
+
+def test_cases_override_zero_is_exit_2(capsys):
+    from hil.cli import main
+    assert main(["campaign", str(DEFAULT_CAMPAIGN), "--cases", "0"]) == 2
+    assert "cases" in capsys.readouterr().err
+
+
+def test_batch_agrees_with_per_case_plant_within_1e9_rad():
+    """The vectorised tier flies the same loop as sim.plant.Plant + hil.offline on the same draw."""
+    c = campaign_from_dict(_raw(seed=5))
+    cfg = load_airframe()
+    sc = StepScenario(size_rad=0.02, step_time_s=0.5, duration_s=3.0)
+    ids = [0, 3, 4]
+    draws = draw_cases(c, ids)
+    assert len({round(d["computational_delay_s"], 3) for d in draws}) > 1   # per-case delays differ
+    for law in ("dmpfc", "compensator"):
+        batch = run_batch(cfg, law, draws, sc, c.seed, ids, return_traces=True)
+        for j, (cid, draw) in enumerate(zip(ids, draws)):
+            tr, m = run_case(cfg, law, draw, sc, c.seed, cid)
+            assert np.max(np.abs(tr.theta - batch["theta"][:, j])) <= 1e-9
+            assert np.max(np.abs(tr.omega - batch["omega"][:, j])) <= 1e-9
+            bm = batch["metrics"][j]
+            assert bm["stable"] == m["stable"]
+            for key in ("settling_time_s", "overshoot_pct", "rise_time_s", "vibration_index",
+                        "max_fin_rate_rad_s", "fin_limit_fraction"):
+                assert bm[key] == pytest.approx(m[key], rel=1e-6, abs=1e-9), (law, cid, key)
+    # The rate limit really binds in these draws: without it the fins move faster.
+    free = [dict(d, servo_rate_limit_rad_s=math.inf) for d in draws]
+    unlimited = run_batch(cfg, "compensator", free, sc, c.seed, ids)["metrics"]
+    limited = run_batch(cfg, "compensator", draws, sc, c.seed, ids)["metrics"]
+    assert max(m["max_fin_rate_rad_s"] for m in unlimited) > max(m["max_fin_rate_rad_s"] for m in limited)
+
+
+def _strip(rows):
+    return [{k: v for k, v in r.items() if k not in ("wall_time_s", "worker")} for r in rows]
+
+
+def test_same_rows_on_1_and_2_workers_and_after_resume(tmp_path):
+    from hil.campaign import ResultStore, rows_fingerprint, run_campaign
+    c = campaign_from_dict(_raw(), str(tmp_path / "c.toml"), "repro")
+    opts = dict(processes=False, progress=False, map_resolution=0, plots=False)
+    # Run A: 4 cases on 1 worker in batches of 2; then resumed to 6 cases on 2 workers in batches of 3.
+    s1 = run_campaign(c.with_changes(cases=4), tmp_path / "a", workers=1, batch_size=2, **opts)
+    assert s1["rows_flown_this_run"] == 8 and s1["workers"] == 1
+    s2 = run_campaign(c, tmp_path / "a", workers=2, batch_size=3, **opts)
+    assert s2["rows_flown_this_run"] == 4                     # only the missing cases 4 and 5
+    # Run B: all 6 at once on 2 workers.
+    s3 = run_campaign(c, tmp_path / "b", workers=2, batch_size=3, **opts)
+    assert s3["rows_flown_this_run"] == 12
+    fp = rows_fingerprint(c)
+    rows_a = ResultStore(tmp_path / "a" / "repro", fp, "parquet").read()
+    rows_b = ResultStore(tmp_path / "b" / "repro", fp, "parquet").read()
+    assert len(rows_a) == 12 and _strip(rows_a) == _strip(rows_b)
+    assert len({r["worker"] for r in rows_b}) >= 1 and all(r["digest"] for r in rows_b)
+    assert (tmp_path / "b" / "repro" / "cases.parquet").exists()
+    # An interrupted run (a part lost) resumes with just its rows.
+    parts = sorted((tmp_path / "b" / "repro" / "parts").glob("*.parquet"))
+    parts[0].unlink()
+    s4 = run_campaign(c, tmp_path / "b", workers=1, batch_size=3, **opts)
+    assert 0 < s4["rows_flown_this_run"] < 12
+    assert _strip(ResultStore(tmp_path / "b" / "repro", fp, "parquet").read()) == _strip(rows_a)
+    # Results of another campaign (another seed) are never mixed in.
+    with pytest.raises(ConfigError, match="another campaign"):
+        run_campaign(c.with_changes(seed=12), tmp_path / "b", workers=1, **opts)
+    # The summary: a probability with its Clopper-Pearson interval per controller and criterion.
+    p = s3["probabilities"]["dmpfc"]["criteria"]["must_be_stable"]
+    assert p["cases"] == 6 and p["ci_low"] <= p["probability"] <= p["ci_high"]
+    assert s3["exit_status"] in (0, 1)
+
+
+def test_a_failing_case_is_recorded_with_its_rerun_command(tmp_path):
+    raw = _raw(cases=3, controllers=["compensator"], debug={"raise_on_cases": [1]})
+    path = _write(tmp_path, "failing", raw)
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "hil", "campaign", str(path), "--workers", "1", "--out", str(out),
+                           "--map", "0", "--no-plots", "--no-progress", "--json"],
+                          cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1, proc.stderr[-2000:]                 # a failed case fails every criterion
+    from hil.campaign import _read_rows
+    rows = {r["case_id"]: r for r in _read_rows(out / "failing" / "cases.parquet", "parquet")}
+    assert rows[1]["verdict"] == "error" and "raises on purpose" in rows[1]["error"]
+    assert rows[1]["rerun"] == f"hil campaign rerun {path} 1"
+    assert rows[0]["verdict"] in ("pass", "fail") and rows[2]["error"] == ""
+    # The rerun command reruns the failing case alone and says why it fails; a good case reruns the same.
+    bad = subprocess.run([sys.executable, "-m", "hil", "campaign", "rerun", str(path), "1"],
+                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 3 and "case 1 failed" in bad.stderr
+    good = subprocess.run([sys.executable, "-m", "hil", "campaign", "rerun", str(path), "0", "--json"],
+                          cwd=REPO, capture_output=True, text=True, timeout=120)
+    import json
+    again = json.loads(good.stdout)["rows"][0]
+    assert again["overshoot_pct"] == pytest.approx(rows[0]["overshoot_pct"], rel=1e-9)
+    assert again["verdict"] == rows[0]["verdict"]
+
+
+def test_without_dask_the_command_names_the_extra(monkeypatch, capsys):
+    from hil import campaign
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)
+    args = argparse.Namespace(target=[str(DEFAULT_CAMPAIGN)], tier=None, cases=2, workers=1, scheduler=None,
+                              out="/nonexistent-never-written", batch_size=None, map=0, worst=3, no_plots=True,
+                              no_progress=True, json=False)
+    monkeypatch.setattr(campaign, "_airframe", lambda c: load_airframe())
+    monkeypatch.setattr(campaign, "ResultStore", lambda *a, **k: _NoStore())
+    assert campaign.main(args) == 3
+    assert "pip install 'dmpfc-pitch[campaign]'" in capsys.readouterr().err
+
+
+class _NoStore:
+    def done(self):
+        return set()
