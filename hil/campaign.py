@@ -124,8 +124,8 @@ def offline_task(campaign, airframe_raw: dict, airframe_source: str, law: str,
                  case_ids: list[int]) -> list[dict[str, Any]]:
     """Fly a batch of cases with one law on the offline tier (runs on a Dask worker).
 
-    A batch that raises is flown again case by case, so that only the
-    failing case is recorded as failed, with its error.
+    A batch that raises is halved and flown again until the failing case
+    stands alone: only it is recorded as failed, with its error.
 
     Parameters
     ----------
@@ -158,26 +158,23 @@ def offline_task(campaign, airframe_raw: dict, airframe_source: str, law: str,
         bad = [i for i in ids if i in campaign.raise_on_cases]
         if bad:
             raise RuntimeError(f"case {bad[0]} raises on purpose ([debug].raise_on_cases)")
-        return run_batch(cfg, law, ds, scenario, campaign.seed, ids, controller=ctrl, return_traces=True)
+        return run_batch(cfg, law, ds, scenario, campaign.seed, ids, controller=ctrl)
 
-    t0 = time.perf_counter()
-    try:
-        out = fly(case_ids, draws)
-    except Exception:  # noqa: BLE001 - isolate the failing case(s) below
-        rows = []
-        for cid, draw in zip(case_ids, draws):
-            t1 = time.perf_counter()
-            try:
-                one = fly([cid], [draw])
-                rows.append(_row(campaign, cid, law, draw, one["metrics"][0], "", time.perf_counter() - t1,
-                                 worker, _digest(one["theta"][:, 0])))
-            except Exception as exc:  # noqa: BLE001 - recorded in the row, with its rerun command
-                rows.append(_row(campaign, cid, law, draw, None, f"{type(exc).__name__}: {exc}",
-                                 time.perf_counter() - t1, worker, ""))
-        return rows
-    wall = (time.perf_counter() - t0) / max(1, len(case_ids))
-    return [_row(campaign, cid, law, draw, m, "", wall, worker, _digest(out["theta"][:, j]))
-            for j, (cid, draw, m) in enumerate(zip(case_ids, draws, out["metrics"]))]
+    def rows_of(ids, ds):
+        t0 = time.perf_counter()
+        try:
+            out = fly(ids, ds)
+        except Exception as exc:  # noqa: BLE001 - halve the batch until the failing case stands alone
+            if len(ids) == 1:
+                return [_row(campaign, ids[0], law, ds[0], None, f"{type(exc).__name__}: {exc}",
+                             time.perf_counter() - t0, worker, "")]
+            half = len(ids) // 2
+            return rows_of(ids[:half], ds[:half]) + rows_of(ids[half:], ds[half:])
+        wall = (time.perf_counter() - t0) / len(ids)
+        return [_row(campaign, cid, law, draw, m, "", wall, worker, _digest(out["theta"][:, j]))
+                for j, (cid, draw, m) in enumerate(zip(ids, ds, out["metrics"]))]
+
+    return rows_of(list(case_ids), draws)
 
 
 def map_task(campaign, airframe_raw: dict, airframe_source: str, law: str,

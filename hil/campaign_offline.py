@@ -272,7 +272,8 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
     -------
     dict
         ``metrics``: list of one metrics dict per case (the keys of
-        :data:`METRIC_KEYS`); with ``return_traces`` also ``t``, ``theta``, ``omega``.
+        :data:`METRIC_KEYS`), ``theta`` (n, B); with ``return_traces`` also ``t`` and
+        ``omega`` (float64; float32 otherwise, and not returned).
     """
     sim = cfg.simulation
     h = sim.physics_step_s
@@ -384,9 +385,9 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
         for j, m in enumerate(metrics):
             m["max_fin_rate_rad_s"] = float(fin_rate_max[j])
             m["fin_limit_fraction"] = float(limit_hits[j] / n_phys)
-    out: dict[str, Any] = {"metrics": metrics}
+    out: dict[str, Any] = {"metrics": metrics, "theta": theta_rec}
     if return_traces:
-        out.update(t=t_phys, theta=theta_rec, omega=omega_rec)
+        out.update(t=t_phys, omega=omega_rec)
     return out
 
 
