@@ -406,7 +406,7 @@ def run_campaign(campaign, out_root: Path, *, scheduler: str | None = None, work
     workers : int, optional
         LocalCluster worker processes; default the machine's CPUs.
     batch_size : int, optional
-        Cases per task; default so every worker gets a few tasks (at most 500).
+        Cases per task; default two tasks per worker and controller (at most 2,000).
     processes : bool, optional
         LocalCluster workers as processes (False: threads in this process).
     progress : bool, optional
@@ -450,7 +450,9 @@ def run_campaign(campaign, out_root: Path, *, scheduler: str | None = None, work
             bokeh = importlib.util.find_spec("bokeh") is not None
             print(f"hil campaign: dashboard {dashboard or 'none'}"
                   + ("" if bokeh else " (its pages need bokeh: pip install 'bokeh>=3.1')"), file=sys.stderr)
-        size = batch_size or max(1, min(500, math.ceil(max(len(v) for v in todo.values()) / (2 * n_workers))
+        # Large batches amortise numpy's per-call cost (about 230 calls per physics step); 2,000 cases of
+        # 20 s hold about 0.5 GB of 1 kHz records on a worker. Two tasks per worker and controller at least.
+        size = batch_size or max(1, min(2000, math.ceil(max(len(v) for v in todo.values()) / (2 * n_workers))
                                         if any(todo.values()) else 1))
         raw = dict(cfg.raw)
         futures = []
@@ -559,7 +561,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, metavar="N", help="LocalCluster worker processes (default: CPUs)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="a Dask scheduler, e.g. tcp://HOST:8786")
     p.add_argument("--out", metavar="DIR", default="out", help="results under DIR/<campaign name>/ (default out)")
-    p.add_argument("--batch-size", type=int, metavar="N", help="cases per task (default: automatic, <= 500)")
+    p.add_argument("--batch-size", type=int, metavar="N", help="cases per task (default: automatic, <= 2000)")
     p.add_argument("--map", type=int, default=41, metavar="N",
                    help="N x N stability map over (C_L_alpha, C_L_delta) (default 41; 0: none)")
     p.add_argument("--worst", type=int, default=10, metavar="N", help="rows of the worst-cases table (default 10)")
