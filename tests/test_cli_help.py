@@ -18,6 +18,7 @@ COMMANDS = [
     ["tools/bench_ground_link.py"], ["tools/bench_gyro_stream.py"], ["-m", "hil", "inject"], ["-m", "hil", "faults"],
     ["-m", "flightsw", "config"], ["-m", "flightsw", "config", "init"], ["tools/make-bundle"],
     ["-m", "hil.ground_relay"],
+    ["-m", "hil", "campaign"], ["tools/bench_campaign.py"],
 ]
 
 
