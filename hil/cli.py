@@ -5,7 +5,8 @@
 * ``run``    a scenario end to end: ``hil sim`` and ``flightsw run`` as two
   processes on one bus, recorded, scored and plotted;
 * ``inject`` a faulty node on that bus (babble, masquerade, replay);
-* ``faults`` the fault scenarios and sweeps, one report.
+* ``faults`` the fault scenarios and sweeps, one report;
+* ``timing`` timing qualification on this machine, judged against its own floor.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ SUBCOMMANDS = (
     ("run", "hil.orchestrator", "run a scenario: simulator + flight software over the bus"),
     ("inject", "hil.inject", "a faulty node on the bus: babble, masquerade or replay on the gyro's frame"),
     ("faults", "hil.faults", "fly the fault scenarios (and intensity sweeps) and write one report"),
+    ("timing", "hil.timing_suite", "timing qualification against this machine's own floor (CI, the target)"),
 )
 
 

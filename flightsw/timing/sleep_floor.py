@@ -16,6 +16,7 @@ Run beside a flight-software process (tests, benchmarks, the timing suite)::
 from __future__ import annotations
 
 import argparse
+import array
 import json
 import os
 import sys
@@ -40,7 +41,7 @@ class FloorResult(NamedTuple):
 
 
 def measure(duration_s: float, period_s: float = 0.01, priority: int = 0,
-            spin_s: float = 0.0) -> FloorResult:
+            spin_s: float = 0.0, samples: list[tuple[int, int, int]] | None = None) -> FloorResult:
     """Run the bare wall-clock loop for ``duration_s`` in this thread.
 
     Parameters
@@ -56,6 +57,10 @@ def measure(duration_s: float, period_s: float = 0.01, priority: int = 0,
         The clock's busy-spin before each deadline. No spin by default: a
         floor on the flight software's CPU must not hold it while the flight
         software's own deadline is due.
+    samples : list, optional
+        Gets ``(release_ns, period_error_ns, slips_before)`` of every release,
+        in order (CLOCK_MONOTONIC; for distributions over a chosen window and
+        plots: the timing suite, ``hil timing``).
 
     Returns
     -------
@@ -81,6 +86,8 @@ def measure(duration_s: float, period_s: float = 0.01, priority: int = 0,
     while info.index < last:
         clock.wait(info)
         errors.append(info.period_error_ns)
+        if samples is not None:
+            samples.append((info.release_ns, info.period_error_ns, info.slips_before))
         slips += info.slips_before + (info.period_error_ns > half_ns)
         stalls += info.slips_before + (info.period_error_ns > quarter_ns)
         # A stall shows as lateness on waking, then (no catch-up) as points skipped:
@@ -117,13 +124,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cpu", type=int, action="append", help="pin to this CPU (repeatable)")
     p.add_argument("--spin", type=float, default=0.0, help="busy-spin before each deadline, s")
     p.add_argument("--json", action="store_true", help="one JSON object instead of a line")
+    p.add_argument("--samples", metavar="FILE",
+                   help="also write every release to FILE: little-endian int64 triples "
+                        "(release ns CLOCK_MONOTONIC, period error ns, release points skipped before it)")
     args = p.parse_args(argv)
     if args.duration <= 0 or args.period <= 0 or not 0 <= args.priority <= 99 \
             or not 0 <= args.spin < args.period:
         p.error("--duration and --period must be > 0, --priority in 0..99, --spin in [0, period)")
     if args.cpu:
         os.sched_setaffinity(0, args.cpu)
-    result = measure(args.duration, args.period, args.priority, args.spin)
+    samples: list[tuple[int, int, int]] | None = [] if args.samples else None
+    result = measure(args.duration, args.period, args.priority, args.spin, samples)
+    if samples is not None:
+        values = array.array("q", [v for row in samples for v in row])
+        if sys.byteorder != "little":
+            values.byteswap()
+        with open(args.samples, "wb") as f:
+            values.tofile(f)
     if args.json:
         print(json.dumps(result._asdict()))
     else:

@@ -1,0 +1,687 @@
+"""Timing qualification of the flight software on this machine, judged against its own floor.
+
+Each phase (``quiet``, then ``stress`` under stress-ng or the suite's own CPU
+and memory hogs) runs side by side, in one window:
+
+* ``flightsw run --clock wall`` (SCHED_FIFO where permitted, pinned to the
+  last CPU): the executive's period error and the control group's execution
+  time, per cycle from its flight log;
+* ``hil run realtime_nominal`` (the gyro-triggered clock, simulator over the
+  real bus): gyro frame -> FIN_CMD latency per cycle and the simulator's
+  round trip per sample;
+* the floor: ``python -m flightsw.timing.sleep_floor`` (a bare loop on the
+  same clock, CPU and priority) always, and ``cyclictest`` at the same period
+  and priority where installed;
+
+then ``hil run nominal`` in lockstep for its real-time factor. Criteria
+(hil.timing_criteria) are ratios or budgets against the floor of the same
+window. Reports in the output directory: junit.xml, timing.json, summary.md
+and PNG plots. ``--target`` leaves out the simulator: the executive and the
+floor only, as on the flight computer.
+
+Exit status: 0 every criterion passed, 1 one failed, 3 the suite could not run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from hil.timing_criteria import (
+    Criterion,
+    judge_cycles,
+    judge_exec_time,
+    judge_latency,
+    judge_lockstep_rtf,
+    judge_period_error,
+    judge_round_trip,
+    judge_slips,
+    percentiles_us,
+)
+
+__all__ = ["EXIT_PASS", "EXIT_FAIL", "EXIT_RUN", "QUICK_WINDOW_S", "FULL_WINDOW_S", "REGRESSIONS",
+           "add_arguments", "main", "run_suite"]
+
+EXIT_PASS, EXIT_FAIL, EXIT_RUN = 0, 1, 3
+#: Seconds of each measurement window: --quick gives >= 5000 cycles at 100 Hz per criterion.
+QUICK_WINDOW_S = 50.5
+FULL_WINDOW_S = 300.0
+#: SCHED_FIFO priority of the floor and cyclictest: the flight config's [realtime] one.
+PRIORITY = 80
+PERIOD_S = 0.01
+#: --inject-regression KIND -> flightsw --set options ([debug], flightsw.app.debug_stall):
+#: every control cycle from 1 s on sleeps 4 ms more (a control task running long).
+REGRESSIONS = {
+    "slow-control": ["debug.stall_control_after_s=1.0", "debug.stall_cycle_s=0.004"],
+}
+#: stress-ng as the issue and hil.load run it: 2 busy loops and one memory writer.
+STRESS_CPU_WORKERS, STRESS_VM_WORKERS, STRESS_VM_MIB = 2, 1, 128
+
+_HOG_CPU = "while True: pass"
+_HOG_MEM = ("b = bytearray({mib} << 20)\n"
+            "while True:\n"
+            "    for i in range(0, len(b), 4096): b[i] = (b[i] + 1) & 255\n")
+
+
+class SuiteError(Exception):
+    """A measurement could not run (exit status 3)."""
+
+
+# ------------------------------------------------------------------------------------ load
+class Load:
+    """stress-ng where installed, else CPU and memory hog processes at normal priority.
+
+    Parameters
+    ----------
+    duration_s : float
+        Upper bound of its life (stress-ng's --timeout); `stop` ends it earlier.
+    """
+
+    def __init__(self, duration_s: float) -> None:
+        from hil.load import LoadGenerator, LoadSection
+
+        self.generator = None
+        self.hogs: list[subprocess.Popen] = []
+        if shutil.which("stress-ng"):
+            section = LoadSection(start_s=0.0, duration_s=duration_s, cpu_workers=STRESS_CPU_WORKERS,
+                                  vm_workers=STRESS_VM_WORKERS, vm_bytes_mib=STRESS_VM_MIB)
+            self.generator = LoadGenerator(section)
+            self.kind = " ".join(self.generator.command)
+        else:
+            self.kind = (f"own hogs: {STRESS_CPU_WORKERS} CPU loops, {STRESS_VM_WORKERS} writer of "
+                         f"{STRESS_VM_MIB} MiB (stress-ng not installed)")
+
+    def start(self) -> None:
+        """Start the load."""
+        if self.generator is not None:
+            self.generator.poll(0.0)
+            return
+        codes = [_HOG_CPU] * STRESS_CPU_WORKERS + [_HOG_MEM.format(mib=STRESS_VM_MIB)] * STRESS_VM_WORKERS
+        self.hogs = [subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL) for code in codes]
+
+    def stop(self) -> None:
+        """End the load."""
+        if self.generator is not None:
+            self.generator.stop()
+        for hog in self.hogs:
+            hog.kill()
+            hog.wait()
+        self.hogs = []
+
+
+# ------------------------------------------------------------------------------------ commands
+def _python_m(module: str, *args: str) -> list[str]:
+    return [sys.executable, "-m", module, *args]
+
+
+def flightsw_wall_command(window_s: float, log: Path, summary: Path, cpu: int, extra_sets: list[str]) -> list[str]:
+    """``flightsw run`` on the wall clock with no gyro (standby): the executive on its own.
+
+    Parameters
+    ----------
+    window_s : float
+    log, summary : Path
+        Flight log and summary JSON to write.
+    cpu : int
+        CPU to pin it to (the floor runs on the same one).
+    extra_sets : list of str
+        More ``--set`` options (the injected regression).
+
+    Returns
+    -------
+    list of str
+    """
+    cmd = _python_m("flightsw", "run", "--can-interface", "virtual", "--can-channel", "timing-suite",
+                    "--clock", "wall", "--duration", f"{window_s:g}", "--log", str(log),
+                    "--summary-json", str(summary), "--set", f"realtime.cpu_affinity=[{cpu}]")
+    for item in extra_sets:
+        cmd += ["--set", item]
+    return cmd
+
+
+def floor_command(window_s: float, cpu: int, samples: Path) -> list[str]:
+    """The bare loop: same clock, period, priority and CPU as the executive.
+
+    Parameters
+    ----------
+    window_s : float
+    cpu : int
+    samples : Path
+        Gets its per-release period errors.
+
+    Returns
+    -------
+    list of str
+    """
+    return _python_m("flightsw.timing.sleep_floor", "--duration", f"{window_s:g}", "--priority", str(PRIORITY),
+                     "--cpu", str(cpu), "--json", "--samples", str(samples))
+
+
+def cyclictest_command(exe: str, window_s: float, cpu: int, out_json: Path) -> list[str]:
+    """cyclictest for one window (its loops) at the executive's period and priority, one thread on its CPU.
+
+    A histogram to 10 ms (-h) gives its distribution; later wake-ups count as its overflows.
+
+    Parameters
+    ----------
+    exe : str
+    window_s : float
+    cpu : int
+    out_json : Path
+
+    Returns
+    -------
+    list of str
+    """
+    return [exe, "-q", "-l", str(max(1, round(window_s / PERIOD_S))), "-p", str(PRIORITY),
+            "-i", str(round(PERIOD_S * 1e6)),
+            "-t1", "-m", "-a", str(cpu), "-h", str(round(PERIOD_S * 1e6)), "--json", str(out_json)]
+
+
+def hil_run_command(scenario: str, window_s: float, out: Path, port: int) -> list[str]:
+    """``hil run SCENARIO`` with its duration set to the window.
+
+    Parameters
+    ----------
+    scenario : str
+    window_s : float
+        Simulated seconds.
+    out : Path
+    port : int
+        Its udp_multicast port: two flights at once in one namespace must not hear each other.
+
+    Returns
+    -------
+    list of str
+    """
+    return _python_m("hil", "run", scenario, "--duration", f"{window_s:g}", "--out", str(out), "--no-progress",
+                     "--bus-port", str(port))
+
+
+# ------------------------------------------------------------------------------------ parsing
+def read_cyclictest(path: Path) -> dict[str, Any]:
+    """cyclictest's JSON: its cycles, max and the histogram's percentiles (µs).
+
+    Parameters
+    ----------
+    path : Path
+
+    Returns
+    -------
+    dict
+        ``cycles``, ``max_us``, ``p50_us``, ``p99_us``, ``p999_us``, ``stalls`` (wake-ups
+        later than a quarter period) and ``histogram_us`` ({latency: count}).
+    """
+    import numpy as np
+
+    data = json.loads(path.read_text())
+    thread = data["thread"]["0"]
+    hist = {int(k): int(v) for k, v in thread.get("histogram", {}).items()}
+    cycles = int(thread["cycles"])
+    overflow = max(0, cycles - sum(hist.values()))  # beyond the histogram's 10 ms
+    values = np.repeat(np.array(list(hist), dtype=float), list(hist.values())) if hist else np.zeros(0)
+    values = np.concatenate([values, np.full(overflow, float(thread["max"]))])
+    pct = np.percentile(values, [50, 99, 99.9]) if values.size else [0.0, 0.0, 0.0]
+    quarter_us = PERIOD_S * 1e6 / 4
+    return {"cycles": cycles, "max_us": float(thread["max"]), "p50_us": float(pct[0]), "p99_us": float(pct[1]),
+            "p999_us": float(pct[2]), "stalls": int(np.count_nonzero(values > quarter_us)),
+            "histogram_us": hist}
+
+
+def _read_samples(path: Path):
+    import numpy as np
+
+    return np.fromfile(path, dtype="<i8") if path.is_file() else np.zeros(0, dtype="<i8")
+
+
+# ------------------------------------------------------------------------------------ a phase
+def _start(cmd: list[str], stdout_path: Path, stderr_path: Path) -> subprocess.Popen:
+    return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=open(stdout_path, "w"),
+                            stderr=open(stderr_path, "w"))
+
+
+def _finish(proc: subprocess.Popen, name: str, timeout_s: float, errors: list[str], ok=(0,)) -> int | None:
+    try:
+        code = proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        errors.append(f"{name} did not end within {timeout_s:.0f} s: killed")
+        return None
+    if code not in ok:
+        errors.append(f"{name} exited with status {code}")
+    return code
+
+
+#: Of the realtime flight, before the first window opens: the quiet lockstep
+#: flight ends, then the wall-clock flight software and the floor start.
+LEAD_IN_S = 8.0
+#: udp_multicast ports of the two simulated flights (hil run's default is 43113).
+REALTIME_PORT, LOCKSTEP_PORT = 43121, 43122
+#: From starting the load to the stress window: stress-ng forks and maps its memory.
+LOAD_SETTLE_S = 1.0
+#: Longer than the windows need: processes that end by themselves must not end early.
+SLACK_S = 1.5
+
+
+def _wait_for_records(path: Path, procs: dict[str, subprocess.Popen], timeout_s: float) -> float:
+    """CLOCK_MONOTONIC when the flight log at ``path`` has its first record (polling its size)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with open(path, "rb") as f:
+                head = f.read(4096)
+            nl = head.index(b"\n", len(b"DMPFCLOG 1\n"))
+            size = json.loads(head[len(b"DMPFCLOG 1\n"):nl])["record_size"]
+            if path.stat().st_size >= nl + 1 + size:
+                return time.monotonic()
+        except (OSError, ValueError, KeyError):
+            pass
+        for name, proc in procs.items():
+            if proc.poll() is not None:
+                raise SuiteError(f"{name} exited with status {proc.returncode} before {path.name} had a record")
+        time.sleep(0.05)
+    raise SuiteError(f"no record in {path} within {timeout_s:.0f} s")
+
+
+def _sleep_until(t_s: float) -> None:
+    delay = t_s - time.monotonic()
+    if delay > 0:
+        time.sleep(delay)
+
+
+def run_measurements(out_dir: Path, window_s: float, phases: list[str], *, target: bool,
+                     regression: str | None, cpu: int, lockstep_under_load: bool) -> dict[str, Any]:
+    """Run every measurement once, over consecutive windows (quiet, then under load).
+
+    One flight of each kind spans all windows (one start-up, not one per
+    phase); the windows are cut out of their per-cycle records by
+    CLOCK_MONOTONIC, which the flight logs, the simulator's trace and the
+    floor's samples all carry. cyclictest runs once per window. The lockstep
+    flight runs first, while the realtime flight starts up (before any window
+    opens), and again at the end, the load still on, if ``lockstep_under_load``.
+
+    Parameters
+    ----------
+    out_dir : Path
+    window_s : float
+        Seconds of each window.
+    phases : list of str
+        ``quiet`` and/or ``stress``, in order.
+    target : bool
+        No simulator: no realtime or lockstep flight.
+    regression : str, optional
+        A `REGRESSIONS` key to inject into the wall-clock flight software.
+    cpu : int
+        CPU of the executive, the floor and cyclictest.
+    lockstep_under_load : bool
+        Also fly the lockstep flight under the load (not in ``--quick``: its time).
+
+    Returns
+    -------
+    dict
+        ``windows`` ({phase: (start_ns, end_ns)}), ``dir``, ``load`` and ``errors``; `window_figures`
+        reads the rest from the files.
+
+    Raises
+    ------
+    SuiteError
+        A measurement could not start.
+    """
+    d = out_dir / "raw"
+    shutil.rmtree(d, ignore_errors=True)  # the suite's own: a stale flight log would look like a started one
+    d.mkdir(parents=True)
+    errors: list[str] = []
+    sets = REGRESSIONS[regression] if regression else []
+    generator = Load(window_s * len(phases) + 120.0) if "stress" in phases else None
+    cyclictest = shutil.which("cyclictest")
+    span_s = len(phases) * window_s + ("stress" in phases) * LOAD_SETTLE_S
+    result: dict[str, Any] = {"dir": d, "windows": {}, "errors": errors, "target": target,
+                              "load": generator.kind if generator else None, "cyclictest": {}}
+    procs: dict[str, subprocess.Popen] = {}
+    t0 = time.monotonic()
+    try:
+        if not target:
+            lockstep = _start(hil_run_command("nominal", window_s, d / "lockstep_quiet", LOCKSTEP_PORT),
+                              d / "lockstep_quiet.stdout.txt", d / "lockstep_quiet.stderr.txt")
+            # The realtime flight's start-up (its imports, the design) while the lockstep one flies.
+            _wait_for_records(d / "lockstep_quiet" / "flight.log", {"lockstep (quiet)": lockstep}, 120.0)
+            rt_s = LEAD_IN_S + span_s + SLACK_S
+            procs["realtime"] = _start(hil_run_command("realtime_nominal", rt_s, d / "realtime", REALTIME_PORT),
+                                       d / "realtime.stdout.txt", d / "realtime.stderr.txt")
+            t_rt = _wait_for_records(d / "realtime" / "flight.log", procs, 120.0)
+            # Before the wall flight starts: the lockstep flight must not share the windows.
+            _finish(lockstep, "lockstep (quiet)", 120.0, errors, ok=(0, 1))
+        run_s = span_s + SLACK_S
+        procs["wall"] = _start(flightsw_wall_command(run_s, d / "wall_flight.log", d / "wall_summary.json",
+                                                     cpu, sets),
+                               d / "wall.stdout.txt", d / "wall.stderr.txt")
+        t_wall = _wait_for_records(d / "wall_flight.log", procs, 60.0)
+        procs["floor"] = _start(floor_command(run_s, cpu, d / "floor_samples.bin"),
+                                d / "floor.json", d / "floor.stderr.txt")
+        t_cursor = t_wall + 0.5  # the windows open (the floor is up within a few ms: no imports of note)
+        if not target and t_cursor + span_s > t_rt + rt_s - 0.5:
+            raise SuiteError(f"the realtime flight would end before the windows do: its start-up and the "
+                             f"lockstep flight took {t_cursor - t_rt:.1f} s of its {LEAD_IN_S:g} s lead-in")
+        for phase in phases:
+            _sleep_until(t_cursor)
+            if phase == "stress" and generator is not None:
+                generator.start()
+                t_cursor += LOAD_SETTLE_S
+                _sleep_until(t_cursor)
+            start_ns = time.monotonic_ns()
+            if cyclictest:
+                out = d / f"cyclictest_{phase}.json"
+                procs[f"cyclictest_{phase}"] = _start(cyclictest_command(cyclictest, window_s, cpu, out),
+                                                      d / f"cyclictest_{phase}.stdout.txt",
+                                                      d / f"cyclictest_{phase}.stderr.txt")
+            t_cursor += window_s
+            _sleep_until(t_cursor)
+            result["windows"][phase] = (start_ns, time.monotonic_ns())
+        if generator is not None and not lockstep_under_load:
+            generator.stop()  # the flights' tails need no load
+        for name, proc in procs.items():
+            _finish(proc, name, 60.0 + SLACK_S, errors, ok=(0, 1) if name == "realtime" else (0,))
+        if not target and generator is not None and lockstep_under_load:
+            lockstep = _start(hil_run_command("nominal", window_s, d / "lockstep_stress", LOCKSTEP_PORT),
+                              d / "lockstep_stress.stdout.txt", d / "lockstep_stress.stderr.txt")
+            _finish(lockstep, "lockstep (stress)", 240.0, errors, ok=(0, 1))
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        if generator is not None:
+            generator.stop()
+    result["wall_s"] = time.monotonic() - t0
+    return result
+
+
+def _in(times_ns, window: tuple[int, int]):
+    return (times_ns >= window[0]) & (times_ns < window[1])
+
+
+def window_figures(m: dict[str, Any], phase: str) -> dict[str, Any]:
+    """The figures and per-cycle arrays of one window, cut from the files of `run_measurements`.
+
+    Parameters
+    ----------
+    m : dict
+        `run_measurements`' result.
+    phase : str
+
+    Returns
+    -------
+    dict
+        ``floor`` (as flightsw.timing.sleep_floor prints it, over the window), ``cyclictest``,
+        ``wall``, ``realtime``, ``lockstep`` and per-cycle arrays (ns): ``period_error_ns``,
+        ``release_s``, ``exec_ns``, ``latency_ns``, ``round_trip_ns``, ``floor_samples_ns``;
+        ``errors``: what could not be read.
+    """
+    import numpy as np
+
+    from flightsw.app.flight_log import read_flight_log
+
+    d: Path = m["dir"]
+    win = m["windows"][phase]
+    window_s = (win[1] - win[0]) / 1e9
+    points = round(window_s / PERIOD_S)
+    quarter_ns, half_ns = round(PERIOD_S * 1e9 / 4), round(PERIOD_S * 1e9 / 2)
+    errors: list[str] = []
+    r: dict[str, Any] = {"phase": phase, "window_s": window_s, "errors": errors,
+                         "load": m["load"] if phase == "stress" else None}
+    try:
+        policy = json.loads((d / "floor.json").read_text())["policy"]
+        rows = np.fromfile(d / "floor_samples.bin", dtype="<i8").reshape(-1, 3)
+        rows = rows[_in(rows[:, 0], win)]
+        err, skipped = rows[:, 1], rows[:, 2]
+        p = percentiles_us(err)
+        r["floor_samples_ns"] = err
+        r["floor"] = {"cycles": int(err.size), "slips": int(skipped.sum() + (err > half_ns).sum()),
+                      "stalls": int(skipped.sum() + (err > quarter_ns).sum()), "p50_us": p["p50"],
+                      "p99_us": p["p99"], "p999_us": p["p999"], "max_us": p["max"], "policy": policy}
+    except (OSError, ValueError, KeyError) as exc:
+        errors.append(f"floor: no result ({exc})")
+    ct = d / f"cyclictest_{phase}.json"
+    if ct.is_file():
+        try:
+            r["cyclictest"] = read_cyclictest(ct)
+        except (OSError, ValueError, KeyError) as exc:
+            errors.append(f"cyclictest: unreadable result ({exc})")
+    try:
+        _, cols = read_flight_log(d / "wall_flight.log")
+        sel = _in(cols["release_ns"], win)
+        cycle = cols["cycle"][sel]
+        pe = cols["period_error_ns"][sel]
+        skipped = int(np.clip(np.diff(cycle) - 1, 0, None).sum()) if cycle.size > 1 else 0
+        r["period_error_ns"] = pe
+        r["release_s"] = (cols["release_ns"][sel] - win[0]) / 1e9
+        exec_ns = cols["prev_exec_ns"][sel]
+        r["exec_ns"] = exec_ns[exec_ns > 0]
+        group = json.loads((d / "wall_summary.json").read_text())["executive"]["groups"]["control"]
+        r["group_exec_us"] = {k: group["exec_us"][k] for k in ("count", "p50", "p99", "p999", "max")}
+        stderr = (d / "wall.stderr.txt").read_text(errors="replace")
+        r["wall"] = {"cycles": int(sel.sum()), "cycle_slips": skipped + int((pe > half_ns).sum()),
+                     "release_points": points,
+                     "sched_fifo_refused": any("SCHED_FIFO" in line and "refused" in line
+                                               for line in stderr.splitlines())}
+    except (OSError, ValueError, KeyError) as exc:
+        errors.append(f"flightsw --clock wall: no result ({exc})")
+    if m["target"]:
+        return r
+    try:
+        rt = json.loads((d / "realtime" / "summary.json").read_text())
+        _, cols = read_flight_log(d / "realtime" / "flight.log")
+        sel = _in(cols["release_ns"], win)
+        lat = cols["latency_ns"][sel]
+        r["latency_ns"] = lat[lat >= 0]
+        trace = np.load(d / "realtime" / "sim_trace.npz")
+        sent = trace["sample_sent_ns"]
+        answered = trace["sample_answered"].astype(bool) & _in(sent, win)
+        r["round_trip_ns"] = trace["sample_answer_rx_ns"][answered] - sent[answered]
+        r["realtime"] = {"samples_sent": int(_in(sent, win).sum()), "answered": int(answered.sum()),
+                         "run_passed": rt.get("passed"), "run_errors": rt.get("errors", [])}
+    except (OSError, ValueError, KeyError) as exc:
+        errors.append(f"hil run realtime_nominal: no result ({exc})")
+    lockstep = d / f"lockstep_{phase}" / "summary.json"
+    if phase == "quiet" or lockstep.is_file():
+        try:
+            ls = json.loads(lockstep.read_text())
+            r["lockstep"] = {"real_time_factor": float(ls["results"]["real_time_factor"]),
+                             "cycles": int(ls["results"]["flightsw"]["cycles"])}
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            errors.append(f"hil run nominal (lockstep): no result ({exc})")
+    return r
+
+
+# ------------------------------------------------------------------------------------ judging
+def judge_phase(r: dict[str, Any]) -> tuple[list[Criterion], dict[str, Any]]:
+    """The criteria of one measured phase, and its figures table.
+
+    Parameters
+    ----------
+    r : dict
+        `window_figures`' result.
+
+    Returns
+    -------
+    criteria : list of Criterion
+    figures : dict
+        Percentiles (µs) of every distribution, the floors' summaries, counts.
+    """
+    phase = r["phase"]
+    floor = r.get("floor", {})
+    floor_p99 = float(floor.get("p99_us", 0.0))
+    figures: dict[str, Any] = {"floor": dict(floor), "load": r.get("load"), "window_s": r["window_s"]}
+    if "cyclictest" in r:
+        figures["cyclictest"] = {k: v for k, v in r["cyclictest"].items() if k != "histogram_us"}
+    crits: list[Criterion] = []
+    if "wall" in r:
+        pe = percentiles_us(r["period_error_ns"])
+        ex = percentiles_us(r["exec_ns"])
+        figures.update(period_error_us=pe, exec_us=ex, wall=r["wall"])
+        w = r["wall"]
+        crits += [judge_cycles("wall_cycles", phase, w["cycles"] + w["cycle_slips"], w["release_points"]),
+                  judge_period_error(phase, pe["p99"], floor_p99),
+                  judge_slips(phase, w["cycle_slips"], int(floor.get("stalls", 0))),
+                  judge_exec_time(phase, ex["p99"], floor_p99)]
+    if "latency_ns" in r:
+        lat = percentiles_us(r["latency_ns"])
+        rt = percentiles_us(r["round_trip_ns"])
+        figures.update(latency_us=lat, round_trip_us=rt, realtime=r["realtime"])
+        crits += [judge_cycles("realtime_samples", phase, r["realtime"]["answered"],
+                               round(r["window_s"] / PERIOD_S)),
+                  judge_latency(phase, lat["p99"], floor_p99),
+                  judge_round_trip(phase, rt["p99"], floor_p99)]
+    if "lockstep" in r:
+        figures["lockstep"] = r["lockstep"]
+        crits.append(judge_lockstep_rtf(phase, r["lockstep"]["real_time_factor"]))
+    return crits, figures
+
+
+# ------------------------------------------------------------------------------------ the suite
+def run_suite(out_dir: Path, *, window_s: float, loads: list[str], target: bool,
+              regression: str | None, lockstep_under_load: bool = True) -> tuple[int, dict[str, Any]]:
+    """Run the phases, judge them, write the reports.
+
+    Parameters
+    ----------
+    out_dir : Path
+    window_s : float
+        Seconds of each phase's measurement window.
+    loads : list of str
+        Phases: ``quiet`` and/or ``stress``.
+    target : bool
+        No simulator.
+    regression : str, optional
+        A `REGRESSIONS` key.
+    lockstep_under_load : bool
+        Also the lockstep flight under the load.
+
+    Returns
+    -------
+    status : int
+        `EXIT_PASS`, `EXIT_FAIL` or `EXIT_RUN`.
+    report : dict
+        What timing.json holds.
+    """
+    from hil.timing_report import write_reports
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    cpu = max(os.sched_getaffinity(0))
+    t0 = time.monotonic()
+    phases, criteria, errors = [], [], []
+    print(f"hil timing: {' then '.join(loads)}: {window_s:g} s windows ...", file=sys.stderr, flush=True)
+    try:
+        m = run_measurements(out_dir, window_s, loads, target=target, regression=regression, cpu=cpu,
+                             lockstep_under_load=lockstep_under_load)
+    except (SuiteError, OSError) as exc:
+        m = {"windows": {}, "errors": [f"could not run: {exc}"]}
+    errors += m["errors"]
+    for phase in loads:
+        if phase not in m["windows"]:
+            continue
+        r = window_figures(m, phase)
+        crits, figures = judge_phase(r)
+        phases.append((r, figures))
+        criteria += crits
+        errors += [f"{phase}: {e}" for e in r["errors"]]
+        for c in crits:
+            print(f"hil timing: {c.line()}", file=sys.stderr, flush=True)
+    if phases and "group_exec_us" in phases[-1][0]:
+        # The control group's own time (the pitch loop and every task after it) is the executive's
+        # figure over the whole wall-clock run, both windows: no per-cycle record of it exists.
+        group = phases[-1][0]["group_exec_us"]
+        worst_floor = max(f["floor"].get("p99_us", 0.0) for _, f in phases)
+        c = judge_exec_time("run", group["p99"], worst_floor, name="group_exec_p99")
+        criteria.append(c)
+        print(f"hil timing: {c.line()}", file=sys.stderr, flush=True)
+    sched_fifo = all(p[1]["floor"].get("policy", "").startswith("SCHED_FIFO") for p in phases)
+    passed = bool(criteria) and all(c.passed for c in criteria)
+    status = EXIT_RUN if errors or not criteria else (EXIT_PASS if passed else EXIT_FAIL)
+    report = {
+        "verdict": {EXIT_PASS: "PASS", EXIT_FAIL: "FAIL", EXIT_RUN: "ERROR"}[status], "exit_status": status,
+        "sched_fifo_granted": sched_fifo, "target": target, "regression": regression,
+        "window_s": window_s, "wall_s": time.monotonic() - t0, "cpu": cpu,
+        "cyclictest": shutil.which("cyclictest"), "stress_ng": shutil.which("stress-ng"),
+        "errors": errors, "criteria": [c.to_dict() for c in criteria],
+        "phases": {r["phase"]: figures for r, figures in phases},
+        "control_group_exec_us": phases[-1][0].get("group_exec_us") if phases else None,
+        "windows_monotonic_ns": m["windows"],
+    }
+    try:
+        report["files"] = write_reports(out_dir, report, criteria, [r for r, _ in phases])
+    except (OSError, ValueError) as exc:
+        report["errors"].append(f"reports: {exc}")
+        status = EXIT_RUN
+    return status, report
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The ``hil timing`` options.
+
+    Parameters
+    ----------
+    p : argparse.ArgumentParser
+    """
+    p.add_argument("--quick", action="store_true",
+                   help=f"CI form: {QUICK_WINDOW_S:g} s windows (>= 5000 cycles per criterion), about 2 min "
+                        f"(default: {FULL_WINDOW_S:g} s windows)")
+    p.add_argument("--out", metavar="DIR", default="out/timing",
+                   help="output directory (default out/timing, relative to the working directory)")
+    p.add_argument("--load", choices=("none", "stress", "both"), default="both",
+                   help="none: the quiet phase only; stress: under load only; both (default): one then the other")
+    p.add_argument("--inject-regression", choices=sorted(REGRESSIONS), metavar="KIND",
+                   help="fault injection to check that the suite fails: slow-control = every control cycle "
+                        "runs 4 ms longer ([debug].stall_control_after_s / stall_cycle_s)")
+    p.add_argument("--target", action="store_true",
+                   help="on the flight computer: no simulator (the executive, the bare loop and cyclictest)")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="seconds of each measurement window (overrides --quick; short ones are for tests)")
+
+
+def main(args: argparse.Namespace) -> int:
+    """``hil timing``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+
+    Returns
+    -------
+    int
+        0 pass, 1 a criterion failed, 3 the suite could not run.
+    """
+    window_s = args.duration if args.duration is not None else (QUICK_WINDOW_S if args.quick else FULL_WINDOW_S)
+    if not 0 < window_s <= 3600:
+        print(f"hil timing: --duration must be in (0, 3600] s, got {window_s}", file=sys.stderr)
+        return EXIT_RUN
+    # The caller's cwd, before a re-execution (which keeps it anyway): absolute from here on.
+    out_dir = Path(args.out).resolve()
+    if not args.target:
+        from hil.netns import reexec_in_private_netns
+
+        try:
+            reexec_in_private_netns()  # the realtime and lockstep flights' udp_multicast bus
+        except RuntimeError as exc:
+            print(f"hil timing: cannot run: {exc}", file=sys.stderr)
+            return EXIT_RUN
+    loads = {"none": ["quiet"], "stress": ["stress"], "both": ["quiet", "stress"]}[args.load]
+    status, report = run_suite(out_dir, window_s=window_s, loads=loads, target=args.target,
+                               regression=args.inject_regression, lockstep_under_load=not args.quick)
+    if not report["sched_fifo_granted"]:
+        print("hil timing: SCHED_FIFO was not granted here: figures are of SCHED_OTHER (reported, not failed)",
+              file=sys.stderr)
+    for e in report["errors"]:
+        print(f"hil timing: error: {e}", file=sys.stderr)
+    n_pass = sum(c["passed"] for c in report["criteria"])
+    print(f"hil timing: {report['verdict']} ({n_pass}/{len(report['criteria'])} criteria) in "
+          f"{report['wall_s']:.0f} s; reports in {out_dir}")
+    return status
