@@ -147,25 +147,28 @@ def judge_period_error(phase: str, fsw_p99_us: float, floor_p99_us: float, *,
                      {"flightsw_p99_us": fsw_p99_us, "floor_p99_us": floor_p99_us})
 
 
-def judge_slips(phase: str, fsw_slips: int, floor_stalls: int) -> Criterion:
-    """Cycle slips of the executive <= the stalls the floor saw in the same window.
+def judge_slips(phase: str, fsw_slip_events: int, floor_stall_events: int) -> Criterion:
+    """Slipped releases of the executive <= stalled releases of the floor in the same window.
+
+    Counted as releases, not release points: one stall of the host that makes
+    one loop skip a point and another only wake late is one event in each.
 
     Parameters
     ----------
     phase : str
-    fsw_slips : int
-        The executive's cycle slips (release points skipped or later than T_s/2).
-    floor_stalls : int
-        The bare loop's stalls (points skipped or later than T_s/4: a stricter count,
-        so a host stall that slips the software shows there first).
+    fsw_slip_events : int
+        The executive's releases with points skipped before them or later than T_s/2.
+    floor_stall_events : int
+        The bare loop's releases with points skipped before them or later than T_s/4 (a
+        stricter lateness, so a host stall that slips the software shows there first).
 
     Returns
     -------
     Criterion
     """
-    return Criterion("cycle_slips", phase, fsw_slips <= floor_stalls, float(fsw_slips), float(floor_stalls),
-                     "slips", "slips <= stalls of the floor",
-                     {"flightsw_slips": fsw_slips, "floor_stalls": floor_stalls})
+    return Criterion("cycle_slips", phase, fsw_slip_events <= floor_stall_events, float(fsw_slip_events),
+                     float(floor_stall_events), "releases", "slipped releases <= stalled releases of the floor",
+                     {"flightsw_slip_events": fsw_slip_events, "floor_stall_events": floor_stall_events})
 
 
 def judge_exec_time(phase: str, exec_p99_us: float, floor_p99_us: float, *,
@@ -264,7 +267,7 @@ def judge_cycles(name: str, phase: str, measured: int, expected: int, *,
     measured : int
         Cycles run plus cycles counted as slipped.
     expected : int
-        Release points in the window.
+        Release points in the window (or gyro samples the simulator sent in it).
     fraction : float
 
     Returns
@@ -273,4 +276,4 @@ def judge_cycles(name: str, phase: str, measured: int, expected: int, *,
     """
     limit = float(int(fraction * expected))
     return Criterion(name, phase, measured >= limit, float(measured), limit, "cycles",
-                     f">= {fraction:g} x {expected} release points", {"measured": measured, "expected": expected})
+                     f">= {fraction:g} x {expected} expected", {"measured": measured, "expected": expected})

@@ -81,7 +81,8 @@ def markdown_summary(report: dict[str, Any]) -> str:
     """
     lines = [f"## Timing qualification: **{report['verdict']}**", ""]
     fifo = "granted" if report["sched_fifo_granted"] else "NOT granted (figures are SCHED_OTHER; reported, not failed)"
-    lines += [f"- SCHED_FIFO: {fifo}; CPU {report['cpu']}; window {report['window_s']:g} s per phase; "
+    lines += [f"- SCHED_FIFO: {fifo}; flight software, floor (priority {report.get('floor_priority')}) "
+              f"and cyclictest on CPU {report['cpu']}; window {report['window_s']:g} s per phase; "
               f"suite wall time {report['wall_s']:.0f} s",
               f"- cyclictest: {report['cyclictest'] or 'not installed'}; stress-ng: "
               f"{report['stress_ng'] or 'not installed (own hogs)'}"]

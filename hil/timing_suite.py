@@ -28,6 +28,7 @@ import argparse
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -53,8 +54,44 @@ EXIT_PASS, EXIT_FAIL, EXIT_RUN = 0, 1, 3
 #: Seconds of each measurement window: --quick gives >= 5000 cycles at 100 Hz per criterion.
 QUICK_WINDOW_S = 50.5
 FULL_WINDOW_S = 300.0
-#: SCHED_FIFO priority of the floor and cyclictest: the flight config's [realtime] one.
+#: SCHED_FIFO priority of cyclictest: the flight config's [realtime] one.
 PRIORITY = 80
+#: The bare loop's: one above, on the same CPU. The stalls of this VM hit one
+#: vCPU at a time (a floor on the other CPU missed a 46 ms stall of the flight
+#: software's), so the floor must share the CPU; at the same priority a control
+#: task holding the CPU would delay the floor as much as itself (SCHED_FIFO does
+#: not preempt its equal) and a criterion relative to the floor would excuse it.
+#: One above, the floor preempts the software, and only the host delays it.
+FLOOR_PRIORITY = PRIORITY + 1
+#: The floor's releases this long after the executive's (its grid, phase-locked):
+#: a host stall that makes the executive later than T_s/2 then covers the
+#: floor's release too, and makes it later than T_s/2 - 1 ms > T_s/4. A floor at
+#: a free phase samples a stall shorter than T_s only with probability D/T_s.
+FLOOR_LAG_NS = 1_000_000
+
+
+def stall_events(late_ns, skipped, threshold_ns: int) -> int:
+    """Stalls of a loop on an absolute grid: releases later than ``threshold_ns``, plus releases
+    with points skipped before them that do not just follow such a late one (one stall, once).
+
+    Parameters
+    ----------
+    late_ns : array_like
+        Each release's lateness (the wall clock's period error), ns.
+    skipped : array_like
+        Release points skipped before each release.
+    threshold_ns : int
+
+    Returns
+    -------
+    int
+    """
+    import numpy as np
+
+    late = np.asarray(late_ns) > threshold_ns
+    skip = np.asarray(skipped) > 0
+    after_late = np.concatenate([[False], late[:-1]]) if late.size else late
+    return int(late.sum() + (skip & ~late & ~after_late).sum())
 PERIOD_S = 0.01
 #: --inject-regression KIND -> flightsw --set options ([debug], flightsw.app.debug_stall):
 #: every control cycle from 1 s on sleeps 4 ms more (a control task running long).
@@ -146,8 +183,8 @@ def flightsw_wall_command(window_s: float, log: Path, summary: Path, cpu: int, e
     return cmd
 
 
-def floor_command(window_s: float, cpu: int, samples: Path) -> list[str]:
-    """The bare loop: same clock, period, priority and CPU as the executive.
+def floor_command(window_s: float, cpu: int, samples: Path, align_ns: int | None = None) -> list[str]:
+    """The bare loop: same clock, period and CPU as the executive, one priority above (`FLOOR_PRIORITY`).
 
     Parameters
     ----------
@@ -155,13 +192,16 @@ def floor_command(window_s: float, cpu: int, samples: Path) -> list[str]:
     cpu : int
     samples : Path
         Gets its per-release period errors.
+    align_ns : int, optional
+        Its release grid (`FLOOR_LAG_NS` after the executive's).
 
     Returns
     -------
     list of str
     """
-    return _python_m("flightsw.timing.sleep_floor", "--duration", f"{window_s:g}", "--priority", str(PRIORITY),
-                     "--cpu", str(cpu), "--json", "--samples", str(samples))
+    cmd = _python_m("flightsw.timing.sleep_floor", "--duration", f"{window_s:g}", "--priority", str(FLOOR_PRIORITY),
+                    "--cpu", str(cpu), "--json", "--samples", str(samples))
+    return cmd + (["--align-ns", str(align_ns)] if align_ns is not None else [])
 
 
 def cyclictest_command(exe: str, window_s: float, cpu: int, out_json: Path) -> list[str]:
@@ -243,16 +283,25 @@ def _read_samples(path: Path):
 
 # ------------------------------------------------------------------------------------ a phase
 def _start(cmd: list[str], stdout_path: Path, stderr_path: Path) -> subprocess.Popen:
-    return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=open(stdout_path, "w"),
-                            stderr=open(stderr_path, "w"))
+    # Its own process group: `_kill` must reach what it starts (hil run's simulator and flight software).
+    with open(stdout_path, "w") as out, open(stderr_path, "w") as err:
+        return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=err, start_new_session=True)
+
+
+def _kill(proc: subprocess.Popen) -> None:
+    """SIGKILL a child's whole process group (a run that failed half-way leaves no orphan at SCHED_FIFO)."""
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    proc.wait()
 
 
 def _finish(proc: subprocess.Popen, name: str, timeout_s: float, errors: list[str], ok=(0,)) -> int | None:
     try:
         code = proc.wait(timeout_s)
     except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
+        _kill(proc)
         errors.append(f"{name} did not end within {timeout_s:.0f} s: killed")
         return None
     if code not in ok:
@@ -260,9 +309,12 @@ def _finish(proc: subprocess.Popen, name: str, timeout_s: float, errors: list[st
     return code
 
 
-#: Of the realtime flight, before the first window opens: the quiet lockstep
-#: flight ends, then the wall-clock flight software and the floor start.
-LEAD_IN_S = 8.0
+#: Of the realtime flight, before the first window opens (its first cycles).
+REALTIME_LEAD_S = 0.5
+#: The wall-clock flight software starts with the realtime flight, whose start-up
+#: (two processes) is longer, and is stopped (SIGTERM) when the windows close;
+#: its --duration is this much longer than the windows, a bound only.
+WALL_LEAD_S = 120.0
 #: udp_multicast ports of the two simulated flights (hil run's default is 43113).
 REALTIME_PORT, LOCKSTEP_PORT = 43121, 43122
 #: From starting the load to the stress window: stress-ng forks and maps its memory.
@@ -271,17 +323,27 @@ LOAD_SETTLE_S = 1.0
 SLACK_S = 1.5
 
 
-def _wait_for_records(path: Path, procs: dict[str, subprocess.Popen], timeout_s: float) -> float:
-    """CLOCK_MONOTONIC when the flight log at ``path`` has its first record (polling its size)."""
+def _wait_for_records(path: Path, procs: dict[str, subprocess.Popen], timeout_s: float,
+                      fresh: bool = False) -> float:
+    """CLOCK_MONOTONIC when the flight log at ``path`` has its first record (``fresh``: its first
+    record of a cycle with a new gyro sample; a gyro clock releases on its watchdog before that)."""
+    import struct
+
+    magic = b"DMPFCLOG 1\n"
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         try:
-            with open(path, "rb") as f:
-                head = f.read(4096)
-            nl = head.index(b"\n", len(b"DMPFCLOG 1\n"))
-            size = json.loads(head[len(b"DMPFCLOG 1\n"):nl])["record_size"]
-            if path.stat().st_size >= nl + 1 + size:
+            data = path.read_bytes()
+            nl = data.index(b"\n", len(magic))
+            header = json.loads(data[len(magic):nl])
+            size, body = header["record_size"], data[nl + 1:]
+            if len(body) >= size and not fresh:
                 return time.monotonic()
+            if len(body) >= size:
+                column = header["fields"].index("sample_fresh")
+                records = struct.iter_unpack(header["struct"], body[:len(body) // size * size])
+                if any(rec[column] for rec in records):
+                    return time.monotonic()
         except (OSError, ValueError, KeyError):
             pass
         for name, proc in procs.items():
@@ -289,6 +351,19 @@ def _wait_for_records(path: Path, procs: dict[str, subprocess.Popen], timeout_s:
                 raise SuiteError(f"{name} exited with status {proc.returncode} before {path.name} had a record")
         time.sleep(0.05)
     raise SuiteError(f"no record in {path} within {timeout_s:.0f} s")
+
+
+def _first_release_ns(path: Path) -> int:
+    """release_ns of a flight log's first record."""
+    import struct
+
+    from flightsw.app.flight_log import MAGIC
+
+    data = path.read_bytes()
+    nl = data.index(b"\n", len(MAGIC))
+    header = json.loads(data[len(MAGIC):nl])
+    record = struct.unpack_from(header["struct"], data, nl + 1)
+    return int(record[header["fields"].index("release_ns")])
 
 
 def _sleep_until(t_s: float) -> None:
@@ -305,8 +380,8 @@ def run_measurements(out_dir: Path, window_s: float, phases: list[str], *, targe
     phase); the windows are cut out of their per-cycle records by
     CLOCK_MONOTONIC, which the flight logs, the simulator's trace and the
     floor's samples all carry. cyclictest runs once per window. The lockstep
-    flight runs first, while the realtime flight starts up (before any window
-    opens), and again at the end, the load still on, if ``lockstep_under_load``.
+    flight runs after the windows, beside the other flights' tails: under
+    the load still on if ``lockstep_under_load``, then without it.
 
     Parameters
     ----------
@@ -349,27 +424,24 @@ def run_measurements(out_dir: Path, window_s: float, phases: list[str], *, targe
     t0 = time.monotonic()
     try:
         if not target:
-            lockstep = _start(hil_run_command("nominal", window_s, d / "lockstep_quiet", LOCKSTEP_PORT),
-                              d / "lockstep_quiet.stdout.txt", d / "lockstep_quiet.stderr.txt")
-            # The realtime flight's start-up (its imports, the design) while the lockstep one flies.
-            _wait_for_records(d / "lockstep_quiet" / "flight.log", {"lockstep (quiet)": lockstep}, 120.0)
-            rt_s = LEAD_IN_S + span_s + SLACK_S
+            rt_s = REALTIME_LEAD_S + span_s + SLACK_S
             procs["realtime"] = _start(hil_run_command("realtime_nominal", rt_s, d / "realtime", REALTIME_PORT),
                                        d / "realtime.stdout.txt", d / "realtime.stderr.txt")
-            t_rt = _wait_for_records(d / "realtime" / "flight.log", procs, 120.0)
-            # Before the wall flight starts: the lockstep flight must not share the windows.
-            _finish(lockstep, "lockstep (quiet)", 120.0, errors, ok=(0, 1))
-        run_s = span_s + SLACK_S
-        procs["wall"] = _start(flightsw_wall_command(run_s, d / "wall_flight.log", d / "wall_summary.json",
+        # Both start up at once; the wall flight flies until SIGTERM once the windows closed
+        # (its --duration only bounds a run whose suite died).
+        wall_s = span_s + SLACK_S + WALL_LEAD_S
+        procs["wall"] = _start(flightsw_wall_command(wall_s, d / "wall_flight.log", d / "wall_summary.json",
                                                      cpu, sets),
                                d / "wall.stdout.txt", d / "wall.stderr.txt")
-        t_wall = _wait_for_records(d / "wall_flight.log", procs, 60.0)
-        procs["floor"] = _start(floor_command(run_s, cpu, d / "floor_samples.bin"),
+        t_open = _wait_for_records(d / "wall_flight.log", procs, 60.0) + 0.5
+        wall_origin_ns = _first_release_ns(d / "wall_flight.log")
+        if not target:
+            t_rt = _wait_for_records(d / "realtime" / "flight.log", procs, 120.0, fresh=True)
+            t_open = max(t_open, t_rt + REALTIME_LEAD_S)
+        procs["floor"] = _start(floor_command(t_open - time.monotonic() + span_s + 1.0, cpu,
+                                              d / "floor_samples.bin", wall_origin_ns + FLOOR_LAG_NS),
                                 d / "floor.json", d / "floor.stderr.txt")
-        t_cursor = t_wall + 0.5  # the windows open (the floor is up within a few ms: no imports of note)
-        if not target and t_cursor + span_s > t_rt + rt_s - 0.5:
-            raise SuiteError(f"the realtime flight would end before the windows do: its start-up and the "
-                             f"lockstep flight took {t_cursor - t_rt:.1f} s of its {LEAD_IN_S:g} s lead-in")
+        t_cursor = t_open  # the floor is up within a few ms (no imports of note)
         for phase in phases:
             _sleep_until(t_cursor)
             if phase == "stress" and generator is not None:
@@ -385,19 +457,26 @@ def run_measurements(out_dir: Path, window_s: float, phases: list[str], *, targe
             t_cursor += window_s
             _sleep_until(t_cursor)
             result["windows"][phase] = (start_ns, time.monotonic_ns())
-        if generator is not None and not lockstep_under_load:
-            generator.stop()  # the flights' tails need no load
-        for name, proc in procs.items():
-            _finish(proc, name, 60.0 + SLACK_S, errors, ok=(0, 1) if name == "realtime" else (0,))
+        if procs["wall"].poll() is None:
+            procs["wall"].send_signal(signal.SIGTERM)  # a clean stop: its summary and log are written
+        # The lockstep flights after the windows, beside the other flights' tails (not measured).
         if not target and generator is not None and lockstep_under_load:
             lockstep = _start(hil_run_command("nominal", window_s, d / "lockstep_stress", LOCKSTEP_PORT),
                               d / "lockstep_stress.stdout.txt", d / "lockstep_stress.stderr.txt")
             _finish(lockstep, "lockstep (stress)", 240.0, errors, ok=(0, 1))
+        if generator is not None:
+            generator.stop()
+        if not target:
+            lockstep = _start(hil_run_command("nominal", window_s, d / "lockstep_quiet", LOCKSTEP_PORT),
+                              d / "lockstep_quiet.stdout.txt", d / "lockstep_quiet.stderr.txt")
+            procs["lockstep (quiet)"] = lockstep
+        for name, proc in procs.items():
+            _finish(proc, name, 120.0 + WALL_LEAD_S, errors,
+                    ok=(0, 1) if name in ("realtime", "lockstep (quiet)") else (0,))
     finally:
         for proc in procs.values():
             if proc.poll() is None:
-                proc.kill()
-                proc.wait()
+                _kill(proc)
         if generator is not None:
             generator.stop()
     result["wall_s"] = time.monotonic() - t0
@@ -445,7 +524,8 @@ def window_figures(m: dict[str, Any], phase: str) -> dict[str, Any]:
         p = percentiles_us(err)
         r["floor_samples_ns"] = err
         r["floor"] = {"cycles": int(err.size), "slips": int(skipped.sum() + (err > half_ns).sum()),
-                      "stalls": int(skipped.sum() + (err > quarter_ns).sum()), "p50_us": p["p50"],
+                      "stalls": int(skipped.sum() + (err > quarter_ns).sum()),
+                      "stall_events": stall_events(err, skipped, quarter_ns), "p50_us": p["p50"],
                       "p99_us": p["p99"], "p999_us": p["p999"], "max_us": p["max"], "policy": policy}
     except (OSError, ValueError, KeyError) as exc:
         errors.append(f"floor: no result ({exc})")
@@ -460,7 +540,8 @@ def window_figures(m: dict[str, Any], phase: str) -> dict[str, Any]:
         sel = _in(cols["release_ns"], win)
         cycle = cols["cycle"][sel]
         pe = cols["period_error_ns"][sel]
-        skipped = int(np.clip(np.diff(cycle) - 1, 0, None).sum()) if cycle.size > 1 else 0
+        gaps = np.concatenate([[0], np.clip(np.diff(cycle) - 1, 0, None)]) if cycle.size else np.zeros(0)
+        skipped = int(gaps.sum())
         r["period_error_ns"] = pe
         r["release_s"] = (cols["release_ns"][sel] - win[0]) / 1e9
         exec_ns = cols["prev_exec_ns"][sel]
@@ -469,6 +550,7 @@ def window_figures(m: dict[str, Any], phase: str) -> dict[str, Any]:
         r["group_exec_us"] = {k: group["exec_us"][k] for k in ("count", "p50", "p99", "p999", "max")}
         stderr = (d / "wall.stderr.txt").read_text(errors="replace")
         r["wall"] = {"cycles": int(sel.sum()), "cycle_slips": skipped + int((pe > half_ns).sum()),
+                     "slip_events": stall_events(pe, gaps, half_ns),
                      "release_points": points,
                      "sched_fifo_refused": any("SCHED_FIFO" in line and "refused" in line
                                                for line in stderr.splitlines())}
@@ -530,14 +612,14 @@ def judge_phase(r: dict[str, Any]) -> tuple[list[Criterion], dict[str, Any]]:
         w = r["wall"]
         crits += [judge_cycles("wall_cycles", phase, w["cycles"] + w["cycle_slips"], w["release_points"]),
                   judge_period_error(phase, pe["p99"], floor_p99),
-                  judge_slips(phase, w["cycle_slips"], int(floor.get("stalls", 0))),
+                  judge_slips(phase, w["slip_events"], int(floor.get("stall_events", 0))),
                   judge_exec_time(phase, ex["p99"], floor_p99)]
     if "latency_ns" in r:
         lat = percentiles_us(r["latency_ns"])
         rt = percentiles_us(r["round_trip_ns"])
         figures.update(latency_us=lat, round_trip_us=rt, realtime=r["realtime"])
         crits += [judge_cycles("realtime_samples", phase, r["realtime"]["answered"],
-                               round(r["window_s"] / PERIOD_S)),
+                               r["realtime"]["samples_sent"]),
                   judge_latency(phase, lat["p99"], floor_p99),
                   judge_round_trip(phase, rt["p99"], floor_p99)]
     if "lockstep" in r:
@@ -610,6 +692,7 @@ def run_suite(out_dir: Path, *, window_s: float, loads: list[str], target: bool,
         "verdict": {EXIT_PASS: "PASS", EXIT_FAIL: "FAIL", EXIT_RUN: "ERROR"}[status], "exit_status": status,
         "sched_fifo_granted": sched_fifo, "target": target, "regression": regression,
         "window_s": window_s, "wall_s": time.monotonic() - t0, "cpu": cpu,
+        "floor_priority": FLOOR_PRIORITY,
         "cyclictest": shutil.which("cyclictest"), "stress_ng": shutil.which("stress-ng"),
         "errors": errors, "criteria": [c.to_dict() for c in criteria],
         "phases": {r["phase"]: figures for r, figures in phases},

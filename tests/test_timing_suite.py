@@ -160,3 +160,16 @@ def test_the_stall_knob_is_wired_only_when_set(after_s):
         assert len(stalls) == (1 if after_s else 0)
     finally:
         fs.close()
+
+
+def test_a_stall_is_one_event_whether_it_skips_a_point_or_not():
+    """A loop late by more than a period wakes late once, then skips the point it missed:
+    one stall, one event, so the executive and the floor count one host stall alike."""
+    from hil.timing_suite import stall_events
+
+    half_ns = 5_000_000
+    assert stall_events([0, 11_000_000, 0, 0], [0, 0, 1, 0], half_ns) == 1  # late, then the skip
+    assert stall_events([0, 8_000_000, 0], [0, 0, 0], half_ns) == 1
+    assert stall_events([0, 0, 0], [0, 2, 0], half_ns) == 1  # a skip on its own (woken on time)
+    assert stall_events([0, 6_000_000, 0, 0, 6_000_000], [0, 0, 0, 0, 0], half_ns) == 2
+    assert stall_events([], [], half_ns) == 0

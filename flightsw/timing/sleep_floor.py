@@ -20,6 +20,7 @@ import array
 import json
 import os
 import sys
+import time
 from typing import NamedTuple
 
 from flightsw.timing.clocks import CycleInfo, WallClock
@@ -41,7 +42,8 @@ class FloorResult(NamedTuple):
 
 
 def measure(duration_s: float, period_s: float = 0.01, priority: int = 0,
-            spin_s: float = 0.0, samples: list[tuple[int, int, int]] | None = None) -> FloorResult:
+            spin_s: float = 0.0, samples: list[tuple[int, int, int]] | None = None,
+            align_ns: int | None = None) -> FloorResult:
     """Run the bare wall-clock loop for ``duration_s`` in this thread.
 
     Parameters
@@ -61,6 +63,10 @@ def measure(duration_s: float, period_s: float = 0.01, priority: int = 0,
         Gets ``(release_ns, period_error_ns, slips_before)`` of every release,
         in order (CLOCK_MONOTONIC; for distributions over a chosen window and
         plots: the timing suite, ``hil timing``).
+    align_ns : int, optional
+        Put the loop's release grid on ``align_ns + k * period`` (CLOCK_MONOTONIC):
+        just after the flight software's own releases, so that a stall of the
+        host that makes the software late is sure to make the floor late too.
 
     Returns
     -------
@@ -81,6 +87,12 @@ def measure(duration_s: float, period_s: float = 0.01, priority: int = 0,
     slips = stalls = long_stalls = 0
     previous_long = False
     clock.start()
+    if align_ns is not None:  # the first release (the origin) on the next point of that grid
+        now_ns = time.monotonic_ns()
+        first_ns = align_ns + -(-(now_ns - align_ns) // clock.period_ns) * clock.period_ns
+        time.sleep(max(0, first_ns - now_ns - 2_000_000) / 1e9)
+        while time.monotonic_ns() < first_ns:  # the clock's t0 is the first wait's "now": spin onto it
+            pass
     clock.wait(info)  # release 0: the origin
     last = round(duration_s / period_s)
     while info.index < last:
@@ -124,6 +136,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cpu", type=int, action="append", help="pin to this CPU (repeatable)")
     p.add_argument("--spin", type=float, default=0.0, help="busy-spin before each deadline, s")
     p.add_argument("--json", action="store_true", help="one JSON object instead of a line")
+    p.add_argument("--align-ns", type=int, metavar="NS",
+                   help="release grid on NS + k x period (CLOCK_MONOTONIC ns), e.g. just after another loop's")
     p.add_argument("--samples", metavar="FILE",
                    help="also write every release to FILE: little-endian int64 triples "
                         "(release ns CLOCK_MONOTONIC, period error ns, release points skipped before it)")
@@ -134,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.cpu:
         os.sched_setaffinity(0, args.cpu)
     samples: list[tuple[int, int, int]] | None = [] if args.samples else None
-    result = measure(args.duration, args.period, args.priority, args.spin, samples)
+    result = measure(args.duration, args.period, args.priority, args.spin, samples, args.align_ns)
     if samples is not None:
         values = array.array("q", [v for row in samples for v in row])
         if sys.byteorder != "little":
