@@ -425,7 +425,13 @@ def run_measurements(out_dir: Path, window_s: float, phases: list[str], *, targe
     try:
         if not target:
             rt_s = REALTIME_LEAD_S + span_s + SLACK_S
-            procs["realtime"] = _start(hil_run_command("realtime_nominal", rt_s, d / "realtime", REALTIME_PORT),
+            # Off the executive's CPU: its flight software, at the same SCHED_FIFO priority, would hold
+            # that CPU from the executive (SCHED_FIFO does not preempt its equal) unseen by the floor.
+            others = sorted(os.sched_getaffinity(0) - {cpu})
+            pin = ["taskset", "-c", ",".join(map(str, others))] if others and shutil.which("taskset") else []
+            result["realtime_cpus"] = others if pin else None
+            procs["realtime"] = _start(pin + hil_run_command("realtime_nominal", rt_s, d / "realtime",
+                                                             REALTIME_PORT),
                                        d / "realtime.stdout.txt", d / "realtime.stderr.txt")
         # Both start up at once; the wall flight flies until SIGTERM once the windows closed
         # (its --duration only bounds a run whose suite died).
@@ -757,6 +763,8 @@ def main(args: argparse.Namespace) -> int:
             print(f"hil timing: cannot run: {exc}", file=sys.stderr)
             return EXIT_RUN
     loads = {"none": ["quiet"], "stress": ["stress"], "both": ["quiet", "stress"]}[args.load]
+    # SIGTERM (a CI timeout) unwinds like Ctrl-C: the children, each in its own process group, are killed.
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(EXIT_RUN))
     status, report = run_suite(out_dir, window_s=window_s, loads=loads, target=args.target,
                                regression=args.inject_regression, lockstep_under_load=not args.quick)
     if not report["sched_fifo_granted"]:
