@@ -16,9 +16,11 @@ Run beside a flight-software process (tests, benchmarks, the timing suite)::
 from __future__ import annotations
 
 import argparse
+import array
 import json
 import os
 import sys
+import time
 from typing import NamedTuple
 
 from flightsw.timing.clocks import CycleInfo, WallClock
@@ -40,7 +42,8 @@ class FloorResult(NamedTuple):
 
 
 def measure(duration_s: float, period_s: float = 0.01, priority: int = 0,
-            spin_s: float = 0.0) -> FloorResult:
+            spin_s: float = 0.0, samples: list[tuple[int, int, int]] | None = None,
+            align_ns: int | None = None) -> FloorResult:
     """Run the bare wall-clock loop for ``duration_s`` in this thread.
 
     Parameters
@@ -56,6 +59,14 @@ def measure(duration_s: float, period_s: float = 0.01, priority: int = 0,
         The clock's busy-spin before each deadline. No spin by default: a
         floor on the flight software's CPU must not hold it while the flight
         software's own deadline is due.
+    samples : list, optional
+        Gets ``(release_ns, period_error_ns, slips_before)`` of every release,
+        in order (CLOCK_MONOTONIC; for distributions over a chosen window and
+        plots: the timing suite, ``hil timing``).
+    align_ns : int, optional
+        Put the loop's release grid on ``align_ns + k * period`` (CLOCK_MONOTONIC):
+        just after the flight software's own releases, so that a stall of the
+        host that makes the software late is sure to make the floor late too.
 
     Returns
     -------
@@ -76,11 +87,19 @@ def measure(duration_s: float, period_s: float = 0.01, priority: int = 0,
     slips = stalls = long_stalls = 0
     previous_long = False
     clock.start()
+    if align_ns is not None:  # the first release (the origin) on the next point of that grid
+        now_ns = time.monotonic_ns()
+        first_ns = align_ns + -(-(now_ns - align_ns) // clock.period_ns) * clock.period_ns
+        time.sleep(max(0, first_ns - now_ns - 2_000_000) / 1e9)
+        while time.monotonic_ns() < first_ns:  # the clock's t0 is the first wait's "now": spin onto it
+            pass
     clock.wait(info)  # release 0: the origin
     last = round(duration_s / period_s)
     while info.index < last:
         clock.wait(info)
         errors.append(info.period_error_ns)
+        if samples is not None:
+            samples.append((info.release_ns, info.period_error_ns, info.slips_before))
         slips += info.slips_before + (info.period_error_ns > half_ns)
         stalls += info.slips_before + (info.period_error_ns > quarter_ns)
         # A stall shows as lateness on waking, then (no catch-up) as points skipped:
@@ -117,13 +136,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cpu", type=int, action="append", help="pin to this CPU (repeatable)")
     p.add_argument("--spin", type=float, default=0.0, help="busy-spin before each deadline, s")
     p.add_argument("--json", action="store_true", help="one JSON object instead of a line")
+    p.add_argument("--align-ns", type=int, metavar="NS",
+                   help="release grid on NS + k x period (CLOCK_MONOTONIC ns), e.g. just after another loop's")
+    p.add_argument("--samples", metavar="FILE",
+                   help="also write every release to FILE: little-endian int64 triples "
+                        "(release ns CLOCK_MONOTONIC, period error ns, release points skipped before it)")
     args = p.parse_args(argv)
     if args.duration <= 0 or args.period <= 0 or not 0 <= args.priority <= 99 \
             or not 0 <= args.spin < args.period:
         p.error("--duration and --period must be > 0, --priority in 0..99, --spin in [0, period)")
     if args.cpu:
         os.sched_setaffinity(0, args.cpu)
-    result = measure(args.duration, args.period, args.priority, args.spin)
+    samples: list[tuple[int, int, int]] | None = [] if args.samples else None
+    result = measure(args.duration, args.period, args.priority, args.spin, samples, args.align_ns)
+    if samples is not None:
+        values = array.array("q", [v for row in samples for v in row])
+        if sys.byteorder != "little":
+            values.byteswap()
+        with open(args.samples, "wb") as f:
+            values.tofile(f)
     if args.json:
         print(json.dumps(result._asdict()))
     else:
