@@ -105,8 +105,18 @@ def _cmd_log(args: argparse.Namespace) -> int:
     return log_from_args(args)
 
 
-def build_parser() -> argparse.ArgumentParser:
+#: The subcommands, in the order ``--help`` lists them.
+COMMANDS = ("design", "config", "run", "preflight", "log", "service")
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The ``flightsw`` argument parser with its subcommands (design, run, config, preflight, log, service).
+
+    Parameters
+    ----------
+    only : str, optional
+        Build only this subcommand's parser (one of `COMMANDS`): ``flightsw run``
+        then loads no other command's module (a restart flies sooner).
 
     Returns
     -------
@@ -118,67 +128,73 @@ def build_parser() -> argparse.ArgumentParser:
         description="Pitch-axis flight software: DMPFC (Skrjanc 2006) at 100 Hz over CAN and MAVLink.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("design", help="print the DMPFC design (gains, basis, paper comparison)",
-                       description="Design the DMPFC from the airframe config and print g0, K_d, "
-                                   "K_xm1 and the paper's published values side by side.")
-    p.add_argument("--config", metavar="F", help="airframe config (default: configs/airframe.toml)")
-    p.add_argument("--tuning", metavar="NAME", help="a [dmpfc.tunings.NAME] table (default: the config's choice)")
-    p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
-    p.add_argument("--write", action="store_true",
-                   help="instead: design what `flightsw run` with --flight-config and --set would fly "
-                        "(each law) and store it in the design cache, so that boot needs no design tools")
-    p.add_argument("--flight-config", metavar="F",
-                   help="with --write: the flight config (default: configs/flight.toml)")
-    p.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
-                   help="with --write: the same overrides as flightsw run --set (repeatable)")
-    p.add_argument("--cache", metavar="DIR",
-                   help="with --write: the design cache (default $FLIGHTSW_DESIGN_CACHE, else "
-                        "~/.cache/dmpfc-pitch/designs)")
-    p.set_defaults(func=_cmd_design)
+    if only in (None, "design"):
+        p = sub.add_parser("design", help="print the DMPFC design (gains, basis, paper comparison)",
+                           description="Design the DMPFC from the airframe config and print g0, K_d, "
+                                       "K_xm1 and the paper's published values side by side.")
+        p.add_argument("--config", metavar="F", help="airframe config (default: configs/airframe.toml)")
+        p.add_argument("--tuning", metavar="NAME", help="a [dmpfc.tunings.NAME] table (default: the config's choice)")
+        p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+        p.add_argument("--write", action="store_true",
+                       help="instead: design what `flightsw run` with --flight-config and --set would fly "
+                            "(each law) and store it in the design cache, so that boot needs no design tools")
+        p.add_argument("--flight-config", metavar="F",
+                       help="with --write: the flight config (default: configs/flight.toml)")
+        p.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                       help="with --write: the same overrides as flightsw run --set (repeatable)")
+        p.add_argument("--cache", metavar="DIR",
+                       help="with --write: the design cache (default $FLIGHTSW_DESIGN_CACHE, else "
+                            "~/.cache/dmpfc-pitch/designs)")
+        p.set_defaults(func=_cmd_design)
 
-    p = sub.add_parser("config", help="the shipped configs: write them out for editing",
-                       description="The configs flightsw and hil fly by default ship inside the package. "
-                                   "`config init DIR` writes flight.toml, airframe.toml and the DBC to DIR; "
-                                   "fly them with `flightsw run --config DIR/flight.toml`.")
-    config_sub = p.add_subparsers(dest="config_command", required=True, metavar="ACTION")
-    q = config_sub.add_parser("init", help="write the shipped flight and airframe configs and the DBC to DIR",
-                              description="Write the shipped flight.toml, airframe.toml and pitch_axis.dbc to "
-                                          "DIR (created), for editing: onboard, /etc/dmpfc-pitch.")
-    q.add_argument("directory", metavar="DIR", help="where to write them (relative to the working directory)")
-    q.add_argument("--force", action="store_true", help="replace files that exist")
-    q.set_defaults(func=_cmd_config_init)
+    if only in (None, "config"):
+        p = sub.add_parser("config", help="the shipped configs: write them out for editing",
+                           description="The configs flightsw and hil fly by default ship inside the package. "
+                                       "`config init DIR` writes flight.toml, airframe.toml and the DBC to DIR; "
+                                       "fly them with `flightsw run --config DIR/flight.toml`.")
+        config_sub = p.add_subparsers(dest="config_command", required=True, metavar="ACTION")
+        q = config_sub.add_parser("init", help="write the shipped flight and airframe configs and the DBC to DIR",
+                                  description="Write the shipped flight.toml, airframe.toml and pitch_axis.dbc to "
+                                              "DIR (created), for editing: onboard, /etc/dmpfc-pitch.")
+        q.add_argument("directory", metavar="DIR", help="where to write them (relative to the working directory)")
+        q.add_argument("--force", action="store_true", help="replace files that exist")
+        q.set_defaults(func=_cmd_config_init)
 
-    from flightsw.app.run import add_run_arguments
-    p = sub.add_parser("run", help="fly: run the 100 Hz pitch loop on the bus",
-                       description="Run the flight software: the deterministic 100 Hz executive, "
-                                   "gyro in and fin commands out over CAN (or MAVLink HIL in "
-                                   "simulation), ground link over MAVLink.")
-    add_run_arguments(p)
-    p.set_defaults(func=_cmd_run)
+    if only in (None, "run"):
+        from flightsw.app.run import add_run_arguments
+        p = sub.add_parser("run", help="fly: run the 100 Hz pitch loop on the bus",
+                           description="Run the flight software: the deterministic 100 Hz executive, "
+                                       "gyro in and fin commands out over CAN (or MAVLink HIL in "
+                                       "simulation), ground link over MAVLink.")
+        add_run_arguments(p)
+        p.set_defaults(func=_cmd_run)
 
-    from flightsw.app.preflight import add_preflight_arguments
-    p = sub.add_parser("preflight", help="go/no-go checks of the target before a flight",
-                       description="Check the target before a flight: the CAN interface and the nodes "
-                                   "on it, real-time permissions, CPU governor and isolation, "
-                                   "PREEMPT_RT, log space, the config and its design, timing jitter. "
-                                   "Each check is PASS, WARN or FAIL with its fix; the exit status is 0 "
-                                   "only when nothing FAILs.")
-    add_preflight_arguments(p)
-    p.set_defaults(func=_cmd_preflight)
+    if only in (None, "preflight"):
+        from flightsw.app.preflight import add_preflight_arguments
+        p = sub.add_parser("preflight", help="go/no-go checks of the target before a flight",
+                           description="Check the target before a flight: the CAN interface and the nodes "
+                                       "on it, real-time permissions, CPU governor and isolation, "
+                                       "PREEMPT_RT, log space, the config and its design, timing jitter. "
+                                       "Each check is PASS, WARN or FAIL with its fix; the exit status is 0 "
+                                       "only when nothing FAILs.")
+        add_preflight_arguments(p)
+        p.set_defaults(func=_cmd_preflight)
 
-    from flightsw.app.log_cli import add_log_arguments
-    p = sub.add_parser("log", help="list, summarise and export flight logs",
-                       description="The flight logs of a log directory (flightsw run --log-dir, "
-                                   "[log].directory): list them, summarise one, export one as CSV/JSON.")
-    add_log_arguments(p)
-    p.set_defaults(func=_cmd_log)
+    if only in (None, "log"):
+        from flightsw.app.log_cli import add_log_arguments
+        p = sub.add_parser("log", help="list, summarise and export flight logs",
+                           description="The flight logs of a log directory (flightsw run --log-dir, "
+                                       "[log].directory): list them, summarise one, export one as CSV/JSON.")
+        add_log_arguments(p)
+        p.set_defaults(func=_cmd_log)
 
-    from flightsw.app.service import add_service_arguments, service_from_args
-    p = sub.add_parser("service", help="print or install the systemd unit that supervises `flightsw run`",
-                       description="The systemd unit (Type=notify, watchdog, real-time limits, "
-                                   "hardening) for this install: print it, or install it.")
-    add_service_arguments(p)
-    p.set_defaults(func=service_from_args)
+    if only in (None, "service"):
+        from flightsw.app.service import add_service_arguments, service_from_args
+        p = sub.add_parser("service", help="print or install the systemd unit that supervises `flightsw run`",
+                           description="The systemd unit (Type=notify, watchdog, real-time limits, "
+                                       "hardening) for this install: print it, or install it.")
+        add_service_arguments(p)
+        p.set_defaults(func=service_from_args)
     return parser
 
 
@@ -196,7 +212,9 @@ def main(argv: list[str] | None = None) -> int:
         The exit status: 0 success, else by the class of the error that ended
         the command (:mod:`flightsw.base.errors`).
     """
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    first = argv[0] if argv else None
+    args = build_parser(first if first in COMMANDS else None).parse_args(argv)
     return args.func(args)
 
 
