@@ -23,9 +23,10 @@ from typing import Any
 
 from flightsw.app.flight_log import MAGIC, RECORD, read_flight_log
 from flightsw.base.errors import ConfigError, FlightSwError
+from flightsw.control.modes import Mode
 
-#: flightsw.control.modes.Mode values, as the log stores them.
-MODE_NAMES = {0: "boot", 1: "standby", 2: "active", 3: "failsafe"}
+#: The log's ``mode`` values (flightsw.control.modes.Mode) and their names.
+MODE_NAMES = {int(m): m.name.lower() for m in Mode}
 
 
 def log_info(path: str | Path) -> dict[str, Any]:
