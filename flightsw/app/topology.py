@@ -17,13 +17,14 @@ import json
 import logging
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from flightsw.app.config import FlightConfig
 from flightsw.app.debug_stall import ControlStall
 from flightsw.app.designer import DesignCache, Designer, default_cache_dir
 from flightsw.app.flight_log import FlightLogWriter
-from flightsw.app.log_store import open_new_log
+from flightsw.app.log_store import LOG_NAME, open_new_log
 from flightsw.app.sd_notify import Notifier, WatchdogTask, watchdog_divisor
 from flightsw.base.events import Severity, Throttle
 from flightsw.control.actuator_monitor import ActuatorMonitor, ActuatorMonitorTask
@@ -406,9 +407,10 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None, log
     path = cfg.log.path if log_path is None else log_path
     if log_dir is not None and log_path is None:
         path = ""  # --log-dir: a new log in the directory, not the config's file
+    directory = cfg.log.directory if log_dir is None else log_dir
     try:
         flight_log, logs_removed = _open_flight_log(
-            cfg, path, cfg.log.directory if log_dir is None else log_dir, meta={
+            cfg, path, directory, meta={
                 "config": cfg.source, "law": cfg.control.law, "clock": cfg.clock.source,
                 "bus": _link_name(cfg), "sample_time_s": af.timing.sample_time_s,
                 "fin_limit_rad": cfg.control.fin_limit_rad, "tuning": af.tuning_name,
@@ -460,7 +462,8 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None, log
     access = None
     if url:
         try:
-            ground, access = _ground_link(cfg, url, loop, designer, early_ground)
+            ground, access = _ground_link(cfg, url, loop, designer, early_ground,
+                                          _served_logs(directory, flight_log))
         except BaseException:
             link.close()  # the bus is open already: release it before the error goes up
             if flight_log is not None:
@@ -493,14 +496,28 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None, log
                           designer=designer, logs_removed=logs_removed, notify=notify)
 
 
-def _ground_link(cfg: FlightConfig, url: str, loop: PitchLoop, designer: Designer, early: Any = None):
+def _served_logs(directory: str, flight_log: FlightLogWriter | None) -> dict[str, str]:
+    """What log download serves (flightsw.ground.logs): the log directory, if any, its
+    file-name pattern, and the name of this run's log when it is written there."""
+    if not directory:
+        return {}
+    where = Path(directory).absolute()
+    active = ""
+    if flight_log is not None and flight_log.path.absolute().parent == where:
+        active = flight_log.path.name
+    return {"log_directory": str(where), "log_pattern": LOG_NAME.pattern, "log_active": active}
+
+
+def _ground_link(cfg: FlightConfig, url: str, loop: PitchLoop, designer: Designer, early: Any = None,
+                 logs: dict[str, str] | None = None):
     """The telemetry group's task, started by the placement ``[mavlink].process`` names
     (flightsw.ground.placement: a `GroundPort` to a ground-link process, or the
     `GroundLink` itself). A parameter that needs a redesign goes to the designer
-    (its process starts at the first such request, not at boot)."""
+    (its process starts at the first such request, not at boot). ``logs``: what
+    log download serves (`_served_logs`)."""
     from flightsw.ground.placement import PLACEMENTS
     from flightsw.ground.vehicle import VehicleAccess, ground_settings
-    settings = ground_settings(cfg, url, time.monotonic_ns())
+    settings = ground_settings(cfg, url, time.monotonic_ns(), **(logs or {}))
     access = VehicleAccess(cfg, loop, build=lambda airframe, law, tuning: designer.controller(airframe, law, tuning))
     if early is not None:  # started at the beginning of boot (run.py): "separate" only
         from flightsw.ground.placement import start_separate

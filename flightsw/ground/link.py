@@ -128,8 +128,16 @@ from flightsw.base.events import Severity, Throttle, log_throttled  # noqa: E402
 from flightsw.control.modes import Mode  # noqa: E402
 from flightsw.ground import messages as extra  # noqa: E402
 from flightsw.ground.framing import FrameReader, TelemetryFramer  # noqa: E402
+from flightsw.ground.log_download import LogDownload  # noqa: E402
+from flightsw.ground.logs import LogDirectory  # noqa: E402
 from flightsw.ground.params import MAV_PARAM_TYPE_INT32, SPECS, param_from_wire, param_to_wire  # noqa: E402
-from flightsw.ground.rates import RateRefused, link_budget_bytes_s, rate_for_hz, rate_for_interval  # noqa: E402
+from flightsw.ground.rates import (  # noqa: E402
+    RateRefused,
+    link_budget_bytes_s,
+    log_budget_bytes_s,
+    rate_for_hz,
+    rate_for_interval,
+)
 from flightsw.ground.signing import install_signing, load_signing_key, refresh_timestamp  # noqa: E402
 from flightsw.ground.transport import open_transport  # noqa: E402
 from flightsw.ground.vehicle import (  # noqa: E402
@@ -157,6 +165,7 @@ FLOOD_WINDOW_NS = 1_000_000_000
 PARAMS_PER_TICK = 2           # PARAM_VALUE of a list being streamed
 FLUSH_PACKETS = 4             # answers queued that are written without waiting for telemetry
 STATUSTEXT_CHUNK = 50         # STATUSTEXT.text bytes
+UDP_LOG_PACKETS = 11          # LOG_DATA per datagram: with telemetry, within a 1500-byte MTU
 
 _SYSTEM_STATUS: dict[int, int] = {Mode.BOOT: mavlink.MAV_STATE_BOOT, Mode.STANDBY: mavlink.MAV_STATE_STANDBY,
                                   Mode.ACTIVE: mavlink.MAV_STATE_ACTIVE, Mode.FAILSAFE: mavlink.MAV_STATE_CRITICAL}
@@ -312,6 +321,12 @@ class GroundLink:
         self._load_mark = (0, 0)
         self._reported: dict[str, int] = {}
         self._announced: tuple[int, bool] | None = None     # (mode, armed) of the last HEARTBEAT
+        logs = (LogDirectory(settings.log_directory, settings.log_pattern, settings.log_active)
+                if settings.log_directory and settings.log_pattern else None)
+        self.logs = LogDownload(logs, self._pack, self._write_log, self._report,
+                                signed=self.signing is not None)
+        self._log_packets = 0      # LOG_DATA/LOG_ENTRY queued since the last flush (UDP)
+        self._log_credit = 0.0     # bytes the log download may still send
         self._handlers = {
             mavlink.MAVLINK_MSG_ID_TIMESYNC: self._on_timesync,
             mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: self._on_param_request_list,
@@ -329,6 +344,10 @@ class GroundLink:
             mavlink.MAVLINK_MSG_ID_MISSION_REQUEST: self._on_mission_item,
             mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_INT: self._on_mission_item,
             mavlink.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL: self._on_ftp,
+            mavlink.MAVLINK_MSG_ID_LOG_REQUEST_LIST: self._for_logs(self.logs.on_request_list),
+            mavlink.MAVLINK_MSG_ID_LOG_REQUEST_DATA: self._for_logs(self.logs.on_request_data),
+            mavlink.MAVLINK_MSG_ID_LOG_REQUEST_END: self._for_logs(self.logs.on_request_end),
+            mavlink.MAVLINK_MSG_ID_LOG_ERASE: self._for_logs(self.logs.on_erase),
         }
         # Telemetry message id -> (its senders, rate in Hz; 0 = off): what
         # SET_MESSAGE_INTERVAL and REQUEST_DATA_STREAM change.
@@ -358,6 +377,7 @@ class GroundLink:
             mavlink.MAV_CMD_DO_SET_STANDARD_MODE: self._on_set_standard_mode,
         }
         self._slots, self._serve = self._build_schedule()
+        self._log_per_tick = self._log_budget_bytes_s() / self.rate_hz
         self._current_mode_sent = -1
         self.reader = FrameReader(self._handlers, self.transport.datagram, self.signing)
         self.flood = FloodDetector(settings.flood_bad_per_s, self._report, clock_ns(),
@@ -435,6 +455,15 @@ class GroundLink:
             if self._param_cursor >= 0 and state is not None:
                 self._stream_params()
             self._send_statustext()
+        if self.logs.busy:
+            # What telemetry leaves of the link (rates.log_budget_bytes_s), spent as it accrues.
+            per_tick = self._log_per_tick
+            credit = min(self._log_credit + per_tick, max(2 * per_tick, per_tick + self.logs.data_frame_bytes))
+            used = self.logs.pump(int(credit))
+            self._log_credit = credit - used
+            wrote = wrote or used > 0
+        else:
+            self._log_credit = 0.0
         # Answers ride with the next telemetry write: one syscall per call.
         if wrote or len(self.transport.queue) >= FLUSH_PACKETS:
             self.transport.flush()
@@ -474,6 +503,7 @@ class GroundLink:
     def close(self) -> None:
         """Log the counters and close the port."""
         _log.info("ground link counters: %s", self.counters())
+        self.logs.close()
         self.transport.close()
 
     def _report(self, severity: Severity, text: str) -> None:
@@ -743,6 +773,29 @@ class GroundLink:
                                   f"{budget:.0f} B/s budget ({self.settings.baud} baud)")
         self._streams = new
         self._slots, self._serve = self._build_schedule()
+        self._log_per_tick = self._log_budget_bytes_s() / self.rate_hz
+
+    def _log_budget_bytes_s(self) -> float:
+        """Log download bytes a second: what the configured telemetry leaves (serial), or the fixed UDP budget."""
+        overhead = 12 + (mavlink.MAVLINK_SIGNATURE_BLOCK_LEN if self.signing is not None else 0)
+        return log_budget_bytes_s(self.transport.datagram, self.settings.baud,
+                                  _stream_bytes_s(self._streams, overhead), self.settings.log_udp_bytes_s,
+                                  self.logs.data_frame_bytes)
+
+    def _for_logs(self, handler: Callable[[Any], None]) -> Callable[[Any], None]:
+        def on_log_message(msg) -> None:
+            if self._for_us(msg):
+                handler(msg)
+        return on_log_message
+
+    def _write_log(self, frame: bytes) -> None:
+        """Queue a log frame; on UDP flushed every UDP_LOG_PACKETS (no IP fragments)."""
+        self._write(frame)
+        if self.transport.datagram:
+            self._log_packets += 1
+            if self._log_packets >= UDP_LOG_PACKETS:
+                self._log_packets = 0
+                self.transport.flush()
 
     def _send_message_interval(self, msg_id: int) -> None:
         stream = self._streams.get(msg_id)
@@ -1046,9 +1099,9 @@ _MSG_NAMES = {k: cls.msgname for k, (cls, _) in _STREAM_PACKETS.items()}
 _FRAME_OVERHEAD = 12 + mavlink.MAVLINK_SIGNATURE_BLOCK_LEN  # header, CRC, a signature
 
 
-def _stream_bytes_s(streams) -> float:
-    """Bytes a second the streams send at their rates (whole, signed frames: an upper bound)."""
-    return sum(rate * _STREAM_PACKETS[k][1] * (_STREAM_PACKETS[k][0].unpacker.size + _FRAME_OVERHEAD)
+def _stream_bytes_s(streams, overhead: int = _FRAME_OVERHEAD) -> float:
+    """Bytes a second the streams send at their rates (whole frames, by default signed: an upper bound)."""
+    return sum(rate * _STREAM_PACKETS[k][1] * (_STREAM_PACKETS[k][0].unpacker.size + overhead)
                for k, (_, rate) in streams.items())
 
 

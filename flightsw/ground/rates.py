@@ -7,11 +7,17 @@ answer, MESSAGE_INTERVAL, says which). Refused, with the reason: faster than
 the task rate, slower than 1 Hz, or, on a serial radio, a total over
 ``SERIAL_SHARE`` of what the baud rate carries (answers, parameter lists
 and STATUSTEXT need the rest).
+
+A log download (:mod:`flightsw.ground.log_download`) gets what the streams
+leave: on a serial radio ``LOG_SERIAL_SHARE`` of the baud rate's bytes a
+second minus the configured streams' bytes (whole frames: an upper bound),
+at least one LOG_DATA a second; on UDP a fixed ``[mavlink].log_udp_bytes_s``.
 """
 
 from __future__ import annotations
 
 SERIAL_SHARE = 0.8   # of a radio's bytes a second that telemetry streams may take
+LOG_SERIAL_SHARE = 0.9  # of a radio's bytes a second that telemetry and a log download take together
 BITS_PER_BYTE = 10   # 8N1
 
 
@@ -92,3 +98,31 @@ def link_budget_bytes_s(datagram: bool, baud: int) -> float | None:
         Bytes a second, or None for no limit.
     """
     return None if datagram else SERIAL_SHARE * baud / BITS_PER_BYTE
+
+
+def log_budget_bytes_s(datagram: bool, baud: int, telemetry_bytes_s: float, udp_bytes_s: int,
+                       min_bytes_s: float) -> float:
+    """What a log download may send a second, besides the telemetry streams.
+
+    Parameters
+    ----------
+    datagram : bool
+        True for UDP, False for a serial radio.
+    baud : int
+        The serial baud rate.
+    telemetry_bytes_s : float
+        What the streams send a second at their configured rates (frames).
+    udp_bytes_s : int
+        The fixed budget on UDP (``[mavlink].log_udp_bytes_s``).
+    min_bytes_s : float
+        The least a download gets on serial (one LOG_DATA frame a second), so
+        that it ends even when the streams take all the share.
+
+    Returns
+    -------
+    float
+        Bytes a second (frames).
+    """
+    if datagram:
+        return float(udp_bytes_s)
+    return max(min_bytes_s, LOG_SERIAL_SHARE * baud / BITS_PER_BYTE - telemetry_bytes_s)

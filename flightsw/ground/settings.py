@@ -34,3 +34,8 @@ class MavlinkSection:
     # from other addresses than the station's are dropped unread (unsigned
     # links with a known station).
     flood_bad_per_s: int = spec(ge=1, le=1_000_000, default=50)
+    # Log download over UDP (flightsw.ground.log_download): LOG_DATA frame bytes
+    # a second; on a serial radio the budget is what telemetry leaves of the baud rate.
+    log_udp_bytes_s: int = spec(ge=1000, le=10_000_000, default=262144,
+                                doc="log download over UDP: LOG_DATA frame bytes a second (serial: what "
+                                    "telemetry leaves of the baud rate)")

@@ -155,9 +155,16 @@ class GroundSettings(NamedTuple):
     signing_streams: tuple = ()
     rx_buffer_bytes: int = 0   # UDP receive buffer asked of the kernel (0: its default)
     flood_bad_per_s: int = 50  # bad datagrams a second that make a flood
+    # The flight logs served by log download (flightsw.ground.logs): their directory
+    # ("" = none), file-name pattern, the one being written; the UDP budget.
+    log_directory: str = ""
+    log_pattern: str = ""
+    log_active: str = ""
+    log_udp_bytes_s: int = 262144
 
 
-def ground_settings(cfg, url: str, start_ns: int) -> GroundSettings:
+def ground_settings(cfg, url: str, start_ns: int, *, log_directory: str = "", log_pattern: str = "",
+                    log_active: str = "") -> GroundSettings:
     """The ground link's settings from the flight config, checked before anything starts.
 
     Parameters
@@ -168,6 +175,10 @@ def ground_settings(cfg, url: str, start_ns: int) -> GroundSettings:
         The ground URL (`flightsw.ground.transport.parse_ground_url`).
     start_ns : int
         CLOCK_MONOTONIC at flight-software start.
+    log_directory, log_pattern, log_active : str, optional
+        The flight logs log download serves: the directory (absolute; "" =
+        none), the pattern a log's file name matches, the name of the log
+        being written ("" = none).
 
     Returns
     -------
@@ -185,7 +196,9 @@ def ground_settings(cfg, url: str, start_ns: int) -> GroundSettings:
     base_hz = round(1.0 / cfg.airframe.timing.sample_time_s)
     settings = GroundSettings(url, int(m.baud), int(m.link_rate_hz), int(m.stream_rate_hz),
                               m.signing_key_file, start_ns, rx_buffer_bytes=int(m.rx_buffer_bytes),
-                              flood_bad_per_s=int(m.flood_bad_per_s))
+                              flood_bad_per_s=int(m.flood_bad_per_s), log_directory=log_directory,
+                              log_pattern=log_pattern, log_active=log_active,
+                              log_udp_bytes_s=int(m.log_udp_bytes_s))
     if base_hz % settings.rate_hz:
         raise ConfigError(f"[mavlink].link_rate_hz = {settings.rate_hz} must divide the "
                           f"{base_hz} Hz control rate")
