@@ -83,6 +83,8 @@ NAMED_VALUE_INT          1 Hz     slips, overruns (executive); gl_rx_bad, gl_uns
 STATUSTEXT               events   every PitchLoop.report (mode changes, faults,
                                   parameter changes); long texts in chunks
 PARAM_VALUE, COMMAND_ACK, TIMESYNC   answers
+LOG_ENTRY, LOG_DATA      answers  log download (:mod:`flightsw.ground.log_download`),
+                                  paced: see below
 =======================  =======  ==================================================
 
 Acted on: TIMESYNC (answered when tc1 = 0), PARAM_REQUEST_LIST /
@@ -92,7 +94,14 @@ MAV_CMD_COMPONENT_ARM_DISARM (param1 1 arm / 0 disarm) and MAV_CMD_DO_SET_MODE
 answered with COMMAND_ACK ACCEPTED, DENIED or TEMPORARILY_REJECTED (reason in
 ``result_param2``, see ``flightsw.ground.vehicle.DENY_*``, and in a STATUSTEXT), anything else
 UNSUPPORTED; COMMAND_INT is handled as COMMAND_LONG. Identity, intervals,
-missions (empty), FTP (NAKed), PING and modes: see the services section. Everything else (the ground
+missions (empty), FTP (NAKed), PING and modes: see the services section.
+LOG_REQUEST_LIST / LOG_REQUEST_DATA / LOG_REQUEST_END / LOG_ERASE serve the
+flight logs of the settings' log directory (:mod:`flightsw.ground.log_download`,
+:mod:`flightsw.ground.logs`). Every tick grants the download a byte budget:
+on a serial radio ``rates.LOG_SERIAL_SHARE`` of the baud rate's bytes a
+second minus what the streams take at their current rates, so telemetry keeps
+them; on UDP ``[mavlink].log_udp_bytes_s``, sent ``UDP_LOG_PACKETS`` frames a
+datagram. Everything else (the ground
 station's HEARTBEAT, ...) is CRC-checked, counted and not decoded. Messages
 addressed to another system or component are ignored. With a signing key:
 :mod:`flightsw.ground.signing`.
