@@ -4,6 +4,8 @@
     hil campaign FILE --cases 10000 --workers 2   a local cluster of 2 worker processes
     hil campaign FILE --scheduler tcp://HOST:8786 on a running Dask cluster
     hil campaign rerun FILE CASE_ID               one case alone, the per-case way, with its metrics
+    hil campaign FILE --tier sil --cases 8        each case a lockstep hil run over the bus (hil/campaign_sil.py)
+    hil campaign rerun FILE CASE_ID --tier sil    one SIL case alone, its files kept under OUT/<name>/rerun-ID/
 
 Results go to OUT/<campaign name>/ (default out/): cases.parquet (or
 cases.csv without pyarrow) with the draws, metrics, verdict, digest, wall
@@ -52,7 +54,7 @@ def _quantity_keys() -> list[str]:
     return [q.key for q in QUANTITIES]
 
 
-def rerun_command(campaign_source: str, case_id: int) -> str:
+def rerun_command(campaign_source: str, case_id: int, tier: str = "offline") -> str:
     """The one command that reruns a case alone.
 
     Parameters
@@ -61,13 +63,16 @@ def rerun_command(campaign_source: str, case_id: int) -> str:
         The campaign file.
     case_id : int
         The case.
+    tier : str, optional
+        ``offline`` or ``sil`` (then ``--tier sil`` is added).
 
     Returns
     -------
     str
-        ``hil campaign rerun FILE CASE_ID``, shell-quoted.
+        ``hil campaign rerun FILE CASE_ID [--tier sil]``, shell-quoted.
     """
-    return f"hil campaign rerun {shlex.quote(str(campaign_source))} {int(case_id)}"
+    command = f"hil campaign rerun {shlex.quote(str(campaign_source))} {int(case_id)}"
+    return command + (" --tier sil" if tier == "sil" else "")
 
 
 def _criteria_pass(metrics: dict[str, Any], criteria: dict[str, Any]) -> dict[str, bool]:
@@ -99,7 +104,7 @@ def _row(campaign, case_id: int, law: str, draw: dict[str, float], metrics: dict
         row.update({f"ok_{name}": v for name, v in ok.items()})
         row["verdict"] = "pass" if all(ok.values()) else "fail"
     row.update({"error": error, "digest": digest, "wall_time_s": float(wall_s), "worker": worker,
-                "rerun": rerun_command(campaign.source, case_id)})
+                "rerun": rerun_command(campaign.source, case_id, campaign.tier)})
     return row
 
 
@@ -337,7 +342,7 @@ def _read_rows(path: Path, fmt: str) -> list[dict[str, Any]]:
     for r in rows:
         conv: dict[str, Any] = {}
         for k, v in r.items():
-            if k in ("controller", "verdict", "error", "digest", "worker", "rerun"):
+            if k in ("controller", "verdict", "error", "digest", "worker", "rerun", "flight_log_digest"):
                 conv[k] = v
             elif v in ("True", "False"):
                 conv[k] = v == "True"
@@ -423,8 +428,10 @@ def run_campaign(campaign, out_root: Path, *, scheduler: str | None = None, work
     dict
         The summary (also summary.json), with ``exit_status``.
     """
-    if campaign.tier != "offline":
-        raise CannotRun("the sil tier is not implemented yet; use --tier offline")
+    sil = campaign.tier == "sil"
+    if sil:
+        from hil.campaign_sil import check_sil_campaign
+        check_sil_campaign(campaign)
     try:
         import pyarrow  # noqa: F401
         fmt = "parquet"
@@ -457,10 +464,16 @@ def run_campaign(campaign, out_root: Path, *, scheduler: str | None = None, work
         raw = dict(cfg.raw)
         futures = []
         from dask.distributed import as_completed
-        for law, ids in todo.items():
-            for start in range(0, len(ids), size):
-                futures.append(client.submit(offline_task, campaign, raw, cfg.source, law, ids[start:start + size],
-                                             pure=False))
+        if sil:  # one task per case and controller: each is a pair of processes in its own namespace
+            size = 1
+            from hil.campaign_sil import sil_task
+            for law, ids in todo.items():
+                futures += [client.submit(sil_task, campaign, law, i, pure=False) for i in ids]
+        else:
+            for law, ids in todo.items():
+                for start in range(0, len(ids), size):
+                    futures.append(client.submit(offline_task, campaign, raw, cfg.source, law,
+                                                 ids[start:start + size], pure=False))
         total = sum(len(v) for v in todo.values())
         bar = _Progress(total, progress)
         for future in as_completed(futures):
@@ -474,7 +487,7 @@ def run_campaign(campaign, out_root: Path, *, scheduler: str | None = None, work
         bar.close()
         run_wall = time.perf_counter() - t_start
         stability_map = []
-        if map_resolution > 1:
+        if map_resolution > 1 and not sil:  # the map is the offline model's (hil campaign FILE --tier offline)
             stability_map = _stability_map(client, campaign, cfg, map_resolution, size)
     finally:
         client.close()
@@ -521,15 +534,18 @@ def _json_safe(value: Any) -> Any:
     return json_safe(value)
 
 
-def rerun_case(campaign, case_id: int) -> dict[str, Any]:
-    """One case alone, the per-case way (``sim.plant.Plant`` + ``hil.offline``), every controller.
+def rerun_case(campaign, case_id: int, out_root: Path | None = None) -> dict[str, Any]:
+    """One case alone, every controller: the per-case way (``sim.plant.Plant`` + ``hil.offline``) or over the bus.
 
     Parameters
     ----------
     campaign : Campaign
-        The campaign.
+        The campaign; its tier says how.
     case_id : int
         The case.
+    out_root : Path, optional
+        SIL tier: the case's files (scenario, flight log, trace, hil run's
+        summary) are kept in ``out_root/<name>/rerun-CASE_ID/``; default out/.
 
     Returns
     -------
@@ -540,6 +556,12 @@ def rerun_case(campaign, case_id: int) -> dict[str, Any]:
     from hil.campaign_offline import run_case
     if not 0 <= case_id < campaign.cases:
         raise ConfigError(f"case {case_id} is not in 0..{campaign.cases - 1}")
+    if campaign.tier == "sil":
+        from hil.campaign_sil import check_sil_campaign, sil_task
+        check_sil_campaign(campaign)
+        keep = Path(out_root if out_root is not None else "out") / campaign.name / f"rerun-{case_id}"
+        rows = [sil_task(campaign, law, case_id, keep_dir=str(keep))[0] for law in campaign.controllers]
+        return {"case_id": case_id, "draw": draw_case(campaign, case_id), "rows": rows, "files": str(keep)}
     if case_id in campaign.raise_on_cases:
         raise RuntimeError(f"case {case_id} raises on purpose ([debug].raise_on_cases)")
     cfg = _airframe(campaign)
@@ -598,7 +620,7 @@ def main(args: argparse.Namespace) -> int:
         return EXIT_BAD_FILE
     if rerun:
         try:
-            result = rerun_case(campaign, case_id)
+            result = rerun_case(campaign, case_id, Path(args.out))
         except ConfigError as exc:
             print(f"hil campaign: {exc}", file=sys.stderr)
             return EXIT_BAD_FILE
@@ -612,7 +634,13 @@ def main(args: argparse.Namespace) -> int:
             for row in result["rows"]:
                 print(f"  {row['controller']:12s} {row['verdict']:5s} settling {row['settling_time_s']:.3g} s, "
                       f"overshoot {row['overshoot_pct']:.3g} %, vibration {row['vibration_index']:.3g}, "
-                      f"stable {row['stable']}, digest {row['digest']}")
+                      f"stable {row['stable']}, digest {row['digest']}"
+                      + (f", flight log {row['flight_log_digest']}" if "flight_log_digest" in row else "")
+                      + (f"\n    error: {row['error']}" if row["error"] else ""))
+            if "files" in result:
+                print(f"  files: {result['files']}")
+        if any(r["verdict"] == "error" for r in result["rows"]):
+            return EXIT_CANNOT_RUN
         return EXIT_MET if all(r["verdict"] == "pass" for r in result["rows"]) else EXIT_NOT_MET
     try:
         summary = run_campaign(campaign, Path(args.out), scheduler=args.scheduler, workers=args.workers,

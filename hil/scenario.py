@@ -24,7 +24,10 @@ Layout (every key but ``schema`` and ``duration_s`` optional)::
     [sensor]                         # the simulated gyro (sim.gyro), never the FCC
     gyro_noise_std_rad_s = 0.0
     gyro_bias_rad_s = 0.0
-    seed = 0
+    seed = 0                         # or seed_entropy = [2006, 3, 1000] (a campaign case's stream)
+
+    [plant]                          # the simulator's plant only: the flight software keeps its
+    lift_slope_fraction = 0.1 ...    # nominal design (a campaign case; see PlantSection)
 
     [faults]
     gyro_dropout_s = [[5.0, 5.5]]    # windows in which the gyro node sends nothing
@@ -69,7 +72,8 @@ from flightsw.base.schema import ConfigError, build_section, load_toml, spec
 from flightsw.configs import SCENARIO_DIR as SHIPPED_SCENARIO_DIR
 from hil.load import LoadSection
 
-__all__ = ["Scenario", "SensorSection", "InjectorSection", "GyroFaultSection", "ServoFaultSection",
+__all__ = ["Scenario", "SensorSection", "PlantSection", "InjectorSection", "GyroFaultSection",
+           "ServoFaultSection",
            "BusOffSection", "SimSection", "AcceptanceSection", "load_scenario",
            "scenario_from_dict", "first_step", "flatten_overrides", "toml_value",
            "evaluate_acceptance", "SCENARIO_DIR", "DEFAULT_SCHEDULE"]
@@ -80,7 +84,7 @@ DEFAULT_SCHEDULE = ((0.0, 0.0), (1.0, 0.02))
 
 _TOP_KEYS = {"schema", "description", "duration_s", "time_mode", "dispersion_case", "law",
              "fcc_clock", "flight_config", "reference", "sensor", "faults", "sim", "acceptance",
-             "flight_overrides", "airframe_overrides"}
+             "flight_overrides", "airframe_overrides", "plant"}
 
 
 @dataclass(frozen=True)
@@ -91,6 +95,36 @@ class SensorSection:
                                        doc="white noise std per sample, rad/s")
     gyro_bias_rad_s: float = spec(gt=-1.0, lt=1.0, default=0.0, doc="constant bias, rad/s")
     seed: int = spec(ge=0, default=0, doc="numpy Generator seed of the noise")
+    seed_entropy: list[int] = spec(ge=0, default=[],
+                                   doc="numpy SeedSequence entropy of the noise instead of seed, e.g. a "
+                                       "campaign case's stream [campaign seed, case id, 1000]")
+
+
+@dataclass(frozen=True)
+class PlantSection:
+    """[plant]: the simulator's plant dispersed, as a campaign case draws it (hil.campaign_file.QUANTITIES).
+
+    Only the simulator's airframe, servos and initial state change: the flight
+    software keeps flying its design for the nominal airframe (the robustness
+    question). Fractions scale the airframe config's nominal value by (1 + f).
+    The plant's T_d is [sim].computational_delay_s and the gyro's noise and
+    bias are [sensor]'s.
+    """
+
+    lift_slope_fraction: float = spec(gt=-1.0, lt=10.0, default=0.0, doc="C_L_alpha = nominal (1 + f)")
+    control_lift_slope_fraction: float = spec(gt=-1.0, lt=10.0, default=0.0, doc="C_L_delta = nominal (1 + f)")
+    moment_slope_fraction: float = spec(gt=-10.0, lt=10.0, default=0.0, doc="C_M_alpha = nominal (1 + f)")
+    mass_fraction: float = spec(gt=-1.0, lt=10.0, default=0.0, doc="m = nominal (1 + f)")
+    pitch_inertia_fraction: float = spec(gt=-1.0, lt=10.0, default=0.0, doc="I_y = nominal (1 + f)")
+    airspeed_fraction: float = spec(gt=-1.0, lt=10.0, default=0.0,
+                                    doc="v_x of the initial (trimmed) flight point = nominal (1 + f)")
+    air_density_fraction: float = spec(gt=-1.0, lt=10.0, default=0.0, doc="rho = nominal (1 + f)")
+    servo_bandwidth_fraction: float = spec(gt=-1.0, lt=10.0, default=0.0,
+                                           doc="fin-servo natural frequency = nominal (1 + f)")
+    servo_rate_limit_rad_s: float = spec(gt=0.0, default=math.inf,
+                                         doc="every fin servo's slew limit from t = 0, rad/s (inf: none)")
+    initial_pitch_rate_rad_s: float = spec(gt=-5.0, lt=5.0, default=0.0,
+                                           doc="body pitch rate at t = 0, rad/s (trimmed at zero rate)")
 
 
 @dataclass(frozen=True)
@@ -242,6 +276,7 @@ class Scenario:
     load: LoadSection | None = None
     servo_faults: ServoFaultSection | None = None
     bus_off: BusOffSection | None = None
+    plant: PlantSection | None = None
 
     def fault_start_s(self) -> float | None:
         """When the scenario's fault starts, simulated s (None: no fault).
@@ -327,6 +362,11 @@ def _check_consistency(sc: Scenario, source: str) -> None:
     if sc.time_mode == "lockstep" and sc.fcc_clock != "gyro":
         raise ConfigError(f"{source}: fcc_clock: lockstep needs the gyro-triggered clock "
                           f"(the simulator owns time), got {sc.fcc_clock!r}")
+    if sc.plant is not None and sc.dispersion_case != "nominal":
+        raise ConfigError(f"{source}: [plant]: disperses the plant itself; leave dispersion_case nominal, "
+                          f"got {sc.dispersion_case!r}")
+    if sc.plant is not None and sc.servo_faults is not None and math.isfinite(sc.plant.servo_rate_limit_rad_s):
+        raise ConfigError(f"{source}: [plant].servo_rate_limit_rad_s: cannot be combined with [faults.servo]")
     if sc.acceptance.must_be_stable and sc.acceptance.must_be_unstable:
         raise ConfigError(f"{source}: [acceptance]: must_be_stable and must_be_unstable exclude each other")
     for i, (a, b) in enumerate(sc.gyro_dropout_s):
@@ -401,7 +441,9 @@ def scenario_from_dict(raw: Mapping[str, Any], source: str, name: str) -> Scenar
         gyro_dropout_s=dropouts, injector=injector, gyro_faults=gyro_faults,
         sim=build_section(SimSection, raw.get("sim", {}), f"{source}: [sim]"),
         acceptance=build_section(AcceptanceSection, raw.get("acceptance", {}), f"{source}: [acceptance]"),
-        servo_faults=servo_faults, bus_off=bus_off, load=load, **overrides)
+        servo_faults=servo_faults, bus_off=bus_off, load=load,
+        plant=build_section(PlantSection, raw["plant"], f"{source}: [plant]") if "plant" in raw else None,
+        **overrides)
     _check_consistency(sc, source)
     return sc
 

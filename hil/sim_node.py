@@ -103,6 +103,10 @@ class SimOptions:
     gyro_noise_std_rad_s: float = 0.0
     gyro_bias_rad_s: float = 0.0
     seed: int = 0
+    #: [sensor].seed_entropy: the noise's SeedSequence entropy instead of ``seed`` (a campaign case's).
+    seed_entropy: tuple[int, ...] = ()
+    #: [plant] of the scenario (the simulator's plant dispersed, hil.scenario.PlantSection), or None.
+    plant: Any = None
     gyro_dropout_s: tuple[tuple[float, float], ...] = ()
     #: [faults.gyro] of the scenario (bit errors, drops, delay, stuck, bias step in a window), or None.
     gyro_faults: Any = None
@@ -138,6 +142,45 @@ class SimOptions:
             if self.time_mode == "lockstep" and a < 1e-9:
                 raise ConfigError(f"gyro_dropout_s[{i}]: lockstep starts on the answer to sample 0, "
                                   "so a dropout cannot start at 0 s")
+
+
+def _dispersed_plant(cfg: AirframeConfig, options: SimOptions, command_delay_s: float,
+                     rng: np.random.Generator) -> Plant:
+    """The plant of a scenario's [plant] table, built exactly as a campaign case's.
+
+    The mapping of a draw onto the simulator's parameters is the campaign's own
+    (:func:`hil.campaign_offline.case_params`), so that the SIL tier flies the
+    plant the offline tier flies.
+
+    Parameters
+    ----------
+    cfg : AirframeConfig
+        The nominal airframe config.
+    options : SimOptions
+        Gives ``plant`` (a :class:`hil.scenario.PlantSection`) and the gyro's noise and bias.
+    command_delay_s : float
+        The plant's T_d.
+    rng : numpy.random.Generator
+        The gyro's noise stream.
+
+    Returns
+    -------
+    Plant
+        Reset at the drawn initial pitch rate, trimmed at zero rate.
+    """
+    from hil.campaign_offline import case_params
+    draw = dict(asdict(options.plant), gyro_noise_std_rad_s=options.gyro_noise_std_rad_s,
+                gyro_bias_rad_s=options.gyro_bias_rad_s, computational_delay_s=command_delay_s)
+    airframe, actuator, gyro, _ = case_params(cfg, draw)
+    plant = Plant(airframe, actuator, gyro, command_delay_s=command_delay_s,
+                  gyro_sample_interval_s=cfg.timing.sample_time_s, rng=rng, **cfg.simulation.plant_options())
+    v = airframe.airspeed_m_s
+    plant.reset((v, 0.0, 0.0, options.plant.initial_pitch_rate_rad_s), trim_state=(v, 0.0, 0.0, 0.0))
+    limit = options.plant.servo_rate_limit_rad_s
+    if math.isfinite(limit):
+        for servo in plant.actuators.servos:
+            servo.set_fault("slow", limit)
+    return plant
 
 
 # ---------------------------------------------------------------------------------- bus side
@@ -369,11 +412,15 @@ class SimNode:
         gyro["bias_rad_s"] = options.gyro_bias_rad_s
         raw["gyro"] = gyro
         plant_options = cfg.simulation.plant_options()
+        rng = (np.random.Generator(np.random.PCG64(np.random.SeedSequence(list(options.seed_entropy))))
+               if options.seed_entropy else np.random.default_rng(options.seed))
         try:
-            self.plant = Plant.from_config(
-                raw, dispersion_case=options.dispersion_case, command_delay_s=self.command_delay_s,
-                gyro_sample_interval_s=self.sample_time_s,
-                rng=np.random.default_rng(options.seed), **plant_options)
+            if options.plant is not None:
+                self.plant = _dispersed_plant(cfg, options, self.command_delay_s, rng)
+            else:
+                self.plant = Plant.from_config(
+                    raw, dispersion_case=options.dispersion_case, command_delay_s=self.command_delay_s,
+                    gyro_sample_interval_s=self.sample_time_s, rng=rng, **plant_options)
         except ValueError as exc:
             raise ConfigError(f"simulator: {exc}") from None
         self.fin_limit_rad = cfg.actuator.fin_limit_rad
@@ -962,7 +1009,8 @@ def options_from_args(args: argparse.Namespace) -> tuple[AirframeConfig, SimOpti
         opts = SimOptions(
             time_mode=sc.time_mode, duration_s=sc.duration_s, dispersion_case=sc.dispersion_case,
             gyro_noise_std_rad_s=sc.sensor.gyro_noise_std_rad_s, gyro_bias_rad_s=sc.sensor.gyro_bias_rad_s,
-            seed=sc.sensor.seed, gyro_dropout_s=sc.gyro_dropout_s, gyro_faults=sc.gyro_faults,
+            seed=sc.sensor.seed, seed_entropy=tuple(sc.sensor.seed_entropy), plant=sc.plant,
+            gyro_dropout_s=sc.gyro_dropout_s, gyro_faults=sc.gyro_faults,
             servo_faults=sc.servo_faults, bus_off=sc.bus_off,
             fin_cmd_timeout_s=sc.sim.fin_cmd_timeout_s,
             not_answering_after_misses=sc.sim.not_answering_after_misses,
