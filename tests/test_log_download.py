@@ -367,3 +367,29 @@ def test_mavproxy_log_list_and_download(tmp_path):
             mp.wait()
         _stop(proc, err, summary)
         shutil.rmtree(tmp_path / ".mavproxy", ignore_errors=True)
+
+
+# ------------------------------------------------------------------ inline placement
+def test_inline_download_sends_at_most_one_log_data_a_tick(tmp_path):
+    """With the link in the flight process, a download must not take the telemetry group's time.
+
+    Judged on counts, not the wall clock: the 50 Hz link ticks five times per 10 Hz ATTITUDE, so at
+    one LOG_DATA a tick a download carries at most about five per ATTITUDE (the UDP byte budget
+    alone would allow about 58 a tick)."""
+    log_dir = tmp_path / "logs"
+    (log,) = write_logs(log_dir, [400])
+    gs = GroundStation()
+    proc, err, summary = _run(tmp_path, log_dir, gs.url, "--set", 'mavlink.process="inline"', name="inl")
+    client = LogClient(gs)
+    try:
+        assert gs.wait("HEARTBEAT", START_TIMEOUT_S) is not None, err.read_text()
+        entries = client.list()
+        client.others.clear()
+        data, _, _ = client.download(1, entries[1].size)
+        assert sha256(data) == sha256(log.read_bytes())
+        attitudes = sum(1 for m in client.others if m.get_type() == "ATTITUDE")
+        packets = -(-entries[1].size // LOG_DATA_BYTES)
+        assert packets <= 5 * (attitudes + 2), (packets, attitudes)
+    finally:
+        gs.close()
+        _stop(proc, err, summary)

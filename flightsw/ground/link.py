@@ -386,6 +386,9 @@ class GroundLink:
             mavlink.MAV_CMD_DO_SET_STANDARD_MODE: self._on_set_standard_mode,
         }
         self._slots, self._serve = self._build_schedule()
+        # Inline (in the flight process) a tick may carry only this many LOG_DATA frames, so the
+        # download cannot take the telemetry group's time budget; 0: the byte budget alone.
+        self.log_frames_per_tick = 0
         self._log_per_tick = self._log_budget_bytes_s() / self.rate_hz
         self._current_mode_sent = -1
         self.reader = FrameReader(self._handlers, self.transport.datagram, self.signing)
@@ -468,6 +471,8 @@ class GroundLink:
             # What telemetry leaves of the link (rates.log_budget_bytes_s), spent as it accrues.
             per_tick = self._log_per_tick
             credit = min(self._log_credit + per_tick, max(2 * per_tick, per_tick + self.logs.data_frame_bytes))
+            if self.log_frames_per_tick:
+                credit = min(credit, self.log_frames_per_tick * self.logs.data_frame_bytes)
             used = self.logs.pump(int(credit))
             self._log_credit = credit - used
             wrote = wrote or used > 0

@@ -73,6 +73,11 @@ def start_separate(settings: GroundSettings, access: VehicleAccess, early: Any =
     return GroundPort(settings, access, early=early)
 
 
+#: Log download inline: LOG_DATA frames per link tick (50 Hz × 90 B = 4.5 kB/s, more than a 57,600-baud
+#: radio leaves to logs), so a download cannot take the telemetry group's time budget.
+INLINE_LOG_FRAMES_PER_TICK = 1
+
+
 def start_inline(settings: GroundSettings, access: VehicleAccess) -> GroundTask:
     """Open the ground link in this process.
 
@@ -90,7 +95,9 @@ def start_inline(settings: GroundSettings, access: VehicleAccess) -> GroundTask:
     """
     from flightsw.ground.link import GroundLink  # pymavlink in this process only here
     from flightsw.ground.vehicle import LocalVehicle
-    return GroundLink(settings, LocalVehicle(access))
+    link = GroundLink(settings, LocalVehicle(access))
+    link.log_frames_per_tick = INLINE_LOG_FRAMES_PER_TICK
+    return link
 
 
 #: Placement name -> what starts it; ``[mavlink].process`` is one of the names.
