@@ -250,5 +250,59 @@ def test_mavproxy_param_fetch_against_flightsw_run(tmp_path):
         gs.close()
 
 
+# Each client's rule for an INT32 PARAM_VALUE, by its source (none reads the
+# capability bits): MAVProxy 1.8.75 byte-wise only for MAV_AUTOPILOT_PX4 (or a
+# UDP_BRIDGE component), else the float as is; MAVSDK C-cast only for ArduPilot,
+# else byte-wise; QGroundControl byte-wise for every firmware but ArduPilot's.
+def _mavproxy_reads(field: float, autopilot: int) -> float:
+    return param_of_value_field(field) if autopilot == mavlink.MAV_AUTOPILOT_PX4 else field
+
+
+def _mavsdk_reads(field: float, autopilot: int) -> float:
+    return field if autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA else param_of_value_field(field)
+
+
+_qgroundcontrol_reads = _mavsdk_reads
+
+
+@pytest.mark.parametrize("encoding", ["bytewise", "c_cast"])
+def test_integer_parameter_encoding_choice(tmp_path, encoding):
+    gs = GroundStation()
+    name = f"gc-enc-{encoding}-{os.getpid()}"
+    cfg, fs = _in_process(tmp_path, gs.url, name, param_encoding=encoding)
+    try:
+        autopilot = _of(_run_ticks(fs, gs, 60), "HEARTBEAT")[0].autopilot
+        out = _command(fs, gs, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        (av,) = _of(out, "AUTOPILOT_VERSION")
+        assert autopilot == mavlink.MAV_AUTOPILOT_GENERIC
+        bytewise = bool(av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
+        c_cast = bool(av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
+        assert (bytewise, c_cast) == (encoding == "bytewise", encoding == "c_cast")
+        h = fs.loop.controller.dmpfc.coincidence_horizon
+        gs.mav.param_request_read_send(1, 1, b"DMPFC_H", -1)
+        (pv,) = _of(_run_ticks(fs, gs, 10), "PARAM_VALUE")
+        right = {"MAVProxy": _mavproxy_reads(pv.param_value, autopilot) == h,
+                 "MAVSDK": _mavsdk_reads(pv.param_value, autopilot) == h,
+                 "QGroundControl": _qgroundcontrol_reads(pv.param_value, autopilot) == h}
+        if encoding == "bytewise":
+            assert right == {"MAVProxy": False, "MAVSDK": True, "QGroundControl": True}
+        else:
+            assert pv.param_value == float(h)
+            assert right == {"MAVProxy": True, "MAVSDK": False, "QGroundControl": False}
+        # A set is taken in either encoding, and answered in the one chosen.
+        for field, value in ((param_to_wire(h + 1), h + 1), (float(h + 2), h + 2)):
+            gs.mav.param_set_send(1, 1, b"DMPFC_H", field, mavlink.MAV_PARAM_TYPE_INT32)
+            (pv,) = _of(_run_ticks(fs, gs, 10), "PARAM_VALUE")
+            assert pv.param_value == (param_to_wire(value) if encoding == "bytewise" else float(value))
+        # REAL32 parameters are the same in both.
+        gs.mav.param_request_read_send(1, 1, b"DMPFC_TR_S", -1)
+        (pv,) = _of(_run_ticks(fs, gs, 10), "PARAM_VALUE")
+        assert pv.param_type == mavlink.MAV_PARAM_TYPE_REAL32
+        assert pv.param_value == pytest.approx(cfg.airframe.tuning.reference_time_s)
+    finally:
+        fs.close()
+        gs.close()
+
+
 def test_capabilities_constant_is_what_is_served():
     assert gl.CAPABILITIES & mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT

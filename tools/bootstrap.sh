@@ -21,6 +21,15 @@ if [ ! -f "$stamp" ]; then
     rm -f .venv/.installed-*
     touch "$stamp"
 fi
+if [ ! -x .venv/bin/mavproxy.py ]; then
+    # MAVProxy for tests/test_mavproxy.py (a real mavproxy.py against flightsw run).
+    # --no-deps: it declares vtk, opencv, matplotlib and quantized-mesh-tile
+    # unconditionally on Linux, though only its 3D map (map3d) uses them and the
+    # tests never open it; pymavlink, pyserial and numpy come with the project,
+    # and pynmeagps and defusedxml are what its command line imports besides.
+    .venv/bin/python -m pip install --quiet --disable-pip-version-check --no-deps \
+        mavproxy==1.8.75 pynmeagps defusedxml
+fi
 # A wheelhouse of the dependencies (and the build backend) for this machine, so
 # that the packaging tests build and install an offline bundle (tools/make-bundle
 # --no-index) inside the private network namespace the tests run in.

@@ -139,7 +139,7 @@ from flightsw.ground import messages as extra  # noqa: E402
 from flightsw.ground.framing import FrameReader, TelemetryFramer  # noqa: E402
 from flightsw.ground.log_download import LogDownload  # noqa: E402
 from flightsw.ground.logs import LogDirectory  # noqa: E402
-from flightsw.ground.params import MAV_PARAM_TYPE_INT32, SPECS, param_from_wire, param_to_wire  # noqa: E402
+from flightsw.ground.params import MAV_PARAM_TYPE_INT32, SPECS, int_encoder, param_from_wire  # noqa: E402
 from flightsw.ground.rates import (  # noqa: E402
     RateRefused,
     link_budget_bytes_s,
@@ -180,6 +180,7 @@ _SYSTEM_STATUS: dict[int, int] = {Mode.BOOT: mavlink.MAV_STATE_BOOT, Mode.STANDB
                                   Mode.ACTIVE: mavlink.MAV_STATE_ACTIVE, Mode.FAILSAFE: mavlink.MAV_STATE_CRITICAL}
 _GYRO = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
 _FINS = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+_NO_FENCE = mavlink.MAV_SYS_STATUS_GEOFENCE  # health bit only: not present, not enabled
 
 
 # ------------------------------------------------------------------ floods
@@ -294,6 +295,8 @@ class GroundLink:
     ----------
     rate_hz : int
         Calls per second the caller must make.
+    capabilities : int
+        AUTOPILOT_VERSION.capabilities (`capabilities`: the parameter encoding used).
     """
 
     def __init__(self, settings: GroundSettings, vehicle: Vehicle, *,
@@ -324,6 +327,8 @@ class GroundLink:
         self._tell_once = Throttle()  # a failing handler is logged once, then only counted
         self._tick = 0
         self._param_cursor = -1
+        self._int_to_wire = int_encoder(settings.param_encoding)
+        self.capabilities = capabilities(settings.param_encoding)
         self._events: deque[tuple[int, str]] = deque(maxlen=64)  # the link's own texts
         self._chunks: deque[tuple[int, bytes, int, int]] = deque()
         self._statustext_id = 0
@@ -634,7 +639,7 @@ class GroundLink:
         spec = SPECS[index]
         value = values[index]
         if spec.param_type == MAV_PARAM_TYPE_INT32:
-            value = param_to_wire(value)
+            value = self._int_to_wire(value)
         self._write(self._pack(_PARAM_VALUE, value, len(SPECS), index,
                                spec.name.encode(), spec.param_type))
 
@@ -812,7 +817,7 @@ class GroundLink:
         self._write(self._pack(_MESSAGE_INTERVAL, interval_us, max(0, min(msg_id, 0xFFFF))))
 
     def _send_autopilot_version(self) -> None:
-        self._write(self._pack(_AUTOPILOT_VERSION, CAPABILITIES, self._uid, _FLIGHT_SW_VERSION,
+        self._write(self._pack(_AUTOPILOT_VERSION, self.capabilities, self._uid, _FLIGHT_SW_VERSION,
                                0, 0, 0, 0, 0, *_VERSION_TEXT, *_ZEROS_8, *_ZEROS_8, *_ZEROS_18))
 
     def _send_protocol_version(self) -> None:
@@ -865,12 +870,18 @@ class GroundLink:
 
     def _on_ftp(self, msg) -> None:
         """MAVLink FTP: not served. Every request is NAKed at once (ERR_UnknownCommand),
-        so that a client falls back (MAVProxy's ``param fetch`` to PARAM_REQUEST_LIST)."""
+        so that a client falls back (MAVProxy's ``param fetch`` to PARAM_REQUEST_LIST).
+        A request for ArduPilot's parameter file also starts the parameter list, as a
+        PARAM_REQUEST_LIST would: MAVProxy asks for the list only at its next 1 Hz
+        check after the NAK, a second more from first contact to the full list."""
         if not self._for_us(msg):
             return
         payload = bytes(msg.payload)
         seq = payload[0] | payload[1] << 8
         session, opcode = payload[2], payload[3]
+        if (opcode == _FTP_OPEN_FILE_RO and payload[12:12 + len(_FTP_PARAM_FILE)] == _FTP_PARAM_FILE
+                and self._state is not None and self._param_cursor < 0):
+            self._param_cursor = 0
         if opcode in (_FTP_TERMINATE_SESSION, _FTP_RESET_SESSIONS):
             reply = struct.pack("<HBBBBBBI", (seq + 1) & 0xFFFF, session, _FTP_ACK, 0, opcode, 0, 0, 0)
         else:
@@ -900,7 +911,8 @@ class GroundLink:
     def _send_sys_status(self) -> None:
         s = self._state
         assert s is not None
-        health = (_GYRO if s.gyro_healthy else 0) | (_FINS if s.fins_fresh else 0)
+        # No geofence, so never breached: MAVProxy says "fence breach" while that bit is 0.
+        health = (_GYRO if s.gyro_healthy else 0) | (_FINS if s.fins_fresh else 0) | _NO_FENCE
         load = 0
         d_cycles = s.cycles - self._load_mark[0]
         if d_cycles > 0:
@@ -1067,17 +1079,39 @@ _ZEROS_18 = (0,) * 18
 # MAVLink FTP opcodes and error (mavlink.io/en/services/ftp.html).
 _FTP_TERMINATE_SESSION = 1
 _FTP_RESET_SESSIONS = 2
+_FTP_OPEN_FILE_RO = 4
+_FTP_PARAM_FILE = b"@PARAM/param.pck"  # ArduPilot's parameter file (MAVProxy's param fetch)
 _FTP_ACK = 128
 _FTP_NAK = 129
 _FTP_ERR_UNKNOWN_COMMAND = 7
 
-#: AUTOPILOT_VERSION.capabilities: what this link does. Integer parameters go
-#: byte-wise (the int32's bytes in the float field), as PX4 does and MAVSDK and
-#: QGroundControl decode for a non-ArduPilot autopilot; sets are read either way
-#: (`param_from_wire`). Missions are answered (empty), so MISSION_INT.
+#: AUTOPILOT_VERSION.capabilities: what this link does, with the default
+#: parameter encoding. Integer parameters go byte-wise (the int32's bytes in the
+#: float field), as PX4 does and MAVSDK and QGroundControl decode for a
+#: non-ArduPilot autopilot; sets are read either way (`param_from_wire`).
+#: Missions are answered (empty), so MISSION_INT.
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
                 | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT)
+
+
+def capabilities(param_encoding: str) -> int:
+    """AUTOPILOT_VERSION.capabilities for ``[mavlink].param_encoding``.
+
+    Parameters
+    ----------
+    param_encoding : str
+        "bytewise" or "c_cast".
+
+    Returns
+    -------
+    int
+        `CAPABILITIES`, with PARAM_ENCODE_C_CAST instead of _BYTEWISE for "c_cast".
+    """
+    if param_encoding == "c_cast":
+        return ((CAPABILITIES & ~mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
+                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
+    return CAPABILITIES
 
 #: The modes, AVAILABLE_MODES index order (from 1); BOOT and FAILSAFE cannot be commanded.
 _NOT_USER_SELECTABLE = 2  # MAV_MODE_PROPERTY_NOT_USER_SELECTABLE (development dialect)

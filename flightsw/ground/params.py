@@ -5,10 +5,11 @@ PARAM_VALUE's index and count are stable for a given build. Each entry takes
 its bounds from the spec of the config key it overrides (``dataclasses``
 field metadata), so a ground station can set nothing the config file could
 not; ``(`` and ``)`` mark a bound that is itself refused. Each has a MAVLink
-type (INT32 values travel byte-wise in the float field: the int32's four
-bytes, `param_to_wire`, as AUTOPILOT_VERSION declares with
-MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE; a set is read byte-wise or
-C-cast, `param_from_wire`) and a rule for when a
+type (INT32 values travel in the float field byte-wise by default, the
+int32's four bytes, `param_to_wire`, as AUTOPILOT_VERSION declares with
+MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE, or C-cast with
+``[mavlink].param_encoding = "c_cast"``, `int_encoder`; a set is read
+byte-wise or C-cast whatever the choice, `param_from_wire`) and a rule for when a
 change takes effect ("now", or at the next safe point: outside active control):
 
 =============  ======  ======================  =======  ===============  =====================================
@@ -447,6 +448,36 @@ def param_to_wire(value: float) -> float:
         The float whose 4 bytes are the little-endian int32 (a denormal for 1 ... 8388607).
     """
     return _F32.unpack(_I32.pack(int(value)))[0]
+
+
+def _c_cast(value: float) -> float:
+    return float(int(value))
+
+
+def int_encoder(encoding: str) -> Callable[[float], float]:
+    """How an INT32 parameter's value goes into PARAM_VALUE's float field.
+
+    Parameters
+    ----------
+    encoding : str
+        ``[mavlink].param_encoding``: "bytewise" (the int32's bytes, `param_to_wire`;
+        QGroundControl and MAVSDK) or "c_cast" (the value as a float; MAVProxy).
+
+    Returns
+    -------
+    callable
+        ``encode(value) -> float``.
+
+    Raises
+    ------
+    ValueError
+        An unknown encoding.
+    """
+    if encoding == "bytewise":
+        return param_to_wire
+    if encoding == "c_cast":
+        return _c_cast
+    raise ValueError(f"unknown parameter encoding {encoding!r}")
 
 
 def param_of_value_field(field: float) -> int:

@@ -7,6 +7,9 @@ from dataclasses import dataclass
 from flightsw.base.schema import spec
 from flightsw.ground.placement import PLACEMENTS
 
+#: How INT32 parameters travel in PARAM_VALUE's float field (flightsw.ground.params).
+PARAM_ENCODINGS = ("bytewise", "c_cast")
+
 
 @dataclass(frozen=True)
 class MavlinkSection:
@@ -39,3 +42,8 @@ class MavlinkSection:
     log_udp_bytes_s: int = spec(ge=1000, le=10_000_000, default=262144,
                                 doc="log download over UDP: LOG_DATA frame bytes a second (serial: what "
                                     "telemetry leaves of the baud rate)")
+    param_encoding: str = spec(
+        choices=PARAM_ENCODINGS, default="bytewise",
+        doc="INT32 parameters in PARAM_VALUE: 'bytewise' (the int32's bytes, as QGroundControl "
+            "and MAVSDK decode) or 'c_cast' (the value as a float, as MAVProxy shows it); "
+            "AUTOPILOT_VERSION declares the one used, sets are read in either")

@@ -161,6 +161,7 @@ class GroundSettings(NamedTuple):
     log_pattern: str = ""
     log_active: str = ""
     log_udp_bytes_s: int = 262144
+    param_encoding: str = "bytewise"  # INT32 parameters on the wire: "bytewise" or "c_cast"
 
 
 def ground_settings(cfg, url: str, start_ns: int, *, log_directory: str = "", log_pattern: str = "",
@@ -198,7 +199,8 @@ def ground_settings(cfg, url: str, start_ns: int, *, log_directory: str = "", lo
                               m.signing_key_file, start_ns, rx_buffer_bytes=int(m.rx_buffer_bytes),
                               flood_bad_per_s=int(m.flood_bad_per_s), log_directory=log_directory,
                               log_pattern=log_pattern, log_active=log_active,
-                              log_udp_bytes_s=int(m.log_udp_bytes_s))
+                              log_udp_bytes_s=int(m.log_udp_bytes_s),
+                              param_encoding=str(m.param_encoding))
     if base_hz % settings.rate_hz:
         raise ConfigError(f"[mavlink].link_rate_hz = {settings.rate_hz} must divide the "
                           f"{base_hz} Hz control rate")
