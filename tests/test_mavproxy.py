@@ -83,6 +83,11 @@ class MavProxy:
         pytest.fail(f"no line matching {pattern!r} from MAVProxy in {timeout_s} s; got:\n"
                     + "\n".join(self.lines[-40:]))
 
+    def seen_or_expect(self, pattern: str) -> None:
+        """A line matching ``pattern`` already read, or the next one that does."""
+        if not any(re.search(pattern, line) for line in self.lines):
+            self.expect(pattern)
+
     def send(self, command: str) -> None:
         """Type ``command`` at MAVProxy's prompt."""
         assert self.proc.stdin is not None
@@ -160,7 +165,8 @@ def _session(tmp_path: Path, encoding: str, mode_map: bool) -> dict:
         mp.send("set flushlogs True")  # else its telemetry log may never reach the disk
         proc, err, summary = _flightsw(tmp_path, *_virtual_bus_args(f"mp-{encoding}-{os.getpid()}"),
                                        "--mavlink", f"udpout:127.0.0.1:{port}", "--duration", "60",
-                                       "--set", f'mavlink.param_encoding="{encoding}"')
+                                       "--set", f'mavlink.param_encoding="{encoding}"',
+                                       "--set", "modes.auto_arm=true")
         mp.expect("Detected vehicle 1:1", START_TIMEOUT_S + LINE_TIMEOUT_S)
         mp.expect(rf"Received {len(SPECS)} parameters")
         shown = _param_shown(mp)
@@ -176,15 +182,21 @@ def _session(tmp_path: Path, encoding: str, mode_map: bool) -> dict:
         arm_ack = mp.expect(r"COMPONENT_ARM_DISARM: (\w+)").group(1)
         mp.send("status HEARTBEAT")
         heartbeat_after_arm = mp.expect(r"HEARTBEAT \{.*base_mode : (\d+), custom_mode : (\d+)")
+        mp.send("mode ACTIVE")  # a name only the mode map gives: sent as DO_SET_MODE 2
+        set_mode = (mp.expect(r"COMMAND_ACK: DO_SET_MODE: (\w+)").group(1) if mode_map
+                    else mp.expect(r"Unknown mode ACTIVE").group(0))
+        if mode_map:  # the flight software's reason, before or after the ACK
+            mp.seen_or_expect(r"AP: active denied: no good gyro")
         # MAVProxy's prompt is the mode's name (the first HEARTBEATs may say BOOT).
         modes = [found.group(1) for line in mp.lines if (found := re.match(r"(\w+)> ", line))]
     finally:
         mp.close()
+        (tmp_path / "mavproxy.out").write_text("\n".join(mp.lines))  # what it printed, for a failure
         if proc is not None:
             _stop(proc, err, summary)
-    (tmp_path / "mavproxy.out").write_text("\n".join(mp.lines))
     timing = FetchTiming(home / "mav.tlog", len(SPECS))
     return {"mode": modes[-1], "shown": shown, "answer": answer, "after": after, "arm_ack": arm_ack,
+            "set_mode": set_mode,
             "heartbeat": tuple(map(int, heartbeat.groups())),
             "heartbeat_after_arm": tuple(map(int, heartbeat_after_arm.groups())),
             "lines": mp.lines, "timing": timing}
@@ -217,6 +229,7 @@ def test_mavproxy_bytewise(tmp_path):
     assert got["after"] == struct.unpack("<f", struct.pack("<i", 7))[0]
     # Without a mode map, pymavlink names a fixed wing's custom modes after ArduPlane's.
     assert got["mode"] == mavutil.mode_mapping_bynumber(mavutil.mavlink.MAV_TYPE_FIXED_WING)[Mode.STANDBY]
+    assert got["set_mode"] == "Unknown mode ACTIVE"
     _check_fetch_time(got["timing"], "bytewise")
     assert not any("fence breach" in line for line in got["lines"])
 
@@ -235,4 +248,6 @@ def test_mavproxy_c_cast(tmp_path):
     base_mode, custom_mode = got["heartbeat_after_arm"]
     assert custom_mode == Mode.STANDBY and not base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     assert not any(re.search(r"\bARMED\b", line) for line in got["lines"])
+    # `mode ACTIVE` by name reaches the flight software, which refuses it without a gyro.
+    assert got["set_mode"] == "DENIED"
     _check_fetch_time(got["timing"], "c_cast")
