@@ -28,11 +28,32 @@ SUBCOMMANDS = (
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _command_in(argv: list[str]) -> str | None:
+    """The subcommand ``argv`` names (its first word that is not an option), if any."""
+    return next((a for a in argv if not a.startswith("-")), None)
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The ``hil`` argument parser.
+
+    Parameters
+    ----------
+    only : str, optional
+        Import and build the options of this subcommand only (the others get their
+        one-line help): ``hil sim``, started by ``hil run`` and ``hil timing``, must
+        not pay for ``hil study``'s python-control (about 2 s of imports).
+
+    Returns
+    -------
+    argparse.ArgumentParser
+    """
     parser = argparse.ArgumentParser(
         prog="hil", description="Simulation and hardware-in-the-loop tools for the DMPFC pitch loop.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, module_name, help_text in SUBCOMMANDS:
+        if only is not None and name != only:
+            sub.add_parser(name, help=help_text)
+            continue
         try:
             module = importlib.import_module(module_name)
         except ModuleNotFoundError as exc:
@@ -47,7 +68,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """``hil``: parse the arguments, run the subcommand.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Default ``sys.argv[1:]``.
+
+    Returns
+    -------
+    int
+        The subcommand's exit status.
+    """
+    argv = sys.argv[1:] if argv is None else argv
+    command = _command_in(argv)
+    names = {name for name, _, _ in SUBCOMMANDS}
+    args = build_parser(command if command in names else None).parse_args(argv)
     return args.func(args)
 
 

@@ -19,7 +19,7 @@ from typing import Any
 
 from hil.timing_criteria import Criterion
 
-__all__ = ["junit_xml", "markdown_summary", "write_reports", "write_plots"]
+__all__ = ["import_pyplot", "junit_xml", "markdown_summary", "write_reports", "write_plots"]
 
 _COLOURS = {"quiet": "tab:blue", "stress": "tab:red"}
 
@@ -117,6 +117,22 @@ def markdown_summary(report: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def import_pyplot():
+    """matplotlib.pyplot on the Agg backend (the suite imports it in a thread during its last window).
+
+    Returns
+    -------
+    module
+        ``matplotlib.pyplot``.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
 def _dist(ax_hist, ax_tail, values_us, label: str, colour: str, dashed: bool = False) -> None:
     import numpy as np
 
@@ -126,9 +142,14 @@ def _dist(ax_hist, ax_tail, values_us, label: str, colour: str, dashed: bool = F
     style = "--" if dashed else "-"
     lo, hi = max(v.min(), 1.0), max(v.max(), 2.0)
     bins = np.logspace(np.log10(lo), np.log10(hi * 1.01), 60)
-    ax_hist.hist(np.clip(v, lo, None), bins=bins, histtype="step", linestyle=style, color=colour, label=label)
+    counts, edges = np.histogram(np.clip(v, lo, None), bins=bins)
+    ax_hist.stairs(counts, edges, linestyle=style, color=colour, label=label)
     tail = 1.0 - np.arange(v.size) / v.size
-    ax_tail.step(np.clip(v, lo, None), tail, where="post", linestyle=style, color=colour, label=label)
+    # The tail on a log scale: every point of the last 1000, log-spaced ranks before (the
+    # same curve at this resolution, a tenth of the points to draw).
+    keep = np.unique(np.concatenate([np.geomspace(1, v.size, 300).astype(int) - 1,
+                                     np.arange(max(0, v.size - 1000), v.size)]))
+    ax_tail.step(np.clip(v[keep], lo, None), tail[keep], where="post", linestyle=style, color=colour, label=label)
 
 
 def write_plots(out_dir: Path, phases: list[dict[str, Any]], limits: dict[tuple[str, str], float]) -> list[str]:
@@ -147,10 +168,7 @@ def write_plots(out_dir: Path, phases: list[dict[str, Any]], limits: dict[tuple[
     list of str
         The files written.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = import_pyplot()
     import numpy as np
 
     files = []
@@ -176,14 +194,15 @@ def write_plots(out_dir: Path, phases: list[dict[str, Any]], limits: dict[tuple[
         for ax in (ax_h, ax_t):
             ax.set_xscale("log")
             ax.set_yscale("log")
+            ax.minorticks_off()  # hundreds of minor tick artists: most of the drawing time
             ax.set_xlabel("µs (dotted: the criterion's p99 limit)")
-            ax.grid(True, which="both", alpha=0.3)
+            ax.grid(True, alpha=0.3)
         ax_h.set_ylabel("cycles")
         ax_t.set_ylabel("fraction above (1 - CDF)")
         if ax_t.get_legend_handles_labels()[0]:
             ax_t.legend(fontsize=8)
         fig.suptitle(title)
-        fig.tight_layout()
+        fig.subplots_adjust(left=0.06, right=0.98, bottom=0.12, top=0.9, wspace=0.18)  # not tight_layout: a draw
         fig.savefig(out_dir / name, dpi=90)
         plt.close(fig)
         files.append(name)
@@ -197,12 +216,13 @@ def write_plots(out_dir: Path, phases: list[dict[str, Any]], limits: dict[tuple[
             out = e > thr
             ax.plot(t[out], e[out], "x", color="k", markersize=4, label=f"above p99 ({thr:.0f} µs): {out.sum()}")
             ax.set_yscale("symlog", linthresh=100.0)
+            ax.minorticks_off()
             ax.set_ylabel("period error, µs")
             ax.set_title(f"{r['phase']}: period error over the window")
             ax.legend(fontsize=8, loc="upper right")
             ax.grid(True, alpha=0.3)
         axes[-1, 0].set_xlabel("s since the first release")
-        fig.tight_layout()
+        fig.subplots_adjust(left=0.07, right=0.98, bottom=0.1, top=0.93, hspace=0.35)
         fig.savefig(out_dir / "period_error_series.png", dpi=90)
         plt.close(fig)
         files.append("period_error_series.png")
@@ -210,7 +230,7 @@ def write_plots(out_dir: Path, phases: list[dict[str, Any]], limits: dict[tuple[
 
 
 def write_reports(out_dir: Path, report: dict[str, Any], criteria: list[Criterion],
-                  phases: list[dict[str, Any]]) -> list[str]:
+                  phases: list[dict[str, Any]], plots: list[str] | None = None) -> list[str]:
     """Write junit.xml, timing.json, summary.md and the plots into ``out_dir``.
 
     Parameters
@@ -220,7 +240,9 @@ def write_reports(out_dir: Path, report: dict[str, Any], criteria: list[Criterio
         The suite's report (becomes timing.json).
     criteria : list of Criterion
     phases : list of dict
-        `hil.timing_suite.run_phase` results.
+        `hil.timing_suite.window_figures` results.
+    plots : list of str, optional
+        The plots, written already (`write_plots`); default: write them here.
 
     Returns
     -------
@@ -230,7 +252,7 @@ def write_reports(out_dir: Path, report: dict[str, Any], criteria: list[Criterio
     from hil.metrics import json_safe
 
     limits = {(c.name, c.phase): c.limit for c in criteria}
-    files = write_plots(out_dir, phases, limits)
+    files = write_plots(out_dir, phases, limits) if plots is None else plots
     files = ["junit.xml", "timing.json", "summary.md", *files]
     report["files"] = files
     (out_dir / "junit.xml").write_text(junit_xml(criteria, report["wall_s"], report["errors"]))

@@ -13,13 +13,16 @@ and memory hogs) runs side by side, in one window:
   same clock, CPU and priority) always, and ``cyclictest`` at the same period
   and priority where installed;
 
-then ``hil run nominal`` in lockstep for its real-time factor. Criteria
+and ``hil run nominal`` in lockstep for its real-time factor, inside the
+stress window (SCHED_OTHER, off the executive's CPU: more load), and in the
+full suite once more after the windows, without load. Criteria
 (hil.timing_criteria) are ratios or budgets against the floor of the same
 window. Reports in the output directory: junit.xml, timing.json, summary.md
 and PNG plots. ``--target`` leaves out the simulator: the executive and the
 floor only, as on the flight computer.
 
-Exit status: 0 every criterion passed, 1 one failed, 3 the suite could not run.
+Exit status: 0 every criterion passed, 1 one failed, 2 a config error (``--config``),
+3 the suite could not run.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -47,15 +51,22 @@ from hil.timing_criteria import (
     percentiles_us,
 )
 
-__all__ = ["EXIT_PASS", "EXIT_FAIL", "EXIT_RUN", "QUICK_WINDOW_S", "FULL_WINDOW_S", "REGRESSIONS",
+__all__ = ["EXIT_PASS", "EXIT_FAIL", "EXIT_CONFIG", "EXIT_RUN", "QUICK_WINDOW_S", "FULL_WINDOW_S", "REGRESSIONS",
            "add_arguments", "main", "run_suite"]
 
-EXIT_PASS, EXIT_FAIL, EXIT_RUN = 0, 1, 3
+EXIT_PASS, EXIT_FAIL, EXIT_CONFIG, EXIT_RUN = 0, 1, 2, 3
 #: Seconds of each measurement window: --quick gives >= 5000 cycles at 100 Hz per criterion.
 QUICK_WINDOW_S = 50.5
 FULL_WINDOW_S = 300.0
-#: SCHED_FIFO priority of cyclictest: the flight config's [realtime] one.
-PRIORITY = 80
+#: SCHED_FIFO priority of the executive and cyclictest in the suite's own (CI) form: above
+#: the shipped flight config's 80, which every other flight-software process on a shared CI
+#: machine runs at (this VM: other jobs' tests). SCHED_FIFO does not preempt its equal, and
+#: the floor one above would not see such a process holding the executive's CPU: in one run
+#: a flight-software test of another job did (an 8 ms late release, the floor on time, a
+#: FAIL). The software behaves the same at any priority that no competitor holds; with
+#: ``--target`` the suite runs at the flight config's own priority (there a competitor at
+#: it is a finding).
+PRIORITY = 89
 #: The bare loop's: one above, on the same CPU. The stalls of this VM hit one
 #: vCPU at a time (a floor on the other CPU missed a 46 ms stall of the flight
 #: software's), so the floor must share the CPU; at the same priority a control
@@ -63,6 +74,20 @@ PRIORITY = 80
 #: not preempt its equal) and a criterion relative to the floor would excuse it.
 #: One above, the floor preempts the software, and only the host delays it.
 FLOOR_PRIORITY = PRIORITY + 1
+
+
+def floor_priority(priority: int) -> int:
+    """The floor's SCHED_FIFO priority for an executive at ``priority``: one above (0 stays 0).
+
+    Parameters
+    ----------
+    priority : int
+
+    Returns
+    -------
+    int
+    """
+    return min(99, priority + 1) if priority > 0 else 0
 #: The floor's releases this long after the executive's (its grid, phase-locked):
 #: a host stall that makes the executive later than T_s/2 then covers the
 #: floor's release too, and makes it later than T_s/2 - 1 ms > T_s/4. A floor at
@@ -158,7 +183,9 @@ def _python_m(module: str, *args: str) -> list[str]:
     return [sys.executable, "-m", module, *args]
 
 
-def flightsw_wall_command(window_s: float, log: Path, summary: Path, cpu: int, extra_sets: list[str]) -> list[str]:
+def flightsw_wall_command(window_s: float, log: Path, summary: Path, cpu: int, extra_sets: list[str], *,
+                          priority: int = PRIORITY, config: str | None = None,
+                          config_bus: bool = False) -> list[str]:
     """``flightsw run`` on the wall clock with no gyro (standby): the executive on its own.
 
     Parameters
@@ -170,21 +197,31 @@ def flightsw_wall_command(window_s: float, log: Path, summary: Path, cpu: int, e
         CPU to pin it to (the floor runs on the same one).
     extra_sets : list of str
         More ``--set`` options (the injected regression).
+    priority : int
+        Its SCHED_FIFO priority.
+    config : str, optional
+        The flight config (default: the shipped one).
+    config_bus : bool
+        Use the config's [bus] (the real CAN interface) instead of a python-can virtual bus.
 
     Returns
     -------
     list of str
     """
-    cmd = _python_m("flightsw", "run", "--can-interface", "virtual", "--can-channel", "timing-suite",
-                    "--clock", "wall", "--duration", f"{window_s:g}", "--log", str(log),
-                    "--summary-json", str(summary), "--set", f"realtime.cpu_affinity=[{cpu}]")
+    cmd = _python_m("flightsw", "run", *(["--config", config] if config else []))
+    if not config_bus:  # nothing goes on a real bus: the executive has no gyro, in standby
+        cmd += ["--can-interface", "virtual", "--can-channel", "timing-suite"]
+    cmd += ["--clock", "wall", "--duration", f"{window_s:g}", "--log", str(log),
+            "--summary-json", str(summary), "--set", f"realtime.cpu_affinity=[{cpu}]",
+            "--set", f"realtime.sched_fifo_priority={priority}"]
     for item in extra_sets:
         cmd += ["--set", item]
     return cmd
 
 
-def floor_command(window_s: float, cpu: int, samples: Path, align_ns: int | None = None) -> list[str]:
-    """The bare loop: same clock, period and CPU as the executive, one priority above (`FLOOR_PRIORITY`).
+def floor_command(window_s: float, cpu: int, samples: Path, align_ns: int | None = None,
+                  priority: int = FLOOR_PRIORITY) -> list[str]:
+    """The bare loop: same clock, period and CPU as the executive, one priority above (`floor_priority`).
 
     Parameters
     ----------
@@ -194,17 +231,19 @@ def floor_command(window_s: float, cpu: int, samples: Path, align_ns: int | None
         Gets its per-release period errors.
     align_ns : int, optional
         Its release grid (`FLOOR_LAG_NS` after the executive's).
+    priority : int
+        Its SCHED_FIFO priority.
 
     Returns
     -------
     list of str
     """
-    cmd = _python_m("flightsw.timing.sleep_floor", "--duration", f"{window_s:g}", "--priority", str(FLOOR_PRIORITY),
+    cmd = _python_m("flightsw.timing.sleep_floor", "--duration", f"{window_s:g}", "--priority", str(priority),
                     "--cpu", str(cpu), "--json", "--samples", str(samples))
     return cmd + (["--align-ns", str(align_ns)] if align_ns is not None else [])
 
 
-def cyclictest_command(exe: str, window_s: float, cpu: int, out_json: Path) -> list[str]:
+def cyclictest_command(exe: str, window_s: float, cpu: int, out_json: Path, priority: int = PRIORITY) -> list[str]:
     """cyclictest for one window (its loops) at the executive's period and priority, one thread on its CPU.
 
     A histogram to 10 ms (-h) gives its distribution; later wake-ups count as its overflows.
@@ -215,12 +254,14 @@ def cyclictest_command(exe: str, window_s: float, cpu: int, out_json: Path) -> l
     window_s : float
     cpu : int
     out_json : Path
+    priority : int
+        The executive's SCHED_FIFO priority.
 
     Returns
     -------
     list of str
     """
-    return [exe, "-q", "-l", str(max(1, round(window_s / PERIOD_S))), "-p", str(PRIORITY),
+    return [exe, "-q", "-l", str(max(1, round(window_s / PERIOD_S))), "-p", str(priority),
             "-i", str(round(PERIOD_S * 1e6)),
             "-t1", "-m", "-a", str(cpu), "-h", str(round(PERIOD_S * 1e6)), "--json", str(out_json)]
 
@@ -315,12 +356,14 @@ REALTIME_LEAD_S = 0.5
 #: (two processes) is longer, and is stopped (SIGTERM) when the windows close;
 #: its --duration is this much longer than the windows, a bound only.
 WALL_LEAD_S = 120.0
-#: udp_multicast ports of the two simulated flights (hil run's default is 43113).
-REALTIME_PORT, LOCKSTEP_PORT = 43121, 43122
+#: udp_multicast ports of the simulated flights (hil run's default is 43113): the lockstep
+#: flight of the stress window may still fly when the quiet one starts.
+REALTIME_PORT, LOCKSTEP_PORT, LOCKSTEP_QUIET_PORT = 43121, 43122, 43123
 #: From starting the load to the stress window: stress-ng forks and maps its memory.
 LOAD_SETTLE_S = 1.0
-#: Longer than the windows need: processes that end by themselves must not end early.
-SLACK_S = 1.5
+#: Longer than the windows need: processes that end by themselves must not end early
+#: (the realtime flight's simulated time starts a little before the suite sees it).
+SLACK_S = 1.0
 
 
 def _wait_for_records(path: Path, procs: dict[str, subprocess.Popen], timeout_s: float,
@@ -373,15 +416,17 @@ def _sleep_until(t_s: float) -> None:
 
 
 def run_measurements(out_dir: Path, window_s: float, phases: list[str], *, target: bool,
-                     regression: str | None, cpu: int, lockstep_under_load: bool) -> dict[str, Any]:
+                     regression: str | None, cpu: int, lockstep_quiet: bool, priority: int = PRIORITY,
+                     config: str | None = None, config_bus: bool = False) -> dict[str, Any]:
     """Run every measurement once, over consecutive windows (quiet, then under load).
 
     One flight of each kind spans all windows (one start-up, not one per
     phase); the windows are cut out of their per-cycle records by
     CLOCK_MONOTONIC, which the flight logs, the simulator's trace and the
     floor's samples all carry. cyclictest runs once per window. The lockstep
-    flight runs after the windows, beside the other flights' tails: under
-    the load still on if ``lockstep_under_load``, then without it.
+    flight runs inside the stress window (more load to the other figures),
+    and once more after the windows without load if ``lockstep_quiet`` or
+    if there is no stress window.
 
     Parameters
     ----------
@@ -396,14 +441,23 @@ def run_measurements(out_dir: Path, window_s: float, phases: list[str], *, targe
         A `REGRESSIONS` key to inject into the wall-clock flight software.
     cpu : int
         CPU of the executive, the floor and cyclictest.
-    lockstep_under_load : bool
-        Also fly the lockstep flight under the load (not in ``--quick``: its time).
+    priority : int
+        SCHED_FIFO priority of the executive and cyclictest (the floor's: `floor_priority`).
+    config : str, optional
+        Flight config of the wall-clock flight software (default: the shipped one).
+    config_bus : bool
+        Its config's [bus] instead of a virtual bus.
+    lockstep_quiet : bool
+        Also fly the lockstep flight after the windows, without load (not in ``--quick``:
+        its time); with a stress window it flies inside that one in any case.
 
     Returns
     -------
     dict
-        ``windows`` ({phase: (start_ns, end_ns)}), ``dir``, ``load`` and ``errors``; `window_figures`
-        reads the rest from the files.
+        ``windows`` ({phase: (start_ns, end_ns)}), ``dir``, ``load``, ``errors``, ``marks_s``
+        (when each step happened, s since the start) and ``pending`` (the realtime ``hil run``,
+        whose flight is over and its files written, still scoring it: `finish_pending`);
+        `window_figures` reads the rest from the files.
 
     Raises
     ------
@@ -419,9 +473,17 @@ def run_measurements(out_dir: Path, window_s: float, phases: list[str], *, targe
     cyclictest = shutil.which("cyclictest")
     span_s = len(phases) * window_s + ("stress" in phases) * LOAD_SETTLE_S
     result: dict[str, Any] = {"dir": d, "windows": {}, "errors": errors, "target": target,
-                              "load": generator.kind if generator else None, "cyclictest": {}}
+                              "load": generator.kind if generator else None, "cyclictest": {},
+                              "lockstep_phases": []}
     procs: dict[str, subprocess.Popen] = {}
+    stopper: threading.Thread | None = None
+    pin: list[str] = []
     t0 = time.monotonic()
+    marks = result["marks_s"] = {}
+
+    def mark(name: str) -> None:
+        marks[name] = round(time.monotonic() - t0, 3)
+
     try:
         if not target:
             rt_s = REALTIME_LEAD_S + span_s + SLACK_S
@@ -437,56 +499,110 @@ def run_measurements(out_dir: Path, window_s: float, phases: list[str], *, targe
         # (its --duration only bounds a run whose suite died).
         wall_s = span_s + SLACK_S + WALL_LEAD_S
         procs["wall"] = _start(flightsw_wall_command(wall_s, d / "wall_flight.log", d / "wall_summary.json",
-                                                     cpu, sets),
+                                                     cpu, sets, priority=priority, config=config,
+                                                     config_bus=config_bus),
                                d / "wall.stdout.txt", d / "wall.stderr.txt")
         t_open = _wait_for_records(d / "wall_flight.log", procs, 60.0) + 0.5
+        mark("wall_first_record")
         wall_origin_ns = _first_release_ns(d / "wall_flight.log")
         if not target:
             t_rt = _wait_for_records(d / "realtime" / "flight.log", procs, 120.0, fresh=True)
+            mark("realtime_first_fresh")
             t_open = max(t_open, t_rt + REALTIME_LEAD_S)
-        procs["floor"] = _start(floor_command(t_open - time.monotonic() + span_s + 1.0, cpu,
-                                              d / "floor_samples.bin", wall_origin_ns + FLOOR_LAG_NS),
+        procs["floor"] = _start(floor_command(t_open - time.monotonic() + span_s + 0.3, cpu,
+                                              d / "floor_samples.bin", wall_origin_ns + FLOOR_LAG_NS,
+                                              floor_priority(priority)),
                                 d / "floor.json", d / "floor.stderr.txt")
         t_cursor = t_open  # the floor is up within a few ms (no imports of note)
-        for phase in phases:
+        for n, phase in enumerate(phases):
             _sleep_until(t_cursor)
             if phase == "stress" and generator is not None:
                 generator.start()
                 t_cursor += LOAD_SETTLE_S
                 _sleep_until(t_cursor)
             start_ns = time.monotonic_ns()
+            mark(f"{phase}_open")
             if cyclictest:
                 out = d / f"cyclictest_{phase}.json"
-                procs[f"cyclictest_{phase}"] = _start(cyclictest_command(cyclictest, window_s, cpu, out),
+                procs[f"cyclictest_{phase}"] = _start(cyclictest_command(cyclictest, window_s, cpu, out, priority),
                                                       d / f"cyclictest_{phase}.stdout.txt",
                                                       d / f"cyclictest_{phase}.stderr.txt")
+            if phase == "stress" and not target:
+                # The lockstep flight inside the stress window: to the windows' figures it is more
+                # load (SCHED_OTHER, off the executive's CPU), and it costs the suite no time of its own.
+                result["lockstep_phases"].append("stress")
+                procs["lockstep (stress)"] = _start(pin + hil_run_command("nominal", window_s,
+                                                                          d / "lockstep_stress", LOCKSTEP_PORT),
+                                                    d / "lockstep_stress.stdout.txt",
+                                                    d / "lockstep_stress.stderr.txt")
+            if n == len(phases) - 1:  # matplotlib's import (1-3 s) off the reports' critical path
+                threading.Thread(target=_import_pyplot, daemon=True).start()
             t_cursor += window_s
             _sleep_until(t_cursor)
             result["windows"][phase] = (start_ns, time.monotonic_ns())
+            mark(f"{phase}_close")
         if procs["wall"].poll() is None:
             procs["wall"].send_signal(signal.SIGTERM)  # a clean stop: its summary and log are written
-        # The lockstep flights after the windows, beside the other flights' tails (not measured).
-        if not target and generator is not None and lockstep_under_load:
-            lockstep = _start(hil_run_command("nominal", window_s, d / "lockstep_stress", LOCKSTEP_PORT),
-                              d / "lockstep_stress.stdout.txt", d / "lockstep_stress.stderr.txt")
-            _finish(lockstep, "lockstep (stress)", 240.0, errors, ok=(0, 1))
-        if generator is not None:
-            generator.stop()
-        if not target:
-            lockstep = _start(hil_run_command("nominal", window_s, d / "lockstep_quiet", LOCKSTEP_PORT),
-                              d / "lockstep_quiet.stdout.txt", d / "lockstep_quiet.stderr.txt")
-            procs["lockstep (quiet)"] = lockstep
+        if generator is not None:  # stress-ng takes seconds to end its workers: not on the critical path
+            stopper = threading.Thread(target=generator.stop, daemon=True)
+            stopper.start()
+        # A quiet lockstep flight after the windows, beside the other flights' tails (not
+        # measured): without a stress window (--load none), or in the full suite.
+        if not target and (lockstep_quiet or "stress" not in phases):
+            result["lockstep_phases"].append("quiet")
+            procs["lockstep (quiet)"] = _start(hil_run_command("nominal", window_s, d / "lockstep_quiet",
+                                                               LOCKSTEP_QUIET_PORT),
+                                               d / "lockstep_quiet.stdout.txt", d / "lockstep_quiet.stderr.txt")
+        if "realtime" in procs:
+            # Its flight log and the simulator's trace are complete once both summaries are
+            # written; `hil run` then scores the flight for seconds, beside the suite's reports.
+            rt = procs.pop("realtime")
+            _wait_for_files([d / "realtime" / "sim_summary.json", d / "realtime" / "flightsw_summary.json"],
+                            rt, 60.0 + SLACK_S)
+            result["pending"] = {"realtime": rt}
+            mark("realtime_flown")
         for name, proc in procs.items():
-            _finish(proc, name, 120.0 + WALL_LEAD_S, errors,
-                    ok=(0, 1) if name in ("realtime", "lockstep (quiet)") else (0,))
+            _finish(proc, name, 120.0 + WALL_LEAD_S, errors, ok=(0, 1) if name.startswith("lockstep") else (0,))
+            mark(f"{name}_ended")
+        if stopper is not None:
+            stopper.join(15.0)
+            mark("load_stopped")
     finally:
         for proc in procs.values():
             if proc.poll() is None:
                 _kill(proc)
         if generator is not None:
             generator.stop()
+        if sys.exc_info()[0] is not None:
+            for proc in result.get("pending", {}).values():
+                _kill(proc)
     result["wall_s"] = time.monotonic() - t0
     return result
+
+
+def finish_pending(m: dict[str, Any]) -> None:
+    """Wait for the processes `run_measurements` left scoring (``m["pending"]``); errors go to ``m["errors"]``.
+
+    Parameters
+    ----------
+    m : dict
+        `run_measurements`' result.
+    """
+    for name, proc in m.pop("pending", {}).items():
+        _finish(proc, name, 120.0, m["errors"], ok=(0, 1))
+
+
+def _import_pyplot() -> None:
+    from hil.timing_report import import_pyplot
+
+    import_pyplot()
+
+
+def _wait_for_files(paths: list[Path], proc: subprocess.Popen, timeout_s: float) -> None:
+    """Until every file in ``paths`` exists, or ``proc`` ended (then its status tells), or the timeout."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None and not all(p.is_file() for p in paths):
+        time.sleep(0.02)
 
 
 def _in(times_ns, window: tuple[int, int]):
@@ -565,7 +681,6 @@ def window_figures(m: dict[str, Any], phase: str) -> dict[str, Any]:
     if m["target"]:
         return r
     try:
-        rt = json.loads((d / "realtime" / "summary.json").read_text())
         _, cols = read_flight_log(d / "realtime" / "flight.log")
         sel = _in(cols["release_ns"], win)
         lat = cols["latency_ns"][sel]
@@ -574,12 +689,11 @@ def window_figures(m: dict[str, Any], phase: str) -> dict[str, Any]:
         sent = trace["sample_sent_ns"]
         answered = trace["sample_answered"].astype(bool) & _in(sent, win)
         r["round_trip_ns"] = trace["sample_answer_rx_ns"][answered] - sent[answered]
-        r["realtime"] = {"samples_sent": int(_in(sent, win).sum()), "answered": int(answered.sum()),
-                         "run_passed": rt.get("passed"), "run_errors": rt.get("errors", [])}
+        r["realtime"] = {"samples_sent": int(_in(sent, win).sum()), "answered": int(answered.sum())}
     except (OSError, ValueError, KeyError) as exc:
         errors.append(f"hil run realtime_nominal: no result ({exc})")
     lockstep = d / f"lockstep_{phase}" / "summary.json"
-    if phase == "quiet" or lockstep.is_file():
+    if phase in m.get("lockstep_phases", ()):
         try:
             ls = json.loads(lockstep.read_text())
             r["lockstep"] = {"real_time_factor": float(ls["results"]["real_time_factor"]),
@@ -636,7 +750,8 @@ def judge_phase(r: dict[str, Any]) -> tuple[list[Criterion], dict[str, Any]]:
 
 # ------------------------------------------------------------------------------------ the suite
 def run_suite(out_dir: Path, *, window_s: float, loads: list[str], target: bool,
-              regression: str | None, lockstep_under_load: bool = True) -> tuple[int, dict[str, Any]]:
+              regression: str | None, lockstep_quiet: bool = True, config: str | None = None,
+              config_bus: bool = False) -> tuple[int, dict[str, Any]]:
     """Run the phases, judge them, write the reports.
 
     Parameters
@@ -650,8 +765,14 @@ def run_suite(out_dir: Path, *, window_s: float, loads: list[str], target: bool,
         No simulator.
     regression : str, optional
         A `REGRESSIONS` key.
-    lockstep_under_load : bool
-        Also the lockstep flight under the load.
+    lockstep_quiet : bool
+        Also a lockstep flight without load, after the windows (with a stress window, one
+        flies inside it in any case).
+    config : str, optional
+        The flight config of the wall-clock flight software (``--target``: also its CPU and
+        priority); default the shipped one.
+    config_bus : bool
+        Fly it on the config's [bus] rather than on a virtual one.
 
     Returns
     -------
@@ -660,19 +781,23 @@ def run_suite(out_dir: Path, *, window_s: float, loads: list[str], target: bool,
     report : dict
         What timing.json holds.
     """
-    from hil.timing_report import write_reports
+    from hil.timing_report import write_plots, write_reports
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    cpu = max(os.sched_getaffinity(0))
     t0 = time.monotonic()
+    cpu, priority = max(os.sched_getaffinity(0)), PRIORITY
+    if target:  # the flight config's own CPU and priority, as it flies
+        cpu, priority = target_cpu_priority(config)
     phases, criteria, errors = [], [], []
-    print(f"hil timing: {' then '.join(loads)}: {window_s:g} s windows ...", file=sys.stderr, flush=True)
+    print(f"hil timing: {' then '.join(loads)}: {window_s:g} s windows, executive at SCHED_FIFO {priority} "
+          f"on CPU {cpu} ...", file=sys.stderr, flush=True)
     try:
         m = run_measurements(out_dir, window_s, loads, target=target, regression=regression, cpu=cpu,
-                             lockstep_under_load=lockstep_under_load)
+                             lockstep_quiet=lockstep_quiet, priority=priority, config=config,
+                             config_bus=config_bus)
     except (SuiteError, OSError) as exc:
         m = {"windows": {}, "errors": [f"could not run: {exc}"]}
-    errors += m["errors"]
+    t_measured = time.monotonic()
     for phase in loads:
         if phase not in m["windows"]:
             continue
@@ -691,26 +816,132 @@ def run_suite(out_dir: Path, *, window_s: float, loads: list[str], target: bool,
         c = judge_exec_time("run", group["p99"], worst_floor, name="group_exec_p99")
         criteria.append(c)
         print(f"hil timing: {c.line()}", file=sys.stderr, flush=True)
+    t_judged = time.monotonic()
+    # The plots while the realtime `hil run` still scores its flight (another process).
+    plot_files, plot_error = [], None
+    try:
+        plot_files = write_plots(out_dir, [r for r, _ in phases], {(c.name, c.phase): c.limit for c in criteria})
+    except (OSError, ValueError) as exc:
+        plot_error = f"plots: {exc}"
+    t_plotted = time.monotonic()
+    finish_pending(m)
+    for _, figures in phases:
+        if "realtime" in figures:  # its own verdict, reported (not a criterion)
+            figures["realtime"].update(realtime_run_verdict(m["dir"]))
+    errors = m["errors"] + errors
     sched_fifo = all(p[1]["floor"].get("policy", "").startswith("SCHED_FIFO") for p in phases)
     passed = bool(criteria) and all(c.passed for c in criteria)
     status = EXIT_RUN if errors or not criteria else (EXIT_PASS if passed else EXIT_FAIL)
+    marks = m.get("marks_s", {})
     report = {
         "verdict": {EXIT_PASS: "PASS", EXIT_FAIL: "FAIL", EXIT_RUN: "ERROR"}[status], "exit_status": status,
         "sched_fifo_granted": sched_fifo, "target": target, "regression": regression,
         "window_s": window_s, "wall_s": time.monotonic() - t0, "cpu": cpu,
-        "floor_priority": FLOOR_PRIORITY,
+        "priority": priority, "floor_priority": floor_priority(priority), "config": config,
+        "bus": "the config's [bus]" if config_bus else "python-can virtual (nothing on a real bus)",
         "cyclictest": shutil.which("cyclictest"), "stress_ng": shutil.which("stress-ng"),
         "errors": errors, "criteria": [c.to_dict() for c in criteria],
         "phases": {r["phase"]: figures for r, figures in phases},
         "control_group_exec_us": phases[-1][0].get("group_exec_us") if phases else None,
         "windows_monotonic_ns": m["windows"],
+        "steps_s": {**marks, "measured": round(t_measured - t0, 3), "judged": round(t_judged - t0, 3),
+                    "plotted": round(t_plotted - t0, 3), "scored": round(time.monotonic() - t0, 3)},
     }
+    report["breakdown_s"] = wall_breakdown(report["steps_s"], loads)
     try:
-        report["files"] = write_reports(out_dir, report, criteria, [r for r, _ in phases])
+        if plot_error:
+            raise ValueError(plot_error)
+        report["files"] = write_reports(out_dir, report, criteria, [r for r, _ in phases], plots=plot_files)
     except (OSError, ValueError) as exc:
         report["errors"].append(f"reports: {exc}")
         status = EXIT_RUN
+    print("hil timing: wall time: " + ", ".join(f"{k} {v:.1f} s" for k, v in report["breakdown_s"].items()),
+          file=sys.stderr, flush=True)
     return status, report
+
+
+def wall_breakdown(steps_s: dict[str, float], loads: list[str]) -> dict[str, float]:
+    """Where the suite's wall time went, from its step marks (s since its start).
+
+    Parameters
+    ----------
+    steps_s : dict
+        `run_suite`'s ``steps_s``.
+    loads : list of str
+        The phases, in order.
+
+    Returns
+    -------
+    dict
+        ``startup`` (to the first window), one entry per window (``quiet``, ``stress``), ``load
+        settle``, ``tail`` (windows closed -> the flights' files written), ``judging``,
+        ``plots``, ``scoring wait`` (the realtime run's own scoring past the plots), ``total``.
+    """
+    out: dict[str, float] = {}
+    opened = [steps_s[f"{p}_open"] for p in loads if f"{p}_open" in steps_s]
+    if not opened:
+        return {"total": steps_s.get("scored", 0.0)}
+    out["startup"] = opened[0]
+    cursor = opened[0]
+    for p in loads:
+        if f"{p}_open" in steps_s and f"{p}_close" in steps_s:
+            if steps_s[f"{p}_open"] > cursor + 1e-3:
+                out["load settle" if p == "stress" else f"before {p}"] = steps_s[f"{p}_open"] - cursor
+            out[f"{p} window"] = steps_s[f"{p}_close"] - steps_s[f"{p}_open"]
+            cursor = steps_s[f"{p}_close"]
+    out["tail"] = steps_s["measured"] - cursor
+    out["judging"] = steps_s["judged"] - steps_s["measured"]
+    out["plots"] = steps_s["plotted"] - steps_s["judged"]
+    out["scoring wait"] = steps_s["scored"] - steps_s["plotted"]
+    out["total"] = steps_s["scored"]
+    return {k: round(v, 2) for k, v in out.items()}
+
+
+def realtime_run_verdict(d: Path) -> dict[str, Any]:
+    """The realtime ``hil run``'s own verdict (its summary.json), reported beside the criteria.
+
+    Parameters
+    ----------
+    d : Path
+        The raw directory.
+
+    Returns
+    -------
+    dict
+        ``run_passed`` and ``run_errors`` (None and [] when it wrote no summary).
+    """
+    try:
+        rt = json.loads((d / "realtime" / "summary.json").read_text())
+    except (OSError, ValueError):
+        return {"run_passed": None, "run_errors": ["no summary.json"]}
+    return {"run_passed": rt.get("passed"), "run_errors": rt.get("errors", [])}
+
+
+def target_cpu_priority(config: str | None) -> tuple[int, int]:
+    """The CPU and SCHED_FIFO priority the flight config gives the executive.
+
+    Parameters
+    ----------
+    config : str, optional
+        The flight config (default: the shipped one).
+
+    Returns
+    -------
+    cpu : int
+        The last CPU of ``[realtime].cpu_affinity``, else the last CPU this process may use.
+    priority : int
+        ``[realtime].sched_fifo_priority``.
+
+    Raises
+    ------
+    ConfigError
+        The config does not load.
+    """
+    from flightsw.app.config import load_flight
+
+    cfg = load_flight(config)
+    cpus = list(cfg.realtime.cpu_affinity)
+    return (max(cpus) if cpus else max(os.sched_getaffinity(0))), int(cfg.realtime.sched_fifo_priority)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -731,7 +962,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="fault injection to check that the suite fails: slow-control = every control cycle "
                         "runs 4 ms longer ([debug].stall_control_after_s / stall_cycle_s)")
     p.add_argument("--target", action="store_true",
-                   help="on the flight computer: no simulator (the executive, the bare loop and cyclictest)")
+                   help="on the flight computer: no simulator, no network namespace; the executive (at its "
+                        "config's SCHED_FIFO priority and CPU), the bare loop and cyclictest, same verdicts")
+    p.add_argument("--config", metavar="FILE",
+                   help="--target: the flight config you fly (default: the shipped flight.toml); its "
+                        "[realtime] priority and CPU are used, its [bus] only with --config-bus")
+    p.add_argument("--config-bus", action="store_true",
+                   help="--target: fly the executive on the config's [bus] (the real CAN interface: its "
+                        "heartbeats go out); default a python-can virtual bus, nothing on the real bus")
     p.add_argument("--duration", type=float, metavar="S",
                    help="seconds of each measurement window (overrides --quick; short ones are for tests)")
 
@@ -746,12 +984,25 @@ def main(args: argparse.Namespace) -> int:
     Returns
     -------
     int
-        0 pass, 1 a criterion failed, 3 the suite could not run.
+        0 pass, 1 a criterion failed, 2 a config error, 3 the suite could not run.
     """
     window_s = args.duration if args.duration is not None else (QUICK_WINDOW_S if args.quick else FULL_WINDOW_S)
     if not 0 < window_s <= 3600:
         print(f"hil timing: --duration must be in (0, 3600] s, got {window_s}", file=sys.stderr)
         return EXIT_RUN
+    if (args.config or args.config_bus) and not args.target:
+        print("hil timing: --config and --config-bus are --target options (the suite's own form flies the "
+              "shipped config on a virtual bus)", file=sys.stderr)
+        return EXIT_RUN
+    config = str(Path(args.config).resolve()) if args.config else None
+    if args.target:
+        from flightsw.base.errors import ConfigError
+
+        try:
+            target_cpu_priority(config)
+        except (ConfigError, ValueError) as exc:
+            print(f"hil timing: config error: {exc}", file=sys.stderr)
+            return EXIT_CONFIG
     # The caller's cwd, before a re-execution (which keeps it anyway): absolute from here on.
     out_dir = Path(args.out).resolve()
     if not args.target:
@@ -766,7 +1017,8 @@ def main(args: argparse.Namespace) -> int:
     # SIGTERM (a CI timeout) unwinds like Ctrl-C: the children, each in its own process group, are killed.
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(EXIT_RUN))
     status, report = run_suite(out_dir, window_s=window_s, loads=loads, target=args.target,
-                               regression=args.inject_regression, lockstep_under_load=not args.quick)
+                               regression=args.inject_regression, lockstep_quiet=not args.quick,
+                               config=config, config_bus=args.config_bus)
     if not report["sched_fifo_granted"]:
         print("hil timing: SCHED_FIFO was not granted here: figures are of SCHED_OTHER (reported, not failed)",
               file=sys.stderr)
