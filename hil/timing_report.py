@@ -81,15 +81,18 @@ def markdown_summary(report: dict[str, Any]) -> str:
     """
     lines = [f"## Timing qualification: **{report['verdict']}**", ""]
     fifo = "granted" if report["sched_fifo_granted"] else "NOT granted (figures are SCHED_OTHER; reported, not failed)"
-    lines += [f"- SCHED_FIFO: {fifo}; flight software, floor (priority {report.get('floor_priority')}) "
-              f"and cyclictest on CPU {report['cpu']}; window {report['window_s']:g} s per phase; "
-              f"suite wall time {report['wall_s']:.0f} s",
+    lines += [f"- SCHED_FIFO: {fifo}; flight software and cyclictest (priority {report.get('priority', '-')}), "
+              f"floor (priority {report.get('floor_priority')}) on CPU {report['cpu']}; window "
+              f"{report['window_s']:g} s per phase; suite wall time {report['wall_s']:.0f} s",
               f"- cyclictest: {report['cyclictest'] or 'not installed'}; stress-ng: "
               f"{report['stress_ng'] or 'not installed (own hogs)'}"]
     if report.get("regression"):
         lines.append(f"- injected regression: `{report['regression']}` (the suite must FAIL)")
     if report.get("target"):
-        lines.append("- target form: no simulator")
+        lines.append(f"- target form: no simulator; config {report.get('config') or 'the shipped flight.toml'}, "
+                     f"bus {report.get('bus', '-')}")
+    if report.get("breakdown_s"):
+        lines.append("- wall time: " + ", ".join(f"{k} {v:.1f} s" for k, v in report["breakdown_s"].items()))
     lines += ["", "| phase | criterion | value | limit | rule | verdict |", "|---|---|---|---|---|---|"]
     for c in report["criteria"]:
         lines.append(f"| {c['phase']} | {c['name']} | {c['value']:.1f} {c['unit']} | {c['limit']:.1f} {c['unit']} "

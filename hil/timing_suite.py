@@ -359,8 +359,9 @@ WALL_LEAD_S = 120.0
 #: udp_multicast ports of the simulated flights (hil run's default is 43113): the lockstep
 #: flight of the stress window may still fly when the quiet one starts.
 REALTIME_PORT, LOCKSTEP_PORT, LOCKSTEP_QUIET_PORT = 43121, 43122, 43123
-#: From starting the load to the stress window: stress-ng forks and maps its memory.
-LOAD_SETTLE_S = 1.0
+#: From starting the load to the stress window: stress-ng forks its workers (ms) and its
+#: memory writer touches its 128 MiB (~0.1 s here).
+LOAD_SETTLE_S = 0.5
 #: Longer than the windows need: processes that end by themselves must not end early
 #: (the realtime flight's simulated time starts a little before the suite sees it).
 SLACK_S = 1.0
@@ -855,8 +856,8 @@ def run_suite(out_dir: Path, *, window_s: float, loads: list[str], target: bool,
     except (OSError, ValueError) as exc:
         report["errors"].append(f"reports: {exc}")
         status = EXIT_RUN
-    print("hil timing: wall time: " + ", ".join(f"{k} {v:.1f} s" for k, v in report["breakdown_s"].items()),
-          file=sys.stderr, flush=True)
+    print("hil timing: wall time: " + ", ".join(f"{k} {v:.1f} s" for k, v in report["breakdown_s"].items())
+          + f"; reports written at {time.monotonic() - t0:.1f} s", file=sys.stderr, flush=True)
     return status, report
 
 

@@ -19,7 +19,7 @@ COMMANDS = [
     ["-m", "hil", "timing"],
     ["-m", "flightsw", "config"], ["-m", "flightsw", "config", "init"], ["tools/make-bundle"],
     ["-m", "hil.ground_relay"],
-    ["-m", "hil", "campaign"], ["tools/bench_campaign.py"],
+    ["-m", "hil", "campaign"], ["tools/bench_campaign.py"], ["tools/bench_stall_knob.py"],
 ]
 
 

@@ -173,3 +173,60 @@ def test_a_stall_is_one_event_whether_it_skips_a_point_or_not():
     assert stall_events([0, 0, 0], [0, 2, 0], half_ns) == 1  # a skip on its own (woken on time)
     assert stall_events([0, 6_000_000, 0, 0, 6_000_000], [0, 0, 0, 0, 0], half_ns) == 2
     assert stall_events([], [], half_ns) == 0
+
+
+def test_the_wall_time_breakdown_adds_up():
+    """timing.json's breakdown: startup, each window, the settle, tail, judging, plots, scoring wait."""
+    from hil.timing_suite import wall_breakdown
+
+    steps = {"quiet_open": 4.0, "quiet_close": 54.5, "stress_open": 55.5, "stress_close": 106.0,
+             "measured": 107.5, "judged": 108.0, "plotted": 110.0, "scored": 111.0}
+    b = wall_breakdown(steps, ["quiet", "stress"])
+    assert b["startup"] == 4.0 and b["quiet window"] == 50.5 and b["load settle"] == 1.0
+    assert b["stress window"] == 50.5 and b["tail"] == 1.5 and b["plots"] == 2.0 and b["total"] == 111.0
+    parts = sum(v for k, v in b.items() if k != "total")
+    assert parts == pytest.approx(b["total"])
+
+
+def test_target_flies_the_given_config_on_a_virtual_bus(tmp_path):
+    """--target --config F: the executive at F's priority and CPU, a virtual bus, no simulator; the
+    executive's criteria only (no latency, round trip or lockstep), the phase breakdown recorded."""
+    import os
+
+    cfg_dir = tmp_path / "cfg"
+    cfg_dir.mkdir()
+    (cfg_dir / "airframe.toml").write_text((REPO / "flightsw" / "configs" / "airframe.toml").read_text())
+    text = (REPO / "flightsw" / "configs" / "flight.toml").read_text()
+    cpu = min(os.sched_getaffinity(0))
+    text = text.replace("sched_fifo_priority = 80", "sched_fifo_priority = 71")
+    text = text.replace("cpu_affinity = []", f"cpu_affinity = [{cpu}]")
+    assert "sched_fifo_priority = 71" in text and f"cpu_affinity = [{cpu}]" in text
+    (cfg_dir / "flight.toml").write_text(text)
+    proc, report = _hil_timing(tmp_path / "t", "--target", "--load", "none", "--config",
+                               str(cfg_dir / "flight.toml"))
+    assert proc.returncode in (0, 1), proc.stderr[-2000:]
+    assert report["target"] and report["priority"] == 71 and report["floor_priority"] == 72
+    assert report["cpu"] == cpu and report["config"] == str(cfg_dir / "flight.toml")
+    assert "virtual" in report["bus"]
+    names = {c["name"] for c in report["criteria"]}
+    assert {"wall_cycles", "period_error_p99", "cycle_slips", "exec_time_p99", "group_exec_p99"} <= names
+    assert not names & {"latency_p99", "round_trip_p99", "lockstep_rtf", "realtime_samples"}
+    assert not (tmp_path / "t" / "raw" / "realtime").exists()
+    assert report["breakdown_s"]["quiet window"] >= 2.0
+    wall_err = (tmp_path / "t" / "raw" / "wall.stderr.txt").read_text()
+    if report["sched_fifo_granted"]:
+        assert "SCHED_FIFO 71 applied" in wall_err
+
+
+def test_config_options_need_target_and_a_valid_config(tmp_path):
+    proc, _ = _hil_timing(tmp_path / "a", "--config", "flight.toml")
+    assert proc.returncode == 3 and "are --target options" in proc.stderr
+    proc, _ = _hil_timing(tmp_path / "b", "--target", "--config", str(tmp_path / "missing.toml"))
+    assert proc.returncode == 2 and proc.stderr.startswith("hil timing: config error")
+
+
+def test_preflight_points_to_the_target_qualification():
+    from flightsw.app.preflight import qualification_hint
+
+    assert "`hil timing --target --config /etc/dmpfc/flight.toml`" in qualification_hint("/etc/dmpfc/flight.toml")
+    assert "`hil timing --target`" in qualification_hint(None)

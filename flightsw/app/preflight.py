@@ -59,7 +59,10 @@ Checks
     back afterwards). Reported: median, p99 and max period error of each and
     the executive's p99 over the bare loop's. WARN when the executive's p99
     exceeds `JITTER_WARN_FRACTION` (10 %) of the period, FAIL above
-    `JITTER_FAIL_FRACTION` (50 %).
+    `JITTER_FAIL_FRACTION` (50 %). The detail ends with the command of the full
+    timing qualification on the target, ``hil timing --target --config F``
+    (the same bare loop, `flightsw.timing.sleep_floor`, beside the flight
+    software as configured, judged by the criteria CI uses).
 
 Prepared trees
 --------------
@@ -82,7 +85,7 @@ import json
 import os
 import subprocess
 import tempfile
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -90,6 +93,7 @@ __all__ = ["Check", "PASS", "WARN", "FAIL", "ICD_BITRATE", "MEMLOCK_NEEDED_BYTES
            "FAIL_FREE_BYTES", "JITTER_WARN_FRACTION", "JITTER_FAIL_FRACTION", "check_config", "check_design",
            "ip_link_details", "check_can_interface", "check_nodes_heard", "check_realtime_permissions",
            "check_governor", "check_preempt_rt", "check_isolated_cpus", "check_log_space", "judge_jitter",
+           "qualification_hint",
            "check_jitter", "exit_status", "format_table", "to_json", "add_preflight_arguments", "run_checks",
            "preflight_from_args"]
 
@@ -846,9 +850,28 @@ def run_checks(args: Any) -> list[Check]:
     elif cfg is None:
         checks.append(Check("timing.jitter", WARN, "skipped: the config is invalid", "fix config first"))
     else:
-        checks.append(check_jitter(args.jitter_s, cfg.airframe.timing.sample_time_s, cfg.clock.spin_s,
-                                   cfg.realtime.sched_fifo_priority, list(cfg.realtime.cpu_affinity)))
+        c = check_jitter(args.jitter_s, cfg.airframe.timing.sample_time_s, cfg.clock.spin_s,
+                         cfg.realtime.sched_fifo_priority, list(cfg.realtime.cpu_affinity))
+        checks.append(replace(c, detail=f"{c.detail}; {qualification_hint(args.config)}"))
     return checks
+
+
+def qualification_hint(config: str | None) -> str:
+    """The pointer from ``timing.jitter`` to the full timing qualification on this target.
+
+    Parameters
+    ----------
+    config : str, optional
+        The ``--config`` given to preflight.
+
+    Returns
+    -------
+    str
+        ``timing qualification: run `hil timing --target [--config F]` ...``.
+    """
+    option = f" --config {config}" if config else ""
+    return (f"timing qualification: run `hil timing --target{option}` (the executive and the bare loop "
+            "for minutes, judged as in CI)")
 
 
 def preflight_from_args(args: Any) -> int:
