@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import json
+import math
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Any
@@ -22,6 +23,18 @@ from hil.timing_criteria import Criterion
 __all__ = ["import_pyplot", "junit_xml", "markdown_summary", "write_reports", "write_plots"]
 
 _COLOURS = {"quiet": "tab:blue", "stress": "tab:red"}
+
+
+def _json_safe(value: Any) -> Any:
+    """inf/nan to None for strict JSON consumers, recursively (hil.metrics.json_safe's rule; that
+    module imports scipy.signal, 2 s of the suite's wall time)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
 
 
 def junit_xml(criteria: list[Criterion], wall_s: float, errors: list[str]) -> str:
@@ -252,13 +265,11 @@ def write_reports(out_dir: Path, report: dict[str, Any], criteria: list[Criterio
     list of str
         File names written.
     """
-    from hil.metrics import json_safe
-
     limits = {(c.name, c.phase): c.limit for c in criteria}
     files = write_plots(out_dir, phases, limits) if plots is None else plots
     files = ["junit.xml", "timing.json", "summary.md", *files]
     report["files"] = files
     (out_dir / "junit.xml").write_text(junit_xml(criteria, report["wall_s"], report["errors"]))
     (out_dir / "summary.md").write_text(markdown_summary(report))
-    (out_dir / "timing.json").write_text(json.dumps(json_safe(report), indent=1, default=str))
+    (out_dir / "timing.json").write_text(json.dumps(_json_safe(report), indent=1, default=str))
     return files
