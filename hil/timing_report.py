@@ -187,15 +187,14 @@ def write_plots(out_dir: Path, phases: list[dict[str, Any]], limits: dict[tuple[
     plt = import_pyplot()
     import numpy as np
 
-    files = []
+    jobs: list[tuple[str, Any]] = []
     specs = [("period_error.png", "period error of the executive (wall clock)", "period_error_ns",
               "period_error_p99", True),
              ("exec_time.png", "control group execution time", "exec_ns", "exec_time_p99", True),
              ("latency.png", "gyro frame -> FIN_CMD latency (gyro clock, real time)", "latency_ns",
               "latency_p99", True)]
-    for name, title, key, crit, with_floor in specs:
-        if not any(key in r for r in phases):
-            continue
+
+    def distribution(name: str, title: str, key: str, crit: str, with_floor: bool) -> None:
         fig, (ax_h, ax_t) = plt.subplots(1, 2, figsize=(12, 4.5))
         for r in phases:
             c = _COLOURS.get(r["phase"], "k")
@@ -221,9 +220,13 @@ def write_plots(out_dir: Path, phases: list[dict[str, Any]], limits: dict[tuple[
         fig.subplots_adjust(left=0.06, right=0.98, bottom=0.12, top=0.9, wspace=0.18)  # not tight_layout: a draw
         fig.savefig(out_dir / name, dpi=90)
         plt.close(fig)
-        files.append(name)
+
+    for spec in specs:
+        if any(spec[2] in r for r in phases):
+            jobs.append((spec[0], lambda spec=spec: distribution(*spec)))
     series = [r for r in phases if "period_error_ns" in r]
-    if series:
+
+    def time_series() -> None:
         fig, axes = plt.subplots(len(series), 1, figsize=(12, 3.2 * len(series)), squeeze=False)
         for ax, r in zip(axes[:, 0], series):
             t, e = np.asarray(r["release_s"]), np.asarray(r["period_error_ns"]) / 1e3
@@ -241,8 +244,12 @@ def write_plots(out_dir: Path, phases: list[dict[str, Any]], limits: dict[tuple[
         fig.subplots_adjust(left=0.07, right=0.98, bottom=0.1, top=0.93, hspace=0.35)
         fig.savefig(out_dir / "period_error_series.png", dpi=90)
         plt.close(fig)
-        files.append("period_error_series.png")
-    return files
+
+    if series:
+        jobs.append(("period_error_series.png", time_series))
+    for _, job in jobs:  # (forking half of them to the other CPU saved nothing measurable here)
+        job()
+    return [name for name, _ in jobs]
 
 
 def write_reports(out_dir: Path, report: dict[str, Any], criteria: list[Criterion],
