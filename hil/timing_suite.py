@@ -18,8 +18,13 @@ stress window (SCHED_OTHER, off the executive's CPU: more load), and in the
 full suite once more after the windows, without load. Criteria
 (hil.timing_criteria) are ratios or budgets against the floor of the same
 window. Reports in the output directory: junit.xml, timing.json, summary.md
-and PNG plots. ``--target`` leaves out the simulator: the executive and the
-floor only, as on the flight computer.
+and PNG plots. ``--target`` leaves out the simulator and the namespace: the
+executive and the floor only, as on the flight computer, at the flight
+config's own SCHED_FIFO priority and CPU (``--config FILE``, default the
+shipped one) on a virtual bus (``--config-bus``: the config's own). The suite's
+own form runs the executive at `PRIORITY` (89), above the flight software of
+other jobs on a shared CI machine. ``timing.json`` records where the wall time
+went (``steps_s``, ``breakdown_s``).
 
 Exit status: 0 every criterion passed, 1 one failed, 2 a config error (``--config``),
 3 the suite could not run.
