@@ -83,7 +83,8 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     command = _command_in(argv)
     names = {name for name, _, _ in SUBCOMMANDS}
-    args = build_parser(command if command in names else None).parse_args(argv)
+    # No subcommand (``hil --help``, a typo): the one-line helps only, no module imported.
+    args = build_parser(command if command in names else "").parse_args(argv)
     return args.func(args)
 
 
