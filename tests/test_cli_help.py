@@ -16,10 +16,10 @@ COMMANDS = [
     ["tools/monitor.py"], ["tools/plot_flightlog.py"], ["tools/bench_control.py"], ["tools/bench_sim.py"],
     ["tools/bench_can.py"], ["tools/bench_executive.py"], ["tools/bench_flightsw.py"], ["tools/bench_sil.py"],
     ["tools/bench_ground_link.py"], ["tools/bench_gyro_stream.py"], ["-m", "hil", "inject"], ["-m", "hil", "faults"],
-    ["-m", "hil", "timing"],
+    ["-m", "hil", "timing"], ["tools/bench_stall_knob.py"],
     ["-m", "flightsw", "config"], ["-m", "flightsw", "config", "init"], ["tools/make-bundle"],
     ["-m", "hil.ground_relay"],
-    ["-m", "hil", "campaign"], ["tools/bench_campaign.py"], ["tools/bench_stall_knob.py"],
+    ["-m", "hil", "campaign"], ["tools/bench_campaign.py"],
 ]
 
 
