@@ -975,7 +975,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "[realtime] priority and CPU are used, its [bus] only with --config-bus")
     p.add_argument("--config-bus", action="store_true",
                    help="--target: fly the executive on the config's [bus] (the real CAN interface: its "
-                        "heartbeats go out); default a python-can virtual bus, nothing on the real bus")
+                        "FIN_CMDs of neutral fins go out at 100 Hz, the servos hold neutral); default a "
+                        "python-can virtual bus, nothing on the real bus")
     p.add_argument("--duration", type=float, metavar="S",
                    help="seconds of each measurement window (overrides --quick; short ones are for tests)")
 
