@@ -13,15 +13,28 @@
 from __future__ import annotations
 
 import json
+import math
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Any
 
 from hil.timing_criteria import Criterion
 
-__all__ = ["junit_xml", "markdown_summary", "write_reports", "write_plots"]
+__all__ = ["import_pyplot", "junit_xml", "markdown_summary", "write_reports", "write_plots"]
 
 _COLOURS = {"quiet": "tab:blue", "stress": "tab:red"}
+
+
+def _json_safe(value: Any) -> Any:
+    """inf/nan to None for strict JSON consumers, recursively (hil.metrics.json_safe's rule; that
+    module imports scipy.signal, 2 s of the suite's wall time)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
 
 
 def junit_xml(criteria: list[Criterion], wall_s: float, errors: list[str]) -> str:
@@ -81,15 +94,18 @@ def markdown_summary(report: dict[str, Any]) -> str:
     """
     lines = [f"## Timing qualification: **{report['verdict']}**", ""]
     fifo = "granted" if report["sched_fifo_granted"] else "NOT granted (figures are SCHED_OTHER; reported, not failed)"
-    lines += [f"- SCHED_FIFO: {fifo}; flight software, floor (priority {report.get('floor_priority')}) "
-              f"and cyclictest on CPU {report['cpu']}; window {report['window_s']:g} s per phase; "
-              f"suite wall time {report['wall_s']:.0f} s",
+    lines += [f"- SCHED_FIFO: {fifo}; flight software and cyclictest (priority {report.get('priority', '-')}), "
+              f"floor (priority {report.get('floor_priority')}) on CPU {report['cpu']}; window "
+              f"{report['window_s']:g} s per phase; suite wall time {report['wall_s']:.0f} s",
               f"- cyclictest: {report['cyclictest'] or 'not installed'}; stress-ng: "
               f"{report['stress_ng'] or 'not installed (own hogs)'}"]
     if report.get("regression"):
         lines.append(f"- injected regression: `{report['regression']}` (the suite must FAIL)")
     if report.get("target"):
-        lines.append("- target form: no simulator")
+        lines.append(f"- target form: no simulator; config {report.get('config') or 'the shipped flight.toml'}, "
+                     f"bus {report.get('bus', '-')}")
+    if report.get("breakdown_s"):
+        lines.append("- wall time: " + ", ".join(f"{k} {v:.1f} s" for k, v in report["breakdown_s"].items()))
     lines += ["", "| phase | criterion | value | limit | rule | verdict |", "|---|---|---|---|---|---|"]
     for c in report["criteria"]:
         lines.append(f"| {c['phase']} | {c['name']} | {c['value']:.1f} {c['unit']} | {c['limit']:.1f} {c['unit']} "
@@ -117,6 +133,22 @@ def markdown_summary(report: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def import_pyplot():
+    """matplotlib.pyplot on the Agg backend (the suite imports it in a thread during its last window).
+
+    Returns
+    -------
+    module
+        ``matplotlib.pyplot``.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
 def _dist(ax_hist, ax_tail, values_us, label: str, colour: str, dashed: bool = False) -> None:
     import numpy as np
 
@@ -126,9 +158,14 @@ def _dist(ax_hist, ax_tail, values_us, label: str, colour: str, dashed: bool = F
     style = "--" if dashed else "-"
     lo, hi = max(v.min(), 1.0), max(v.max(), 2.0)
     bins = np.logspace(np.log10(lo), np.log10(hi * 1.01), 60)
-    ax_hist.hist(np.clip(v, lo, None), bins=bins, histtype="step", linestyle=style, color=colour, label=label)
+    counts, edges = np.histogram(np.clip(v, lo, None), bins=bins)
+    ax_hist.stairs(counts, edges, linestyle=style, color=colour, label=label)
     tail = 1.0 - np.arange(v.size) / v.size
-    ax_tail.step(np.clip(v, lo, None), tail, where="post", linestyle=style, color=colour, label=label)
+    # The tail on a log scale: every point of the last 1000, log-spaced ranks before (the
+    # same curve at this resolution, a tenth of the points to draw).
+    keep = np.unique(np.concatenate([np.geomspace(1, v.size, 300).astype(int) - 1,
+                                     np.arange(max(0, v.size - 1000), v.size)]))
+    ax_tail.step(np.clip(v[keep], lo, None), tail[keep], where="post", linestyle=style, color=colour, label=label)
 
 
 def write_plots(out_dir: Path, phases: list[dict[str, Any]], limits: dict[tuple[str, str], float]) -> list[str]:
@@ -147,21 +184,17 @@ def write_plots(out_dir: Path, phases: list[dict[str, Any]], limits: dict[tuple[
     list of str
         The files written.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = import_pyplot()
     import numpy as np
 
-    files = []
+    jobs: list[tuple[str, Any]] = []
     specs = [("period_error.png", "period error of the executive (wall clock)", "period_error_ns",
               "period_error_p99", True),
              ("exec_time.png", "control group execution time", "exec_ns", "exec_time_p99", True),
              ("latency.png", "gyro frame -> FIN_CMD latency (gyro clock, real time)", "latency_ns",
               "latency_p99", True)]
-    for name, title, key, crit, with_floor in specs:
-        if not any(key in r for r in phases):
-            continue
+
+    def distribution(name: str, title: str, key: str, crit: str, with_floor: bool) -> None:
         fig, (ax_h, ax_t) = plt.subplots(1, 2, figsize=(12, 4.5))
         for r in phases:
             c = _COLOURS.get(r["phase"], "k")
@@ -176,19 +209,24 @@ def write_plots(out_dir: Path, phases: list[dict[str, Any]], limits: dict[tuple[
         for ax in (ax_h, ax_t):
             ax.set_xscale("log")
             ax.set_yscale("log")
+            ax.minorticks_off()  # hundreds of minor tick artists: most of the drawing time
             ax.set_xlabel("µs (dotted: the criterion's p99 limit)")
-            ax.grid(True, which="both", alpha=0.3)
+            ax.grid(True, alpha=0.3)
         ax_h.set_ylabel("cycles")
         ax_t.set_ylabel("fraction above (1 - CDF)")
         if ax_t.get_legend_handles_labels()[0]:
             ax_t.legend(fontsize=8)
         fig.suptitle(title)
-        fig.tight_layout()
+        fig.subplots_adjust(left=0.06, right=0.98, bottom=0.12, top=0.9, wspace=0.18)  # not tight_layout: a draw
         fig.savefig(out_dir / name, dpi=90)
         plt.close(fig)
-        files.append(name)
+
+    for spec in specs:
+        if any(spec[2] in r for r in phases):
+            jobs.append((spec[0], lambda spec=spec: distribution(*spec)))
     series = [r for r in phases if "period_error_ns" in r]
-    if series:
+
+    def time_series() -> None:
         fig, axes = plt.subplots(len(series), 1, figsize=(12, 3.2 * len(series)), squeeze=False)
         for ax, r in zip(axes[:, 0], series):
             t, e = np.asarray(r["release_s"]), np.asarray(r["period_error_ns"]) / 1e3
@@ -197,20 +235,25 @@ def write_plots(out_dir: Path, phases: list[dict[str, Any]], limits: dict[tuple[
             out = e > thr
             ax.plot(t[out], e[out], "x", color="k", markersize=4, label=f"above p99 ({thr:.0f} µs): {out.sum()}")
             ax.set_yscale("symlog", linthresh=100.0)
+            ax.minorticks_off()
             ax.set_ylabel("period error, µs")
             ax.set_title(f"{r['phase']}: period error over the window")
             ax.legend(fontsize=8, loc="upper right")
             ax.grid(True, alpha=0.3)
         axes[-1, 0].set_xlabel("s since the first release")
-        fig.tight_layout()
+        fig.subplots_adjust(left=0.07, right=0.98, bottom=0.1, top=0.93, hspace=0.35)
         fig.savefig(out_dir / "period_error_series.png", dpi=90)
         plt.close(fig)
-        files.append("period_error_series.png")
-    return files
+
+    if series:
+        jobs.append(("period_error_series.png", time_series))
+    for _, job in jobs:  # (forking half of them to the other CPU saved nothing measurable here)
+        job()
+    return [name for name, _ in jobs]
 
 
 def write_reports(out_dir: Path, report: dict[str, Any], criteria: list[Criterion],
-                  phases: list[dict[str, Any]]) -> list[str]:
+                  phases: list[dict[str, Any]], plots: list[str] | None = None) -> list[str]:
     """Write junit.xml, timing.json, summary.md and the plots into ``out_dir``.
 
     Parameters
@@ -220,20 +263,20 @@ def write_reports(out_dir: Path, report: dict[str, Any], criteria: list[Criterio
         The suite's report (becomes timing.json).
     criteria : list of Criterion
     phases : list of dict
-        `hil.timing_suite.run_phase` results.
+        `hil.timing_suite.window_figures` results.
+    plots : list of str, optional
+        The plots, written already (`write_plots`); default: write them here.
 
     Returns
     -------
     list of str
         File names written.
     """
-    from hil.metrics import json_safe
-
     limits = {(c.name, c.phase): c.limit for c in criteria}
-    files = write_plots(out_dir, phases, limits)
+    files = write_plots(out_dir, phases, limits) if plots is None else plots
     files = ["junit.xml", "timing.json", "summary.md", *files]
     report["files"] = files
     (out_dir / "junit.xml").write_text(junit_xml(criteria, report["wall_s"], report["errors"]))
     (out_dir / "summary.md").write_text(markdown_summary(report))
-    (out_dir / "timing.json").write_text(json.dumps(json_safe(report), indent=1, default=str))
+    (out_dir / "timing.json").write_text(json.dumps(_json_safe(report), indent=1, default=str))
     return files
