@@ -104,8 +104,10 @@ def _row(campaign, case_id: int, law: str, draw: dict[str, float], metrics: dict
 
 
 def _digest(theta_column) -> str:
+    # BLAKE2b-64 of the 1 kHz theta: three times faster than SHA-256 here (no SHA extensions), the
+    # same definition as hil.campaign_offline.run_batch computes chunk by chunk.
     import numpy as np
-    return hashlib.sha256(np.ascontiguousarray(theta_column, dtype="<f8").tobytes()).hexdigest()[:16]
+    return hashlib.blake2b(np.ascontiguousarray(theta_column, dtype="<f8").tobytes(), digest_size=8).hexdigest()
 
 
 def _scenario(campaign):
@@ -171,7 +173,7 @@ def offline_task(campaign, airframe_raw: dict, airframe_source: str, law: str,
             half = len(ids) // 2
             return rows_of(ids[:half], ds[:half]) + rows_of(ids[half:], ds[half:])
         wall = (time.perf_counter() - t0) / len(ids)
-        return [_row(campaign, cid, law, draw, m, "", wall, worker, _digest(out["theta"][:, j]))
+        return [_row(campaign, cid, law, draw, m, "", wall, worker, out["digests"][j])
                 for j, (cid, draw, m) in enumerate(zip(ids, ds, out["metrics"]))]
 
     return rows_of(list(case_ids), draws)
@@ -208,7 +210,7 @@ def map_task(campaign, airframe_raw: dict, airframe_source: str, law: str,
         d = dict(base, lift_slope_fraction=f_a, control_lift_slope_fraction=f_d)
         d["moment_slope_fraction"] = f_a if campaign.moment_follows_lift else 0.0
         draws.append(d)
-    out = run_batch(cfg, law, draws, _scenario(campaign), campaign.seed, list(range(len(points))))
+    out = run_batch(cfg, law, draws, _scenario(campaign), campaign.seed, list(range(len(points))), digests=False)
     return [dict(m, f_a=p[0], f_d=p[1], controller=law) for p, m in zip(points, out["metrics"])]
 
 
@@ -450,9 +452,10 @@ def run_campaign(campaign, out_root: Path, *, scheduler: str | None = None, work
             bokeh = importlib.util.find_spec("bokeh") is not None
             print(f"hil campaign: dashboard {dashboard or 'none'}"
                   + ("" if bokeh else " (its pages need bokeh: pip install 'bokeh>=3.1')"), file=sys.stderr)
-        # Large batches amortise numpy's per-call cost (about 230 calls per physics step); 2,000 cases of
-        # 20 s hold about 0.5 GB of 1 kHz records on a worker. Two tasks per worker and controller at least.
-        size = batch_size or max(1, min(2000, math.ceil(max(len(v) for v in todo.values()) / (2 * n_workers))
+        # Large batches amortise numpy's per-call cost (about 180 calls per physics step): cases per CPU
+        # second still rise from 2,500 to 5,000 cases a batch, whose only 1 kHz record is the float32 pitch
+        # rate (0.4 GB for 20 s). One task per worker and controller, up to 5,000 cases.
+        size = batch_size or max(1, min(5000, math.ceil(max(len(v) for v in todo.values()) / n_workers)
                                         if any(todo.values()) else 1))
         raw = dict(cfg.raw)
         futures = []
@@ -561,7 +564,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, metavar="N", help="LocalCluster worker processes (default: CPUs)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="a Dask scheduler, e.g. tcp://HOST:8786")
     p.add_argument("--out", metavar="DIR", default="out", help="results under DIR/<campaign name>/ (default out)")
-    p.add_argument("--batch-size", type=int, metavar="N", help="cases per task (default: automatic, <= 2000)")
+    p.add_argument("--batch-size", type=int, metavar="N", help="cases per task (default: automatic, <= 5000)")
     p.add_argument("--map", type=int, default=41, metavar="N",
                    help="N x N stability map over (C_L_alpha, C_L_delta) (default 41; 0: none)")
     p.add_argument("--worst", type=int, default=10, metavar="N", help="rows of the worst-cases table (default 10)")

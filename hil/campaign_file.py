@@ -164,6 +164,31 @@ class Distribution:
         a, b = (self.low - self.mean) / self.std, (self.high - self.mean) / self.std
         return float(truncnorm.ppf(u, a, b, loc=self.mean, scale=self.std))
 
+    def sample_many(self, u: np.ndarray) -> np.ndarray:
+        """:meth:`sample` of many uniform numbers in one call (the same values, element by element).
+
+        Parameters
+        ----------
+        u : numpy.ndarray
+            Uniform numbers in [0, 1).
+
+        Returns
+        -------
+        numpy.ndarray
+            The draws, float64.
+        """
+        u = np.asarray(u, dtype=float)
+        kind = self.distribution
+        if kind in ("fixed", "uniform"):
+            return np.array([self.sample(float(v)) for v in u], dtype=float)
+        from scipy.stats import norm, truncnorm
+        assert self.mean is not None and self.std is not None
+        if kind == "normal":
+            return np.asarray(norm.ppf(u, loc=self.mean, scale=self.std), dtype=float)
+        assert self.low is not None and self.high is not None
+        a, b = (self.low - self.mean) / self.std, (self.high - self.mean) / self.std
+        return np.asarray(truncnorm.ppf(u, a, b, loc=self.mean, scale=self.std), dtype=float)
+
     @property
     def support(self) -> tuple[float, float]:
         """The smallest and largest value a draw can take."""
@@ -398,6 +423,83 @@ def load_campaign(path: str | Path | None = None) -> Campaign:
     return campaign
 
 
+# numpy.random.SeedSequence and PCG64 constants (numpy/random/bit_generator.pyx, pcg64.h).
+_INIT_A, _MULT_A, _INIT_B, _MULT_B = 0x43B0D7E5, 0x931E8875, 0x8B51F9DD, 0x58F38DED
+_MIX_L, _MIX_R = 0xCA01F9DD, 0x4973F715
+_PCG_MULT = 0x2360ED051FC65DA44385DF649FCCF645
+_M128 = (1 << 128) - 1
+_M64 = (1 << 64) - 1
+
+
+def _hashmix(value, hash_const):
+    value = value ^ hash_const
+    hash_const = (hash_const * np.uint32(_MULT_A)).astype(np.uint32)
+    value = (value * hash_const).astype(np.uint32)
+    return value ^ (value >> np.uint32(16)), hash_const
+
+
+def _mix(x, y):
+    r = (np.uint32(_MIX_L) * x - np.uint32(_MIX_R) * y).astype(np.uint32)
+    return r ^ (r >> np.uint32(16))
+
+
+def _first_uniforms(entropy: np.ndarray) -> list[float]:
+    """``Generator(PCG64(SeedSequence(row))).random()`` for each row of ints in [0, 2**32), bit for bit.
+
+    numpy's SeedSequence mixing (uint32 arithmetic, vectorised over the rows)
+    and PCG64's seeding and first XSL-RR output (128-bit, Python ints): about
+    20 us a draw instead of 70 us for building the three objects.
+    tests/test_campaign.py checks it against numpy on many rows.
+
+    Parameters
+    ----------
+    entropy : numpy.ndarray
+        (n, L) entropy words, L >= 1.
+
+    Returns
+    -------
+    list of float
+        The first uniform number of each row's stream.
+    """
+    with np.errstate(over="ignore"):
+        ent = np.asarray(entropy, dtype=np.uint32)           # (n, L) one word per entry
+        n, L = ent.shape
+        pool = [None] * 4
+        hc = np.full(n, _INIT_A, dtype=np.uint32)
+        for i in range(4):
+            pool[i], hc = _hashmix(ent[:, i] if i < L else np.zeros(n, np.uint32), hc)
+        for s in range(4):
+            for d in range(4):
+                if s != d:
+                    h, hc = _hashmix(pool[s], hc)
+                    pool[d] = _mix(pool[d], h)
+        for s in range(4, L):
+            for d in range(4):
+                h, hc = _hashmix(ent[:, s], hc)
+                pool[d] = _mix(pool[d], h)
+        hb = np.full(n, _INIT_B, dtype=np.uint32)
+        words = []
+        for i in range(8):
+            v = pool[i % 4] ^ hb
+            hb = (hb * np.uint32(_MULT_B)).astype(np.uint32)
+            v = (v * hb).astype(np.uint32)
+            words.append(v ^ (v >> np.uint32(16)))
+        w = np.stack(words, axis=1).astype(np.uint64)        # (n, 8) little-endian pairs -> 4 uint64
+        u64 = w[:, 0::2] | (w[:, 1::2] << np.uint64(32))
+    out = []
+    for s0, s1, i0, i1 in u64.tolist():
+        seed, inc = (s0 << 64) | s1, (((i0 << 64) | i1) << 1 | 1) & _M128
+        st = inc                                             # state 0, one step: 0 * mult + inc
+        st = (st + seed) & _M128
+        st = (st * _PCG_MULT + inc) & _M128
+        st = (st * _PCG_MULT + inc) & _M128                  # random_raw steps, then outputs
+        hi, lo = st >> 64, st & _M64
+        x, rot = hi ^ lo, hi >> 58
+        r = ((x >> rot) | (x << (64 - rot))) & _M64
+        out.append((r >> 11) * (1.0 / 9007199254740992.0))
+    return out
+
+
 def draw_case(campaign: Campaign, case_id: int) -> dict[str, float]:
     """The draw of one case: every quantity's value (nominal 0 or inf where not dispersed).
 
@@ -428,7 +530,10 @@ def draw_case(campaign: Campaign, case_id: int) -> dict[str, float]:
 
 
 def draw_cases(campaign: Campaign, case_ids) -> list[dict[str, float]]:
-    """:func:`draw_case` for each id.
+    """:func:`draw_case` for each id, the same values, with one inverse-CDF call per quantity.
+
+    (scipy's ``ppf`` costs about 1 ms a call whatever its length: per case it
+    was most of a short case's time.)
 
     Parameters
     ----------
@@ -442,4 +547,25 @@ def draw_cases(campaign: Campaign, case_ids) -> list[dict[str, float]]:
     list of dict
         One draw per id, in order.
     """
-    return [draw_case(campaign, int(i)) for i in case_ids]
+    ids = [int(i) for i in case_ids]
+    columns: dict[str, list[float]] = {}
+    small = 0 <= campaign.seed < 2**32 and all(0 <= i < 2**32 for i in ids)
+
+    def uniforms(index: int) -> list[float]:
+        if small and ids:
+            return _first_uniforms(np.array([[campaign.seed, cid, index] for cid in ids], dtype=np.int64))
+        return [float(np.random.Generator(np.random.PCG64(np.random.SeedSequence([campaign.seed, cid, index])))
+                      .random()) for cid in ids]
+
+    for index, quantity in enumerate(QUANTITIES):
+        dist = campaign.dispersions.get(quantity.key)
+        if dist is None:
+            columns[quantity.key] = [quantity.nominal] * len(ids)
+            continue
+        u = np.array(uniforms(index))
+        columns[quantity.key] = [float(v) for v in dist.sample_many(u)]
+    out = [{k: columns[k][j] for k in columns} for j in range(len(ids))]
+    if campaign.moment_follows_lift:
+        for d in out:
+            d["moment_slope_fraction"] = d["lift_slope_fraction"]
+    return out

@@ -152,81 +152,32 @@ def run_case(cfg: AirframeConfig, law: str, draw: dict[str, float], scenario: St
     return tr, m
 
 
-class _Third:
-    """A batch of third-order ZOH systems x+ = Ad x + Bd u, y = C x (one per case, or shared)."""
-
-    def __init__(self, ad: np.ndarray, bd: np.ndarray, c: np.ndarray) -> None:
-        # ad (B, 3, 3) or (3, 3); bd (B, 3) or (3,): unpacked per element as DiscreteThirdOrder does.
-        self.a = [[ad[..., i, j] for j in range(3)] for i in range(3)]
-        self.b = [bd[..., i] for i in range(3)]
-        self.c = [float(v) for v in c]
-
-    def step(self, x, u):
-        a, b = self.a, self.b
-        x0, x1, x2 = x
-        n0 = a[0][0] * x0 + a[0][1] * x1 + a[0][2] * x2 + b[0] * u
-        n1 = a[1][0] * x0 + a[1][1] * x1 + a[1][2] * x2 + b[1] * u
-        n2 = a[2][0] * x0 + a[2][1] * x1 + a[2][2] * x2 + b[2] * u
-        return (n0, n1, n2)
-
-    def output(self, x):
-        return self.c[0] * x[0] + self.c[1] * x[1] + self.c[2] * x[2]
-
-
-def _derivatives(p: dict[str, Any], gravity: bool, hold: bool):
-    half_rho_s, lift_slope, cd = p["half_rho_s"], p["lift_slope"], p["cd"]
-    control_slope, body_moment, arm, parm = p["control_slope"], p["body_moment"], p["arm"], p["parm"]
-    inv_m, inv_i, g = p["inv_m"], p["inv_i"], (p["g"] if gravity else 0.0)
-    tx, tz, tm = p["trim_x"], p["trim_z"], p["trim_m"]
-
-    def f(v_x, v_z, theta, omega, delta_a):
-        flow_z = v_z + omega * parm
-        alpha = np.arctan2(flow_z, v_x)
-        vx2 = v_x * v_x
-        hyp = np.sqrt(vx2 + flow_z * flow_z)
-        sin_a = flow_z / hyp
-        cos_a = v_x / hyp
-        q_s = half_rho_s * (vx2 + v_z * v_z)
-        lift = q_s * lift_slope * alpha
-        drag = q_s * cd
-        control = q_s * control_slope * delta_a
-        force_z = (control - lift) * cos_a - drag * sin_a + tz
-        moment = q_s * body_moment * alpha + control * cos_a * arm + tm
-        dv_z = force_z * inv_m + g * np.cos(theta) + omega * v_x
-        if hold:
-            dv_x = -v_z * dv_z / v_x
-        else:
-            force_x = (lift + control) * sin_a - drag * cos_a + tx
-            dv_x = force_x * inv_m - g * np.sin(theta) - omega * v_z
-        return dv_x, dv_z, moment * inv_i
-
-    return f
-
-
 def _batch_params(cfg: AirframeConfig, draws: list[dict[str, float]], gravity: bool):
-    cols: dict[str, list[float]] = {k: [] for k in ("half_rho_s", "lift_slope", "cd", "control_slope",
-                                                   "body_moment", "arm", "parm", "inv_m", "inv_i", "g",
-                                                   "trim_x", "trim_z", "trim_m", "v")}
+    """Per-case coefficient arrays, folded once so a physics stage needs as few array operations as possible."""
+    keys = ("lift", "control", "drag", "body_moment", "control_moment", "parm", "trim_x", "trim_z", "trim_m",
+            "g", "v")
+    cols: dict[str, list[float]] = {k: [] for k in keys}
     servo_a, servo_b, delays = [], [], []
-    gyro = None
+    gyro = servo_c = None
     h = cfg.simulation.physics_step_s
     for draw in draws:
         air, act, gyro, delay_s = case_params(cfg, draw)
         trim = (trim_loads(air, (air.airspeed_m_s, 0.0, 0.0, 0.0), gravity=gravity)
                 if cfg.simulation.trim_forces else None)
-        cols["half_rho_s"].append(0.5 * air.air_density_kg_m3 * air.reference_area_m2)
-        cols["lift_slope"].append(air.lift_slope_per_rad)
-        cols["cd"].append(air.drag_coefficient)
-        cols["control_slope"].append(air.elevator_effectiveness * air.control_lift_slope_per_rad)
-        cols["body_moment"].append(air.reference_length_m * air.moment_slope_per_rad)
-        cols["arm"].append(air.control_arm_m)
+        # Forces per unit mass and moments per unit inertia, per (v_x^2 + v_z^2): q_s = rho S / 2 |v|^2.
+        half_rho_s = 0.5 * air.air_density_kg_m3 * air.reference_area_m2
+        inv_m, inv_i = 1.0 / air.mass_kg, 1.0 / air.pitch_inertia_kg_m2
+        control_slope = air.elevator_effectiveness * air.control_lift_slope_per_rad
+        cols["lift"].append(half_rho_s * air.lift_slope_per_rad * inv_m)
+        cols["control"].append(half_rho_s * control_slope * inv_m)
+        cols["drag"].append(half_rho_s * air.drag_coefficient * inv_m)
+        cols["body_moment"].append(half_rho_s * air.reference_length_m * air.moment_slope_per_rad * inv_i)
+        cols["control_moment"].append(half_rho_s * control_slope * air.control_arm_m * inv_i)
         cols["parm"].append(air.pressure_arm_m)
-        cols["inv_m"].append(1.0 / air.mass_kg)
-        cols["inv_i"].append(1.0 / air.pitch_inertia_kg_m2)
-        cols["g"].append(air.gravity_m_s2)
-        cols["trim_x"].append(trim.force_x_n if trim else 0.0)
-        cols["trim_z"].append(trim.force_z_n if trim else 0.0)
-        cols["trim_m"].append(trim.moment_n_m if trim else 0.0)
+        cols["trim_x"].append((trim.force_x_n if trim else 0.0) * inv_m)
+        cols["trim_z"].append((trim.force_z_n if trim else 0.0) * inv_m)
+        cols["trim_m"].append((trim.moment_n_m if trim else 0.0) * inv_i)
+        cols["g"].append(air.gravity_m_s2 if gravity else 0.0)
         cols["v"].append(air.airspeed_m_s)
         a, b, c = act.state_space()
         ad, bd = zoh_discretise(a, b, h)
@@ -234,9 +185,12 @@ def _batch_params(cfg: AirframeConfig, draws: list[dict[str, float]], gravity: b
         servo_b.append(bd)
         servo_c = c
         delays.append(round(delay_s / h))
-    assert gyro is not None
+    assert gyro is not None and servo_c is not None
     p = {k: np.array(v) for k, v in cols.items()}
-    servo = _Third(np.array(servo_a), np.array(servo_b), servo_c)
+    # Servo x+ = Ad x + Bd u per case: column j of Ad as a (3, B) array, so one operation covers the 3 states.
+    ad_all = np.array(servo_a)
+    servo = ([np.ascontiguousarray(ad_all[:, :, j].T) for j in range(3)], np.ascontiguousarray(np.array(servo_b).T),
+             [float(v) for v in servo_c])
     ga, gb, gc = gyro.state_space()
     gad, gbd = zoh_discretise(ga, gb, h)
     gyro_ss = np.linalg.solve(np.eye(3) - gad, gbd)
@@ -244,9 +198,221 @@ def _batch_params(cfg: AirframeConfig, draws: list[dict[str, float]], gravity: b
             np.array(delays, dtype=np.int64), act.fin_limit_rad)
 
 
+class _Stage:
+    """The airframe's derivatives over a batch, into preallocated buffers (no temporaries per stage).
+
+    The same equations as ``sim.airframe.make_derivatives`` with the constants
+    folded per case (see :func:`_batch_params`), so the products are ordered
+    differently: the two agree to rounding (~1e-16 relative), not bit for bit.
+    """
+
+    def __init__(self, p: dict[str, np.ndarray], hold: bool) -> None:
+        self.p = p
+        self.hold = hold
+        n = len(p["v"])
+        self.fz, self.al, self.vx2, self.ca, self.sa, self.s, self.t1, self.t2 = (np.empty(n) for _ in range(8))
+
+    def __call__(self, y: np.ndarray, cc: np.ndarray, mc: np.ndarray, k: np.ndarray) -> None:
+        """Write d(v_x, v_z, theta, omega)/dt at the states ``y`` (4, B) into ``k`` (4, B).
+
+        Parameters
+        ----------
+        y : numpy.ndarray
+            (4, B) v_x, v_z, theta, omega.
+        cc, mc : numpy.ndarray
+            The control force and moment coefficients times delta_a, (B,).
+        k : numpy.ndarray
+            (4, B) output.
+
+        Returns
+        -------
+        None
+        """
+        p, fz, al, vx2, ca, sa, s, t1, t2 = self.p, self.fz, self.al, self.vx2, self.ca, self.sa, self.s, \
+            self.t1, self.t2
+        vx, vz, th, w = y
+        np.multiply(w, p["parm"], out=fz)
+        fz += vz                                     # flow at the centre of pressure
+        np.arctan2(fz, vx, out=al)
+        np.multiply(vx, vx, out=vx2)
+        np.multiply(fz, fz, out=t1)
+        t1 += vx2
+        np.sqrt(t1, out=t1)
+        np.divide(vx, t1, out=ca)                    # cos and sin of alpha from its triangle
+        np.divide(fz, t1, out=sa)
+        np.multiply(vz, vz, out=s)
+        s += vx2                                     # |v|^2
+        np.multiply(p["lift"], al, out=t1)
+        if not self.hold:
+            np.add(cc, t1, out=t2)
+            t2 *= sa
+        np.subtract(cc, t1, out=t1)
+        t1 *= ca
+        if not self.hold:
+            np.multiply(p["drag"], ca, out=k[0])
+            t2 -= k[0]                              # (lift + control) sin a - drag cos a
+        np.multiply(p["drag"], sa, out=k[1])
+        t1 -= k[1]
+        t1 *= s
+        t1 += p["trim_z"]
+        np.cos(th, out=k[1])
+        k[1] *= p["g"]
+        t1 += k[1]
+        np.multiply(w, vx, out=k[1])
+        np.add(t1, k[1], out=k[1])                   # dv_z
+        if self.hold:
+            np.multiply(vz, k[1], out=t1)
+            np.divide(t1, vx, out=t1)
+            np.negative(t1, out=k[0])                # |v| held: v_x dv_x + v_z dv_z = 0
+        else:
+            t2 *= s
+            t2 += p["trim_x"]
+            np.sin(th, out=t1)
+            t1 *= p["g"]
+            t2 -= t1
+            np.multiply(w, vz, out=t1)
+            np.subtract(t2, t1, out=k[0])
+        np.multiply(p["body_moment"], al, out=t1)
+        np.multiply(mc, ca, out=t2)
+        t1 += t2
+        t1 *= s
+        np.add(t1, p["trim_m"], out=k[3])
+        k[2] = w
+
+
+class _Chunks:
+    """Running step metrics of theta and the fins, reduced every ``rows`` physics steps.
+
+    What :func:`hil.metrics.step_metrics` computes from the whole 1 kHz record
+    (settling, overshoot, rise, stability, final error, fin rate and limit
+    fraction), kept as per-case accumulators, so a case holds no 1 kHz theta
+    trace; the digest (BLAKE2b-64 of the 1 kHz theta, as ``hil campaign``
+    defines it) is fed chunk by chunk. The results are the same numbers, not approximations.
+    """
+
+    def __init__(self, t_phys: np.ndarray, n_cases: int, scenario: StepScenario, fin_limit: float,
+                 rows: int, digests: bool) -> None:
+        import hashlib
+
+        self.t = t_phys
+        self.dt = np.diff(t_phys)
+        self.n = len(t_phys)
+        self.rows = rows
+        self.theta = np.empty((rows, n_cases))
+        self.fin = np.empty((rows, n_cases))
+        self.fill = 0
+        self.start = 0                                # global index of the chunk's first row
+        self.size = scenario.size_rad
+        self.step_time = scenario.step_time_s
+        self.final = 0.0 + scenario.size_rad
+        self.band = SETTLING_BAND * abs(scenario.size_rad)
+        self.sign = math.copysign(1.0, scenario.size_rad)
+        self.after = int(np.argmax(t_phys >= scenario.step_time_s))   # first index at or after the step
+        self.tail = self.n - max(1, self.n // 20)
+        self.fin_limit_hit = fin_limit * 0.999
+        self.last_out = np.full(n_cases, -1)
+        self.first10 = np.full(n_cases, -1)
+        self.first90 = np.full(n_cases, -1)
+        self.excursion = np.full(n_cases, -np.inf)
+        self.finite = np.ones(n_cases, dtype=bool)
+        self.bound = np.full(n_cases, -np.inf)
+        self.tail_max = np.full(n_cases, -np.inf)
+        self.fin_step_max = np.zeros(n_cases)
+        self.limit_hits = np.zeros(n_cases, dtype=np.int64)
+        self.prev_fin: np.ndarray | None = None
+        self.hashes = [hashlib.blake2b(digest_size=8) for _ in range(n_cases)] if digests else None
+
+    def flush(self) -> None:
+        """Reduce the rows filled so far into the accumulators.
+
+        Maxima and minima stand in for the |y - final| of the definitions
+        where that is exact (rounding is monotone), so most metrics cost two
+        passes over the chunk; the settling and rise indices are searched only
+        in the cases whose chunk can hold them.
+
+        Returns
+        -------
+        None
+        """
+        m = self.fill
+        if m == 0:
+            return
+        y, f, i0 = self.theta[:m], self.fin[:m], self.start
+        final = self.final
+        y_max, y_min = y.max(axis=0), y.min(axis=0)
+        self.finite &= np.isfinite(y_max) & np.isfinite(y_min)     # a nan or inf anywhere shows in both
+        np.maximum(self.bound, np.maximum(y_max - final, final - y_min), out=self.bound)
+        if i0 + m > self.tail:
+            yt = y[max(0, self.tail - i0):]
+            np.maximum(self.tail_max, np.maximum(yt.max(axis=0) - final, final - yt.min(axis=0)),
+                       out=self.tail_max)
+        if i0 + m > self.after:
+            lo = max(0, self.after - i0)
+            ya = y[lo:]
+            a_max, a_min = (y_max, y_min) if lo == 0 else (ya.max(axis=0), ya.min(axis=0))
+            np.maximum(self.excursion, (a_max - self.size) if self.sign > 0 else -(a_min - self.size),
+                       out=self.excursion)
+            band = self.band
+            has_out = np.flatnonzero(~((a_max - final <= band) & (final - a_min <= band)))
+            if has_out.size:
+                yo = ya[:, has_out]
+                outside = (yo - final > band) | (yo - final < -band)
+                any_out = outside.any(axis=0)
+                last = i0 + m - 1 - np.argmax(outside[::-1], axis=0)
+                self.last_out[has_out] = np.where(any_out, last, self.last_out[has_out])
+            for first, level in ((self.first10, 0.1), (self.first90, 0.9)):
+                todo = np.flatnonzero(first < 0)
+                if todo.size:
+                    hit = (ya[:, todo] - 0.0) / self.size >= level
+                    found = hit.any(axis=0)
+                    first[todo[found]] = i0 + lo + np.argmax(hit, axis=0)[found]
+        # Fin rate by first differences across the chunk boundary too, over the exact time steps.
+        if self.prev_fin is not None:
+            f_all, d_lo = np.vstack([self.prev_fin[None, :], f]), i0 - 1
+        else:
+            f_all, d_lo = f, i0
+        if len(f_all) > 1:
+            rate = np.abs(np.diff(f_all, axis=0))
+            rate /= self.dt[d_lo:d_lo + len(f_all) - 1, None]
+            np.maximum(self.fin_step_max, rate.max(axis=0), out=self.fin_step_max)
+        self.limit_hits += (np.abs(f) >= self.fin_limit_hit).sum(axis=0)
+        self.prev_fin = f[-1].copy()
+        if self.hashes is not None:
+            cols = np.ascontiguousarray(y.T, dtype="<f8")
+            for hsh, col in zip(self.hashes, cols):
+                hsh.update(col)
+        self.final_theta = y[-1].copy()
+        self.start += m
+        self.fill = 0
+
+    def metrics(self) -> list[dict[str, Any]]:
+        """The per-case metrics once every row is flushed.
+
+        Returns
+        -------
+        list of dict
+            settling_time_s, overshoot_pct, rise_time_s, stable, final_error_rad,
+            max_fin_rate_rad_s, fin_limit_fraction per case.
+        """
+        t, n, size, step_time = self.t, self.n, self.size, self.step_time
+        out = []
+        stable = self.finite & (self.bound <= 5.0 * abs(size)) & (self.tail_max <= 0.1 * abs(size))
+        overshoot = np.maximum(0.0, self.excursion) / abs(size) * 100.0
+        for j in range(len(self.last_out)):
+            last = int(self.last_out[j])
+            settle = 0.0 if last < 0 else (math.inf if last == n - 1 else float(t[last + 1] - step_time))
+            f10, f90 = int(self.first10[j]), int(self.first90[j])
+            rise = float(t[f90] - t[f10]) if f10 >= 0 and f90 >= 0 else math.inf
+            out.append({"stable": bool(stable[j]), "settling_time_s": settle, "overshoot_pct": float(overshoot[j]),
+                        "rise_time_s": rise, "final_error_rad": float(self.final_theta[j] - self.final),
+                        "max_fin_rate_rad_s": float(self.fin_step_max[j]),
+                        "fin_limit_fraction": float(self.limit_hits[j] / n)})
+        return out
+
+
 def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scenario: StepScenario,
               seed: int, case_ids: list[int], controller: PitchController | None = None,
-              return_traces: bool = False) -> dict[str, Any]:
+              return_traces: bool = False, digests: bool = True) -> dict[str, Any]:
     """Fly a batch of cases with one law, vectorised over the cases.
 
     Parameters
@@ -266,14 +432,17 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
     controller : PitchController, optional
         The design on the nominal airframe; built when not given.
     return_traces : bool, optional
-        Also return the 1 kHz theta and omega, shape (n, B).
+        Also return the 1 kHz ``t``, ``theta`` and ``omega`` (float64), shape (n, B).
+    digests : bool, optional
+        Also return each case's digest (default True).
 
     Returns
     -------
     dict
         ``metrics``: list of one metrics dict per case (the keys of
-        :data:`METRIC_KEYS`), ``theta`` (n, B); with ``return_traces`` also ``t`` and
-        ``omega`` (float64; float32 otherwise, and not returned).
+        :data:`METRIC_KEYS`); ``digests``: per case the 8-byte BLAKE2b of its
+        1 kHz theta (little-endian float64) in hex, when asked; with
+        ``return_traces`` also ``t``, ``theta`` and ``omega``.
     """
     sim = cfg.simulation
     h = sim.physics_step_s
@@ -281,8 +450,9 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
     n_sub = round(ts / h)
     ctrl = controller or build_controller(cfg, law)
     n_cases = len(draws)
-    p, servo, gyro_mats, gyro_ss, delays, fin_limit = _batch_params(cfg, draws, sim.gravity)
-    f = _derivatives(p, sim.gravity, sim.airspeed_hold)
+    p, (servo_cols, servo_b, servo_c), gyro_mats, gyro_ss, delays, fin_limit = _batch_params(cfg, draws,
+                                                                                              sim.gravity)
+    stage = _Stage(p, sim.airspeed_hold)
     n_ctrl = int(round(scenario.duration_s / ts))
     n_phys = n_ctrl * n_sub
     step_k = int(round(scenario.step_time_s / ts))
@@ -294,34 +464,49 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
             noise[:, j] = std * _noise_rng(seed, int(cid)).standard_normal(n_ctrl)
     slew_step = np.array([d["servo_rate_limit_rad_s"] for d in draws]) * h
     limited = np.isfinite(slew_step)
+    t_phys = (np.arange(n_phys) + 1) * h
+    chunks = _Chunks(t_phys, n_cases, scenario, fin_limit, min(n_phys, _CHUNK_ROWS), digests)
 
     with np.errstate(all="ignore"):  # a diverging case goes to inf/nan; its metrics say so
         omega0 = np.array([d["initial_pitch_rate_rad_s"] for d in draws])
-        state = (p["v"].copy(), np.zeros(n_cases), np.zeros(n_cases), omega0.copy())
+        x = np.stack([p["v"], np.zeros(n_cases), np.zeros(n_cases), omega0])   # v_x, v_z, theta, omega
+        y = np.empty_like(x)
+        k1, k2, k3, k4 = (np.empty_like(x) for _ in range(4))
         # The gyro is the same for every case: one (3, 3) @ (3, B) product per step.
         gx = gyro_ss[:, None] * omega0[None, :]
         g_ad, g_bd, g_c = gyro_mats
-        sx = (np.zeros(n_cases), np.zeros(n_cases), np.zeros(n_cases))
+        # The gyro is linear and the same for every case, and only its output at the samples is read: its
+        # state after a control period is A^n gx + M w over the n + 1 body rates at the period's physics
+        # steps (input held at the mean of each step's two ends), one (3, n + 1) @ (n + 1, B) product.
+        g_an, g_m = _gyro_period(g_ad, g_bd[:, 0], n_sub)
+        w_rows = np.empty((n_sub + 1, n_cases))
+        sx = np.zeros((3, n_cases))
+        sx_new = np.empty_like(sx)
+        s_tmp = np.empty_like(sx)
+        c_coef = [(i, v) for i, v in enumerate(servo_c) if v != 0.0]
+        fin = np.zeros(n_cases)
+        f_tmp = np.empty(n_cases)
         slow = np.zeros(n_cases)
-        delta_a = np.zeros(n_cases)
+        lo_slew, hi_slew = np.empty(n_cases), np.empty(n_cases)
+        cmd = np.empty(n_cases)
         hist_len = int(delays.max()) + 1
         hist = np.zeros((hist_len, n_cases))
         cols = np.arange(n_cases)
-        theta_rec = np.empty((n_phys, n_cases))
-        # float32 is enough for the vibration index (rate ~1e-3 rad/s: 1e-10 rad/s of rounding) and
-        # halves the largest record; theta stays float64 (the 1e-9 rad agreement).
-        omega_rec = np.empty((n_phys, n_cases), dtype=np.float64 if return_traces else np.float32)
-        t_phys = (np.arange(n_phys) + 1) * h
-        dt_phys = np.diff(t_phys)
-        fin_rate_max = np.zeros(n_cases)
-        limit_hits = np.zeros(n_cases)
-        fin_limit_hit = fin_limit * 0.999
-        prev_fin = np.zeros(n_cases)
         # The delay line as one gather per step: the flat index of the command
         # pushed delays[j] steps ago, for each ring position (zeros before time zero).
         gather = [((r - delays) % hist_len) * n_cases + cols for r in range(hist_len)]
         hist_flat = hist.reshape(-1)
         any_limited = bool(limited.any())
+        cc_coef, mc_coef = p["control"], p["control_moment"]
+        delta_a = np.zeros(n_cases)                  # delta_a at the start of the step
+        cc_start, mc_start = np.zeros(n_cases), np.zeros(n_cases)
+        cc_end, mc_end = np.empty(n_cases), np.empty(n_cases)
+        cc_mid, mc_mid = np.empty(n_cases), np.empty(n_cases)
+        delta_mid = np.empty(n_cases)
+        half, sixth = 0.5 * h, h / 6.0
+        theta_rows, fin_rows = chunks.theta, chunks.fin
+        omega_rec = np.empty((n_phys, n_cases), dtype=np.float64 if return_traces else np.float32)
+        theta_rec = np.empty((n_phys, n_cases)) if return_traces else None
         # The law's state, vectorised.
         pitch = np.zeros(n_cases)
         if law == "dmpfc":
@@ -334,9 +519,9 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
             assert cd is not None
             s1, s2 = np.zeros(n_cases), np.zeros(n_cases)
         i = 0
-        lo_slew = hi_slew = None
         for k in range(n_ctrl):
             rate = g_c @ gx + bias + noise[k]
+            w_rows[0] = x[3]
             ref = scenario.size_rad if k >= step_k else 0.0
             pitch = pitch + ctrl.sample_time_s * 1 * rate
             if law == "dmpfc":
@@ -357,56 +542,151 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
                 u = cd.pitch_gain * (ref - pitch) - cd.rate_gain * filtered
                 u_c = np.clip(u, -fin_limit, fin_limit)
             command = np.clip(u_c, -fin_limit, fin_limit)  # the mixer's per-fin limit (fin 1; the rest follow)
+            i_period = i
             for _ in range(n_sub):
                 r = i % hist_len
                 hist[r] = command
                 # The servo's own limit is a no-op here: the mixer already limited the command.
-                c = hist_flat.take(gather[r])
+                hist_flat.take(gather[r], out=cmd)
+                c = cmd
                 if any_limited:
                     # The slow servo: clip to [slow - step, slow + step]; an infinite step leaves c.
-                    lo_slew = slow - slew_step
-                    hi_slew = slow + slew_step
-                    c = slow = np.minimum(np.maximum(c, lo_slew), hi_slew)
-                sx = servo.step(sx, c)
-                fin = servo.output(sx)
-                delta_end = 0.25 * (fin + fin - -fin - -fin)
-                omega_before = state[3]
-                state = _rk4(f, state, delta_a, delta_end, h)
-                gx = g_ad @ gx + g_bd * (0.5 * (omega_before + state[3]))
-                theta_rec[i] = state[2]
-                omega_rec[i] = state[3]
-                if i:
-                    np.maximum(fin_rate_max, np.abs(fin - prev_fin) / dt_phys[i - 1], out=fin_rate_max)
-                limit_hits += np.abs(fin) >= fin_limit_hit
-                prev_fin = fin
-                delta_a = delta_end
+                    np.subtract(slow, slew_step, out=lo_slew)
+                    np.add(slow, slew_step, out=hi_slew)
+                    np.maximum(c, lo_slew, out=slow)
+                    np.minimum(slow, hi_slew, out=slow)
+                    c = slow
+                # Fins 1 and 2 are equal and fins 3 and 4 their negatives: delta_a is fin 1's position.
+                np.multiply(servo_cols[0], sx[0], out=sx_new)
+                for j in (1, 2):
+                    np.multiply(servo_cols[j], sx[j], out=s_tmp)
+                    sx_new += s_tmp
+                np.multiply(servo_b, c, out=s_tmp)
+                sx_new += s_tmp
+                sx, sx_new = sx_new, sx
+                (j0, c0), *rest = c_coef
+                np.multiply(sx[j0], c0, out=fin)
+                for j, cj in rest:
+                    np.multiply(sx[j], cj, out=f_tmp)
+                    fin += f_tmp
+                # RK4 with delta_a linear over the step (start, mid, end), on the stacked (4, B) state.
+                np.multiply(cc_coef, fin, out=cc_end)
+                np.multiply(mc_coef, fin, out=mc_end)
+                np.add(delta_a, fin, out=delta_mid)
+                delta_mid *= 0.5
+                np.multiply(cc_coef, delta_mid, out=cc_mid)
+                np.multiply(mc_coef, delta_mid, out=mc_mid)
+                stage(x, cc_start, mc_start, k1)
+                np.multiply(k1, half, out=y)
+                y += x
+                stage(y, cc_mid, mc_mid, k2)
+                np.multiply(k2, half, out=y)
+                y += x
+                stage(y, cc_mid, mc_mid, k3)
+                np.multiply(k3, h, out=y)
+                y += x
+                stage(y, cc_end, mc_end, k4)
+                np.add(k2, k3, out=y)
+                y *= 2.0
+                y += k1
+                y += k4
+                y *= sixth
+                x += y
+                w_rows[i - i_period + 1] = x[3]
+                row = i - chunks.start
+                theta_rows[row] = x[2]
+                fin_rows[row] = fin
+                if theta_rec is not None:
+                    theta_rec[i] = x[2]
+                chunks.fill = row + 1
+                if chunks.fill == chunks.rows:
+                    chunks.flush()
+                delta_a, fin = fin, delta_a
+                cc_start, cc_end = cc_end, cc_start
+                mc_start, mc_end = mc_end, mc_start
                 i += 1
-        metrics = batch_metrics(t_phys, theta_rec, omega_rec, scenario)
-        for j, m in enumerate(metrics):
-            m["max_fin_rate_rad_s"] = float(fin_rate_max[j])
-            m["fin_limit_fraction"] = float(limit_hits[j] / n_phys)
-    out: dict[str, Any] = {"metrics": metrics, "theta": theta_rec}
+            gx = g_an @ gx
+            gx += g_m @ w_rows
+            omega_rec[i_period:i] = w_rows[1:]
+        chunks.flush()
+        metrics = chunks.metrics()
+        vib = batch_vibration(t_phys, omega_rec, scenario)
+        for m, v in zip(metrics, vib):
+            m["vibration_index"] = v
+    out: dict[str, Any] = {"metrics": metrics}
+    if digests and chunks.hashes is not None:
+        out["digests"] = [hsh.hexdigest() for hsh in chunks.hashes]
     if return_traces:
-        out.update(t=t_phys, omega=omega_rec)
+        out.update(t=t_phys, theta=theta_rec, omega=omega_rec)
     return out
 
 
-def _rk4(f, state, delta_start, delta_end, step_s):
-    v_x, v_z, theta, omega = state
-    half = 0.5 * step_s
-    delta_mid = 0.5 * (delta_start + delta_end)
-    k1x, k1z, k1w = f(v_x, v_z, theta, omega, delta_start)
-    w2 = omega + half * k1w
-    k2x, k2z, k2w = f(v_x + half * k1x, v_z + half * k1z, theta + half * omega, w2, delta_mid)
-    w3 = omega + half * k2w
-    k3x, k3z, k3w = f(v_x + half * k2x, v_z + half * k2z, theta + half * w2, w3, delta_mid)
-    w4 = omega + step_s * k3w
-    k4x, k4z, k4w = f(v_x + step_s * k3x, v_z + step_s * k3z, theta + step_s * w3, w4, delta_end)
-    sixth = step_s / 6.0
-    return (v_x + sixth * (k1x + 2.0 * (k2x + k3x) + k4x),
-            v_z + sixth * (k1z + 2.0 * (k2z + k3z) + k4z),
-            theta + sixth * (omega + 2.0 * (w2 + w3) + w4),
-            omega + sixth * (k1w + 2.0 * (k2w + k3w) + k4w))
+def _gyro_period(ad: np.ndarray, bd: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The gyro's ZOH recurrence x+ = Ad x + Bd (w_m + w_m+1) / 2 over n steps as one linear map.
+
+    Parameters
+    ----------
+    ad : numpy.ndarray
+        (3, 3) per-step state matrix.
+    bd : numpy.ndarray
+        (3,) per-step input vector.
+    n : int
+        Steps per control period.
+
+    Returns
+    -------
+    a_n : numpy.ndarray
+        (3, 3) Ad^n.
+    m : numpy.ndarray
+        (3, n + 1): column l multiplies the body rate at step l of the period.
+    """
+    powers = [np.eye(3)]
+    for _ in range(n):
+        powers.append(ad @ powers[-1])
+    m = np.zeros((3, n + 1))
+    for step in range(n):                       # step m feeds Ad^(n-1-m) Bd / 2 with w_m and w_m+1
+        col = powers[n - 1 - step] @ (0.5 * bd)
+        m[:, step] += col
+        m[:, step + 1] += col
+    return powers[n], m
+
+
+#: Physics steps held per case before the step metrics are reduced (the chunk stays in cache: 0.8 MB per 1,000 cases).
+_CHUNK_ROWS = 100
+
+
+def batch_vibration(t: np.ndarray, omega: np.ndarray, scenario: StepScenario, chunk: int = 256) -> list[float]:
+    """:func:`hil.metrics.vibration_index` of every column of (n, B) pitch rates.
+
+    Parameters
+    ----------
+    t : numpy.ndarray
+        (n,) physics times, s.
+    omega : numpy.ndarray
+        (n, B) pitch rate, rad/s (float32 or float64).
+    scenario : StepScenario
+        The step.
+    chunk : int, optional
+        Cases filtered at once (bounds the temporaries).
+
+    Returns
+    -------
+    list of float
+        Per case, rad/s RMS; inf where the rate is not finite.
+    """
+    import scipy.signal
+
+    dt = float(t[1] - t[0])
+    sos = scipy.signal.butter(4, VIBRATION_CUTOFF_HZ, btype="highpass", fs=1.0 / dt, output="sos")
+    window = (t >= scenario.step_time_s) & (t <= scenario.step_time_s + VIBRATION_WINDOW_S)
+    out: list[float] = []
+    for start in range(0, omega.shape[1], chunk):
+        w = omega[:, start:start + chunk].astype(float)
+        finite_rate = np.isfinite(w).all(axis=0)
+        high = scipy.signal.sosfiltfilt(sos, np.where(finite_rate, w, 0.0), axis=0)
+        vib = np.where(finite_rate, np.sqrt(np.mean(high[window] ** 2, axis=0)), np.inf)
+        out += [float(v) for v in vib]
+    return out
 
 
 def batch_metrics(t: np.ndarray, theta: np.ndarray, omega: np.ndarray,

@@ -228,3 +228,39 @@ def test_without_dask_the_command_names_the_extra(monkeypatch, capsys):
 class _NoStore:
     def done(self):
         return set()
+
+
+def test_vectorised_draws_are_numpys_streams_bit_for_bit():
+    """draw_cases computes SeedSequence + PCG64 itself (fast); it must be numpy's stream exactly."""
+    from hil.campaign_file import _first_uniforms
+    rows = np.array([[s, cid, q] for s in (0, 11, 2**32 - 1) for cid in (0, 1, 7, 65535, 2**31, 2**32 - 1)
+                     for q in (0, 5, 12, 1000)], dtype=np.int64)
+    expect = [np.random.Generator(np.random.PCG64(np.random.SeedSequence([int(v) for v in r]))).random()
+              for r in rows]
+    assert _first_uniforms(rows) == expect
+    for raw in (_raw(seed=3), _raw(seed=2**40)):           # a seed beyond 32 bits takes numpy's own path
+        c = campaign_from_dict(raw)
+        ids = [0, 1, 5, 999]
+        assert draw_cases(c, ids) == [draw_case(c, i) for i in ids]
+
+
+def test_batch_metrics_and_digests_are_those_of_its_own_1khz_trace():
+    """The running (chunked) metrics and digest equal step_metrics and the digest of the whole record."""
+    from hil.campaign import _digest
+    from hil.campaign_offline import _CHUNK_ROWS
+    from hil.metrics import step_metrics
+    c = campaign_from_dict(_raw(seed=9))
+    cfg = load_airframe()
+    sc = StepScenario(size_rad=-0.02, step_time_s=0.5, duration_s=2.37)   # chunks end off the step and the end
+    assert round(2.37 / cfg.simulation.physics_step_s) % _CHUNK_ROWS != 0
+    ids = list(range(5))
+    out = run_batch(cfg, "compensator", draw_cases(c, ids), sc, c.seed, ids, return_traces=True)
+    for j in range(len(ids)):
+        th, om = out["theta"][:, j], out["omega"][:, j]
+        ref = step_metrics(out["t"], th, om, np.zeros_like(th), sc.step_time_s, 0.0, sc.size_rad)
+        got = out["metrics"][j]
+        for key in ("stable", "settling_time_s", "overshoot_pct", "rise_time_s", "final_error_rad"):
+            assert got[key] == ref[key], key
+        assert got["vibration_index"] == pytest.approx(ref["vibration_index"], rel=1e-12)
+        assert out["digests"][j] == _digest(th)
+    assert len(set(out["digests"])) == len(ids)
