@@ -187,9 +187,9 @@ def _batch_params(cfg: AirframeConfig, draws: list[dict[str, float]], gravity: b
         delays.append(round(delay_s / h))
     assert gyro is not None and servo_c is not None
     p = {k: np.array(v) for k, v in cols.items()}
-    # Servo x+ = Ad x + Bd u per case: column j of Ad as a (3, B) array, so one operation covers the 3 states.
     ad_all = np.array(servo_a)
-    servo = ([np.ascontiguousarray(ad_all[:, :, j].T) for j in range(3)], np.ascontiguousarray(np.array(servo_b).T),
+    # Servo x+ = Ad x + Bd u per case as (j, i, B): one einsum over j covers the 3 states of every case.
+    servo = (np.ascontiguousarray(ad_all.transpose(2, 1, 0)), np.ascontiguousarray(np.array(servo_b).T),
              [float(v) for v in servo_c])
     ga, gb, gc = gyro.state_space()
     gad, gbd = zoh_discretise(ga, gb, h)
@@ -209,18 +209,22 @@ class _Stage:
     def __init__(self, p: dict[str, np.ndarray], hold: bool) -> None:
         self.p = p
         self.hold = hold
+        #: The sign of row 0 of the derivatives: -1 when it holds -dv_x/dt.
+        self.sign = -1.0 if hold else 1.0
         n = len(p["v"])
         self.fz, self.al, self.vx2, self.ca, self.sa, self.s, self.t1, self.t2 = (np.empty(n) for _ in range(8))
 
-    def __call__(self, y: np.ndarray, cc: np.ndarray, mc: np.ndarray, k: np.ndarray) -> None:
+    def __call__(self, y: np.ndarray, cm: np.ndarray, k: np.ndarray) -> None:
         """Write d(v_x, v_z, theta, omega)/dt at the states ``y`` (4, B) into ``k`` (4, B).
+
+        With the airspeed held, row 0 is -dv_x/dt (one operation less; see :attr:`sign`).
 
         Parameters
         ----------
         y : numpy.ndarray
             (4, B) v_x, v_z, theta, omega.
-        cc, mc : numpy.ndarray
-            The control force and moment coefficients times delta_a, (B,).
+        cm : numpy.ndarray
+            (2, B) the control force and moment coefficients times delta_a.
         k : numpy.ndarray
             (4, B) output.
 
@@ -231,6 +235,7 @@ class _Stage:
         p, fz, al, vx2, ca, sa, s, t1, t2 = self.p, self.fz, self.al, self.vx2, self.ca, self.sa, self.s, \
             self.t1, self.t2
         vx, vz, th, w = y
+        cc, mc = cm
         np.multiply(w, p["parm"], out=fz)
         fz += vz                                     # flow at the centre of pressure
         np.arctan2(fz, vx, out=al)
@@ -261,9 +266,9 @@ class _Stage:
         np.multiply(w, vx, out=k[1])
         np.add(t1, k[1], out=k[1])                   # dv_z
         if self.hold:
+            # |v| held: v_x dv_x + v_z dv_z = 0. Row 0 holds -dv_x (the RK4 weights carry the sign).
             np.multiply(vz, k[1], out=t1)
-            np.divide(t1, vx, out=t1)
-            np.negative(t1, out=k[0])                # |v| held: v_x dv_x + v_z dv_z = 0
+            np.divide(t1, vx, out=k[0])
         else:
             t2 *= s
             t2 += p["trim_x"]
@@ -450,7 +455,7 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
     n_sub = round(ts / h)
     ctrl = controller or build_controller(cfg, law)
     n_cases = len(draws)
-    p, (servo_cols, servo_b, servo_c), gyro_mats, gyro_ss, delays, fin_limit = _batch_params(cfg, draws,
+    p, (servo_a, servo_b, servo_c), gyro_mats, gyro_ss, delays, fin_limit = _batch_params(cfg, draws,
                                                                                               sim.gravity)
     stage = _Stage(p, sim.airspeed_hold)
     n_ctrl = int(round(scenario.duration_s / ts))
@@ -497,13 +502,10 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
         gather = [((r - delays) % hist_len) * n_cases + cols for r in range(hist_len)]
         hist_flat = hist.reshape(-1)
         any_limited = bool(limited.any())
-        cc_coef, mc_coef = p["control"], p["control_moment"]
-        delta_a = np.zeros(n_cases)                  # delta_a at the start of the step
-        cc_start, mc_start = np.zeros(n_cases), np.zeros(n_cases)
-        cc_end, mc_end = np.empty(n_cases), np.empty(n_cases)
-        cc_mid, mc_mid = np.empty(n_cases), np.empty(n_cases)
-        delta_mid = np.empty(n_cases)
-        half, sixth = 0.5 * h, h / 6.0
+        cm_coef = np.stack([p["control"], p["control_moment"]])
+        cm_start, cm_end, cm_mid = np.zeros((2, n_cases)), np.empty((2, n_cases)), np.empty((2, n_cases))
+        # The RK4 weights per state row (row 0 may hold -dv_x/dt: stage.sign).
+        half, full, sixth = (np.array([stage.sign * w, w, w, w])[:, None] for w in (0.5 * h, h, h / 6.0))
         theta_rows, fin_rows = chunks.theta, chunks.fin
         omega_rec = np.empty((n_phys, n_cases), dtype=np.float64 if return_traces else np.float32)
         theta_rec = np.empty((n_phys, n_cases)) if return_traces else None
@@ -557,10 +559,7 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
                     np.minimum(slow, hi_slew, out=slow)
                     c = slow
                 # Fins 1 and 2 are equal and fins 3 and 4 their negatives: delta_a is fin 1's position.
-                np.multiply(servo_cols[0], sx[0], out=sx_new)
-                for j in (1, 2):
-                    np.multiply(servo_cols[j], sx[j], out=s_tmp)
-                    sx_new += s_tmp
+                np.einsum("jib,jb->ib", servo_a, sx, out=sx_new)
                 np.multiply(servo_b, c, out=s_tmp)
                 sx_new += s_tmp
                 sx, sx_new = sx_new, sx
@@ -570,22 +569,19 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
                     np.multiply(sx[j], cj, out=f_tmp)
                     fin += f_tmp
                 # RK4 with delta_a linear over the step (start, mid, end), on the stacked (4, B) state.
-                np.multiply(cc_coef, fin, out=cc_end)
-                np.multiply(mc_coef, fin, out=mc_end)
-                np.add(delta_a, fin, out=delta_mid)
-                delta_mid *= 0.5
-                np.multiply(cc_coef, delta_mid, out=cc_mid)
-                np.multiply(mc_coef, delta_mid, out=mc_mid)
-                stage(x, cc_start, mc_start, k1)
+                np.multiply(cm_coef, fin, out=cm_end)
+                np.add(cm_start, cm_end, out=cm_mid)
+                cm_mid *= 0.5
+                stage(x, cm_start, k1)
                 np.multiply(k1, half, out=y)
                 y += x
-                stage(y, cc_mid, mc_mid, k2)
+                stage(y, cm_mid, k2)
                 np.multiply(k2, half, out=y)
                 y += x
-                stage(y, cc_mid, mc_mid, k3)
-                np.multiply(k3, h, out=y)
+                stage(y, cm_mid, k3)
+                np.multiply(k3, full, out=y)
                 y += x
-                stage(y, cc_end, mc_end, k4)
+                stage(y, cm_end, k4)
                 np.add(k2, k3, out=y)
                 y *= 2.0
                 y += k1
@@ -601,9 +597,7 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
                 chunks.fill = row + 1
                 if chunks.fill == chunks.rows:
                     chunks.flush()
-                delta_a, fin = fin, delta_a
-                cc_start, cc_end = cc_end, cc_start
-                mc_start, mc_end = mc_end, mc_start
+                cm_start, cm_end = cm_end, cm_start
                 i += 1
             gx = g_an @ gx
             gx += g_m @ w_rows
