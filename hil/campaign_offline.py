@@ -360,11 +360,15 @@ class _Chunks:
             band = self.band
             has_out = np.flatnonzero(~((a_max - final <= band) & (final - a_min <= band)))
             if has_out.size:
-                yo = ya[:, has_out]
-                outside = (yo - final > band) | (yo - final < -band)
+                whole = has_out.size * 2 > y.shape[1]
+                yo = ya if whole else ya[:, has_out]         # a column copy only when few cases need it
+                outside = np.abs(yo - final) > band
                 any_out = outside.any(axis=0)
                 last = i0 + m - 1 - np.argmax(outside[::-1], axis=0)
-                self.last_out[has_out] = np.where(any_out, last, self.last_out[has_out])
+                if whole:
+                    self.last_out = np.where(any_out, last, self.last_out)
+                else:
+                    self.last_out[has_out] = np.where(any_out, last, self.last_out[has_out])
             for first, level in ((self.first10, 0.1), (self.first90, 0.9)):
                 todo = np.flatnonzero(first < 0)
                 if todo.size:
