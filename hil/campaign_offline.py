@@ -18,6 +18,14 @@ identical servos, so fins 3 and 4 are exactly the negatives of fins 1 and 2,
 which are equal: one servo per case is integrated. The servo rate limit is
 the simulator's "slow" servo (the command its dynamics follow moves at most
 the limit), from t = 0.
+
+Speed (tools/bench_campaign.py; README "Monte Carlo campaigns"): every array
+operation writes into a buffer allocated once; the per-case constants are
+folded before the loop; the RK4 state is one (4, B) array; the gyro, linear
+and shared by every case, is advanced once per control period; and no 1 kHz
+theta is kept: the step metrics and the digest are reduced every
+``_CHUNK_ROWS`` steps (:class:`_Chunks`), leaving the float32 pitch rate as
+the one full record (the vibration index's zero-phase filter needs it).
 """
 
 from __future__ import annotations
@@ -649,7 +657,7 @@ def _gyro_period(ad: np.ndarray, bd: np.ndarray, n: int) -> tuple[np.ndarray, np
     return powers[n], m
 
 
-#: Physics steps held per case before the step metrics are reduced (the chunk stays in cache: 0.8 MB per 1,000 cases).
+#: Physics steps held per case before the step metrics are reduced (0.8 MB per 1,000 cases: in cache).
 _CHUNK_ROWS = 100
 
 
@@ -684,69 +692,4 @@ def batch_vibration(t: np.ndarray, omega: np.ndarray, scenario: StepScenario, ch
         high = scipy.signal.sosfiltfilt(sos, np.where(finite_rate, w, 0.0), axis=0)
         vib = np.where(finite_rate, np.sqrt(np.mean(high[window] ** 2, axis=0)), np.inf)
         out += [float(v) for v in vib]
-    return out
-
-
-def batch_metrics(t: np.ndarray, theta: np.ndarray, omega: np.ndarray,
-                  scenario: StepScenario, chunk: int = 256) -> list[dict[str, Any]]:
-    """:func:`hil.metrics.step_metrics` of every column of (n, B) records, vectorised.
-
-    Parameters
-    ----------
-    t : numpy.ndarray
-        (n,) physics times, s.
-    theta, omega : numpy.ndarray
-        (n, B) body pitch, rad, and pitch rate, rad/s.
-    scenario : StepScenario
-        The step.
-
-    Returns
-    -------
-    list of dict
-        Per case: stable, settling_time_s, overshoot_pct, rise_time_s,
-        vibration_index, final_error_rad.
-    """
-    out: list[dict[str, Any]] = []
-    for start in range(0, theta.shape[1], chunk):  # bounded temporaries for large batches
-        out += _metrics_block(t, theta[:, start:start + chunk], omega[:, start:start + chunk].astype(float),
-                              scenario)
-    return out
-
-
-def _metrics_block(t, theta, omega, scenario) -> list[dict[str, Any]]:
-    import scipy.signal
-
-    size, t_step = scenario.size_rad, scenario.step_time_s
-    final = 0.0 + size
-    after = t >= t_step
-    ta = t[after]
-    y = theta[after]
-    n_after = y.shape[0]
-    outside = np.abs(y - final) > SETTLING_BAND * abs(size)
-    any_out = outside.any(axis=0)
-    last = n_after - 1 - np.argmax(outside[::-1], axis=0)
-    settle = np.where(~any_out, 0.0, np.where(last == n_after - 1, np.inf,
-                                              ta[np.minimum(last + 1, n_after - 1)] - t_step))
-    excursion = (y - 0.0 - size) * math.copysign(1.0, size)
-    overshoot = np.maximum(0.0, excursion.max(axis=0)) / abs(size) * 100.0
-    frac = (y - 0.0) / size
-    r10, r90 = frac >= 0.1, frac >= 0.9
-    rise = np.where(r10.any(axis=0) & r90.any(axis=0), ta[np.argmax(r90, axis=0)] - ta[np.argmax(r10, axis=0)],
-                    np.inf)
-    finite_rate = np.isfinite(omega).all(axis=0)
-    dt = float(t[1] - t[0])
-    sos = scipy.signal.butter(4, VIBRATION_CUTOFF_HZ, btype="highpass", fs=1.0 / dt, output="sos")
-    high = scipy.signal.sosfiltfilt(sos, np.where(finite_rate, omega, 0.0), axis=0)
-    window = (t >= t_step) & (t <= t_step + VIBRATION_WINDOW_S)
-    vib = np.where(finite_rate, np.sqrt(np.mean(high[window] ** 2, axis=0)), np.inf)
-    finite = np.isfinite(theta).all(axis=0)
-    bounded = np.max(np.abs(np.where(np.isfinite(theta), theta, np.inf) - final), axis=0) <= 5.0 * abs(size)
-    tail = theta[-max(1, theta.shape[0] // 20):]
-    converged = np.max(np.abs(tail - final), axis=0) <= 0.1 * abs(size)
-    stable = finite & bounded & converged
-    out = []
-    for j in range(theta.shape[1]):
-        out.append({"stable": bool(stable[j]), "settling_time_s": float(settle[j]),
-                    "overshoot_pct": float(overshoot[j]), "rise_time_s": float(rise[j]),
-                    "vibration_index": float(vib[j]), "final_error_rad": float(theta[-1, j] - final)})
     return out
