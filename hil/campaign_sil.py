@@ -165,7 +165,7 @@ def run_sil_case(campaign, law: str, case_id: int, out_dir: Path, *,
     metrics : dict or None
         The step-response figures of ``hil run``'s scoring; None when the case failed.
     facts : dict
-        ``digest`` (sha256 of the truth theta, as offline), ``flight_log_digest``,
+        ``digest`` (BLAKE2b-64 of the truth theta, as offline: hil.campaign._digest), ``flight_log_digest``,
         ``missed_cycles``, ``exit_status``.
     error : str
         Empty, or why the case failed.
