@@ -312,7 +312,11 @@ class _Chunks:
         self.n = len(t_phys)
         self.rows = rows
         self.theta = np.empty((rows, n_cases))
-        self.fin = np.empty((rows, n_cases))
+        # Row 0 holds the previous chunk's last fin position, so the first differences span the boundary
+        # without a copy; the step loop writes rows 1.. through :attr:`fin`.
+        self.fin_all = np.empty((rows + 1, n_cases))
+        self.fin = self.fin_all[1:]
+        self.rate = np.empty((rows, n_cases))
         self.fill = 0
         self.start = 0                                # global index of the chunk's first row
         self.size = scenario.size_rad
@@ -332,8 +336,13 @@ class _Chunks:
         self.tail_max = np.full(n_cases, -np.inf)
         self.fin_step_max = np.zeros(n_cases)
         self.limit_hits = np.zeros(n_cases, dtype=np.int64)
-        self.prev_fin: np.ndarray | None = None
+        self.have_prev = False
         self.hashes = [hashlib.blake2b(digest_size=8) for _ in range(n_cases)] if digests else None
+        # Theta is hashed _HASH_ROWS rows at a time (one update per case then, not one per chunk): the
+        # per-call cost of 5,000 updates per chunk was 6 % of a case. The digest is of the same bytes.
+        self.hash_rows = max(rows, (_HASH_ROWS // rows) * rows) if digests else 0
+        self.hash_buf = np.empty((self.hash_rows, n_cases)) if digests else None
+        self.hash_fill = 0
 
     def flush(self) -> None:
         """Reduce the rows filled so far into the accumulators.
@@ -384,23 +393,39 @@ class _Chunks:
                     found = hit.any(axis=0)
                     first[todo[found]] = i0 + lo + np.argmax(hit, axis=0)[found]
         # Fin rate by first differences across the chunk boundary too, over the exact time steps.
-        if self.prev_fin is not None:
-            f_all, d_lo = np.vstack([self.prev_fin[None, :], f]), i0 - 1
-        else:
-            f_all, d_lo = f, i0
-        if len(f_all) > 1:
-            rate = np.abs(np.diff(f_all, axis=0))
-            rate /= self.dt[d_lo:d_lo + len(f_all) - 1, None]
+        f_all, d_lo = (self.fin_all[:m + 1], i0 - 1) if self.have_prev else (f, i0)
+        nd = len(f_all) - 1
+        if nd > 0:
+            rate = self.rate[:nd]                     # |diff| / dt as np.diff would, without temporaries
+            np.subtract(f_all[1:], f_all[:-1], out=rate)
+            np.abs(rate, out=rate)
+            rate /= self.dt[d_lo:d_lo + nd, None]
             np.maximum(self.fin_step_max, rate.max(axis=0), out=self.fin_step_max)
         self.limit_hits += (np.abs(f) >= self.fin_limit_hit).sum(axis=0)
-        self.prev_fin = f[-1].copy()
-        if self.hashes is not None:
-            cols = np.ascontiguousarray(y.T, dtype="<f8")
-            for hsh, col in zip(self.hashes, cols):
-                hsh.update(col)
+        self.fin_all[0] = f[-1]
+        self.have_prev = True
+        if self.hash_buf is not None:
+            self.hash_buf[self.hash_fill:self.hash_fill + m] = y
+            self.hash_fill += m
+            if self.hash_fill + self.rows > self.hash_rows or self.start + m >= self.n:
+                self.flush_hashes()
         self.final_theta = y[-1].copy()
         self.start += m
         self.fill = 0
+
+    def flush_hashes(self) -> None:
+        """Feed the theta rows buffered for hashing to each case's BLAKE2b.
+
+        Returns
+        -------
+        None
+        """
+        if self.hash_buf is None or self.hashes is None or self.hash_fill == 0:
+            return
+        cols = np.ascontiguousarray(self.hash_buf[:self.hash_fill].T, dtype="<f8")
+        for hsh, col in zip(self.hashes, cols):
+            hsh.update(col)
+        self.hash_fill = 0
 
     def metrics(self) -> list[dict[str, Any]]:
         """The per-case metrics once every row is flushed.
@@ -615,6 +640,7 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
             gx += g_m @ w_rows
             omega_rec[i_period:i] = w_rows[1:]
         chunks.flush()
+        chunks.flush_hashes()
         metrics = chunks.metrics()
         vib = batch_vibration(t_phys, omega_rec, scenario)
         for m, v in zip(metrics, vib):
@@ -659,9 +685,11 @@ def _gyro_period(ad: np.ndarray, bd: np.ndarray, n: int) -> tuple[np.ndarray, np
 
 #: Physics steps held per case before the step metrics are reduced (0.8 MB per 1,000 cases: in cache).
 _CHUNK_ROWS = 100
+#: Physics steps of theta buffered per case between digest updates (8 MB per 1,000 cases).
+_HASH_ROWS = 1000
 
 
-def batch_vibration(t: np.ndarray, omega: np.ndarray, scenario: StepScenario, chunk: int = 256) -> list[float]:
+def batch_vibration(t: np.ndarray, omega: np.ndarray, scenario: StepScenario, chunk: int = 32) -> list[float]:
     """:func:`hil.metrics.vibration_index` of every column of (n, B) pitch rates.
 
     Parameters
