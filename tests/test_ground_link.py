@@ -1125,7 +1125,7 @@ def test_sil_ground_station_against_flightsw_run(tmp_path, bus_config):
                                        "--mavlink", gs.url, "--set", "modes.auto_arm=false",
                                        "--set", "reference.schedule=[[0.0, 0.0]]",
                                        "--set", "clock.watchdog_s=0.2", "--duration", "60")
-        hb = gs.wait("HEARTBEAT", START_TIMEOUT_S, _past_boot)
+        hb = gs.wait("HEARTBEAT", 4 * START_TIMEOUT_S, _past_boot)
         assert hb is not None, err.read_text()
         assert (hb.type, hb.autopilot) == (mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_GENERIC)
         assert (hb._header.srcSystem, hb._header.srcComponent) == (1, 1)
@@ -1148,19 +1148,31 @@ def test_sil_ground_station_against_flightsw_run(tmp_path, bus_config):
         assert gs.wait("SYS_STATUS", 5, lambda m: m.onboard_control_sensors_health
                        & mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO) is not None
         # The T_r change is designed by the designer process, which may still be starting:
-        # arming is "temporarily rejected" until the new controller is in, so try again.
+        # arming is "temporarily rejected" until the new controller is in, so try again. A
+        # host stall of the simulator process (gyro-triggered clock, 0.2 s watchdog) can also
+        # leave the gyro not good for a moment: "denied, no good gyro" (seen once under
+        # stress-ng on both cores), tried again too; the software is right to deny it then.
         deadline = time.monotonic() + 60.0
         while True:
             gs.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
-            result = gs.wait("COMMAND_ACK").result
-            if result != mavlink.MAV_RESULT_TEMPORARILY_REJECTED or time.monotonic() > deadline:
+            ack = gs.wait("COMMAND_ACK")
+            result = ack.result
+            retry = result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED or (
+                result == mavlink.MAV_RESULT_DENIED and ack.result_param2 == gv.DENY_NO_GYRO)
+            if not retry or time.monotonic() > deadline:
                 break
             time.sleep(0.2)
-        assert result == mavlink.MAV_RESULT_ACCEPTED
+        assert result == mavlink.MAV_RESULT_ACCEPTED, (result, ack.result_param2)
         assert gs.wait("HEARTBEAT", 3, lambda m: m.custom_mode == Mode.ACTIVE) is not None
         gs.mav.param_set_send(1, 1, b"PITCH_REF_RAD", 0.05, mavlink.MAV_PARAM_TYPE_REAL32)
         assert gs.param("PITCH_REF_RAD").param_value == pytest.approx(0.05)
-        msgs = gs.collect(4.0)
+        # 4 s of control: counted in ATTITUDE messages (10 Hz of the executive's cycles, which
+        # the plant's gyro samples trigger), not in wall seconds: a starved plant process
+        # slows the flight down, not the response (seen under stress-ng on both cores).
+        msgs = []
+        end = time.monotonic() + 60.0
+        while sum(m.get_type() == "ATTITUDE" for m in msgs) < 40 and time.monotonic() < end:
+            msgs += gs.poll(0.1)
     finally:
         if proc is not None:
             result = _stop(proc, err, summary)
@@ -1168,7 +1180,7 @@ def test_sil_ground_station_against_flightsw_run(tmp_path, bus_config):
         out, plant_err = plant.communicate(timeout=15)
         gs.close()
     attitude = [m for m in msgs if m.get_type() == "ATTITUDE"]
-    assert len(attitude) > 10  # 10 Hz for 4 s
+    assert len(attitude) >= 40  # 10 Hz for 4 s of control
     # The vehicle tracks the new reference (T_r = 1.5 s: settled within the 4 s).
     assert attitude[0].pitch < 0.02  # the schedule held 0 rad until the set
     assert attitude[-1].pitch == pytest.approx(0.05, abs=0.006)
