@@ -283,6 +283,9 @@ class GroundLink:
         inline, a `flightsw.ground.process.RemoteVehicle` in its own process.
     clock_ns : callable, default time.monotonic_ns
         Monotonic time in ns (telemetry time stamps, the receive budget, floods).
+    log_frames_per_tick : int, default 0
+        At most this many LOG_DATA frames a call (inline, in the flight process, so a
+        download cannot take the telemetry group's time budget); 0: the byte budget alone.
 
     Raises
     ------
@@ -300,7 +303,7 @@ class GroundLink:
     """
 
     def __init__(self, settings: GroundSettings, vehicle: Vehicle, *,
-                 clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
+                 clock_ns: Callable[[], int] = time.monotonic_ns, log_frames_per_tick: int = 0) -> None:
         self.settings = settings
         self.rate_hz = settings.rate_hz
         self.stream_hz = settings.stream_hz
@@ -391,9 +394,7 @@ class GroundLink:
             mavlink.MAV_CMD_DO_SET_STANDARD_MODE: self._on_set_standard_mode,
         }
         self._slots, self._serve = self._build_schedule()
-        # Inline (in the flight process) a tick may carry only this many LOG_DATA frames, so the
-        # download cannot take the telemetry group's time budget; 0: the byte budget alone.
-        self.log_frames_per_tick = 0
+        self.log_frames_per_tick = log_frames_per_tick
         self._log_per_tick = self._log_budget_bytes_s() / self.rate_hz
         self._current_mode_sent = -1
         self.reader = FrameReader(self._handlers, self.transport.datagram, self.signing)

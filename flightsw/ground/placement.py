@@ -95,9 +95,7 @@ def start_inline(settings: GroundSettings, access: VehicleAccess) -> GroundTask:
     """
     from flightsw.ground.link import GroundLink  # pymavlink in this process only here
     from flightsw.ground.vehicle import LocalVehicle
-    link = GroundLink(settings, LocalVehicle(access))
-    link.log_frames_per_tick = INLINE_LOG_FRAMES_PER_TICK
-    return link
+    return GroundLink(settings, LocalVehicle(access), log_frames_per_tick=INLINE_LOG_FRAMES_PER_TICK)
 
 
 #: Placement name -> what starts it; ``[mavlink].process`` is one of the names.
