@@ -320,14 +320,18 @@ def test_killing_the_simulator(bus_config, tmp_path):
         sims.append(subprocess.Popen(sim_command(sc, bus, paths, str(REPO / "configs/airframe.toml")),
                                      cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True))
         _wait_for(lambda: active_since(0), 30.0, "the flight software to go active")
-        time.sleep(0.3)
-        sims[0].kill()
-        t_kill = time.monotonic_ns()
-        sims[0].wait()
-        time.sleep(1.0)
-        t_restart = time.monotonic_ns()
-        sims.append(subprocess.Popen(sim_command(sc, bus, paths, str(REPO / "configs/airframe.toml")),
-                                     cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True))
+        # The period through the outage is judged against the machine's own floor, measured
+        # on every CPU over the same window: the kill, the outage and the restart.
+        with MachineFloor(2.5) as floor:
+            time.sleep(0.5)  # the floor's loops are running
+            sims[0].kill()
+            t_kill = time.monotonic_ns()
+            sims[0].wait()
+            time.sleep(1.0)
+            t_restart = time.monotonic_ns()
+            sims.append(subprocess.Popen(sim_command(sc, bus, paths, str(REPO / "configs/airframe.toml")),
+                                         cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                         text=True))
         _wait_for(lambda: active_since(t_restart), 30.0, "the flight software to go active again")
     finally:
         for proc in sims:
@@ -348,11 +352,20 @@ def test_killing_the_simulator(bus_config, tmp_path):
     assert np.all(mode[outage] == Mode.FAILSAFE)
     for i in range(1, 5):
         assert np.all(cols[f"fin{i}_rad"][outage] == 0.0)  # neutral fins
-    # and it kept its 10 ms period throughout, on the wall clock
-    intervals_ms = np.diff(rel[outage]) / 1e6
-    assert intervals_ms.size > 30  # ~100 in the 1 s outage
-    assert np.median(intervals_ms) == pytest.approx(10.0, abs=0.05)
-    assert np.percentile(np.abs(intervals_ms - 10.0), 95) < 2.0  # 95: a shared VM stalls now and then
+    # and it kept its 10 ms period throughout: the release schedule unbroken (exact; the
+    # wall clock's period error is release minus schedule) ...
+    period_ns = 10_000_000  # configs/flight.toml [timing].period_s
+    index = cols["cycle"][outage]
+    late_ns = cols["period_error_ns"][outage]
+    assert index.size > 30  # ~100 in the 1 s outage
+    np.testing.assert_array_equal(np.diff(rel[outage] - late_ns), np.diff(index) * period_ns)
+    # ... no release skipped but for a stall of the host, and releases late by no more than
+    # 2 ms beyond the worst the floor saw in the same window (a stall of the shared VM
+    # makes both late: 7 ms has been seen).
+    base = floor.result
+    facts = {"late_ms": np.round(late_ns / 1e6, 3).tolist(), "floor": base}
+    assert int(np.sum(np.diff(index) - 1)) <= base["stalls"], facts
+    assert np.percentile(late_ns, 95) / 1e6 < 2.0 + base["max_us"] / 1e3, facts
     assert np.any((mode == Mode.ACTIVE) & (rel > t_restart))
 
 
