@@ -464,6 +464,35 @@ def test_parameter_protocol_and_commands(link):
     assert [m.ts1 for m in ts] == [123456] and ts[0].tc1 > 0
 
 
+def test_parameter_list_unasked_at_start_and_for_a_new_ground_station(tmp_path):
+    """Sent once when the link starts and on a ground station's first HEARTBEAT (and its first
+    after a silence): a client has the list before its own fetch asks (README, MAVProxy)."""
+    gs = GroundStation()
+    cfg, fs = _in_process(tmp_path, gs.url, f"unasked-{os.getpid()}")
+
+    def listed(out) -> list[int]:
+        return sorted(m.param_index for m in out if m.get_type() == "PARAM_VALUE")
+
+    def heartbeat(mav_type: int) -> None:
+        gs.mav.heartbeat_send(mav_type, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+    try:
+        everything = list(range(len(SPECS)))
+        assert listed(_run_ticks(fs, gs, 10)) == everything   # at start, unasked
+        assert listed(_run_ticks(fs, gs, 10)) == []           # once
+        heartbeat(mavlink.MAV_TYPE_GCS)
+        assert listed(_run_ticks(fs, gs, 10)) == everything   # a new station's first HEARTBEAT
+        heartbeat(mavlink.MAV_TYPE_GCS)
+        heartbeat(mavlink.MAV_TYPE_FIXED_WING)                # not a ground station
+        assert listed(_run_ticks(fs, gs, 10)) == []
+        time.sleep(gl.GROUND_SILENCE_NS / 1e9 + 0.1)          # a stall only lengthens the silence
+        heartbeat(mavlink.MAV_TYPE_GCS)
+        assert listed(_run_ticks(fs, gs, 10)) == everything   # back after a silence
+    finally:
+        fs.close()
+        gs.close()
+
+
 def test_controller_change_waits_for_the_safe_point(link):
     fs, gs, gyro = link
     fs.loop.pending_arm = True

@@ -4,7 +4,8 @@ MAVProxy 1.8.75 (``pip install --no-deps mavproxy==1.8.75 pynmeagps defusedxml``
 tools/bootstrap.sh) connects to the flight software's ground link (its own
 process, wall clock, a virtual CAN bus: no gyro, so the vehicle stays in
 STANDBY) and is asked what a user asks: the parameter list on connect (timed
-from first contact to the full list, from MAVProxy's own telemetry log),
+from first contact to the full list, from MAVProxy's own telemetry log:
+the list the link sends once at start),
 ``param show DMPFC_H``, ``param set DMPFC_H 7`` (the flight software's answer),
 the mode name and the arm state. Once with each ``[mavlink].param_encoding``:
 MAVProxy decodes INT32 parameters byte-wise only for a PX4 autopilot, so it
@@ -147,6 +148,18 @@ def _param_shown(mp: MavProxy) -> float:
     return float(mp.expect(r"DMPFC_H\s+(\S+)$").group(1))
 
 
+def _heartbeat_after_boot(mp: MavProxy) -> re.Match:
+    """The last HEARTBEAT MAVProxy holds, once the vehicle has left BOOT (the list now comes so
+    soon after contact that the first ``status`` may still see BOOT)."""
+    end = time.monotonic() + LINE_TIMEOUT_S
+    while True:
+        mp.send("status HEARTBEAT")
+        found = mp.expect(r"HEARTBEAT \{.*base_mode : (\d+), custom_mode : (\d+)")
+        if int(found.group(2)) != Mode.BOOT or time.monotonic() > end:
+            return found
+        time.sleep(0.2)
+
+
 def _session(tmp_path: Path, encoding: str, mode_map: bool) -> dict:
     """MAVProxy against ``flightsw run`` with ``encoding``: what it showed and when."""
     home = tmp_path / "home"
@@ -176,8 +189,7 @@ def _session(tmp_path: Path, encoding: str, mode_map: bool) -> dict:
         end = time.monotonic() + LINE_TIMEOUT_S
         while (after := _param_shown(mp)) == shown and time.monotonic() < end:
             time.sleep(0.2)
-        mp.send("status HEARTBEAT")
-        heartbeat = mp.expect(r"HEARTBEAT \{.*base_mode : (\d+), custom_mode : (\d+)")
+        heartbeat = _heartbeat_after_boot(mp)
         mp.send("arm throttle")
         arm_ack = mp.expect(r"COMPONENT_ARM_DISARM: (\w+)").group(1)
         mp.send("status HEARTBEAT")
@@ -204,20 +216,18 @@ def _session(tmp_path: Path, encoding: str, mode_map: bool) -> dict:
 
 def _check_fetch_time(timing: FetchTiming, label: str) -> None:
     assert timing.contact_s is not None and timing.full_s is not None
-    assert timing.request_s is not None
-    waited_s = timing.request_s - timing.contact_s  # MAVProxy's 1 Hz FTP retry or fetch check: its phase
-    ours_s = timing.full_s - timing.request_s       # NAK and the list its FTP request starts
     total_s = timing.full_s - timing.contact_s
+    asked = "" if timing.request_s is None else \
+        f"its first request, {timing.request}, {1e3 * (timing.request_s - timing.contact_s):.0f} ms after contact; "
     print(f"\nMAVProxy param fetch ({label}): first contact -> full list {1e3 * total_s:.0f} ms "
-          f"(its first request, {timing.request}, after {1e3 * waited_s:.0f} ms; request -> full "
-          f"list {1e3 * ours_s:.0f} ms; PARAM_REQUEST_LIST sent {timing.param_requests}x; "
+          f"({asked}PARAM_REQUEST_LIST sent {timing.param_requests}x; "
           f"longest heartbeat gap {timing.heartbeat_gap_s:.2f} s)", file=sys.stderr)
-    # The list follows MAVProxy's first request without waiting for its next 1 Hz
-    # check after the NAK, nor for its FTP timeout (11 s). A stall stretches the
-    # heartbeat gap measured in the same run as well.
+    # MAVProxy listens before the vehicle starts, so the list the link sends once at
+    # start reaches it with the first contact, before its own 1 Hz fetch asks (which
+    # came 0.3-1.0 s after contact). A stall stretches the heartbeat gap measured in
+    # the same run as well.
     allowance_s = max(1.0, timing.heartbeat_gap_s)
-    assert ours_s < 0.9 * allowance_s
-    assert total_s < 2.0 * allowance_s
+    assert total_s < 0.5 * allowance_s
 
 
 def test_mavproxy_bytewise(tmp_path):

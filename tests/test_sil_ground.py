@@ -104,7 +104,8 @@ def test_ground_station_outside_the_namespace_watches_and_sets_the_reference(tmp
                 if msg.get_srcSystem() != 1:
                     continue
                 seen[msg.get_type()] += 1
-                if msg.get_type() == "PARAM_VALUE" and msg.param_id == "PITCH_REF_RAD":
+                # The echo of our set (the list the link sends once at start comes before it).
+                if msg.get_type() == "PARAM_VALUE" and msg.param_id == "PITCH_REF_RAD" and set_sent:
                     echoed = msg.param_value
                 if (echoed is None and seen["ATTITUDE"] >= ATTITUDES_BEFORE_SET
                         and seen["ATTITUDE"] % 5 == 0 and set_sent < 10):  # resent until echoed

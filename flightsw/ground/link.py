@@ -13,7 +13,8 @@ bounded slice of work and never waits; it either
 - serves the port: reads up to ``RX_MAX_READS`` datagrams / reads, stopping
   once ``RX_BUDGET_NS`` is spent (the rest waits in the kernel buffer), acts
   on what it understood, streams up to ``PARAMS_PER_TICK`` values of a
-  parameter list and one STATUSTEXT chunk; answers go out with the next
+  parameter list (``PARAMS_PER_DATAGRAM_TICK`` over UDP) and one STATUSTEXT
+  chunk; answers go out with the next
   telemetry write.
 
 A HEARTBEAT also goes out at once on a change of mode or arming.
@@ -95,6 +96,9 @@ answered with COMMAND_ACK ACCEPTED, DENIED or TEMPORARILY_REJECTED (reason in
 ``result_param2``, see ``flightsw.ground.vehicle.DENY_*``, and in a STATUSTEXT), anything else
 UNSUPPORTED; COMMAND_INT is handled as COMMAND_LONG. Identity, intervals,
 missions (empty), FTP (NAKed), PING and modes: see the services section.
+The parameter list also goes out unasked, once when the link starts and on a
+ground station's first HEARTBEAT (again after ``GROUND_SILENCE_NS`` without
+one), so a client has it before its own fetch asks.
 LOG_REQUEST_LIST / LOG_REQUEST_DATA / LOG_REQUEST_END / LOG_ERASE serve the
 flight logs of the settings' log directory (:mod:`flightsw.ground.log_download`,
 :mod:`flightsw.ground.logs`). Every tick grants the download a byte budget:
@@ -171,9 +175,11 @@ RX_MAX_READS = 8              # inline: datagrams (UDP) or reads (serial) per ca
 DRAIN_SLICE_NS = 2_000_000    # ground-link process: reading before telemetry gets a turn
 DRAIN_MAX_READS = 100_000     # (the slice ends it first: ~5 us a garbage datagram)
 FLOOD_WINDOW_NS = 1_000_000_000
-PARAMS_PER_TICK = 2           # PARAM_VALUE of a list being streamed
+PARAMS_PER_TICK = 2           # PARAM_VALUE of a list being streamed on a serial radio
+PARAMS_PER_DATAGRAM_TICK = 16 # ... and over UDP, where 8 values are 300 B of a datagram: the list in one tick
 FLUSH_PACKETS = 4             # answers queued that are written without waiting for telemetry
 STATUSTEXT_CHUNK = 50         # STATUSTEXT.text bytes
+GROUND_SILENCE_NS = 5_000_000_000  # a GCS HEARTBEAT after this long (or the first) is a new contact
 UDP_LOG_PACKETS = 11          # LOG_DATA per datagram: with telemetry, within a 1500-byte MTU
 
 _SYSTEM_STATUS: dict[int, int] = {Mode.BOOT: mavlink.MAV_STATE_BOOT, Mode.STANDBY: mavlink.MAV_STATE_STANDBY,
@@ -329,7 +335,12 @@ class GroundLink:
         self.handler_errors = 0
         self._tell_once = Throttle()  # a failing handler is logged once, then only counted
         self._tick = 0
-        self._param_cursor = -1
+        # The list goes out unasked when the link starts and on a ground station's first HEARTBEAT (or
+        # its first after GROUND_SILENCE_NS): one listening before the vehicle starts (MAVProxy started
+        # first) has it from first contact, and one that connects later before its own 1 Hz fetch asks
+        # (MAVProxy's HEARTBEAT comes some 0.1 s before its request, on timers of the same phase).
+        self._param_cursor = 0
+        self._heard_ns: int | None = None
         self._int_to_wire = int_encoder(settings.param_encoding)
         self.capabilities = capabilities(settings.param_encoding)
         self._events: deque[tuple[int, str]] = deque(maxlen=64)  # the link's own texts
@@ -346,6 +357,7 @@ class GroundLink:
         self._log_credit = 0.0     # bytes the log download may still send
         self._handlers = {
             mavlink.MAVLINK_MSG_ID_TIMESYNC: self._on_timesync,
+            mavlink.MAVLINK_MSG_ID_HEARTBEAT: self._on_heartbeat,
             mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: self._on_param_request_list,
             mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ: self._on_param_request_read,
             mavlink.MAVLINK_MSG_ID_PARAM_SET: self._on_param_set,
@@ -601,6 +613,15 @@ class GroundLink:
         return (msg.target_system in (0, SYSTEM_ID)
                 and msg.target_component in (0, COMPONENT_ID))
 
+    def _on_heartbeat(self, msg) -> None:
+        # A ground station's HEARTBEAT, first or after a silence: a new contact gets the parameter list.
+        if msg.type != mavlink.MAV_TYPE_GCS:
+            return
+        now_ns = self._clock_ns()
+        if (self._heard_ns is None or now_ns - self._heard_ns > GROUND_SILENCE_NS) and self._param_cursor < 0:
+            self._param_cursor = 0
+        self._heard_ns = now_ns
+
     def _on_timesync(self, msg) -> None:
         if msg.tc1 == 0:  # a request; tc1 != 0 is someone's answer
             self._write(self._pack(_TIMESYNC, self._clock_ns(), msg.ts1))
@@ -653,7 +674,7 @@ class GroundLink:
         n = len(SPECS)
         assert self._state is not None  # called only with a state (__call__)
         values = self._state.params
-        for _ in range(PARAMS_PER_TICK):
+        for _ in range(PARAMS_PER_DATAGRAM_TICK if self.transport.datagram else PARAMS_PER_TICK):
             self._send_param(self._param_cursor, values)
             self._param_cursor += 1
             if self._param_cursor >= n:
