@@ -22,6 +22,7 @@ import tracemalloc
 
 import numpy as np
 import pytest
+from host_floor import StallMeter
 
 from flightsw.timing import realtime
 from flightsw.timing.clocks import CycleInfo, TriggerClock, WallClock
@@ -164,17 +165,17 @@ def test_wall_clock_is_drift_free():
 def test_overrun_skips_release_points_without_catch_up_burst():
     """A catch-up scheduler would release the missed points microseconds apart."""
     records = []
-    long_index = 5
+    position = 5  # the 6th release overruns, whatever index a stall of the host gave it
 
     def control(info):
         records.append((info.index, info.release_ns, info.slips_before))
-        if info.index == long_index:
-            time.sleep(2.5 * PERIOD_S)  # runs past release points 6 and 7
+        if len(records) == position + 1:
+            time.sleep(2.5 * PERIOD_S)  # runs past the next two release points
 
     executive = Executive(WallClock(PERIOD_S), [RateGroup("control", 1, [control])])
     executive.run(should_stop=_stop_after(15))
     indices = [index for index, _, _ in records]
-    position = indices.index(long_index)
+    long_index = indices[position]
     after_index, _, after_slips = records[position + 1]
     assert after_index >= long_index + 3
     assert after_slips == after_index - long_index - 1
@@ -188,12 +189,17 @@ def test_overrun_skips_release_points_without_catch_up_burst():
 
 def test_wall_clock_stops_after_duration():
     executive = Executive(WallClock(PERIOD_S), [RateGroup("control", 1, [lambda info: None])])
-    started = time.monotonic()
-    cycles = executive.run(duration_s=0.3)
-    elapsed = time.monotonic() - started
+    with StallMeter() as meter:
+        started = time.monotonic()
+        cycles = executive.run(duration_s=0.3)
+        elapsed = time.monotonic() - started
     assert 0.29 < elapsed < 5.0  # the bug guarded against: never stopping
-    # 30 release points in 0.3 s: each run, or skipped by a stall of the host and counted.
-    assert cycles <= 31 and cycles + executive.cycle_slips >= 29
+    # 30 release points in 0.3 s: each run, or skipped by a stall of the host and counted;
+    # but for those a stall across the end swallowed (the run ends on its first release
+    # past the end, before it counts them), as many as the stall the meter saw lasted.
+    swallowed = math.ceil(meter.stalled_s(started) / PERIOD_S)
+    assert cycles <= 31 and cycles + executive.cycle_slips + swallowed >= 29, (cycles, executive.cycle_slips,
+                                                                              swallowed)
 
 
 # -- the machine's floor ----------------------------------------------------------
@@ -328,13 +334,18 @@ def test_request_stop_from_signal_handler():
     executive = Executive(WallClock(PERIOD_S), [RateGroup("control", 1, [control])])
     previous = signal.signal(signal.SIGALRM, lambda signum, frame: executive.request_stop())
     try:
-        executive.run(duration_s=10.0)
-        elapsed = (time.monotonic_ns() - first_ns[0]) / 1e9
+        with StallMeter() as meter:
+            executive.run(duration_s=10.0)
+            elapsed = (time.monotonic_ns() - first_ns[0]) / 1e9
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, previous)
     assert 0.1 < elapsed < 5.0  # stopped by the alarm, long before the 10 s
-    assert executive.cycles + executive.cycle_slips >= 14  # 15 release points before the alarm
+    # 15 release points before the alarm: run or counted, but for those a stall of the host
+    # across the alarm swallowed (the stop comes before the next release counts them).
+    swallowed = math.ceil(meter.stalled_s(first_ns[0] / 1e9) / PERIOD_S)
+    assert executive.cycles + executive.cycle_slips + swallowed >= 14, (executive.cycles, executive.cycle_slips,
+                                                                         swallowed)
 
 
 def test_stop_request_ends_a_long_trigger_wait():
