@@ -14,6 +14,7 @@ import sys
 import time
 
 import pytest
+from host_floor import StallMeter, runqueue_wait_s
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
@@ -24,6 +25,7 @@ from test_ground_link import (  # noqa: E402
     GroundStation,
     GyroPlayer,
     _flightsw,
+    _ground_process,
     _in_process,
     _past_boot,
     _run_ticks,
@@ -223,28 +225,34 @@ def test_mavproxy_param_fetch_against_flightsw_run(tmp_path):
                                    "--duration", "30")
     try:
         assert gs.wait("HEARTBEAT", START_TIMEOUT_S, _past_boot) is not None, err.read_text()
+        answerer = _ground_process(proc)
         body = struct.pack("<HBBBBBBI", 1, 0, 4, 16, 0, 0, 0, 0) + b"@PARAM/param.pck"
-        t0 = time.monotonic()
-        gs.mav.file_transfer_protocol_send(0, 1, 1, list(body.ljust(251, b"\0")))
-        nak = gs.wait("FILE_TRANSFER_PROTOCOL", 3.0)
-        t_nak = time.monotonic()
-        assert nak is not None and nak.payload[3] == 129
-        gs.mav.param_request_list_send(1, 1)
-        names = set()
-        end = time.monotonic() + 10
-        while len(names) < len(PARAM_NAMES) and time.monotonic() < end:
-            for m in gs.poll(0.1):
-                if m.get_type() == "PARAM_VALUE":
-                    names.add(_text(m.param_id))
-        t_all = time.monotonic()
+        with StallMeter() as meter:
+            waited_s = runqueue_wait_s(answerer)
+            t0 = time.monotonic()
+            gs.mav.file_transfer_protocol_send(0, 1, 1, list(body.ljust(251, b"\0")))
+            nak = gs.wait("FILE_TRANSFER_PROTOCOL", 3.0)
+            t_nak = time.monotonic()
+            assert nak is not None and nak.payload[3] == 129
+            gs.mav.param_request_list_send(1, 1)
+            names = set()
+            end = time.monotonic() + 10
+            while len(names) < len(PARAM_NAMES) and time.monotonic() < end:
+                for m in gs.poll(0.1):
+                    if m.get_type() == "PARAM_VALUE":
+                        names.add(_text(m.param_id))
+            t_all = time.monotonic()
+            # What the host took meanwhile: this process's stalls, the answerer's wait for a CPU.
+            host_s = meter.stalled_s(t0, t_all) + runqueue_wait_s(answerer) - waited_s
         assert names == set(PARAM_NAMES)
         # A heartbeat period is the floor a stalled host would also stretch.
         hb0 = gs.wait("HEARTBEAT", 3.0)
         hb1 = gs.wait("HEARTBEAT", 3.0)
         period_s = hb1.rx_monotonic_s - hb0.rx_monotonic_s
         print(f"\nparam fetch: FTP NAK after {1e3 * (t_nak - t0):.1f} ms, full list "
-              f"{1e3 * (t_all - t0):.1f} ms; heartbeat period {period_s:.3f} s", file=sys.stderr)
-        assert t_all - t0 < max(1.0, 2 * period_s)
+              f"{1e3 * (t_all - t0):.1f} ms; heartbeat period {period_s:.3f} s; host took "
+              f"{1e3 * host_s:.1f} ms", file=sys.stderr)
+        assert t_all - t0 < max(1.0, 2 * period_s) + host_s
     finally:
         _stop(proc, err, summary)
         gs.close()
