@@ -108,9 +108,13 @@ def test_ready_watchdog_and_stopping(listener, tmp_path):
     try:
         ready = listener.wait_for("READY=1", BOOT_TIMEOUT_S)
         time.sleep(3.0)
+        # Six pings at least (~10 in the 3 s): counted, not timed, should the host stall meanwhile.
+        end = time.monotonic() + 30.0
+        while len(listener.pings()) < 6 and time.monotonic() < end:
+            time.sleep(0.05)
     finally:
         err = stop(proc)
-    time.sleep(0.2)  # the last datagrams
+    listener.wait_for("STOPPING=1", 10.0)  # the last datagram read, however late the reader thread runs
     assert proc.returncode == 0, err[-2000:]
     texts = [m for _, m in listener.messages]
     assert texts[0].startswith("READY=1\nSTATUS=mode ") and ", 100 Hz, clock wall" in texts[0], texts[:3]
@@ -134,7 +138,7 @@ def test_pings_stop_when_control_stalls(listener, tmp_path, cycle_s):
         time.sleep(2.0 + max(5 * WATCHDOG_S, 2.5 * cycle_s))  # a hung loop's notify group runs once a hang
     finally:
         err = stop(proc)
-    time.sleep(0.2)
+    listener.wait_for("STOPPING=1", 10.0)
     assert proc.returncode == 0, err[-2000:]
     found = re.search(r"control stall starts at monotonic [\d.]+ s, unix ([\d.]+) s", err)
     assert found, err[-2000:]
@@ -155,7 +159,7 @@ def test_abstract_socket_and_foreign_watchdog_pid(tmp_path):
     try:
         proc = start(lis, tmp_path, env_extra={"WATCHDOG_PID": "1"}, duration=2.0)
         _, err = proc.communicate(timeout=BOOT_TIMEOUT_S)
-        time.sleep(0.2)
+        lis.wait_for("STOPPING=1", 10.0)
     finally:
         lis.close()
     assert proc.returncode == 0, err[-2000:]
