@@ -745,7 +745,11 @@ def test_ground_link_over_a_pseudo_terminal(tmp_path):
         if slave >= 0:
             os.close(slave)
         os.close(master)  # the radio is unplugged: the FCC flies on
-    time.sleep(1.5)
+    # It tells the failure when its next write finds the pty gone (one link period): waited
+    # for, not slept on, so a stalled host does not stop it before it noticed.
+    end = time.monotonic() + 30.0
+    while "failed" not in err.read_text() and time.monotonic() < end and proc.poll() is None:
+        time.sleep(0.05)
     result = _stop(proc, err, summary)
     log = err.read_text()
     assert "failed" in log and re.search(r"'link_errors': [1-9]", log), log[-2000:]
@@ -871,28 +875,48 @@ def test_after_a_flood_the_station_is_answered_at_once_and_control_timing_is_unc
         good = mav.param_request_read_encode(1, 1, b"DMPFC_H", -1).pack(mav)
         answerer = _ground_process(proc)
         # The machine's own floor in each window: how much worse the host itself got.
-        with MachineFloor(1.5) as quiet_floor:
-            quiet_start = time.monotonic_ns()
-            heard += gs.collect(1.5)
-        with StallMeter() as meter, MachineFloor(10.0) as flood_floor:
-            for trial in range(20):  # the field report's 2.5 s, then 0.4 s: the buffer fills in 0.05 s
-                start = time.monotonic_ns()
-                sent, got = _field_report_flood(gs, 2.5 if trial == 0 else 0.4, rng, good)
-                floods.append((start, time.monotonic_ns(), sent))
-                heard += got
-                answers.append(_time_to_answer(gs, mav, trial % len(SPECS), heard, answerer))
-            late = _late(meter, answers, FLOOD_ANSWER_S)
+        # Telemetry's senders (the flight process's snapshot, the ground-link process's frames):
+        # how long they waited for a CPU is what the host took from the telemetry rate.
+        senders = (proc.pid, answerer)
+        with StallMeter() as meter:
+            with MachineFloor(1.5) as quiet_floor:
+                quiet_start = time.monotonic_ns()
+                quiet_marks = [runqueue_wait_s(pid) for pid in senders]
+                heard += gs.collect(1.5)
+            with MachineFloor(10.0) as flood_floor:
+                for trial in range(20):  # the field report's 2.5 s, then 0.4 s: the buffer fills in 0.05 s
+                    start = time.monotonic_ns()
+                    waited = [runqueue_wait_s(pid) for pid in senders]
+                    if trial == 0:
+                        quiet_waited = sum(runqueue_wait_s(pid) - w for pid, w in zip(senders, quiet_marks))
+                    sent, got = _field_report_flood(gs, 2.5 if trial == 0 else 0.4, rng, good)
+                    floods.append((start, time.monotonic_ns(), sent,
+                                   sum(runqueue_wait_s(pid) - w for pid, w in zip(senders, waited))))
+                    heard += got
+                    answers.append(_time_to_answer(gs, mav, trial % len(SPECS), heard, answerer))
+                late = _late(meter, answers, FLOOD_ANSWER_S)
         _wait_flood_over(gs, heard)
     finally:
         result = _stop(proc, err, summary)
     # Telemetry kept flowing through the field report's flood: at least half the quiet rate.
+    # Counted in the seconds the host left the station (this process: the meter) and the
+    # senders (their wait for a CPU): a stall of either moves arrivals, not the rate sent.
     first = floods[0]
 
-    def attitudes(start_s: float, end_s: float) -> int:
-        return sum(m.get_type() == "ATTITUDE" and start_s < m.rx_monotonic_s < end_s for m in heard)
-    quiet_rate = attitudes(quiet_start / 1e9, first[0] / 1e9) / ((first[0] - quiet_start) / 1e9)
-    flood_rate = attitudes(first[0] / 1e9, first[1] / 1e9) / ((first[1] - first[0]) / 1e9)
-    assert quiet_rate > 5 and flood_rate > 0.5 * quiet_rate, (quiet_rate, flood_rate)
+    def attitudes(start_ns: int, end_ns: int) -> int:
+        return sum(m.get_type() == "ATTITUDE" and start_ns / 1e9 < m.rx_monotonic_s < end_ns / 1e9 for m in heard)
+
+    def window_s(start_ns: int, end_ns: int, waited_s: float) -> tuple[float, float]:
+        """The window's seconds, and those the host did not take."""
+        total_s = (end_ns - start_ns) / 1e9
+        return total_s, max(0.0, total_s - meter.stalled_s(start_ns / 1e9, end_ns / 1e9) - waited_s)
+
+    quiet_n, flood_n = attitudes(quiet_start, first[0]), attitudes(first[0], first[1])
+    quiet_s, quiet_usable_s = window_s(quiet_start, first[0], quiet_waited)
+    flood_s, flood_usable_s = window_s(first[0], first[1], first[3])
+    quiet_rate = quiet_n / quiet_s  # the lower estimate: the flood is judged against no more
+    facts = (quiet_n, quiet_s, quiet_usable_s, flood_n, flood_s, flood_usable_s)
+    assert quiet_n > 5 * quiet_usable_s and flood_n > 0.5 * quiet_rate * flood_usable_s, facts
     waits = sorted(got - asked for asked, got, _ in answers)
     print(f"answer after the flood: median {waits[10] * 1e3:.1f} ms, worst {waits[-1] * 1e3:.1f} ms; "
           f"{sum(f[2] for f in floods)} datagrams sent")
@@ -910,7 +934,7 @@ def test_after_a_flood_the_station_is_answered_at_once_and_control_timing_is_unc
     _, cols = read_flight_log(flight_log)
     release, perr = cols["release_ns"], cols["period_error_ns"] / 1e3
     quiet = perr[(release > quiet_start) & (release < floods[0][0])]
-    flooded = np.concatenate([perr[(release > a) & (release < b)] for a, b, _ in floods])
+    flooded = np.concatenate([perr[(release > a) & (release < b)] for a, b, *_ in floods])
     assert len(quiet) > 50 and len(flooded) > 500  # of ~150 and ~1,000 cycles
     p99_quiet, p99_flood = np.percentile(quiet, 99), np.percentile(flooded, 99)
     host_worse_us = max(0.0, flood_floor.result["p99_us"] - quiet_floor.result["p99_us"])
@@ -924,23 +948,26 @@ def test_after_a_flood_the_station_is_answered_at_once_and_control_timing_is_unc
     assert p99_flood < p99_quiet + margin_us + host_worse_us
 
 
+#: Floods until SIGTERM (or ``seconds``, a cap) and prints the datagrams sent and the seconds it flooded.
 _FLOODER = textwrap.dedent("""
-    import random, socket, sys, time
+    import random, signal, socket, sys, time
     port, rate, seconds = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3])
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
     rng = random.Random(5)
     pool = [rng.randbytes(rng.randint(1, 600)) for _ in range(512)]
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     burst = max(1, rate // 1000)  # a burst a millisecond: no burst overfills a socket buffer
     start = time.monotonic()
     sent = 0
-    while time.monotonic() - start < seconds:
+    while not stop and time.monotonic() - start < seconds:
         wait = start + sent / rate - time.monotonic()
         if wait > 0:
             time.sleep(wait)
         for k in range(burst):
             sock.sendto(pool[(sent + k) % 512], ("127.0.0.1", port))
         sent += burst
-    print(sent)
+    print(sent, time.monotonic() - start)
 """)
 
 
@@ -948,7 +975,8 @@ def test_a_flood_from_another_address_never_delays_the_station(tmp_path):
     gs = GroundStation()
     proc, err, summary = _flightsw(tmp_path, *_virtual_bus_args(f"flood2{os.getpid()}"),
                                    "--mavlink", gs.url, "--duration", "60")
-    rate, seconds = 20_000, 4.0  # five times the field report's flood
+    rate = 20_000  # five times the field report's flood
+    wanted = 30    # requests during the flood (~3 s of it on a quiet machine), counted, not timed
     answers = []
     heard: list = []
     try:
@@ -956,17 +984,22 @@ def test_a_flood_from_another_address_never_delays_the_station(tmp_path):
         mav = gs.codec()
         answerer = _ground_process(proc)
         cpu_before = cpu_time_s(answerer)
-        flooder = subprocess.Popen([sys.executable, "-c", _FLOODER, str(gs.peer[1]), str(rate),
-                                    str(seconds)], stdout=subprocess.PIPE, text=True)
+        # It floods until told to stop (60 s at most): as long as the requests take, however
+        # slowly a loaded host lets them come.
+        flooder = subprocess.Popen([sys.executable, "-c", _FLOODER, str(gs.peer[1]), str(rate), "60"],
+                                   stdout=subprocess.PIPE, text=True)
         with StallMeter() as meter:
             time.sleep(0.3)
             k = 0
-            while flooder.poll() is None and k < 60:
+            while flooder.poll() is None and k < wanted:
                 answers.append(_time_to_answer(gs, mav, k % len(SPECS), heard, answerer))
                 k += 1
                 heard += gs.poll(0.1)
             late = _late(meter, answers, FLOOD_ANSWER_S)
-        sent = int(flooder.communicate(timeout=30)[0])
+        flooding = flooder.poll() is None  # still flooding after the last request
+        flooder.terminate()
+        sent_text, seconds_text = flooder.communicate(timeout=30)[0].split()
+        sent, seconds = int(sent_text), float(seconds_text)
         _wait_flood_over(gs, heard)
         cpu_s = cpu_time_s(answerer) - cpu_before
     finally:
@@ -978,7 +1011,7 @@ def test_a_flood_from_another_address_never_delays_the_station(tmp_path):
           f"median {waits[len(waits) // 2] * 1e3:.1f} ms, worst {waits[-1] * 1e3:.1f} ms; "
           f"{rejected / seconds:,.0f} garbage datagrams rejected per second "
           f"({g['rx_flood_dropped']} of them unread), {rejected / max(cpu_s, 1e-3):,.0f} per CPU second")
-    assert len(answers) >= 20 and not late, late
+    assert len(answers) == wanted and flooding and not late, (len(answers), flooding, late)
     # Flooded: the stranger's datagrams were dropped unread (the drain rate itself
     # is a figure of tools/bench_ground_link.py, not of a test).
     assert g["rx_floods"] >= 1 and g["rx_flood_dropped"] > sent // 2
@@ -1169,10 +1202,17 @@ def test_sil_ground_station_against_flightsw_run(tmp_path, bus_config):
         # 4 s of control: counted in ATTITUDE messages (10 Hz of the executive's cycles, which
         # the plant's gyro samples trigger), not in wall seconds: a starved plant process
         # slows the flight down, not the response (seen under stress-ng on both cores).
+        # What the host takes meanwhile (this process's stalls stamp arrivals late; the flight
+        # and ground-link processes' waits for a CPU age the telemetry) widens the age below.
+        senders = (proc.pid, _ground_process(proc))
+        marks = [runqueue_wait_s(pid) for pid in senders]
         msgs = []
-        end = time.monotonic() + 60.0
-        while sum(m.get_type() == "ATTITUDE" for m in msgs) < 40 and time.monotonic() < end:
-            msgs += gs.poll(0.1)
+        with StallMeter() as meter:
+            start = time.monotonic()
+            end = start + 60.0
+            while sum(m.get_type() == "ATTITUDE" for m in msgs) < 40 and time.monotonic() < end:
+                msgs += gs.poll(0.1)
+            host_s = meter.stalled_s(start) + sum(runqueue_wait_s(pid) - w for pid, w in zip(senders, marks))
     finally:
         if proc is not None:
             result = _stop(proc, err, summary)
@@ -1193,7 +1233,7 @@ def test_sil_ground_station_against_flightsw_run(tmp_path, bus_config):
     # is what the plant flew at some time up to age_s before it arrived (telemetry age,
     # and the host's stalls, are not the error measured).
     trace = np.array(json.loads(out.strip().splitlines()[-1])["trace"])
-    age_s = 0.5
+    age_s = 0.5 + host_s
     error = []
     for m in attitude:
         ends = np.interp([m.rx_monotonic_s - age_s, m.rx_monotonic_s], trace[:, 0], trace[:, 1])
@@ -1202,7 +1242,7 @@ def test_sil_ground_station_against_flightsw_run(tmp_path, bus_config):
         error.append(max(0.0, flown.min() - m.pitch, m.pitch - flown.max()))
     error = np.array(error)
     print(f"SIL: pitch {attitude[0].pitch:.4f} -> {attitude[-1].pitch:.4f} rad (ref 0.05), "
-          f"|ATTITUDE - plant| max {error.max():.5f} rad over {len(attitude)} messages")
+          f"|ATTITUDE - plant| max {error.max():.5f} rad over {len(attitude)} messages (age {age_s:.3f} s)")
     assert error.max() < 0.003, error.max()  # the integrated gyro against the truth
     aos = [m for m in msgs if m.get_type() == "ACTUATOR_OUTPUT_STATUS"]
     assert sum(a.active == 0xFF for a in aos[-10:]) >= 5  # measured fins (FIN_POS) too
