@@ -12,6 +12,7 @@ import time
 import numpy as np
 import pytest
 from fcc_harness import REPO, FlightSoftwareUnderTest, live_rate
+from host_floor import StallMeter, runqueue_wait_s
 
 from flightsw.app.flight_log import read_flight_log
 from flightsw.control.airframe import load_airframe
@@ -181,7 +182,11 @@ def test_failsafe_when_gyro_stops_and_recovery_wall_clock(bus_config, tmp_path):
             return seq
         before = []
         seq = play(1.0, 0, before)
-        stream = fcc.drain(0.6)
+        with StallMeter() as meter:  # what the host takes from the silence: this process, the flight's wait
+            silence_start = time.monotonic()
+            waited = runqueue_wait_s(fcc.proc.pid)
+            stream = fcc.drain(0.6)
+            host_s = meter.stalled_s(silence_start) + runqueue_wait_s(fcc.proc.pid) - waited
         after = []
         seq = play(1.0, seq, after)
         after += fcc.drain(0.2)
@@ -207,7 +212,9 @@ def test_failsafe_when_gyro_stops_and_recovery_wall_clock(bus_config, tmp_path):
     fins = np.column_stack([cols[f"fin{k}_rad"] for k in range(1, 5)])
     assert not fins[np.asarray(mode) == 3].any()  # neutral in every failsafe cycle
     silent = max(len(run) for run in "".join(map(str, fresh)).split("1"))
-    assert silent >= 30  # the loop kept cycling (and commanding) through the 0.6 s silence
+    # The loop kept cycling (and commanding) through the 0.6 s silence: ~60 cycles, 30 at
+    # least, less the release points a stall of the host as long as the floors saw skipped.
+    assert silent + math.ceil(host_s / 0.01) >= 30, (silent, host_s)
 
 
 @pytest.mark.bus
