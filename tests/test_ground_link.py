@@ -838,8 +838,9 @@ def test_serial_noise_then_a_packet_is_answered_within_a_link_period(tmp_path):
         answerer = _ground_process(proc)
         with StallMeter() as meter:
             for trial in range(10):
-                end = time.monotonic() + 0.3
-                while time.monotonic() < end:  # noise at about a 57,600-baud radio's rate
+                # 0.3 s of noise at about a 57,600-baud radio's rate, counted in writes (what a
+                # wall window holds shrinks when the host is slow to run this loop)
+                for _ in range(15):
                     os.write(master, rng.randbytes(115))
                     gs.poll(0.02)
                 # The noise ends in a header that promises 255 more bytes: a reader that
@@ -855,6 +856,7 @@ def test_serial_noise_then_a_packet_is_answered_within_a_link_period(tmp_path):
     print(f"serial: answered {waits[5] * 1e3:.1f} ms (median), {waits[-1] * 1e3:.1f} ms (worst) "
           f"after the noise")
     assert not late, f"later than one link period ({link_period_s} s) after the noise: {late}"
+    print(f"serial: {result['ground_link']['rx_bad']} bad packets counted in the noise")
     assert result["ground_link"]["rx_bad"] > 100
 
 
