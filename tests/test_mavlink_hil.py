@@ -158,7 +158,13 @@ def test_realtime_hil_run_over_mavlink_streams_from_the_start(tmp_path):
     assert sim["sim_time_s"] == pytest.approx(3.0, abs=0.02)
     # Most samples answered (a stalled shared host may miss a few; none answered = deadlock).
     assert sim["answered"] >= 0.5 * sim["samples_sent"] > 0
-    assert summary["results"]["final_mode"] == "ACTIVE"
+    # ACTIVE at the end, unless the host held the simulator up long enough for the flight
+    # software's gyro watchdog to fail safe (5 missed cycles: 50 ms and more) and there was not
+    # time left to re-activate: the simulator measures that stall itself, as its own late deadline.
+    r = summary["results"]
+    sim_stalled = sim["max_deadline_late_us"] >= 50_000
+    assert r["final_mode"] == "ACTIVE" or (sim_stalled and r["failsafe_entries"] >= 1), (
+        r["final_mode"], r["failsafe_entries"], sim["max_deadline_late_us"])
     # The flight software's flight time is aligned on the simulator's: the step at 1 s shows
     # in the flight log's reference at the same sample as in the schedule.
     _, cols = read_flight_log(out / "flight.log")
