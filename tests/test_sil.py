@@ -251,7 +251,9 @@ def test_realtime_30_s(bus_config, tmp_path):
     base = floor.result
     r = s["results"]
     assert r["sim_time_s"] == pytest.approx(30.0)
-    assert r["real_time_factor"] == pytest.approx(1.0, abs=0.01)
+    # The simulator keeps absolute deadlines, so a stall of the host costs it no time but at
+    # the very end (its last deadline late): 1 %, plus the worst stall the floor saw over 30 s.
+    assert r["real_time_factor"] == pytest.approx(1.0, abs=0.01 + base["max_us"] / 1e6 / 30.0), base
     facts = {k: r[k] for k in ("missed_cycles", "cycle_slips", "fcc_cycle_slips", "watchdog_releases",
                                "events")} | {"floor": base}
     # The scenario demands 0 and 0 and gets it on a quiet machine (tools/bench_sil.py, hil run
