@@ -28,7 +28,8 @@ theta is kept: the step metrics and the digest are reduced every
 the one full record (the vibration index's zero-phase filter needs it).
 Under glibc's defaults numpy's multi-megabyte temporaries are mmapped and
 page-faulted afresh on every call; :func:`_reuse_freed_memory` keeps them on
-the heap (a batch 17 % faster on the project's VM, the same bits).
+the heap (a batch 17 % faster in one process on the project's VM, 7-15 % in Dask
+workers; the same bits).
 """
 
 from __future__ import annotations
