@@ -37,6 +37,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import dataclasses
+import functools
 import math
 from typing import Any
 
@@ -63,9 +64,9 @@ METRIC_KEYS = ("stable", "settling_time_s", "overshoot_pct", "rise_time_s", "vib
 #: and freed memory kept up to 512 MiB (the defaults: mmap from 128 KiB, adapting up to 32 MiB).
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
 _MMAP_THRESHOLD_B, _TRIM_THRESHOLD_B = 256 << 20, 512 << 20
-_malloc_tuned = False
 
 
+@functools.cache  # once per process
 def _reuse_freed_memory() -> None:
     """Keep numpy's large temporaries on the heap in this process (glibc; elsewhere nothing).
 
@@ -77,10 +78,6 @@ def _reuse_freed_memory() -> None:
     -------
     None
     """
-    global _malloc_tuned
-    if _malloc_tuned:
-        return
-    _malloc_tuned = True
     name = ctypes.util.find_library("c")
     try:
         libc = ctypes.CDLL(name) if name else None

@@ -108,19 +108,15 @@ def _connect(exe: str, order: str, work: Path, k: int, count: int) -> tuple[floa
     port = _free_udp_port()
     fcc = mp = None
     try:
-        if order == "gcs-first":
-            mp = _mavproxy(exe, port, home)
-            _wait_line(mp, "Waiting for heartbeat", 30)
-            mp.stdin.write("set flushlogs True\n")  # type: ignore[union-attr]
-            mp.stdin.flush()  # type: ignore[union-attr]
-            fcc = _flightsw(port, f"bench-{os.getpid()}-{k}", home)
-        else:
+        if order == "vehicle-first":
             fcc = _flightsw(port, f"bench-{os.getpid()}-{k}", home)
             time.sleep(3.0)  # the vehicle is up and streaming
-            mp = _mavproxy(exe, port, home)
-            _wait_line(mp, "Waiting for heartbeat", 30)
-            mp.stdin.write("set flushlogs True\n")  # type: ignore[union-attr]
-            mp.stdin.flush()  # type: ignore[union-attr]
+        mp = _mavproxy(exe, port, home)
+        _wait_line(mp, "Waiting for heartbeat", 30)
+        mp.stdin.write("set flushlogs True\n")  # type: ignore[union-attr]
+        mp.stdin.flush()  # type: ignore[union-attr]
+        if order == "gcs-first":
+            fcc = _flightsw(port, f"bench-{os.getpid()}-{k}", home)
         _wait_line(mp, rf"Received {count} parameters", 60)
         time.sleep(0.5)  # its telemetry log reaches the disk
     finally:

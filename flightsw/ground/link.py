@@ -340,7 +340,7 @@ class GroundLink:
         # first) has it from first contact, and one that connects later before its own 1 Hz fetch asks
         # (MAVProxy's HEARTBEAT comes some 0.1 s before its request, on timers of the same phase).
         self._param_cursor = 0
-        self._heard_ns: int | None = None
+        self._gcs_heartbeat_ns: int | None = None
         self._int_to_wire = int_encoder(settings.param_encoding)
         self.capabilities = capabilities(settings.param_encoding)
         self._events: deque[tuple[int, str]] = deque(maxlen=64)  # the link's own texts
@@ -617,10 +617,10 @@ class GroundLink:
         # A ground station's HEARTBEAT, first or after a silence: a new contact gets the parameter list.
         if msg.type != mavlink.MAV_TYPE_GCS:
             return
-        now_ns = self._clock_ns()
-        if (self._heard_ns is None or now_ns - self._heard_ns > GROUND_SILENCE_NS) and self._param_cursor < 0:
+        now_ns, last_ns = self._clock_ns(), self._gcs_heartbeat_ns
+        if (last_ns is None or now_ns - last_ns > GROUND_SILENCE_NS) and self._param_cursor < 0:
             self._param_cursor = 0
-        self._heard_ns = now_ns
+        self._gcs_heartbeat_ns = now_ns
 
     def _on_timesync(self, msg) -> None:
         if msg.tc1 == 0:  # a request; tc1 != 0 is someone's answer
