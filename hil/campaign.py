@@ -128,7 +128,7 @@ def _airframe(campaign, raw: dict | None = None, source: str | None = None):
 
 
 def offline_task(campaign, airframe_raw: dict, airframe_source: str, law: str,
-                 case_ids: list[int]) -> list[dict[str, Any]]:
+                 case_ids: list[int], controller=None) -> list[dict[str, Any]]:
     """Fly a batch of cases with one law on the offline tier (runs on a Dask worker).
 
     A batch that raises is halved and flown again until the failing case
@@ -146,6 +146,9 @@ def offline_task(campaign, airframe_raw: dict, airframe_source: str, law: str,
         ``dmpfc`` or ``compensator``.
     case_ids : list of int
         The cases.
+    controller : PitchController, optional
+        The law designed on the nominal airframe (:func:`_designs`); default
+        designed here.
 
     Returns
     -------
@@ -156,8 +159,9 @@ def offline_task(campaign, airframe_raw: dict, airframe_source: str, law: str,
     from hil.campaign_offline import run_batch
     worker = _worker_name()
     cfg = _airframe(campaign, airframe_raw, airframe_source)
-    from flightsw.control.law import build_controller
-    ctrl = build_controller(cfg, law)
+    if controller is None:
+        from flightsw.control.law import build_controller
+        controller = build_controller(cfg, law)
     scenario = _scenario(campaign)
     draws = draw_cases(campaign, case_ids)
 
@@ -165,7 +169,7 @@ def offline_task(campaign, airframe_raw: dict, airframe_source: str, law: str,
         bad = [i for i in ids if i in campaign.raise_on_cases]
         if bad:
             raise RuntimeError(f"case {bad[0]} raises on purpose ([debug].raise_on_cases)")
-        return run_batch(cfg, law, ds, scenario, campaign.seed, ids, controller=ctrl)
+        return run_batch(cfg, law, ds, scenario, campaign.seed, ids, controller=controller)
 
     def rows_of(ids, ds):
         t0 = time.perf_counter()
@@ -185,7 +189,7 @@ def offline_task(campaign, airframe_raw: dict, airframe_source: str, law: str,
 
 
 def map_task(campaign, airframe_raw: dict, airframe_source: str, law: str,
-             points: list[tuple[float, float]]) -> list[dict[str, Any]]:
+             points: list[tuple[float, float]], controller=None) -> list[dict[str, Any]]:
     """Stability-map points: (f_a, f_d) with every other quantity nominal (runs on a worker).
 
     Parameters
@@ -200,6 +204,8 @@ def map_task(campaign, airframe_raw: dict, airframe_source: str, law: str,
         The controller.
     points : list of (float, float)
         (lift_slope_fraction, control_lift_slope_fraction).
+    controller : PitchController, optional
+        The law's nominal design; default designed here.
 
     Returns
     -------
@@ -215,8 +221,26 @@ def map_task(campaign, airframe_raw: dict, airframe_source: str, law: str,
         d = dict(base, lift_slope_fraction=f_a, control_lift_slope_fraction=f_d)
         d["moment_slope_fraction"] = f_a if campaign.moment_follows_lift else 0.0
         draws.append(d)
-    out = run_batch(cfg, law, draws, _scenario(campaign), campaign.seed, list(range(len(points))), digests=False)
+    out = run_batch(cfg, law, draws, _scenario(campaign), campaign.seed, list(range(len(points))), digests=False,
+                    controller=controller)
     return [dict(m, f_a=p[0], f_d=p[1], controller=law) for p, m in zip(points, out["metrics"])]
+
+
+def _designs(cfg, laws) -> dict[str, Any]:
+    """Each law designed once on the nominal airframe, for every task: one design whichever worker flies a case.
+
+    A law that cannot be designed (say, a tuning of the file that has no
+    realisation) is the campaign file's error.
+    """
+    from flightsw.base.errors import DesignError
+    from flightsw.control.law import build_controller
+    designs = {}
+    for law in laws:
+        try:
+            designs[law] = build_controller(cfg, law)
+        except DesignError as exc:
+            raise ConfigError(f"{cfg.source}: cannot design {law}: {exc}") from None
+    return designs
 
 
 def _worker_name() -> str:
@@ -367,7 +391,8 @@ def _client(scheduler: str | None, workers: int | None, processes: bool = True):
         except (OSError, TimeoutError) as exc:
             raise CannotRun(f"cannot reach the scheduler {scheduler}: {exc}") from None
     n = workers or os.cpu_count() or 1
-    # Loopback only: nothing of the campaign listens beyond this machine (threads talk in-process).
+    # Loopback only: nothing of the campaign listens beyond this machine (threads talk in-process: Dask
+    # names an inproc address after the route to 8.8.8.8, a UDP connect that sends nothing).
     where = {"host": "127.0.0.1"} if processes else {}
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=processes,
                            dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR, **where)
@@ -445,6 +470,10 @@ def run_campaign(campaign, out_root: Path, *, scheduler: str | None = None, work
     done = store.done()
     todo: dict[str, list[int]] = {law: [i for i in range(campaign.cases) if (i, law) not in done]
                                   for law in campaign.controllers}
+    # Each offline law is designed once, here, and shipped with the tasks (a pickle of ~600 bytes), so every
+    # worker flies the same gains whatever its numerical libraries. Designing on a thread beside the cluster's
+    # start gained nothing measurable on 2 cores (the scheduler runs in this process).
+    designs = _designs(cfg, () if sil else campaign.controllers)
     client, cluster = _client(scheduler, workers, processes)
     t_start = time.perf_counter()
     try:
@@ -477,7 +506,7 @@ def run_campaign(campaign, out_root: Path, *, scheduler: str | None = None, work
             for law, ids in todo.items():
                 for start in range(0, len(ids), size):
                     futures.append(client.submit(offline_task, campaign, raw, cfg.source, law,
-                                                 ids[start:start + size], pure=False))
+                                                 ids[start:start + size], designs[law], pure=False))
         total = sum(len(v) for v in todo.values())
         bar = _Progress(total, progress)
         for future in as_completed(futures):
@@ -492,7 +521,7 @@ def run_campaign(campaign, out_root: Path, *, scheduler: str | None = None, work
         run_wall = time.perf_counter() - t_start
         stability_map = []
         if map_resolution > 1 and not sil:  # the map is the offline model's (hil campaign FILE --tier offline)
-            stability_map = _stability_map(client, campaign, cfg, map_resolution, size)
+            stability_map = _stability_map(client, campaign, cfg, map_resolution, size, designs)
     finally:
         client.close()
         if cluster is not None:
@@ -509,12 +538,13 @@ def run_campaign(campaign, out_root: Path, *, scheduler: str | None = None, work
     return summary
 
 
-def _stability_map(client, campaign, cfg, n: int, size: int) -> list[dict[str, Any]]:
+def _stability_map(client, campaign, cfg, n: int, size: int, designs: dict[str, Any]) -> list[dict[str, Any]]:
     import numpy as np
     lo_a, hi_a = _range(campaign, "lift_slope_fraction")
     lo_d, hi_d = _range(campaign, "control_lift_slope_fraction")
     points = [(float(a), float(d)) for a in np.linspace(lo_a, hi_a, n) for d in np.linspace(lo_d, hi_d, n)]
-    futures = [client.submit(map_task, campaign, dict(cfg.raw), cfg.source, law, points[s:s + size], pure=False)
+    futures = [client.submit(map_task, campaign, dict(cfg.raw), cfg.source, law, points[s:s + size], designs[law],
+                             pure=False)
                for law in campaign.controllers for s in range(0, len(points), size)]
     out = []
     for f in futures:
