@@ -33,6 +33,7 @@ import math
 import os
 import shlex
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -165,16 +166,16 @@ def offline_task(campaign, airframe_raw: dict, airframe_source: str, law: str,
     scenario = _scenario(campaign)
     draws = draw_cases(campaign, case_ids)
 
-    def fly(ids, ds):
+    def fly(ids, ds, progress=None):
         bad = [i for i in ids if i in campaign.raise_on_cases]
         if bad:
             raise RuntimeError(f"case {bad[0]} raises on purpose ([debug].raise_on_cases)")
-        return run_batch(cfg, law, ds, scenario, campaign.seed, ids, controller=controller)
+        return run_batch(cfg, law, ds, scenario, campaign.seed, ids, controller=controller, progress=progress)
 
-    def rows_of(ids, ds):
+    def rows_of(ids, ds, progress=None):
         t0 = time.perf_counter()
         try:
-            out = fly(ids, ds)
+            out = fly(ids, ds, progress)
         except Exception as exc:  # noqa: BLE001 - halve the batch until the failing case stands alone
             if len(ids) == 1:
                 return [_row(campaign, ids[0], law, ds[0], None, f"{type(exc).__name__}: {exc}",
@@ -185,7 +186,39 @@ def offline_task(campaign, airframe_raw: dict, airframe_source: str, law: str,
         return [_row(campaign, cid, law, draw, m, "", wall, worker, out["digests"][j])
                 for j, (cid, draw, m) in enumerate(zip(ids, ds, out["metrics"]))]
 
-    return rows_of(list(case_ids), draws)
+    return rows_of(list(case_ids), draws, _progress_reporter(_batch_token(law, case_ids), len(case_ids)))
+
+
+#: The Dask event topic of a running batch's progress: {"batch": token, "cases": cases flown, fractional}.
+PROGRESS_TOPIC = "hil-campaign-progress"
+
+
+def _batch_token(law: str, case_ids: list[int]) -> str:
+    return f"{law}:{case_ids[0]}" if case_ids else law
+
+
+def _map_token(law: str, points: list[tuple[float, float]]) -> str:
+    return f"map:{law}:{points[0]}" if points else f"map:{law}"
+
+
+def _progress_reporter(token: str, n_cases: int):
+    """On a Dask worker, a callback that sends the batch's progress every 2 % of its flight; else None.
+
+    A batch is thousands of cases for a minute: without this the client's bar
+    would stand still until whole batches finish.
+    """
+    try:
+        from dask.distributed import get_worker
+        worker = get_worker()
+    except (ImportError, ValueError):
+        return None
+    sent = [0.0]
+
+    def report(fraction: float) -> None:
+        if fraction - sent[0] >= 0.02:
+            sent[0] = fraction
+            worker.log_event(PROGRESS_TOPIC, {"batch": token, "cases": fraction * n_cases})
+    return report
 
 
 def map_task(campaign, airframe_raw: dict, airframe_source: str, law: str,
@@ -222,7 +255,7 @@ def map_task(campaign, airframe_raw: dict, airframe_source: str, law: str,
         d["moment_slope_fraction"] = f_a if campaign.moment_follows_lift else 0.0
         draws.append(d)
     out = run_batch(cfg, law, draws, _scenario(campaign), campaign.seed, list(range(len(points))), digests=False,
-                    controller=controller)
+                    controller=controller, progress=_progress_reporter(_map_token(law, points), len(points)))
     return [dict(m, f_a=p[0], f_d=p[1], controller=law) for p, m in zip(points, out["metrics"])]
 
 
@@ -400,22 +433,45 @@ def _client(scheduler: str | None, workers: int | None, processes: bool = True):
 
 
 class _Progress:
+    """The progress line: rows finished, plus the flown part of the batches still running (Dask events)."""
+
     def __init__(self, total: int, enabled: bool) -> None:
         self.total, self.done, self.enabled = total, 0, enabled
         self.t0 = time.perf_counter()
+        self.running: dict[str, float] = {}
+        self.finished: set[str] = set()
+        self.lock = threading.Lock()
+        self.render()
 
-    def update(self, n: int) -> None:
-        self.done += n
+    def event(self, event) -> None:
+        """A :data:`PROGRESS_TOPIC` event, (time, {"batch", "cases"}); runs on the client's event loop."""
+        msg = event[1] if isinstance(event, tuple) else event
+        with self.lock:
+            if msg["batch"] not in self.finished:
+                self.running[msg["batch"]] = float(msg["cases"])
+        self.render()
+
+    def update(self, n: int, batch: str | None = None) -> None:
+        with self.lock:
+            self.done += n
+            if batch is not None:
+                self.finished.add(batch)
+                self.running.pop(batch, None)
+        self.render()
+
+    def render(self) -> None:
         if not self.enabled:
             return
-        elapsed = time.perf_counter() - self.t0
-        rate = self.done / elapsed if elapsed > 0 else 0.0
-        eta = (self.total - self.done) / rate if rate > 0 else math.inf
-        width = 30
-        filled = int(width * self.done / max(1, self.total))
-        eta_text = "?" if not math.isfinite(eta) else f"{int(eta // 60)}m{int(eta % 60):02d}s"
-        print(f"\rhil campaign: [{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} "
-              f"({rate:.1f}/s, ETA {eta_text})   ", end="", file=sys.stderr, flush=True)
+        with self.lock:
+            done = self.done + sum(self.running.values())
+            elapsed = time.perf_counter() - self.t0
+            rate = done / elapsed if elapsed > 0 else 0.0
+            eta = (self.total - done) / rate if rate > 0 else math.inf
+            width = 30
+            filled = int(width * done / max(1, self.total))
+            eta_text = "?" if not math.isfinite(eta) else f"{int(eta // 60)}m{int(eta % 60):02d}s"
+            print(f"\rhil campaign: [{'#' * filled}{'.' * (width - filled)}] {int(done)}/{self.total} "
+                  f"({rate:.1f}/s, ETA {eta_text})   ", end="", file=sys.stderr, flush=True)
 
     def close(self) -> None:
         if self.enabled:
@@ -496,7 +552,12 @@ def run_campaign(campaign, out_root: Path, *, scheduler: str | None = None, work
                                         if any(todo.values()) else 1))
         raw = dict(cfg.raw)
         futures = []
+        tokens: dict[Any, str] = {}                # future key -> batch token of its progress events
         from dask.distributed import as_completed
+        total = sum(len(v) for v in todo.values())
+        bar = _Progress(total, progress)
+        if progress and not sil:
+            client.subscribe_topic(PROGRESS_TOPIC, bar.event)
         if sil:  # one task per case and controller: each is a pair of processes in its own namespace
             size = 1
             from hil.campaign_sil import sil_task
@@ -505,23 +566,27 @@ def run_campaign(campaign, out_root: Path, *, scheduler: str | None = None, work
         else:
             for law, ids in todo.items():
                 for start in range(0, len(ids), size):
-                    futures.append(client.submit(offline_task, campaign, raw, cfg.source, law,
-                                                 ids[start:start + size], designs[law], pure=False))
-        total = sum(len(v) for v in todo.values())
-        bar = _Progress(total, progress)
+                    batch = ids[start:start + size]
+                    futures.append(client.submit(offline_task, campaign, raw, cfg.source, law, batch,
+                                                 designs[law], pure=False))
+                    tokens[futures[-1].key] = _batch_token(law, batch)
         for future in as_completed(futures):
             try:
                 rows = future.result()
             except Exception as exc:  # noqa: BLE001 - a lost worker: the batch stays missing (resume reruns it)
+                bar.update(0, tokens.get(future.key))
                 print(f"\nhil campaign: a batch failed on its worker: {type(exc).__name__}: {exc}", file=sys.stderr)
                 continue
             store.append(rows)
-            bar.update(len(rows))
+            bar.update(len(rows), tokens.get(future.key))
+        if progress and not sil:
+            client.unsubscribe_topic(PROGRESS_TOPIC)
         bar.close()
         run_wall = time.perf_counter() - t_start
         stability_map = []
         if map_resolution > 1 and not sil:  # the map is the offline model's (hil campaign FILE --tier offline)
-            stability_map = _stability_map(client, campaign, cfg, map_resolution, size, designs)
+            stability_map = _stability_map(client, campaign, cfg, map_resolution, designs, n_workers, out_dir,
+                                           progress)
     finally:
         client.close()
         if cluster is not None:
@@ -538,17 +603,49 @@ def run_campaign(campaign, out_root: Path, *, scheduler: str | None = None, work
     return summary
 
 
-def _stability_map(client, campaign, cfg, n: int, size: int, designs: dict[str, Any]) -> list[dict[str, Any]]:
+def _stability_map(client, campaign, cfg, n: int, designs: dict[str, Any], n_workers: int, out_dir: Path,
+                   progress: bool) -> list[dict[str, Any]]:
+    """The N x N map over (C_L_alpha, C_L_delta) of every controller, flown or read back from the folder.
+
+    Its batches are sized for the map (one per worker and controller, like the
+    cases), not by what a resume left to fly. It is kept in
+    ``stability_map.json``: the folder holds one campaign's results (its
+    fingerprint), so a resumed or repeated run reads the map of the same
+    resolution back instead of flying it again.
+    """
     import numpy as np
+    from dask.distributed import as_completed
+    path = out_dir / "stability_map.json"
+    try:
+        saved = json.loads(path.read_text())
+        if saved.get("resolution") == n and saved.get("controllers") == list(campaign.controllers):
+            return list(saved["points"])
+    except (OSError, ValueError, AttributeError):
+        pass                                      # none yet, or unreadable: fly it
     lo_a, hi_a = _range(campaign, "lift_slope_fraction")
     lo_d, hi_d = _range(campaign, "control_lift_slope_fraction")
     points = [(float(a), float(d)) for a in np.linspace(lo_a, hi_a, n) for d in np.linspace(lo_d, hi_d, n)]
-    futures = [client.submit(map_task, campaign, dict(cfg.raw), cfg.source, law, points[s:s + size], designs[law],
-                             pure=False)
-               for law in campaign.controllers for s in range(0, len(points), size)]
-    out = []
-    for f in futures:
-        out.extend(f.result())
+    size = max(1, min(5000, math.ceil(len(points) / n_workers)))
+    keys = [(law, s) for law in campaign.controllers for s in range(0, len(points), size)]
+    futures = {client.submit(map_task, campaign, dict(cfg.raw), cfg.source, law, points[s:s + size], designs[law],
+                             pure=False): (law, s) for law, s in keys}
+    if progress:
+        print(f"hil campaign: stability map, {n} x {n} points per controller", file=sys.stderr)
+    bar = _Progress(len(points) * len(campaign.controllers), progress)
+    if progress:
+        client.subscribe_topic(PROGRESS_TOPIC, bar.event)
+    done: dict[tuple[str, int], list[dict[str, Any]]] = {}
+    for future in as_completed(futures):
+        law, s = futures[future]
+        done[law, s] = future.result()
+        bar.update(len(done[law, s]), _map_token(law, points[s:s + size]))
+    if progress:
+        client.unsubscribe_topic(PROGRESS_TOPIC)
+    bar.close()
+    out = [p for key in keys for p in done[key]]
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"resolution": n, "controllers": list(campaign.controllers), "points": out}))
+    tmp.rename(path)
     return out
 
 

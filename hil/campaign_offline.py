@@ -39,6 +39,7 @@ import ctypes.util
 import dataclasses
 import functools
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -490,7 +491,8 @@ class _Chunks:
 
 def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scenario: StepScenario,
               seed: int, case_ids: list[int], controller: PitchController | None = None,
-              return_traces: bool = False, digests: bool = True) -> dict[str, Any]:
+              return_traces: bool = False, digests: bool = True,
+              progress: Callable[[float], None] | None = None) -> dict[str, Any]:
     """Fly a batch of cases with one law, vectorised over the cases.
 
     Parameters
@@ -513,6 +515,9 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
         Also return the 1 kHz ``t``, ``theta`` and ``omega`` (float64), shape (n, B).
     digests : bool, optional
         Also return each case's digest (default True).
+    progress : callable, optional
+        Called with the fraction of the flight flown, every ``_CHUNK_ROWS``
+        physics steps (0.1 s of flight at 1 kHz).
 
     Returns
     -------
@@ -671,6 +676,8 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
                 chunks.fill = row + 1
                 if chunks.fill == chunks.rows:
                     chunks.flush()
+                    if progress is not None:
+                        progress((i + 1) / n_phys)
                 cm_start, cm_end = cm_end, cm_start
                 i += 1
             gx = g_an @ gx

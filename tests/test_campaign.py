@@ -188,6 +188,35 @@ def test_same_rows_on_1_and_2_workers_and_after_resume(tmp_path):
     assert s3["exit_status"] in (0, 1)
 
 
+def test_stability_map_is_flown_once_and_read_back_on_resume(tmp_path):
+    from hil.campaign import run_campaign
+    c = campaign_from_dict(_raw(cases=2), str(tmp_path / "c.toml"), "map")
+    opts = dict(processes=False, workers=2, progress=False, plots=False)
+    s1 = run_campaign(c, tmp_path, map_resolution=3, **opts)
+    assert {law: m["points"] for law, m in s1["stability_map"].items()} == {"dmpfc": 9, "compensator": 9}
+    kept = tmp_path / "map" / "stability_map.json"
+    stamp = kept.stat().st_mtime_ns
+    # A repeated run reads the map back (the file untouched) and reports the same one.
+    s2 = run_campaign(c, tmp_path, map_resolution=3, **opts)
+    assert s2["stability_map"] == s1["stability_map"] and kept.stat().st_mtime_ns == stamp
+    # Another resolution is flown anew.
+    s3 = run_campaign(c, tmp_path, map_resolution=4, **opts)
+    assert s3["stability_map"]["dmpfc"]["points"] == 16 and kept.stat().st_mtime_ns != stamp
+
+
+def test_progress_line_counts_the_running_batch(tmp_path, capfd):
+    """One batch of 4 cases: the line must move before the batch ends (the workers' progress events)."""
+    from hil.campaign import run_campaign
+    c = campaign_from_dict(_raw(cases=4, controllers=["dmpfc"], qualify=["dmpfc"]), str(tmp_path / "c.toml"), "bar")
+    run_campaign(c, tmp_path, processes=False, workers=1, batch_size=4, progress=True, map_resolution=0,
+                 plots=False)
+    err = capfd.readouterr().err
+    import re
+    counts = [int(m) for m in re.findall(r"\] (\d+)/4 ", err)]
+    assert counts[0] == 0 and counts[-1] == 4
+    assert any(0 < n < 4 for n in counts), counts
+
+
 def test_a_failing_case_is_recorded_with_its_rerun_command(tmp_path):
     raw = _raw(cases=3, controllers=["compensator"], debug={"raise_on_cases": [1]})
     path = _write(tmp_path, "failing", raw)
