@@ -10,8 +10,11 @@ designed once on the NOMINAL airframe (as in the paper's robustness study and
 
 :func:`case_plant` and :func:`run_case` are the per-case reference: the
 ``sim.plant.Plant`` of one draw flown by ``hil.offline.run_closed_loop``.
-:func:`run_batch` must agree with it within 1e-9 rad (tests/test_campaign.py; the
-gyro's product is a BLAS matmul, so the two differ in the last bits only).
+:func:`run_batch` must agree with it within 1e-9 rad (tests/test_campaign.py; its
+constants are folded per case and its gyro advanced per control period, so
+the two differ in the last bits only). Within the tier a case's bits do not
+depend on the batch it shares (no BLAS products, per-case reductions), so
+neither on the number of workers nor on where it ran.
 
 Modelling notes: the four fins get (d, d, -d, -d) with symmetric limits and
 identical servos, so fins 3 and 4 are exactly the negatives of fins 1 and 2,
@@ -556,14 +559,15 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
         x = np.stack([p["v"], np.zeros(n_cases), np.zeros(n_cases), omega0])   # v_x, v_z, theta, omega
         y = np.empty_like(x)
         k1, k2, k3, k4 = (np.empty_like(x) for _ in range(4))
-        # The gyro is the same for every case: one (3, 3) @ (3, B) product per step.
         gx = gyro_ss[:, None] * omega0[None, :]
         g_ad, g_bd, g_c = gyro_mats
         # The gyro is linear and the same for every case, and only its output at the samples is read: its
         # state after a control period is A^n gx + M w over the n + 1 body rates at the period's physics
-        # steps (input held at the mean of each step's two ends), one (3, n + 1) @ (n + 1, B) product.
+        # steps (input held at the mean of each step's two ends), (3, 3) and (3, n + 1) products.
         g_an, g_m = _gyro_period(g_ad, g_bd[:, 0], n_sub)
         w_rows = np.empty((n_sub + 1, n_cases))
+        gx_next, g_tmp, rate_row = np.empty_like(gx), np.empty_like(gx), np.empty((1, n_cases))
+        g_c_row = np.asarray(g_c, dtype=float)[None, :]
         sx = np.zeros((3, n_cases))
         sx_new = np.empty_like(sx)
         s_tmp = np.empty_like(sx)
@@ -601,7 +605,7 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
             s1, s2 = np.zeros(n_cases), np.zeros(n_cases)
         i = 0
         for k in range(n_ctrl):
-            rate = g_c @ gx + bias + noise[k]
+            rate = _products(g_c_row, gx, rate_row, g_tmp[:1])[0] + bias + noise[k]
             w_rows[0] = x[3]
             ref = scenario.size_rad if k >= step_k else 0.0
             pitch = pitch + ctrl.sample_time_s * 1 * rate
@@ -680,8 +684,9 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
                         progress((i + 1) / n_phys)
                 cm_start, cm_end = cm_end, cm_start
                 i += 1
-            gx = g_an @ gx
-            gx += g_m @ w_rows
+            _products(g_an, gx, gx_next, g_tmp)
+            gx, gx_next = gx_next, gx
+            gx += _products(g_m, w_rows, gx_next, g_tmp)
             omega_rec[i_period:i] = w_rows[1:]
         chunks.flush()
         chunks.flush_hashes()
@@ -694,6 +699,22 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
         out["digests"] = [hsh.hexdigest() for hsh in chunks.hashes]
     if return_traces:
         out.update(t=t_phys, theta=theta_rec, omega=omega_rec)
+    return out
+
+
+def _products(m: np.ndarray, v: np.ndarray, out: np.ndarray, tmp: np.ndarray) -> np.ndarray:
+    """``m @ v`` for a small (r, K) ``m`` and (K, B) ``v``, into ``out``, the same bits for any batch.
+
+    BLAS rounds a column differently with the batch's width and the column's
+    place in it (on the project's VM 5 of 58 cases changed digest when flown in
+    another batch), so a case's result would depend on how many workers share
+    a campaign. K elementwise multiply-adds in the order k = 0 .. K-1 round
+    every column alike. ``tmp`` is an (r, B) buffer.
+    """
+    np.multiply(m[:, :1], v[0], out=out)
+    for k in range(1, m.shape[1]):
+        np.multiply(m[:, k:k + 1], v[k], out=tmp)
+        out += tmp
     return out
 
 
@@ -762,6 +783,9 @@ def batch_vibration(t: np.ndarray, omega: np.ndarray, scenario: StepScenario, ch
         w = omega[:, start:start + chunk].astype(float)
         finite_rate = np.isfinite(w).all(axis=0)
         high = scipy.signal.sosfiltfilt(sos, np.where(finite_rate, w, 0.0), axis=0)
-        vib = np.where(finite_rate, np.sqrt(np.mean(high[window] ** 2, axis=0)), np.inf)
+        # The mean along each case's own contiguous row: a column mean of the (n, B) block would sum in an
+        # order set by the block's width (pairwise for one case, row by row for many).
+        squares = np.ascontiguousarray((high[window] ** 2).T)
+        vib = np.where(finite_rate, np.sqrt(np.mean(squares, axis=1)), np.inf)
         out += [float(v) for v in vib]
     return out

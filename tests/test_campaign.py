@@ -151,6 +151,21 @@ def test_batch_agrees_with_per_case_plant_within_1e9_rad():
     assert max(m["max_fin_rate_rad_s"] for m in unlimited) > max(m["max_fin_rate_rad_s"] for m in limited)
 
 
+def test_a_case_flies_the_same_bits_in_any_batch():
+    """A case's digest and metrics may not depend on the batch it shares (so not on the number of workers)."""
+    c = load_campaign(DEFAULT_CAMPAIGN)
+    cfg = load_airframe()
+    sc = StepScenario(size_rad=0.02, step_time_s=0.5, duration_s=3.0)
+    ids = list(range(40))
+    draws = draw_cases(c, ids)
+    for law in ("dmpfc", "compensator"):
+        whole = run_batch(cfg, law, draws, sc, c.seed, ids)
+        for sub in ([0], [1], [5, 6, 7], ids[3:20], [39], ids[::7]):
+            part = run_batch(cfg, law, [draws[i] for i in sub], sc, c.seed, sub)
+            assert part["digests"] == [whole["digests"][i] for i in sub], (law, sub)
+            assert part["metrics"] == [whole["metrics"][i] for i in sub], (law, sub)
+
+
 def _strip(rows):
     return [{k: v for k, v in r.items() if k not in ("wall_time_s", "worker")} for r in rows]
 
@@ -186,6 +201,46 @@ def test_same_rows_on_1_and_2_workers_and_after_resume(tmp_path):
     p = s3["probabilities"]["dmpfc"]["criteria"]["must_be_stable"]
     assert p["cases"] == 6 and p["ci_low"] <= p["probability"] <= p["ci_high"]
     assert s3["exit_status"] in (0, 1)
+
+
+def test_a_running_dask_cluster_flies_the_same_rows_as_a_local_one(tmp_path):
+    """``--scheduler``: a real scheduler and worker process (loopback), against threads in this process."""
+    import json
+    import time
+
+    from hil.campaign import ResultStore, rows_fingerprint, run_campaign
+    path = _write(tmp_path, "cluster", _raw(cases=3))
+    c = load_campaign(path)
+    address_file = tmp_path / "scheduler.json"
+    scheduler = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                                  "--port", "0", "--no-dashboard", "--scheduler-file", str(address_file)],
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    worker = None
+    try:
+        deadline = time.monotonic() + 60
+        while not address_file.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        address = json.loads(address_file.read_text())["address"]
+        worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file",
+                                   str(address_file), "--host", "127.0.0.1", "--nworkers", "1", "--nthreads", "1",
+                                   "--no-dashboard"], cwd=tmp_path, stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL)
+        proc = subprocess.run([sys.executable, "-m", "hil", "campaign", str(path), "--scheduler", address, "--out",
+                               str(tmp_path / "remote"), "--map", "0", "--no-plots", "--no-progress", "--json"],
+                              cwd=tmp_path, capture_output=True, text=True, timeout=180)
+        assert proc.returncode in (0, 1), proc.stderr[-2000:]
+        assert json.loads(proc.stdout)["workers"] == 1
+    finally:
+        for p in (worker, scheduler):
+            if p is not None:
+                p.terminate()
+                p.wait(timeout=30)
+    run_campaign(c, tmp_path / "local", processes=False, workers=2, progress=False, map_resolution=0, plots=False)
+    fp = rows_fingerprint(c)
+    remote = ResultStore(tmp_path / "remote" / "cluster", fp, "parquet").read()
+    local = ResultStore(tmp_path / "local" / "cluster", fp, "parquet").read()
+    assert len(remote) == 6 and _strip(remote) == _strip(local)
+    assert {r["worker"] for r in remote}.isdisjoint({r["worker"] for r in local})
 
 
 def test_stability_map_is_flown_once_and_read_back_on_resume(tmp_path):
