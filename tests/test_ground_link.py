@@ -47,6 +47,7 @@ from flightsw.ground import link as gl  # noqa: E402
 from flightsw.ground import transport as gt  # noqa: E402
 from flightsw.ground import vehicle as gv  # noqa: E402
 from flightsw.ground.params import SPECS, FlightParameters, param_of_value_field  # noqa: E402
+from flightsw.ground.placement import INLINE_PARAMS_PER_TICK  # noqa: E402
 from flightsw.ground.signing import install_signing, load_signing_key, write_signing_key  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
@@ -478,7 +479,14 @@ def test_parameter_list_unasked_at_start_and_for_a_new_ground_station(tmp_path):
 
     try:
         everything = list(range(len(SPECS)))
-        assert listed(_run_ticks(fs, gs, 10)) == everything   # at start, unasked
+        # At start, unasked; inline at most INLINE_PARAMS_PER_TICK a tick (loopback delivers in the send).
+        per_tick = []
+        for _ in range(10):
+            fs.loop(None)
+            fs.ground_link(None)
+            per_tick.append(listed(gs.poll(0.0)))
+        assert sorted(i for tick in per_tick for i in tick) == everything
+        assert max(len(tick) for tick in per_tick) == INLINE_PARAMS_PER_TICK < len(SPECS)
         assert listed(_run_ticks(fs, gs, 10)) == []           # once
         heartbeat(mavlink.MAV_TYPE_GCS)
         assert listed(_run_ticks(fs, gs, 10)) == everything   # a new station's first HEARTBEAT
@@ -583,7 +591,7 @@ def test_garbage_and_truncated_packets_are_counted_and_bounded(tmp_path):
     _, fs = _in_process(tmp_path, gs.url, f"garbage{os.getpid()}", rx_buffer_bytes=1 << 20)
     try:
         assert fs.ground_link.transport.rx_buffer_granted >= 1 << 20
-        _run_ticks(fs, gs, 5)  # the station learns the FCC's address
+        _run_ticks(fs, gs, 20)  # the station learns the FCC's address and has the unasked parameter list
         _garbage_then_a_request(fs, gs)
     finally:
         fs.close()

@@ -292,6 +292,9 @@ class GroundLink:
     log_frames_per_tick : int, default 0
         At most this many LOG_DATA frames a call (inline, in the flight process, so a
         download cannot take the telemetry group's time budget); 0: the byte budget alone.
+    params_per_tick : int, default 0
+        At most this many PARAM_VALUE of a streamed list a call (inline, for the same
+        reason); 0: the transport's own (``PARAMS_PER_DATAGRAM_TICK`` or ``PARAMS_PER_TICK``).
 
     Raises
     ------
@@ -309,7 +312,8 @@ class GroundLink:
     """
 
     def __init__(self, settings: GroundSettings, vehicle: Vehicle, *,
-                 clock_ns: Callable[[], int] = time.monotonic_ns, log_frames_per_tick: int = 0) -> None:
+                 clock_ns: Callable[[], int] = time.monotonic_ns, log_frames_per_tick: int = 0,
+                 params_per_tick: int = 0) -> None:
         self.settings = settings
         self.rate_hz = settings.rate_hz
         self.stream_hz = settings.stream_hz
@@ -407,6 +411,8 @@ class GroundLink:
         }
         self._slots, self._serve = self._build_schedule()
         self.log_frames_per_tick = log_frames_per_tick
+        self.params_per_tick = params_per_tick or (PARAMS_PER_DATAGRAM_TICK if self.transport.datagram
+                                                   else PARAMS_PER_TICK)
         self._log_per_tick = self._log_budget_bytes_s() / self.rate_hz
         self._current_mode_sent = -1
         self.reader = FrameReader(self._handlers, self.transport.datagram, self.signing)
@@ -674,7 +680,7 @@ class GroundLink:
         n = len(SPECS)
         assert self._state is not None  # called only with a state (__call__)
         values = self._state.params
-        for _ in range(PARAMS_PER_DATAGRAM_TICK if self.transport.datagram else PARAMS_PER_TICK):
+        for _ in range(self.params_per_tick):
             self._send_param(self._param_cursor, values)
             self._param_cursor += 1
             if self._param_cursor >= n:

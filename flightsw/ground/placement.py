@@ -77,6 +77,10 @@ def start_separate(settings: GroundSettings, access: VehicleAccess, early: Any =
 #: radio leaves to logs), so a download cannot take the telemetry group's time budget.
 INLINE_LOG_FRAMES_PER_TICK = 1
 
+#: A streamed parameter list inline: PARAM_VALUE per link tick, as on a serial radio. Over UDP the link
+#: would send the whole list (8 values, ~80 us measured on loopback) in the telemetry group's one tick.
+INLINE_PARAMS_PER_TICK = 2
+
 
 def start_inline(settings: GroundSettings, access: VehicleAccess) -> GroundTask:
     """Open the ground link in this process.
@@ -95,7 +99,8 @@ def start_inline(settings: GroundSettings, access: VehicleAccess) -> GroundTask:
     """
     from flightsw.ground.link import GroundLink  # pymavlink in this process only here
     from flightsw.ground.vehicle import LocalVehicle
-    return GroundLink(settings, LocalVehicle(access), log_frames_per_tick=INLINE_LOG_FRAMES_PER_TICK)
+    return GroundLink(settings, LocalVehicle(access), log_frames_per_tick=INLINE_LOG_FRAMES_PER_TICK,
+                      params_per_tick=INLINE_PARAMS_PER_TICK)
 
 
 #: Placement name -> what starts it; ``[mavlink].process`` is one of the names.
