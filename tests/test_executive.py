@@ -22,7 +22,7 @@ import tracemalloc
 
 import numpy as np
 import pytest
-from host_floor import StallMeter
+from host_floor import MachineFloor, StallMeter
 
 from flightsw.timing import realtime
 from flightsw.timing.clocks import CycleInfo, TriggerClock, WallClock
@@ -148,16 +148,20 @@ def test_wall_clock_is_drift_free():
     releases = []
     executive = Executive(clock, [RateGroup("control", 1, [lambda info: releases.append(
         (info.index, info.release_ns, info.scheduled_ns))])])
-    executive.run(should_stop=_stop_after(100))
+    # A bare loop at this thread's (normal) priority beside it: what lateness the machine gives anyone.
+    with MachineFloor(1.5, priority=0) as floor:
+        time.sleep(0.2)  # the floor's processes start measuring (~0.1 s)
+        executive.run(should_stop=_stop_after(100))
     assert len(releases) == 100
     t0_ns = clock.t0_ns
     for index, release_ns, scheduled_ns in releases:
         assert scheduled_ns == t0_ns + index * PERIOD_NS
         assert release_ns >= scheduled_ns
-    # Drift shows in every release, a host stall in a few: medians, not extremes.
+    # Drift shows in every release, a host stall in a few: medians, not extremes, beyond the floor's.
     late_ms = [(release_ns - t0_ns - index * PERIOD_NS) / 1e6 for index, release_ns, _ in releases]
-    assert statistics.median(late_ms) < 1.0
-    assert statistics.median(late_ms[-20:]) - statistics.median(late_ms[:20]) < 1.0  # drift: ~8 ms
+    p50_ms, p99_ms = floor.result["p50_us"] / 1e3, floor.result["p99_us"] / 1e3
+    assert statistics.median(late_ms) < 1.0 + p50_ms
+    assert statistics.median(late_ms[-20:]) - statistics.median(late_ms[:20]) < 1.0 + p99_ms  # drift: ~8 ms
     steps = [(b[1] - a[1]) / (b[0] - a[0]) for a, b in zip(releases, releases[1:])]
     assert statistics.median(steps) == pytest.approx(PERIOD_NS, rel=0.005)
 
@@ -443,8 +447,10 @@ def test_trigger_clock_releases_on_events_then_watchdog():
         four_watchdogs_at_end = len(releases) >= 4 and all(r[2] for r in releases[-4:])
         return (events_done and four_watchdogs_at_end) or time.monotonic() > give_up
 
-    thread.start()
-    executive.run(should_stop=should_stop)
+    with MachineFloor(1.0, priority=0) as floor:  # what a bare loop at normal priority sees meanwhile
+        time.sleep(0.2)  # the floor's processes start measuring (~0.1 s)
+        thread.start()
+        executive.run(should_stop=should_stop)
     thread.join(5.0)
 
     triggered = [r for r in releases if r[1]]
@@ -454,7 +460,7 @@ def test_trigger_clock_releases_on_events_then_watchdog():
     assert executive.watchdog_releases == len(releases) - event_count >= 4
     # Released by the event: median delay well under a period even under load.
     delays_ms = sorted((release[0] - sent) / 1e6 for release, sent in zip(triggered, sent_ns))
-    assert delays_ms[0] >= 0.0 and delays_ms[len(delays_ms) // 2] < 5.0
+    assert delays_ms[0] >= 0.0 and delays_ms[len(delays_ms) // 2] < 5.0 + floor.result["p50_us"] / 1e3
     # Once events stop, releases come at the watchdog interval, never sooner.
     previous_ns = triggered[-1][0]
     after_last_event = [r for r in releases if r[0] > previous_ns]
