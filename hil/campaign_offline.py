@@ -706,7 +706,7 @@ def _products(m: np.ndarray, v: np.ndarray, out: np.ndarray, tmp: np.ndarray) ->
     """``m @ v`` for a small (r, K) ``m`` and (K, B) ``v``, into ``out``, the same bits for any batch.
 
     BLAS rounds a column differently with the batch's width and the column's
-    place in it (on the project's VM 5 of 58 cases changed digest when flown in
+    place in it (on the project's VM 5 of 52 cases of 5 s changed digest when flown in
     another batch), so a case's result would depend on how many workers share
     a campaign. K elementwise multiply-adds in the order k = 0 .. K-1 round
     every column alike. ``tmp`` is an (r, B) buffer.
