@@ -186,23 +186,15 @@ def offline_task(campaign, airframe_raw: dict, airframe_source: str, law: str,
         return [_row(campaign, cid, law, draw, m, "", wall, worker, out["digests"][j])
                 for j, (cid, draw, m) in enumerate(zip(ids, ds, out["metrics"]))]
 
-    return rows_of(list(case_ids), draws, _progress_reporter(_batch_token(law, case_ids), len(case_ids)))
+    return rows_of(list(case_ids), draws, _progress_reporter(len(case_ids)))
 
 
-#: The Dask event topic of a running batch's progress: {"batch": token, "cases": cases flown, fractional}.
+#: The Dask event topic of a running batch's progress: {"batch": its task key, "cases": cases flown, fractional}.
 PROGRESS_TOPIC = "hil-campaign-progress"
 
 
-def _batch_token(law: str, case_ids: list[int]) -> str:
-    return f"{law}:{case_ids[0]}" if case_ids else law
-
-
-def _map_token(law: str, points: list[tuple[float, float]]) -> str:
-    return f"map:{law}:{points[0]}" if points else f"map:{law}"
-
-
-def _progress_reporter(token: str, n_cases: int):
-    """On a Dask worker, a callback that sends the batch's progress every 2 % of its flight; else None.
+def _progress_reporter(n_cases: int):
+    """On a Dask worker, a callback that sends this task's progress every 2 % of its flight; else None.
 
     A batch is thousands of cases for a minute: without this the client's bar
     would stand still until whole batches finish.
@@ -212,12 +204,13 @@ def _progress_reporter(token: str, n_cases: int):
         worker = get_worker()
     except (ImportError, ValueError):
         return None
+    key = worker.get_current_task()
     sent = [0.0]
 
     def report(fraction: float) -> None:
         if fraction - sent[0] >= 0.02:
             sent[0] = fraction
-            worker.log_event(PROGRESS_TOPIC, {"batch": token, "cases": fraction * n_cases})
+            worker.log_event(PROGRESS_TOPIC, {"batch": key, "cases": fraction * n_cases})
     return report
 
 
@@ -255,7 +248,7 @@ def map_task(campaign, airframe_raw: dict, airframe_source: str, law: str,
         d["moment_slope_fraction"] = f_a if campaign.moment_follows_lift else 0.0
         draws.append(d)
     out = run_batch(cfg, law, draws, _scenario(campaign), campaign.seed, list(range(len(points))), digests=False,
-                    controller=controller, progress=_progress_reporter(_map_token(law, points), len(points)))
+                    controller=controller, progress=_progress_reporter(len(points)))
     return [dict(m, f_a=p[0], f_d=p[1], controller=law) for p, m in zip(points, out["metrics"])]
 
 
@@ -438,20 +431,20 @@ class _Progress:
     def __init__(self, total: int, enabled: bool) -> None:
         self.total, self.done, self.enabled = total, 0, enabled
         self.t0 = time.perf_counter()
-        self.running: dict[str, float] = {}
-        self.finished: set[str] = set()
+        self.running: dict[Any, float] = {}       # task key -> cases flown so far
+        self.finished: set[Any] = set()
         self.lock = threading.Lock()
         self.render()
 
     def event(self, event) -> None:
         """A :data:`PROGRESS_TOPIC` event, (time, {"batch", "cases"}); runs on the client's event loop."""
-        msg = event[1] if isinstance(event, tuple) else event
+        _, msg = event
         with self.lock:
             if msg["batch"] not in self.finished:
                 self.running[msg["batch"]] = float(msg["cases"])
         self.render()
 
-    def update(self, n: int, batch: str | None = None) -> None:
+    def update(self, n: int, batch: Any = None) -> None:
         with self.lock:
             self.done += n
             if batch is not None:
@@ -476,6 +469,32 @@ class _Progress:
     def close(self) -> None:
         if self.enabled:
             print(file=sys.stderr)
+
+
+def _finished(client, futures, total: int, progress: bool):
+    """``(future, rows, error)`` for each task as it finishes, behind the progress line.
+
+    The line counts each task's rows when it ends and, meanwhile, the cases its
+    worker reports flown (:data:`PROGRESS_TOPIC`). ``error`` is the exception a
+    task raised (``rows`` is then empty), so the caller decides what a lost
+    batch means.
+    """
+    from dask.distributed import as_completed
+    bar = _Progress(total, progress)
+    if progress:
+        client.subscribe_topic(PROGRESS_TOPIC, bar.event)
+    try:
+        for future in as_completed(futures):
+            try:
+                rows, error = future.result(), None
+            except Exception as exc:  # noqa: BLE001 - handed to the caller
+                rows, error = [], exc
+            bar.update(len(rows), future.key)
+            yield future, rows, error
+    finally:
+        if progress:
+            client.unsubscribe_topic(PROGRESS_TOPIC)
+        bar.close()
 
 
 def run_campaign(campaign, out_root: Path, *, scheduler: str | None = None, workers: int | None = None,
@@ -552,12 +571,6 @@ def run_campaign(campaign, out_root: Path, *, scheduler: str | None = None, work
                                         if any(todo.values()) else 1))
         raw = dict(cfg.raw)
         futures = []
-        tokens: dict[Any, str] = {}                # future key -> batch token of its progress events
-        from dask.distributed import as_completed
-        total = sum(len(v) for v in todo.values())
-        bar = _Progress(total, progress)
-        if progress and not sil:
-            client.subscribe_topic(PROGRESS_TOPIC, bar.event)
         if sil:  # one task per case and controller: each is a pair of processes in its own namespace
             size = 1
             from hil.campaign_sil import sil_task
@@ -566,22 +579,15 @@ def run_campaign(campaign, out_root: Path, *, scheduler: str | None = None, work
         else:
             for law, ids in todo.items():
                 for start in range(0, len(ids), size):
-                    batch = ids[start:start + size]
-                    futures.append(client.submit(offline_task, campaign, raw, cfg.source, law, batch,
-                                                 designs[law], pure=False))
-                    tokens[futures[-1].key] = _batch_token(law, batch)
-        for future in as_completed(futures):
-            try:
-                rows = future.result()
-            except Exception as exc:  # noqa: BLE001 - a lost worker: the batch stays missing (resume reruns it)
-                bar.update(0, tokens.get(future.key))
-                print(f"\nhil campaign: a batch failed on its worker: {type(exc).__name__}: {exc}", file=sys.stderr)
+                    futures.append(client.submit(offline_task, campaign, raw, cfg.source, law,
+                                                 ids[start:start + size], designs[law], pure=False))
+        total = sum(len(v) for v in todo.values())
+        for _, rows, error in _finished(client, futures, total, progress):
+            if error is not None:  # a lost worker: the batch stays missing (resume reruns it)
+                print(f"\nhil campaign: a batch failed on its worker: {type(error).__name__}: {error}",
+                      file=sys.stderr)
                 continue
             store.append(rows)
-            bar.update(len(rows), tokens.get(future.key))
-        if progress and not sil:
-            client.unsubscribe_topic(PROGRESS_TOPIC)
-        bar.close()
         run_wall = time.perf_counter() - t_start
         stability_map = []
         if map_resolution > 1 and not sil:  # the map is the offline model's (hil campaign FILE --tier offline)
@@ -614,7 +620,6 @@ def _stability_map(client, campaign, cfg, n: int, designs: dict[str, Any], n_wor
     resolution back instead of flying it again.
     """
     import numpy as np
-    from dask.distributed import as_completed
     path = out_dir / "stability_map.json"
     try:
         saved = json.loads(path.read_text())
@@ -631,17 +636,11 @@ def _stability_map(client, campaign, cfg, n: int, designs: dict[str, Any], n_wor
                              pure=False): (law, s) for law, s in keys}
     if progress:
         print(f"hil campaign: stability map, {n} x {n} points per controller", file=sys.stderr)
-    bar = _Progress(len(points) * len(campaign.controllers), progress)
-    if progress:
-        client.subscribe_topic(PROGRESS_TOPIC, bar.event)
     done: dict[tuple[str, int], list[dict[str, Any]]] = {}
-    for future in as_completed(futures):
-        law, s = futures[future]
-        done[law, s] = future.result()
-        bar.update(len(done[law, s]), _map_token(law, points[s:s + size]))
-    if progress:
-        client.unsubscribe_topic(PROGRESS_TOPIC)
-    bar.close()
+    for future, rows, error in _finished(client, futures, len(points) * len(campaign.controllers), progress):
+        if error is not None:
+            raise error
+        done[futures[future]] = rows
     out = [p for key in keys for p in done[key]]
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps({"resolution": n, "controllers": list(campaign.controllers), "points": out}))

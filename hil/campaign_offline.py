@@ -14,7 +14,8 @@ designed once on the NOMINAL airframe (as in the paper's robustness study and
 constants are folded per case and its gyro advanced per control period, so
 the two differ in the last bits only). Within the tier a case's bits do not
 depend on the batch it shares (no BLAS products, per-case reductions), so
-neither on the number of workers nor on where it ran.
+neither on the number of workers nor on which of them ran it (across
+machines, only where numpy picks the same SIMD kernels: README).
 
 Modelling notes: the four fins get (d, d, -d, -d) with symmetric limits and
 identical servos, so fins 3 and 4 are exactly the negatives of fins 1 and 2,
@@ -567,7 +568,7 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
         g_an, g_m = _gyro_period(g_ad, g_bd[:, 0], n_sub)
         w_rows = np.empty((n_sub + 1, n_cases))
         gx_next, g_tmp, rate_row = np.empty_like(gx), np.empty_like(gx), np.empty((1, n_cases))
-        g_c_row = np.asarray(g_c, dtype=float)[None, :]
+        g_c_row = g_c[None, :]                      # (1, 3): the gyro's output row
         sx = np.zeros((3, n_cases))
         sx_new = np.empty_like(sx)
         s_tmp = np.empty_like(sx)
