@@ -1,5 +1,7 @@
 """Every command's --help works and says something (a user's first step)."""
 
+import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -30,3 +32,19 @@ def test_help(command):
                          timeout=60)
     assert out.returncode == 0, out.stderr[-1500:]
     assert "usage:" in out.stdout and len(out.stdout.splitlines()) > 3
+
+
+def test_every_usage_line_is_the_recorded_one():
+    """Options, arguments and subcommands of every command stay as recorded (tests/data/cli_usage.json):
+    reshaping the code behind a command never changes what a user types."""
+    recorded = json.loads((REPO / "tests" / "data" / "cli_usage.json").read_text())
+    env = dict(os.environ, COLUMNS="200")
+    changed = {}
+    for command in COMMANDS:
+        out = subprocess.run([sys.executable, *command, "--help"], cwd=REPO, capture_output=True, text=True,
+                             timeout=60, env=env)
+        usage = " ".join(out.stdout.split("\n\n")[0].split())
+        if usage != recorded[" ".join(command)]:
+            changed[" ".join(command)] = usage
+    assert set(recorded) == {" ".join(c) for c in COMMANDS}
+    assert not changed, changed
