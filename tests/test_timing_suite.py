@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.timing_criteria import (
+from hil.timing.criteria import (
     EXEC_P99_BUDGET_US,
     PERIOD_P99_BUDGET_US,
     judge_cycles,
@@ -29,7 +29,7 @@ from hil.timing_criteria import (
     judge_slips,
     percentiles_us,
 )
-from hil.timing_report import junit_xml, markdown_summary
+from hil.timing.report import junit_xml, markdown_summary
 
 REPO = Path(__file__).resolve().parents[1]
 RNG = np.random.default_rng(12)
@@ -165,7 +165,7 @@ def test_the_stall_knob_is_wired_only_when_set(after_s):
 def test_a_stall_is_one_event_whether_it_skips_a_point_or_not():
     """A loop late by more than a period wakes late once, then skips the point it missed:
     one stall, one event, so the executive and the floor count one host stall alike."""
-    from hil.timing_suite import stall_events
+    from hil.timing.figures import stall_events
 
     half_ns = 5_000_000
     assert stall_events([0, 11_000_000, 0, 0], [0, 0, 1, 0], half_ns) == 1  # late, then the skip
@@ -177,7 +177,7 @@ def test_a_stall_is_one_event_whether_it_skips_a_point_or_not():
 
 def test_the_wall_time_breakdown_adds_up():
     """timing.json's breakdown: startup, each window, the settle, tail, judging, plots, scoring wait."""
-    from hil.timing_suite import wall_breakdown
+    from hil.timing.suite import wall_breakdown
 
     steps = {"quiet_open": 4.0, "quiet_close": 54.5, "stress_open": 55.5, "stress_close": 106.0,
              "measured": 107.5, "judged": 108.0, "plotted": 110.0, "scored": 111.0}
