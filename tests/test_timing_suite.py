@@ -230,3 +230,46 @@ def test_preflight_points_to_the_target_qualification():
 
     assert "`hil timing --target --config /etc/dmpfc/flight.toml`" in qualification_hint("/etc/dmpfc/flight.toml")
     assert "`hil timing --target`" in qualification_hint(None)
+
+
+def test_suite_error_is_of_the_error_family():
+    """A measurement that could not run exits 3, as every cannot-start error of the family does."""
+    from flightsw.base.errors import EXIT_CANNOT_START, FlightSwError, exit_status
+    from hil.timing.processes import SuiteError
+
+    assert issubclass(SuiteError, FlightSwError)
+    assert exit_status(SuiteError("no record")) == EXIT_CANNOT_START == 3
+
+
+def test_the_first_records_are_read_with_the_flight_logs_own_reader(tmp_path):
+    """wait_for_records sees a flight log's first record (``fresh``: its first with a new gyro sample),
+    a torn one not; first_release_ns is that record's release."""
+    from flightsw.app.flight_log import FIELD_NAMES, FlightLogWriter
+    from hil.timing.processes import SuiteError, first_release_ns, wait_for_records
+
+    def record(k: int, fresh: int) -> list:
+        values = dict.fromkeys(FIELD_NAMES, 0)
+        values.update(cycle=k, release_ns=1_000_000_000 + 10_000_000 * k, sample_fresh=fresh)
+        return [values[n] for n in FIELD_NAMES]
+
+    path = tmp_path / "flight.log"
+    FlightLogWriter(path).close()
+    with pytest.raises(SuiteError, match="no record"):
+        wait_for_records(path, {}, 0.2)  # the header only
+    with open(path, "ab") as fh:
+        fh.write(b"\x00" * 5)  # a torn first record is none
+    with pytest.raises(SuiteError, match="no record"):
+        wait_for_records(path, {}, 0.2)
+    writer = FlightLogWriter(path)  # truncates: a new log
+    writer.write(*record(0, 0))  # released by the watchdog: no gyro sample yet
+    assert wait_for_records(path, {}, 1.0) > 0
+    with pytest.raises(SuiteError, match="no record"):
+        wait_for_records(path, {}, 0.2, fresh=True)
+    writer.write(*record(1, 1))
+    writer.close()
+    assert wait_for_records(path, {}, 1.0, fresh=True) > 0
+    assert first_release_ns(path) == 1_000_000_000
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    with pytest.raises(SuiteError, match="exited with status 0 before missing.log"):
+        wait_for_records(tmp_path / "missing.log", {"wall": dead}, 5.0)

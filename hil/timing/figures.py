@@ -12,6 +12,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from flightsw.app.flight_log import read_flight_log
 from hil.timing.commands import PERIOD_S
 from hil.timing.criteria import percentiles_us
 
@@ -150,8 +151,6 @@ def _wall_figures(d: Path, win: tuple[int, int], r: dict[str, Any]) -> None:
     execution time over the whole run (its summary) and whether SCHED_FIFO was refused."""
     import numpy as np
 
-    from flightsw.app.flight_log import read_flight_log
-
     half_ns = round(PERIOD_S * 1e9 / 2)
     _, cols = read_flight_log(d / "wall_flight.log")
     sel = _in(cols["release_ns"], win)
@@ -177,8 +176,6 @@ def _realtime_figures(d: Path, win: tuple[int, int], r: dict[str, Any]) -> None:
     """The realtime flight's gyro frame -> FIN_CMD latency (its flight log) and the simulator's
     round trip per sample (its trace), in the window."""
     import numpy as np
-
-    from flightsw.app.flight_log import read_flight_log
 
     _, cols = read_flight_log(d / "realtime" / "flight.log")
     sel = _in(cols["release_ns"], win)

@@ -13,6 +13,7 @@ import subprocess
 import time
 from pathlib import Path
 
+from flightsw.app.flight_log import read_flight_log
 from flightsw.base.errors import EXIT_CANNOT_START, FlightSwError
 
 __all__ = ["SuiteError", "start", "kill", "finish", "wait_for_records", "first_release_ns", "wait_for_files",
@@ -113,8 +114,6 @@ def wait_for_records(path: Path, procs: dict[str, subprocess.Popen], timeout_s: 
     SuiteError
         A child ended first, or no such record came within ``timeout_s``.
     """
-    from flightsw.app.flight_log import read_flight_log
-
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         try:  # a log being written: no header yet, or a partial one (not a flight log yet)
@@ -144,8 +143,6 @@ def first_release_ns(path: Path) -> int:
     int
         CLOCK_MONOTONIC ns of its first cycle's release.
     """
-    from flightsw.app.flight_log import read_flight_log
-
     _, cols = read_flight_log(path)
     return int(cols["release_ns"][0])
 
