@@ -156,10 +156,12 @@ class _Measurement:
         self.marks = self.result["marks_s"] = {}
 
     def mark(self, name: str) -> None:
+        """Step ``name`` happened now (``marks_s``, s since the start: timing.json's ``steps_s``)."""
         self.marks[name] = round(time.monotonic() - self.t0, 3)
 
-    def _start(self, name: str, cmd: list[str], stem: str, stdout_suffix: str = ".stdout.txt") -> None:
-        self.procs[name] = start(cmd, self.d / f"{stem}{stdout_suffix}", self.d / f"{stem}.stderr.txt")
+    def _start(self, name: str, cmd: list[str], stem: str) -> None:
+        """Start ``cmd`` as ``procs[name]``, its output to ``raw/<stem>.stdout.txt`` and ``.stderr.txt``."""
+        self.procs[name] = start(cmd, self.d / f"{stem}.stdout.txt", self.d / f"{stem}.stderr.txt")
 
     def start_flights(self, sets: list[str], config: str | None, config_bus: bool) -> float:
         """Start the realtime and wall-clock flights, then the floor once both fly; returns when
