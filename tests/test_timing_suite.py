@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.timing_criteria import (
+from hil.timing.criteria import (
     EXEC_P99_BUDGET_US,
     PERIOD_P99_BUDGET_US,
     judge_cycles,
@@ -29,7 +29,7 @@ from hil.timing_criteria import (
     judge_slips,
     percentiles_us,
 )
-from hil.timing_report import junit_xml, markdown_summary
+from hil.timing.report import junit_xml, markdown_summary
 
 REPO = Path(__file__).resolve().parents[1]
 RNG = np.random.default_rng(12)
@@ -165,7 +165,7 @@ def test_the_stall_knob_is_wired_only_when_set(after_s):
 def test_a_stall_is_one_event_whether_it_skips_a_point_or_not():
     """A loop late by more than a period wakes late once, then skips the point it missed:
     one stall, one event, so the executive and the floor count one host stall alike."""
-    from hil.timing_suite import stall_events
+    from hil.timing.figures import stall_events
 
     half_ns = 5_000_000
     assert stall_events([0, 11_000_000, 0, 0], [0, 0, 1, 0], half_ns) == 1  # late, then the skip
@@ -177,7 +177,7 @@ def test_a_stall_is_one_event_whether_it_skips_a_point_or_not():
 
 def test_the_wall_time_breakdown_adds_up():
     """timing.json's breakdown: startup, each window, the settle, tail, judging, plots, scoring wait."""
-    from hil.timing_suite import wall_breakdown
+    from hil.timing.suite import wall_breakdown
 
     steps = {"quiet_open": 4.0, "quiet_close": 54.5, "stress_open": 55.5, "stress_close": 106.0,
              "measured": 107.5, "judged": 108.0, "plotted": 110.0, "scored": 111.0}
@@ -230,3 +230,46 @@ def test_preflight_points_to_the_target_qualification():
 
     assert "`hil timing --target --config /etc/dmpfc/flight.toml`" in qualification_hint("/etc/dmpfc/flight.toml")
     assert "`hil timing --target`" in qualification_hint(None)
+
+
+def test_suite_error_is_of_the_error_family():
+    """A measurement that could not run exits 3, as every cannot-start error of the family does."""
+    from flightsw.base.errors import EXIT_CANNOT_START, FlightSwError, exit_status
+    from hil.timing.processes import SuiteError
+
+    assert issubclass(SuiteError, FlightSwError)
+    assert exit_status(SuiteError("no record")) == EXIT_CANNOT_START == 3
+
+
+def test_the_first_records_are_read_with_the_flight_logs_own_reader(tmp_path):
+    """wait_for_records sees a flight log's first record (``fresh``: its first with a new gyro sample),
+    a torn one not; first_release_ns is that record's release."""
+    from flightsw.app.flight_log import FIELD_NAMES, FlightLogWriter
+    from hil.timing.processes import SuiteError, first_release_ns, wait_for_records
+
+    def record(k: int, fresh: int) -> list:
+        values = dict.fromkeys(FIELD_NAMES, 0)
+        values.update(cycle=k, release_ns=1_000_000_000 + 10_000_000 * k, sample_fresh=fresh)
+        return [values[n] for n in FIELD_NAMES]
+
+    path = tmp_path / "flight.log"
+    FlightLogWriter(path).close()
+    with pytest.raises(SuiteError, match="no record"):
+        wait_for_records(path, {}, 0.2)  # the header only
+    with open(path, "ab") as fh:
+        fh.write(b"\x00" * 5)  # a torn first record is none
+    with pytest.raises(SuiteError, match="no record"):
+        wait_for_records(path, {}, 0.2)
+    writer = FlightLogWriter(path)  # truncates: a new log
+    writer.write(*record(0, 0))  # released by the watchdog: no gyro sample yet
+    assert wait_for_records(path, {}, 1.0) > 0
+    with pytest.raises(SuiteError, match="no record"):
+        wait_for_records(path, {}, 0.2, fresh=True)
+    writer.write(*record(1, 1))
+    writer.close()
+    assert wait_for_records(path, {}, 1.0, fresh=True) > 0
+    assert first_release_ns(path) == 1_000_000_000
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    with pytest.raises(SuiteError, match="exited with status 0 before missing.log"):
+        wait_for_records(tmp_path / "missing.log", {"wall": dead}, 5.0)
