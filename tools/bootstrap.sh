@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Set everything up from a fresh clone: a virtual environment in .venv with the
-# project (editable) and its test dependencies. Idempotent; quick when done.
+# project (editable) and its test, campaign and docs dependencies. Idempotent; quick when done.
 # Needs python3 (>= 3.11) with venv, and for the bus tests unshare + ip
 # (util-linux, iproute2), which Debian and Ubuntu ship by default.
 set -euo pipefail
@@ -17,7 +17,7 @@ fi
 stamp=.venv/.installed-$(sha1sum pyproject.toml | cut -c1-12)
 if [ ! -f "$stamp" ]; then
     echo "bootstrap: installing the project and its dependencies into .venv" >&2
-    .venv/bin/python -m pip install --quiet --disable-pip-version-check -e '.[test,campaign]'
+    .venv/bin/python -m pip install --quiet --disable-pip-version-check -e '.[test,campaign,docs]'
     rm -f .venv/.installed-*
     touch "$stamp"
 fi
