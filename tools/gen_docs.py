@@ -61,7 +61,7 @@ _UNITS = (("_kg_m3", "kg/m³"), ("_kg_m2", "kg·m²"), ("_m_s2", "m/s²"), ("_ra
 # "<file anchor>:<table>.<key>". They belong beside the keys: move each into its spec(doc=...) and drop it here.
 _MEANINGS_NOT_IN_CODE = {
     "flight:mavlink.baud": "serial ground link (a telemetry radio): its baud rate",
-    "scenario:.description": "what the scenario flies, for the reader and the verdict table",
+    "scenario:.description": "what the scenario flies, in a sentence for the reader",
     "scenario:.duration_s": "simulated flight time, s",
     "scenario:.time_mode": "lockstep: simulated time is the only clock (bit-identical runs); realtime: the "
                            "simulator follows CLOCK_MONOTONIC",
@@ -346,9 +346,9 @@ def file_section(title: str, intro: str, tables: Sequence[Table], shipped_path: 
                                           shipped_path, anchor)
         missing += undocumented
         slug = table.name.replace(".", "-").replace("*", "name") or "top"
-        label = f"[{table.name}]" if table.name else "top level"
+        label = f"`[{table.name}]`" if table.name else "Top level"
         summary = table.summary or _summary(table.section)
-        parts.append(f"### `{label}` {{#{anchor}-{slug}}}\n\n{summary}\n\n" + _table(header, rows))
+        parts.append(f"### {label} {{#{anchor}-{slug}}}\n\n{summary}\n\n" + _table(header, rows))
     return "\n".join(parts), missing
 
 
