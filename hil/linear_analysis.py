@@ -30,6 +30,22 @@ def dmpfc_as_lti(design: DmpfcDesign) -> control.StateSpace:
     """The unconstrained DMPFC (Eq. 23-24) as a discrete state space, inputs (w, y_p), output u.
 
     State: x_m1 (n), x_m2, then the model-output history y_m(k-d) .. y_m(k-1).
+
+    Parameters
+    ----------
+    design : DmpfcDesign
+        The flight software's DMPFC design (model matrices, gain K_d, delay in samples).
+
+    Returns
+    -------
+    control.StateSpace
+        Discrete at the design's T_s; inputs the reference w and the measured pitch y_p,
+        output the fin pitch command u (no fin limit).
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 23-24 (the control law).
     """
     n, d = len(design.b_m1), design.delay_samples
     nz = n + 1 + d
@@ -59,6 +75,22 @@ def dmpfc_as_lti(design: DmpfcDesign) -> control.StateSpace:
 
 
 def dispersed(cfg: AirframeConfig, lift_fraction: float, control_fraction: float) -> AirframeConfig:
+    """The config with the lift slopes of one dispersion case (the moment slope follows C_L_alpha).
+
+    Parameters
+    ----------
+    cfg : AirframeConfig
+        The nominal config.
+    lift_fraction : float
+        Relative change of the lift slope C_L_alpha (and of C_M_alpha with it); 0.4 is +40 %.
+    control_fraction : float
+        Relative change of the control lift slope C_L_delta.
+
+    Returns
+    -------
+    AirframeConfig
+        A copy with the airframe's slopes scaled.
+    """
     af = cfg.airframe
     af2 = dataclasses.replace(
         af, lift_slope_per_rad=af.lift_slope_per_rad * (1 + lift_fraction),
@@ -68,14 +100,40 @@ def dispersed(cfg: AirframeConfig, lift_fraction: float, control_fraction: float
 
 
 def sampled_plant(cfg: AirframeConfig) -> control.StateSpace:
-    """Fin command -> measured pitch rate, ZOH at T_s, delay as 4th-order Pade."""
+    """Fin command -> measured pitch rate, ZOH at T_s, delay as 4th-order Pade.
+
+    Parameters
+    ----------
+    cfg : AirframeConfig
+        The plant's airframe, actuator, gyro and timing.
+
+    Returns
+    -------
+    control.StateSpace
+        The sampled plant, discrete at T_s.
+    """
     g = (actuator_tf(cfg.actuator) * body_rate_tf(body_coefficients(cfg.airframe, cfg.environment))
          * gyro_tf(cfg.gyro) * delay_tf(cfg.timing.computational_delay_s, 4))
     return control.c2d(control.ss(g), cfg.timing.sample_time_s, "zoh")
 
 
 def closed_loop(design_cfg: AirframeConfig, plant_cfg: AirframeConfig, law: str):
-    """Reference w -> pitch Theta_s, controller designed on ``design_cfg``, plant ``plant_cfg``."""
+    """Reference w -> pitch Theta_s, controller designed on ``design_cfg``, plant ``plant_cfg``.
+
+    Parameters
+    ----------
+    design_cfg : AirframeConfig
+        The config the controller is designed on (nominal).
+    plant_cfg : AirframeConfig
+        The config the plant is built from (a dispersion case).
+    law : str
+        ``"dmpfc"`` or ``"compensator"``.
+
+    Returns
+    -------
+    control.LinearICSystem
+        The closed loop, input ``w``, output ``theta``, discrete at T_s.
+    """
     ts = design_cfg.timing.sample_time_s
     p = sampled_plant(plant_cfg)
     plant = control.ss(p.A, p.B, p.C, p.D, ts, inputs="u", outputs="rate", name="plant")
@@ -95,6 +153,18 @@ def closed_loop(design_cfg: AirframeConfig, plant_cfg: AirframeConfig, law: str)
 
 
 def spectral_radius(loop) -> float:
+    """The largest pole magnitude of a discrete loop, the DMPFC's model integrator at z = 1 left out.
+
+    Parameters
+    ----------
+    loop : control.LTI
+        A discrete closed loop (`closed_loop`).
+
+    Returns
+    -------
+    float
+        max |z| over its other poles; below 1: asymptotically stable. 0 without poles.
+    """
     poles = np.asarray(control.poles(loop))
     poles = poles[np.abs(poles - 1.0) > 1e-7]  # the unreachable model integrator, see module doc
     return float(np.max(np.abs(poles))) if poles.size else 0.0
@@ -102,7 +172,25 @@ def spectral_radius(loop) -> float:
 
 def case_stability(cfg: AirframeConfig, law: str, lift_fraction: float,
                    control_fraction: float) -> dict:
-    """Spectral radius and the slowest decay time constant of one case."""
+    """Spectral radius and the slowest decay time constant of one case.
+
+    Parameters
+    ----------
+    cfg : AirframeConfig
+        The nominal config: the controller's design, and the plant before dispersion.
+    law : str
+        ``"dmpfc"`` or ``"compensator"``.
+    lift_fraction : float
+        Relative change of C_L_alpha (and C_M_alpha) of the case.
+    control_fraction : float
+        Relative change of C_L_delta of the case.
+
+    Returns
+    -------
+    dict
+        ``linear_spectral_radius``, ``linear_stable`` (radius below 1) and
+        ``slowest_decay_s`` (-T_s / ln radius; ``inf`` when not below 1).
+    """
     rho = spectral_radius(closed_loop(cfg, dispersed(cfg, lift_fraction, control_fraction), law))
     tau = -cfg.timing.sample_time_s / math.log(rho) if 0.0 < rho < 1.0 else math.inf
     return {"linear_spectral_radius": rho, "linear_stable": rho < 1.0, "slowest_decay_s": tau}

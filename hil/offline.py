@@ -44,6 +44,20 @@ class Trace:
 
 
 def fin_quantised(fins, quantum: float):
+    """Fin commands rounded to the wire's quantum, as FIN_CMD carries them.
+
+    Parameters
+    ----------
+    fins : iterable of float
+        Fin commands, rad.
+    quantum : float
+        The frame's resolution, rad (1e-4 for FIN_CMD).
+
+    Returns
+    -------
+    tuple of float
+        Each command rounded to the nearest multiple of ``quantum``.
+    """
     return tuple(round(f / quantum) * quantum for f in fins)
 
 
@@ -57,6 +71,35 @@ def run_closed_loop(cfg: AirframeConfig, law: str, case: str, scenario: StepScen
     frames do (1e-4 rad, 1e-6 rad/s), for comparison with a bus run. A
     ``plant`` built by the caller (a campaign's draw) replaces the one of
     ``case`` and ``plant_options``.
+
+    Parameters
+    ----------
+    cfg : AirframeConfig
+        The airframe config: design model, T_s, physics step, fin limit.
+    law : str
+        The control law, ``"dmpfc"`` or ``"compensator"`` (`build_controller`).
+    case : str
+        A dispersion case of ``sim.dispersion`` (``"nominal"``, ``"plus40"``, ...).
+    scenario : StepScenario
+        The reference step and the run's length.
+    fin_limit_rad : float, optional
+        The fin limit, rad; default the config's.
+    quantum_rad : float, optional
+        Fin command quantum, rad; default none.
+    gyro_quantum_rad_s : float, optional
+        Gyro sample quantum, rad/s; default none.
+    plant_options : dict, optional
+        Keyword arguments of the plant, over the config's ``[simulation]`` ones.
+    record_physics : bool, default True
+        Record the physics-step arrays (``t``, ``theta``, ``omega``, ``fins``); False
+        leaves them empty, for speed.
+    plant : Plant, optional
+        A plant built by the caller, used as it is.
+
+    Returns
+    -------
+    Trace
+        The physics record (unless ``record_physics`` is False) and the controller's.
     """
     ts = cfg.timing.sample_time_s
     n_sub = round(ts / cfg.simulation.physics_step_s)
@@ -108,7 +151,25 @@ def run_closed_loop(cfg: AirframeConfig, law: str, case: str, scenario: StepScen
 
 def open_loop_step(cfg: AirframeConfig, fin_pitch_rad: float, duration_s: float,
                    step_time_s: float = 0.5) -> Trace:
-    """Fig. 4: a pitch fin step on the nonlinear plant, no controller."""
+    """Fig. 4: a pitch fin step on the nonlinear plant, no controller.
+
+    Parameters
+    ----------
+    cfg : AirframeConfig
+        The airframe config (nominal case, with its computational delay).
+    fin_pitch_rad : float
+        The pitch deflection stepped to, rad (mixed onto the four fins, no limit).
+    duration_s : float
+        The run's length, s.
+    step_time_s : float, default 0.5
+        When the step comes, s.
+
+    Returns
+    -------
+    Trace
+        The physics record; ``reference``, ``command`` and ``command_raw`` hold the
+        deflection, ``pitch_estimate`` the integrated gyro.
+    """
     ts = cfg.timing.sample_time_s
     n_sub = round(ts / cfg.simulation.physics_step_s)
     plant = Plant.from_config(cfg.raw, with_delay=True, **cfg.simulation.plant_options())

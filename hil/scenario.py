@@ -293,13 +293,35 @@ class Scenario:
         return self.gyro_dropout_s[0][0] if self.gyro_dropout_s else None
 
     def with_changes(self, **changes) -> Scenario:
-        """A copy with fields replaced (``--duration`` and friends of ``hil run``), re-checked."""
+        """A copy with fields replaced (``--duration`` and friends of ``hil run``), re-checked.
+
+        Parameters
+        ----------
+        **changes
+            Field names and their new values.
+
+        Returns
+        -------
+        Scenario
+            The copy.
+
+        Raises
+        ------
+        ConfigError
+            If the changed scenario is not consistent (e.g. a fault after its end).
+        """
         new = dataclasses.replace(self, **changes)
         _check_consistency(new, new.source)
         return new
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready form (for summary.json and the simulator's trace)."""
+        """JSON-ready form (for summary.json and the simulator's trace).
+
+        Returns
+        -------
+        dict
+            Every field, nested sections as tables, pairs as lists, other values as strings.
+        """
         d = dataclasses.asdict(self)
         d["schedule"] = [list(p) for p in self.schedule]
         d["gyro_dropout_s"] = [list(w) for w in self.gyro_dropout_s]
@@ -386,7 +408,27 @@ def _check_consistency(sc: Scenario, source: str) -> None:
 
 
 def scenario_from_dict(raw: Mapping[str, Any], source: str, name: str) -> Scenario:
-    """Validate a parsed scenario document; errors name ``source`` and the key."""
+    """Validate a parsed scenario document; errors name ``source`` and the key.
+
+    Parameters
+    ----------
+    raw : Mapping
+        The parsed TOML document (``schema = "scenario/1"``).
+    source : str
+        Where it came from (a path), for messages and to resolve a relative ``flight_config``.
+    name : str
+        The scenario's name (the file stem).
+
+    Returns
+    -------
+    Scenario
+        The validated scenario.
+
+    Raises
+    ------
+    ConfigError
+        On an unknown key, a value out of range, or an inconsistent combination.
+    """
     if raw.get("schema") != "scenario/1":
         raise ConfigError(f"{source}: schema: expected \"scenario/1\", got {raw.get('schema')!r}")
     unknown = sorted(set(raw) - _TOP_KEYS)
@@ -449,7 +491,23 @@ def scenario_from_dict(raw: Mapping[str, Any], source: str, name: str) -> Scenar
 
 
 def resolve_scenario_path(name_or_path: str | Path) -> Path:
-    """A path as given, or a name looked up in configs/scenarios/ ('nominal' -> nominal.toml, 'faults/x')."""
+    """A path as given, or a name looked up in configs/scenarios/ ('nominal' -> nominal.toml, 'faults/x').
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        A scenario file, or a name relative to `SCENARIO_DIR` with or without ``.toml``.
+
+    Returns
+    -------
+    Path
+        The scenario file.
+
+    Raises
+    ------
+    ConfigError
+        If there is no such file; the message lists the shipped scenarios.
+    """
     path = Path(name_or_path)
     if path.is_file():
         return path
@@ -462,13 +520,35 @@ def resolve_scenario_path(name_or_path: str | Path) -> Path:
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load and validate a scenario by path or by name in configs/scenarios/."""
+    """Load and validate a scenario by path or by name in configs/scenarios/.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        As for `resolve_scenario_path`.
+
+    Returns
+    -------
+    Scenario
+        The validated scenario, named by the file's stem.
+    """
     path = resolve_scenario_path(name_or_path)
     return scenario_from_dict(load_toml(path), str(path), path.stem)
 
 
 def first_step(schedule: tuple[tuple[float, float], ...]) -> tuple[float, float, float] | None:
-    """(t_step_s, initial_rad, size_rad) of the first change of the reference, or None."""
+    """The first change of the reference.
+
+    Parameters
+    ----------
+    schedule : tuple of (float, float)
+        The reference schedule, (time s, pitch rad) pairs in time order, from 0 rad.
+
+    Returns
+    -------
+    tuple of (float, float, float) or None
+        (t_step_s, initial_rad, size_rad), or None if the reference never changes.
+    """
     previous = 0.0
     for t, p in schedule:
         if p != previous:
@@ -479,7 +559,23 @@ def first_step(schedule: tuple[tuple[float, float], ...]) -> tuple[float, float,
 
 # -- overrides as flightsw --set arguments ---------------------------------------------------
 def toml_value(value: Any) -> str:
-    """A Python value as a TOML literal (what ``flightsw run --set`` parses)."""
+    """A Python value as a TOML literal (what ``flightsw run --set`` parses).
+
+    Parameters
+    ----------
+    value : Any
+        A bool, int, float (nan and inf included), str, or a list, tuple or mapping of those.
+
+    Returns
+    -------
+    str
+        The TOML literal (inline arrays and tables for the containers).
+
+    Raises
+    ------
+    ConfigError
+        For a value of any other type.
+    """
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, int):
@@ -501,7 +597,20 @@ def toml_value(value: Any) -> str:
 
 
 def flatten_overrides(table: Mapping[str, Any], prefix: str = "") -> list[str]:
-    """``{"a": {"b": 1}}`` -> ``["a.b=1"]`` (tables become dotted keys, values TOML literals)."""
+    """``{"a": {"b": 1}}`` -> ``["a.b=1"]`` (tables become dotted keys, values TOML literals).
+
+    Parameters
+    ----------
+    table : Mapping
+        Nested override tables ([flight_overrides] or [airframe_overrides]).
+    prefix : str, default ''
+        Dotted key of the table itself, ending in ``.`` ('' at the top).
+
+    Returns
+    -------
+    list of str
+        ``KEY=VALUE`` arguments for ``--set``, in the table's order.
+    """
     out = []
     for key, value in table.items():
         dotted = f"{prefix}{key}"
@@ -540,6 +649,13 @@ _CRITERIA = {
 
 def evaluate_acceptance(acceptance: AcceptanceSection, measured: Mapping[str, Any]) -> list[dict[str, Any]]:
     """Check every criterion given against the run's figures.
+
+    Parameters
+    ----------
+    acceptance : AcceptanceSection
+        The scenario's [acceptance] criteria (None: not judged).
+    measured : Mapping
+        The run's figures, by the keys of the run summary.
 
     Returns
     -------

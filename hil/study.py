@@ -35,11 +35,34 @@ PAPER_CASES = ("nominal", "plus40", "minus40")
 
 
 def grid_cases() -> list[str]:
+    """The 3 x 3 grid beyond the paper: C_L_alpha x C_L_delta in {-40 %, 0, +40 %}.
+
+    Returns
+    -------
+    list of str
+        The cases' names in ``sim.dispersion``, C_L_alpha's change outermost.
+    """
     return [grid_case_name(a, d) for a in (-40, 0, 40) for d in (-40, 0, 40)]
 
 
 def run_study(cfg: AirframeConfig, scenario: StepScenario, progress=None) -> dict[str, Any]:
-    """Every (law, case) run; returns the JSON-ready result and the traces."""
+    """Every (law, case) run: the paper's three cases and the grid, for both laws.
+
+    Parameters
+    ----------
+    cfg : AirframeConfig
+        The airframe config (nominal; each case disperses it).
+    scenario : StepScenario
+        The reference step and the run's length, the same for every case.
+    progress : callable(done, total, law, case), optional
+        Called after each run.
+
+    Returns
+    -------
+    tuple of (dict, dict)
+        The JSON-ready result ``{"cases": [figures of merit per run]}``, and the
+        traces by ``(law, case)``.
+    """
     cases = list(PAPER_CASES) + [c for c in grid_cases()]
     results, traces = [], {}
     total = len(LAWS) * len(cases)
@@ -71,7 +94,18 @@ def run_study(cfg: AirframeConfig, scenario: StepScenario, progress=None) -> dic
 
 
 def acceptance_checks(cases: list[dict[str, Any]]) -> dict[str, Any]:
-    """The issue's claims, evaluated on the results (each with its numbers)."""
+    """The issue's claims, evaluated on the results (each with its numbers).
+
+    Parameters
+    ----------
+    cases : list of dict
+        The ``cases`` of `run_study`'s result.
+
+    Returns
+    -------
+    dict
+        Per claim, ``{"pass": bool, ...the numbers it was judged on}``.
+    """
     by = {(c["controller"], c["case"]): c for c in cases}
     d, c = by[("dmpfc", "nominal")], by[("compensator", "nominal")]
     grid = grid_cases()
@@ -101,7 +135,23 @@ def acceptance_checks(cases: list[dict[str, Any]]) -> dict[str, Any]:
 
 def drag_sensitivity(cfg: AirframeConfig, scenario: StepScenario,
                      drag_coefficients=(0.1, 0.3, 0.6)) -> list[dict[str, Any]]:
-    """Nominal responses for several C_D (the paper gives none): the pitch loop barely cares."""
+    """Nominal responses for several C_D (the paper gives none): the pitch loop barely cares.
+
+    Parameters
+    ----------
+    cfg : AirframeConfig
+        The airframe config; each C_D replaces its drag coefficient.
+    scenario : StepScenario
+        The reference step and the run's length.
+    drag_coefficients : sequence of float, default (0.1, 0.3, 0.6)
+        The drag coefficients C_D flown.
+
+    Returns
+    -------
+    list of dict
+        Per (C_D, law): ``drag_coefficient``, ``controller``, ``settling_time_s``,
+        ``overshoot_pct``, ``vibration_index``.
+    """
     out = []
     for cd in drag_coefficients:
         c2 = load_airframe(cfg.source, {"airframe": {"drag_coefficient": cd}}).with_tuning(cfg.tuning_name)
@@ -115,7 +165,23 @@ def drag_sensitivity(cfg: AirframeConfig, scenario: StepScenario,
 
 
 def linear_vs_nonlinear(cfg: AirframeConfig, traces, scenario: StepScenario) -> dict[str, Any]:
-    """Closed-loop pitch of the nonlinear run against the linearised sampled loop, nominal case."""
+    """Closed-loop pitch of the nonlinear run against the linearised sampled loop, nominal case.
+
+    Parameters
+    ----------
+    cfg : AirframeConfig
+        The airframe config the runs were made with.
+    traces : dict
+        `run_study`'s traces by ``(law, case)``; the nominal ones are used.
+    scenario : StepScenario
+        The reference step (its size scales the relative difference).
+
+    Returns
+    -------
+    dict
+        Per law: ``rms_difference_rad``, ``max_difference_rad`` and
+        ``relative_to_step`` of the pitch estimate against the linear loop's pitch.
+    """
     import control
 
     from hil.linear_analysis import closed_loop
@@ -132,6 +198,18 @@ def linear_vs_nonlinear(cfg: AirframeConfig, traces, scenario: StepScenario) -> 
 
 
 def format_table(cases: list[dict[str, Any]]) -> str:
+    """The text table ``hil study`` prints, a row per run.
+
+    Parameters
+    ----------
+    cases : list of dict
+        The ``cases`` of `run_study`'s result.
+
+    Returns
+    -------
+    str
+        A header, a rule and one line per case (non-finite values as ``inf``).
+    """
     head = (f"{'controller':12s}{'case':16s}{'stable':>7s}{'radius':>10s}{'decay s':>9s}{'settle s':>10s}"
             f"{'overshoot %':>12s}{'rise s':>8s}{'vibration':>11s}{'fin rate':>10s}{'x real time':>12s}")
     lines = [head, "-" * len(head)]
@@ -146,6 +224,13 @@ def format_table(cases: list[dict[str, Any]]) -> str:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Fill the ``hil study`` (sub)parser.
+
+    Parameters
+    ----------
+    p : argparse.ArgumentParser
+        The parser.
+    """
     p.add_argument("--config", metavar="F", help="airframe config (default: configs/airframe.toml)")
     p.add_argument("--tuning", metavar="NAME", help="DMPFC tuning from [dmpfc.tunings] (default: the config's)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
@@ -157,6 +242,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    """Run ``hil study``: every case, the checks, and the table, JSON or plots.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        As parsed by :func:`add_arguments`'s parser.
+
+    Returns
+    -------
+    int
+        0 when the study ran (the checks' verdicts are printed, not exited with),
+        2 on a bad config or argument.
+    """
     from flightsw.app.run import parse_sets
     t_start = time.perf_counter()
     try:

@@ -30,6 +30,25 @@ def _save(fig, path: Path) -> str:
 
 
 def fig3_frequency_response(cfg: AirframeConfig, path: Path) -> str:
+    """Fig. 3: the frequency response of the whole process and of the body alone.
+
+    Parameters
+    ----------
+    cfg : AirframeConfig
+        The airframe config (nominal).
+    path : Path
+        The PNG written.
+
+    Returns
+    -------
+    str
+        ``path``.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Fig. 3; Eq. 9 (the body's rate transfer function), Eq. 12 (the whole process).
+    """
     w = np.logspace(-1, 3, 800)
     fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(7.5, 6), sharex=True)
     for sys_, label, style in ((process_rate_tf(cfg), "G_r = G_a G_rb G_s e^{-sT_d} (Eq. 12)", "-"),
@@ -51,7 +70,28 @@ def fig3_frequency_response(cfg: AirframeConfig, path: Path) -> str:
 
 
 def fig4_open_loop_step(cfg: AirframeConfig, path: Path, fin_step_rad: float = -0.005) -> tuple[str, dict]:
-    """Nonlinear open-loop fin step against the linear model of Eq. 12 (small step: they agree)."""
+    """Nonlinear open-loop fin step against the linear model of Eq. 12 (small step: they agree).
+
+    Parameters
+    ----------
+    cfg : AirframeConfig
+        The airframe config (nominal).
+    path : Path
+        The PNG written.
+    fin_step_rad : float, default -0.005
+        The pitch-fin step, rad.
+
+    Returns
+    -------
+    tuple of (str, dict)
+        ``path``, and the comparison: ``fin_step_rad``, ``rms_difference_rad_s``
+        and ``relative_rms_difference`` (to the linear response's peak).
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Fig. 4; Eq. 1-8 (the nonlinear body), Eq. 11-12 (devices and delay).
+    """
     step_t = 0.5
     tr = open_loop_step(cfg, fin_step_rad, 5.0, step_time_s=step_t)
     lin = process_rate_tf(cfg)
@@ -87,6 +127,22 @@ def _response_axes(title: str):
 
 
 def fig5_nominal(traces, scenario: StepScenario, path: Path) -> str:
+    """Fig. 5: the DMPFC and the compensator at nominal parameters.
+
+    Parameters
+    ----------
+    traces : dict
+        `hil.study.run_study`'s traces by ``(law, case)``; the nominal ones are drawn.
+    scenario : StepScenario
+        The reference step flown.
+    path : Path
+        The PNG written.
+
+    Returns
+    -------
+    str
+        ``path``.
+    """
     fig, axes = _response_axes("Fig. 5: DMPFC and compensator at nominal parameters")
     tr = traces[("dmpfc", "nominal")]
     axes[0].plot(tr.t_ctrl, tr.reference, color="black", lw=0.8, label="reference")
@@ -100,6 +156,24 @@ def fig5_nominal(traces, scenario: StepScenario, path: Path) -> str:
 
 
 def fig_robustness(traces, law: str, number: int, path: Path) -> str:
+    """Fig. 6 or 7: one law, designed for nominal, on the nominal, +40 % and -40 % plants.
+
+    Parameters
+    ----------
+    traces : dict
+        `hil.study.run_study`'s traces by ``(law, case)``.
+    law : str
+        ``"dmpfc"`` (the paper's Fig. 6) or ``"compensator"`` (Fig. 7).
+    number : int
+        The figure's number in its title.
+    path : Path
+        The PNG written.
+
+    Returns
+    -------
+    str
+        ``path``.
+    """
     fig, axes = _response_axes(f"Fig. {number}: {law} designed for nominal, plant C_La and C_Ld at nominal, "
                                "+40 %, -40 %")
     tr = traces[(law, "nominal")]
@@ -115,7 +189,20 @@ def fig_robustness(traces, law: str, number: int, path: Path) -> str:
 
 
 def fig_grid(cases: list[dict[str, Any]], path: Path) -> str:
-    """3 x 3 heat maps of the vibration index, settling time written in each cell."""
+    """3 x 3 heat maps of the vibration index, settling time written in each cell.
+
+    Parameters
+    ----------
+    cases : list of dict
+        The ``cases`` of `hil.study.run_study`'s result (the grid's among them).
+    path : Path
+        The PNG written.
+
+    Returns
+    -------
+    str
+        ``path``.
+    """
     levels = (-40, 0, 40)
     by = {(c["controller"], c["case"]): c for c in cases}
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.8), constrained_layout=True)
@@ -146,6 +233,26 @@ def fig_grid(cases: list[dict[str, Any]], path: Path) -> str:
 
 
 def write_study_plots(cfg: AirframeConfig, scenario: StepScenario, traces, cases, directory) -> list[str]:
+    """Every figure of ``hil study --plots`` into one directory.
+
+    Parameters
+    ----------
+    cfg : AirframeConfig
+        The airframe config of the study.
+    scenario : StepScenario
+        The reference step flown.
+    traces : dict
+        `hil.study.run_study`'s traces by ``(law, case)``.
+    cases : list of dict
+        The ``cases`` of its result.
+    directory : str or Path
+        Where the PNGs go (made if missing).
+
+    Returns
+    -------
+    list of str
+        The paths written: Fig. 3-7 and the grid.
+    """
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     paths = [fig3_frequency_response(cfg, out / "fig3_frequency_response.png")]

@@ -37,6 +37,16 @@ def dispersed_airframe(
         f_a; -0.4 is the paper's -40 %.
     control_lift_slope_fraction : float
         f_d.
+
+    Returns
+    -------
+    AirframeParams
+        A copy with the three slopes scaled; the rest nominal.
+
+    Raises
+    ------
+    ValueError
+        If a fraction is -1 or below (a coefficient would vanish or change sign).
     """
     f_a = float(lift_slope_fraction)
     f_d = float(control_lift_slope_fraction)
@@ -51,7 +61,25 @@ def dispersed_airframe(
 
 
 def case_fractions(name: str) -> tuple[float, float]:
-    """(f_a, f_d) of a named case; see the module docstring for the names."""
+    """(f_a, f_d) of a named case; see the module docstring for the names.
+
+    Parameters
+    ----------
+    name : str
+        ``'nominal'``, ``'plusNN'``, ``'minusNN'`` or a grid name ``'cla+NN_cld-MM'``.
+
+    Returns
+    -------
+    tuple of (float, float)
+        The fractions f_a (C_La, and C_Ma with it) and f_d (C_Ld).
+
+    Raises
+    ------
+    TypeError
+        If ``name`` is not a str.
+    ValueError
+        If it is no case name.
+    """
     if not isinstance(name, str):
         raise TypeError(f"dispersion case name must be a str, got {type(name).__name__}")
     if name == "nominal":
@@ -70,7 +98,20 @@ def case_fractions(name: str) -> tuple[float, float]:
 
 
 def grid_case_name(lift_slope_percent: int, control_lift_slope_percent: int) -> str:
-    """Grid name for whole percentages, e.g. (40, -40) -> 'cla+40_cld-40'."""
+    """Grid name for whole percentages, e.g. (40, -40) -> 'cla+40_cld-40'.
+
+    Parameters
+    ----------
+    lift_slope_percent : int
+        The change of C_La (and C_Ma), %.
+    control_lift_slope_percent : int
+        The change of C_Ld, %.
+
+    Returns
+    -------
+    str
+        The case's name.
+    """
     return f"cla{int(lift_slope_percent):+d}_cld{int(control_lift_slope_percent):+d}"
 
 
@@ -79,6 +120,17 @@ def standard_case_names(cfg: dict) -> tuple[str, ...]:
 
     The fractions come from lift_slope_fraction and control_lift_slope_fraction
     (0.4 each, Sec. 4) and are named in whole percent.
+
+    Parameters
+    ----------
+    cfg : dict
+        The whole parsed airframe TOML (its [dispersion] table is read).
+
+    Returns
+    -------
+    tuple of str
+        ``'nominal'``, ``'plusNN'`` and ``'minusNN'`` (only when both fractions are the
+        same), then the nine grid names, C_La's change outermost.
     """
     disp = cfg["dispersion"]
     pct_a = round(100.0 * float(disp["lift_slope_fraction"]))
@@ -91,5 +143,18 @@ def standard_case_names(cfg: dict) -> tuple[str, ...]:
 
 
 def airframe_for_case(params: AirframeParams, name: str) -> AirframeParams:
-    """Airframe of a named dispersion case."""
+    """Airframe of a named dispersion case.
+
+    Parameters
+    ----------
+    params : AirframeParams
+        Nominal airframe.
+    name : str
+        A case name, as for `case_fractions`.
+
+    Returns
+    -------
+    AirframeParams
+        The dispersed airframe.
+    """
     return dispersed_airframe(params, *case_fractions(name))

@@ -81,12 +81,29 @@ def cpu_time_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+#: Voluntary context switches that show a sleep loop running, where /proc/PID/wchan says nothing.
+LOOP_SLEEPS = 20
+
+
+def _in_sleep_loop(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/wchan") as f:
+            if "nanosleep" in f.read():
+                return True
+        with open(f"/proc/{pid}/status") as f:
+            fields = dict(line.split(":", 1) for line in f if ":" in line)
+        return int(fields["voluntary_ctxt_switches"]) >= LOOP_SLEEPS
+    except (OSError, KeyError, ValueError):
+        return False
+
+
 class MachineFloor:
     """`flightsw.timing.sleep_floor` on every CPU at once, beside a run of the flight
     software: the machine's own stalls in that window, whichever CPU they hit.
 
-    Use as a context manager around the run; `result` sums the CPUs' slips
-    and stalls and takes the worst percentiles.
+    Use as a context manager around the run; `running` says when the loops
+    have started (the window begins); `result` sums the CPUs' slips and
+    stalls and takes the worst percentiles.
     """
 
     def __init__(self, duration_s: float, priority: int = 80) -> None:
@@ -98,6 +115,12 @@ class MachineFloor:
 
     def __enter__(self) -> MachineFloor:
         return self
+
+    def running(self) -> bool:
+        """Whether every CPU's loop has begun (or already ended): its process seen asleep in
+        the clock's wait, the first sleep it makes, or, where the kernel hides that,
+        `LOOP_SLEEPS` sleeps made (start-up makes a handful)."""
+        return all(p.poll() is not None or _in_sleep_loop(p.pid) for p in self._procs)
 
     def __exit__(self, *exc) -> None:
         results = [json.loads(p.communicate(timeout=600)[0]) for p in self._procs]

@@ -122,14 +122,21 @@ def test_udp_multicast_does_not_hear_itself(udp_endpoint):
 
 def test_udp_multicast_own_echoes_do_not_hide_queued_frames(udp_endpoint):
     # A draining poll, recv(0.0), must reach a peer's frame queued behind our own echoes.
+    # A blocking recv would not show it (python-can retries until its timeout runs out), so the
+    # poll comes once all four datagrams are queued: a third bus on the group, the witness, has
+    # the gyro's frame. Loopback multicast queues a datagram at every member in one pass of the
+    # kernel's delivery, after the echoes sent before it: once the witness has it, so has the FCC.
     group, port = udp_endpoint
     with can_bus.open_bus("udp_multicast", group, port=port) as fcc, can_bus.open_bus(
         "udp_multicast", group, port=port
-    ) as gyro:
+    ) as gyro, can_bus.open_bus("udp_multicast", group, port=port) as witness:
         for seq in range(3):
             fcc.send(can.Message(arbitration_id=0x101, data=cf.encode_fin_cmd((0.0,) * 4, seq), is_extended_id=False))
         gyro.send(can.Message(arbitration_id=0x100, data=cf.encode_gyro_pitch_rate(0.2, 7), is_extended_id=False))
-        time.sleep(0.05)  # all four datagrams queued at the FCC
+        heard = [witness.recv(timeout=RECV_TIMEOUT_S)]
+        while heard[-1] is not None and heard[-1].arbitration_id != 0x100 and len(heard) < 4:
+            heard.append(witness.recv(timeout=RECV_TIMEOUT_S))
+        assert heard[-1] is not None and heard[-1].arbitration_id == 0x100, heard
         got = fcc.recv(timeout=0.0)
         assert got is not None and got.arbitration_id == 0x100
         assert fcc.recv(timeout=0.0) is None

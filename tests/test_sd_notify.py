@@ -21,6 +21,7 @@ import time
 
 import pytest
 from fcc_harness import REPO
+from host_floor import StallMeter, runqueue_wait_s
 
 from flightsw.app.service import UNIT_NAME
 
@@ -31,6 +32,10 @@ WATCHDOG_S = 0.6
 RUN = [sys.executable, "-m", "flightsw", "run", "--can-interface", "virtual", "--can-channel", "sdn",
        "--clock", "wall", "--log", ""]
 BOOT_TIMEOUT_S = 90.0
+#: Pings judged in the steady state: a median of their intervals, whatever time that took.
+PINGS_JUDGED = 10
+#: When the debug stall starts, s after the first control cycle: pings before it are the loop's.
+STALL_AFTER_S = 2.0
 
 
 class NotifyListener:
@@ -60,14 +65,21 @@ class NotifyListener:
                     stamp = sec + nsec * 1e-9
             self.messages.append((stamp, data.decode()))
 
-    def wait_for(self, prefix: str, timeout_s: float) -> float:
+    def wait_until(self, predicate, timeout_s: float, what: str):
+        """``predicate()``'s first true value, polled until ``timeout_s`` has gone by."""
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
-            for stamp, text in list(self.messages):
-                if text.startswith(prefix):
-                    return stamp
+            value = predicate()
+            if value:
+                return value
             time.sleep(0.05)
-        raise AssertionError(f"no {prefix!r} in {timeout_s} s; got {self.messages[:5]}")
+        raise AssertionError(f"no {what} in {timeout_s} s; got {self.messages[:5]}")
+
+    def wait_for(self, prefix: str, timeout_s: float) -> float:
+        """The receive stamp of the first message starting with ``prefix``."""
+        def stamp():
+            return next((t for t, text in list(self.messages) if text.startswith(prefix)), None)
+        return self.wait_until(stamp, timeout_s, repr(prefix))
 
     def close(self) -> None:
         self._stop = True
@@ -103,44 +115,108 @@ def stop(proc) -> str:
     return err
 
 
+STANDBY = "STATUS=mode STANDBY, 100 Hz, clock wall, law dmpfc, bus virtual:sdn"
+
+
 def test_ready_watchdog_and_stopping(listener, tmp_path):
     proc = start(listener, tmp_path)
     try:
         ready = listener.wait_for("READY=1", BOOT_TIMEOUT_S)
-        time.sleep(3.0)
-        # Six pings at least (~10 in the 3 s): counted, not timed, should the host stall meanwhile.
-        end = time.monotonic() + 30.0
-        while len(listener.pings()) < 6 and time.monotonic() < end:
-            time.sleep(0.05)
+        # Judged in events: the mode change reported and PINGS_JUDGED pings (2 s on a quiet host),
+        # however long a stalled host takes to give them.
+        listener.wait_until(lambda: STANDBY in [m for _, m in listener.messages]
+                            and len(listener.pings()) >= PINGS_JUDGED, 30.0,
+                            f"STANDBY status and {PINGS_JUDGED} pings")
     finally:
         err = stop(proc)
     listener.wait_for("STOPPING=1", 10.0)  # the last datagram read, however late the reader thread runs
     assert proc.returncode == 0, err[-2000:]
     texts = [m for _, m in listener.messages]
     assert texts[0].startswith("READY=1\nSTATUS=mode ") and ", 100 Hz, clock wall" in texts[0], texts[:3]
-    assert "STATUS=mode STANDBY, 100 Hz, clock wall, law dmpfc, bus virtual:sdn" in texts  # the mode change
+    assert STANDBY in texts  # the mode change
     assert texts[-1].startswith("STOPPING=1"), texts[-3:]
     pings = listener.pings()
     assert pings and pings[0] >= ready
     intervals = [b - a for a, b in zip(pings, pings[1:])]
-    assert len(intervals) >= 5, pings
+    assert len(intervals) >= PINGS_JUDGED - 1, pings
     assert statistics.median(intervals) <= WATCHDOG_S / 2, intervals
     summary = json.loads((tmp_path / "summary.json").read_text())["sd_notify"]
     assert summary["pings"] == len(pings) and summary["errors"] == 0, summary
 
 
+class StderrLines:
+    """A thread that keeps a process's stderr lines as they come (the stall's start is one)."""
+
+    def __init__(self, proc: subprocess.Popen) -> None:
+        self.proc = proc
+        self.lines: list[str] = []
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stderr:
+            self.lines.append(line)
+
+    def find(self, pattern: re.Pattern) -> re.Match | None:
+        """The first line matching ``pattern``, as its match."""
+        return next((m for m in map(pattern.search, list(self.lines)) if m), None)
+
+    def stop(self) -> str:
+        """SIGTERM, then the whole of stderr once the process is gone."""
+        self.proc.send_signal(signal.SIGTERM)
+        self.proc.wait(timeout=30)
+        self._thread.join(10.0)
+        return "".join(self.lines)
+
+
+_STALL_STARTS = re.compile(r"control stall starts at monotonic [\d.]+ s, unix ([\d.]+) s")
+
+
+def stall_watch_s(cycle_s: float) -> float:
+    """How long after the stall starts to watch for a ping that must not come, s.
+
+    Five watchdog periods (each worth ``PINGS_PER_PERIOD`` runs of the notify group on time), and
+    at least two and a half stalled cycles: a hung loop's notify group runs once a hang, after it.
+
+    Parameters
+    ----------
+    cycle_s : float
+        The stalled control cycle, s (``debug.stall_cycle_s``).
+
+    Returns
+    -------
+    float
+        The watch, s of the host's time given to the processes.
+    """
+    return max(5 * WATCHDOG_S, 2.5 * cycle_s)
+
+
 @pytest.mark.parametrize("cycle_s", [0.03, 3.0], ids=["overrunning", "hung"])
 def test_pings_stop_when_control_stalls(listener, tmp_path, cycle_s):
-    """From 2 s on every control cycle overruns (or hangs): no ping later than one watchdog period after that."""
-    proc = start(listener, tmp_path, "debug.stall_control_after_s=2.0", f"debug.stall_cycle_s={cycle_s}")
+    """From STALL_AFTER_S on every control cycle overruns (or hangs): no ping later than one watchdog
+    period after the stall starts, and the notify task seen holding its pings back."""
+    proc = start(listener, tmp_path, f"debug.stall_control_after_s={STALL_AFTER_S}",
+                 f"debug.stall_cycle_s={cycle_s}")
+    err_lines = StderrLines(proc)
     try:
         listener.wait_for("READY=1", BOOT_TIMEOUT_S)
-        time.sleep(2.0 + max(5 * WATCHDOG_S, 2.5 * cycle_s))  # a hung loop's notify group runs once a hang
+        listener.wait_until(lambda: err_lines.find(_STALL_STARTS), STALL_AFTER_S + 30.0,
+                            "the control stall's start on stderr")
+        # Time must pass to show that no ping comes: the watch, plus what the host took from
+        # it (this process's stalls and the flight software's wait for a CPU), so that the
+        # flight software had the whole watch to run its notify task in.
+        watch_s = stall_watch_s(cycle_s)
+        with StallMeter() as meter:
+            t0, queued0 = time.monotonic(), runqueue_wait_s(proc.pid)
+            def watched():
+                taken_s = meter.stalled_s(t0) + runqueue_wait_s(proc.pid) - queued0
+                return time.monotonic() - t0 >= watch_s + taken_s
+            listener.wait_until(watched, 4 * watch_s + 30.0, f"a {watch_s} s watch of the stalled loop")
     finally:
-        err = stop(proc)
+        err = err_lines.stop()
     listener.wait_for("STOPPING=1", 10.0)
     assert proc.returncode == 0, err[-2000:]
-    found = re.search(r"control stall starts at monotonic [\d.]+ s, unix ([\d.]+) s", err)
+    found = _STALL_STARTS.search(err)
     assert found, err[-2000:]
     stall_unix_s = float(found.group(1))
     pings = listener.pings()
@@ -149,6 +225,8 @@ def test_pings_stop_when_control_stalls(listener, tmp_path, cycle_s):
     assert not late, f"pings {late} s after the stall started"
     assert listener.messages[-1][1].startswith("STOPPING=1")  # a stalled loop still stops cleanly
     held = json.loads((tmp_path / "summary.json").read_text())["sd_notify"]["held"]
+    # Held back at each run in the watch: a run per ping period when cycles overrun (fifteen
+    # in five watchdog periods; three judged), one per hang when the loop hangs.
     assert held >= (3 if cycle_s < WATCHDOG_S else 1), held
 
 

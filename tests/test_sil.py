@@ -319,17 +319,27 @@ def test_killing_the_simulator(bus_config, tmp_path):
             rows = (cols["release_ns"] > t_ns) & (cols["mode"] == Mode.ACTIVE)
             return bool(rows.any())
 
+        outage_cycles = 100  # the outage: 1 s at configs/flight.toml's 100 Hz
+
+        def failsafe_cycles_since(t_ns):
+            cols = _log_columns(paths.flight_log)
+            if cols is None:
+                return 0
+            return int(np.count_nonzero((cols["release_ns"] > t_ns) & (cols["mode"] == Mode.FAILSAFE)))
+
         sims.append(subprocess.Popen(sim_command(sc, bus, paths, str(REPO / "configs/airframe.toml")),
                                      cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True))
         _wait_for(lambda: active_since(0), 30.0, "the flight software to go active")
         # The period through the outage is judged against the machine's own floor, measured
         # on every CPU over the same window: the kill, the outage and the restart.
+        # 2.5 s: the outage and the restart take about 1.1 s of it once the floor's loops run.
         with MachineFloor(2.5) as floor:
-            time.sleep(0.5)  # the floor's loops are running
+            _wait_for(floor.running, 10.0, "the floor's loops to run on every CPU", poll_s=0.01)
             sims[0].kill()
             t_kill = time.monotonic_ns()
             sims[0].wait()
-            time.sleep(1.0)
+            _wait_for(lambda: failsafe_cycles_since(t_kill) >= outage_cycles, 10.0,
+                      f"{outage_cycles} cycles of failsafe after the kill", poll_s=0.01)
             t_restart = time.monotonic_ns()
             sims.append(subprocess.Popen(sim_command(sc, bus, paths, str(REPO / "configs/airframe.toml")),
                                          cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
@@ -359,7 +369,7 @@ def test_killing_the_simulator(bus_config, tmp_path):
     period_ns = 10_000_000  # configs/flight.toml [timing].period_s
     index = cols["cycle"][outage]
     late_ns = cols["period_error_ns"][outage]
-    assert index.size > 30  # ~100 in the 1 s outage
+    assert index.size >= outage_cycles
     np.testing.assert_array_equal(np.diff(rel[outage] - late_ns), np.diff(index) * period_ns)
     # ... no release skipped but for a stall of the host, and releases late by no more than
     # 2 ms beyond the worst the floor saw in the same window (a stall of the shared VM
@@ -373,12 +383,23 @@ def test_killing_the_simulator(bus_config, tmp_path):
 
 def test_killing_the_flight_software(bus_config, tmp_path):
     """Lockstep: the simulator reports the silence and holds the last command, stepping on."""
+    import threading
+
     sc = load_scenario("nominal").with_changes(duration_s=60.0)
     bus = _bus(bus_config)
     paths = RunPaths(tmp_path)
-    sim = subprocess.Popen([*sim_command(sc, bus, paths, str(REPO / "configs/airframe.toml")),
-                            "--fin-cmd-timeout", "0.05"], cwd=REPO, stdout=subprocess.DEVNULL,
+    # The simulator's progress ('T DURATION' lines, T its simulated time in s) on its stdout.
+    sim = subprocess.Popen([*sim_command(sc, bus, paths, str(REPO / "configs/airframe.toml"), progress_fd=1),
+                            "--fin-cmd-timeout", "0.05"], cwd=REPO, stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True)
+    sim_time_s = [0.0]
+
+    def follow_progress():
+        for line in sim.stdout:
+            if line[:1].isdigit():
+                sim_time_s[0] = float(line.split()[0])
+
+    threading.Thread(target=follow_progress, daemon=True).start()
     fcc = subprocess.Popen(flightsw_command(sc, bus, paths), cwd=REPO, stdout=subprocess.DEVNULL,
                            stderr=subprocess.DEVNULL)
     try:
@@ -388,7 +409,11 @@ def test_killing_the_flight_software(bus_config, tmp_path):
         _wait_for(lambda: flown(3.0), 30.0, "3 s of lockstep flight")
         fcc.kill()
         fcc.wait()
-        time.sleep(4.0)  # about 80 samples at 50 ms each: the servos settle
+        # The servos settle on the held command: 80 samples (0.8 s at 100 Hz) of simulated time
+        # after the last one answered (the flight log's last cycle), 50 ms of waiting each.
+        last_answered_s = float(read_flight_log(paths.flight_log)[1]["flight_time_s"].max())
+        _wait_for(lambda: sim_time_s[0] >= last_answered_s + 0.8, 30.0,
+                  "80 samples stepped on after the kill")
     finally:
         _stop(fcc)
         status = _stop(sim)
