@@ -338,8 +338,9 @@ def test_killing_the_simulator(bus_config, tmp_path):
             sims[0].kill()
             t_kill = time.monotonic_ns()
             sims[0].wait()
+            # (polled at the default 50 ms: reading the log costs CPU the judged period shares)
             _wait_for(lambda: failsafe_cycles_since(t_kill) >= outage_cycles, 10.0,
-                      f"{outage_cycles} cycles of failsafe after the kill", poll_s=0.01)
+                      f"{outage_cycles} cycles of failsafe after the kill")
             t_restart = time.monotonic_ns()
             sims.append(subprocess.Popen(sim_command(sc, bus, paths, str(REPO / "configs/airframe.toml")),
                                          cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
