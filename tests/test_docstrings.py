@@ -43,7 +43,6 @@ _PENDING_HIL_SIM: frozenset[str] = frozenset({
     "hil/scoring.py",
     "hil/sim_mavlink.py",
     "hil/sim_node.py",
-    "hil/timing_suite.py",
     "sim/actuator.py",
     "sim/airframe.py",
     "sim/delay.py",
