@@ -138,7 +138,7 @@ def _toml(doc: dict[str, Any]) -> str:
 
 def _truth_digest(trace_path: Path) -> str:
     from hil.campaign import _digest
-    from hil.sim_node import load_trace
+    from hil.sim.truth import load_trace
     _, trace = load_trace(trace_path)
     return _digest(trace["theta_rad"][trace["t_s"] > 0.0])
 

@@ -19,7 +19,7 @@ import sys
 #: (subcommand, module, help). Each module has add_arguments(parser) and main(args) -> int.
 SUBCOMMANDS = (
     ("study", "hil.study", "the paper's simulation study offline (Fig. 3-7, the +-40 %% grid)"),
-    ("sim", "hil.sim_node", "the simulator process: gyro and fin servos on the bus"),
+    ("sim", "hil.sim.cli", "the simulator process: gyro and fin servos on the bus"),
     ("run", "hil.orchestrator", "run a scenario: simulator + flight software over the bus"),
     ("inject", "hil.inject", "a faulty node on the bus: babble, masquerade or replay on the gyro's frame"),
     ("faults", "hil.faults", "fly the fault scenarios (and intensity sweeps) and write one report"),

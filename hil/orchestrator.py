@@ -1,6 +1,6 @@
 """``hil run SCENARIO``: fly a scenario end to end over a real bus and judge it.
 
-Starts ``hil sim`` (the gyro and fin-servo nodes, :mod:`hil.sim_node`) and the
+Starts ``hil sim`` (the gyro and fin-servo nodes, :mod:`hil.sim`) and the
 unmodified flight software (``flightsw run``, only config overrides) as two OS
 processes on one python-can bus, optionally records the bus with python-can's
 logger (``--record-bus run.asc`` or ``.blf``), shows progress, stops both

@@ -53,7 +53,7 @@ def write_run_plots(scenario, paths, out_dir: str | Path) -> list[str]:
     """
     from flightsw.app.flight_log import read_flight_log
     from flightsw.control.modes import Mode
-    from hil.sim_node import load_trace
+    from hil.sim.truth import load_trace
 
     plt = _mpl()
     out_dir = Path(out_dir)

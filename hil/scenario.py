@@ -36,7 +36,7 @@ Layout (every key but ``schema`` and ``duration_s`` optional)::
     kind = "babble"                  # babble, masquerade, replay
     rate_hz = 5000.0 ...             # see InjectorSection
 
-    [faults.gyro]                    # the gyro node's own frames go wrong (hil.sim_node)
+    [faults.gyro]                    # the gyro node's own frames go wrong (hil.sim.faults)
     bit_error_rate = 1e-3 ...        # see GyroFaultSection (also delay_periods, stuck, bias_step_rad_s)
 
     [faults.servo]                   # one fin servo stuck or slow (sim.actuator), see ServoFaultSection
@@ -48,7 +48,7 @@ Layout (every key but ``schema`` and ``duration_s`` optional)::
     [faults.load]                    # stress-ng on the machine (hil.load)
     cpu_workers = 2 ...              # see hil.load.LoadSection
 
-    [sim]                            # hil sim options (see hil.sim_node)
+    [sim]                            # hil sim options (see hil.sim.cli)
     fin_cmd_timeout_s = 0.25 ...
 
     [acceptance]                     # see AcceptanceSection
@@ -150,7 +150,7 @@ class InjectorSection:
 
 @dataclass(frozen=True)
 class GyroFaultSection:
-    """[faults.gyro]: the simulated gyro node's frames go wrong on the bus (hil.sim_node), in a window."""
+    """[faults.gyro]: the simulated gyro node's frames go wrong on the bus (hil.sim.faults), in a window."""
 
     start_s: float = spec(ge=0.0, default=2.0, doc="simulated time the fault starts")
     duration_s: float = spec(gt=0.0, default=5.0, doc="how long it lasts, s")

@@ -93,7 +93,7 @@ def score_run(scenario: Scenario, paths: RunPaths, fin_limit_rad: float) -> dict
     from flightsw.app.flight_log import deterministic_digest, read_flight_log
     from flightsw.control.modes import Mode
     from hil.metrics import step_metrics
-    from hil.sim_node import load_trace
+    from hil.sim.truth import load_trace
 
     out: dict[str, Any] = {}
     meta, trace = load_trace(paths.sim_trace)

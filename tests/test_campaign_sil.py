@@ -25,7 +25,7 @@ from hil.campaign_file import campaign_from_dict, draw_case, load_campaign
 from hil.campaign_offline import case_plant, run_case
 from hil.campaign_sil import sil_task
 from hil.offline import StepScenario, run_closed_loop
-from hil.sim_node import load_trace
+from hil.sim.truth import load_trace
 
 REPO = Path(__file__).resolve().parent.parent
 pytest.importorskip("dask.distributed")

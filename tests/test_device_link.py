@@ -103,7 +103,7 @@ def test_a_sample_not_yet_taken_releases_at_once(link):
 
 def test_every_transport_is_a_config_choice_and_has_simulated_devices():
     from flightsw.devices.settings import DeviceLinkSection
-    from hil.sim_node import SIM_TRANSPORTS
+    from hil.sim.transports import SIM_TRANSPORTS
 
     field = {f.name: f for f in dataclasses.fields(DeviceLinkSection)}["transport"]
     assert tuple(field.metadata["choices"]) == tuple(TRANSPORTS)
@@ -143,7 +143,7 @@ def test_can_send_failures_are_all_counted_and_told_once(side, caplog):
         sends = [lambda: link.send_fin_cmd((0.0,) * 4, 1), lambda: link.send_fcc_status(0, 1)] * 2
         logger = "flightsw.devices.can_link"
     else:
-        from hil.sim_node import DeviceFrames
+        from hil.sim.can_frames import DeviceFrames
 
         link = DeviceFrames(RefusingBus())
         sends = [lambda: link.send_gyro(0.0, 1, over_range=False, sensor_fault=False), link.resend_gyro] * 2

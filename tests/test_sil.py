@@ -37,7 +37,7 @@ from hil.metrics import step_metrics
 from hil.offline import StepScenario, run_closed_loop
 from hil.orchestrator import BusChoice, RunPaths, flightsw_command, sim_command
 from hil.scenario import SCENARIO_DIR, flatten_overrides, load_scenario, scenario_from_dict
-from hil.sim_node import load_trace
+from hil.sim.truth import load_trace
 
 REPO = Path(__file__).resolve().parent.parent
 REQUIRED_SCENARIOS = ("nominal", "nominal_compensator", "plus40", "minus40", "plus40_compensator",

@@ -30,7 +30,7 @@ from hil.ground_relay import RELAY_DIR_ENV, RELAY_PID_ENV, relay  # noqa: E402
 from hil.metrics import is_stable  # noqa: E402
 from hil.orchestrator import DEFAULT_GROUND_URL, BusChoice, RunPaths, flightsw_command  # noqa: E402
 from hil.scenario import load_scenario  # noqa: E402
-from hil.sim_node import load_trace  # noqa: E402
+from hil.sim.truth import load_trace  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -15,6 +15,10 @@ EXIT_OK = 0
 EXIT_CHECK_FAILED = 1
 EXIT_BAD_INPUT = 2
 EXIT_CANNOT_START = 3
+#: 4: the peer was never heard. ``hil sim`` exits with it when the flight software did not
+#: answer (lockstep) or was not heard (real time) within its --startup-timeout; the flight
+#: software itself never exits with it.
+EXIT_PEER_NOT_HEARD = 4
 
 
 class FlightSwError(Exception):

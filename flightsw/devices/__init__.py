@@ -36,7 +36,7 @@ and the class attributes ``kind`` (its name in health texts),
 ``rejection_kinds`` (which counters are rejected input),
 ``provides_fin_position`` and ``fin_quantum_rad`` (the resolution of a fin
 command on the wire, 0 for none). Then it gets an entry in ``TRANSPORTS`` and
-the simulator its side (``hil.sim_node.SIM_TRANSPORTS``).
+the simulator its side (``hil.sim.transports.SIM_TRANSPORTS``).
 
 Modules: ``link`` (the interface and its values), ``transports`` (by name),
 ``can_link`` with ``can_bus``, ``can_codec``, ``can_crc`` and ``can_receiver``

@@ -2,10 +2,10 @@
 
 :class:`SimDeviceLink` is the devices' counterpart of the flight software's
 :class:`flightsw.devices.link.DeviceLink`. The simulator node
-(:class:`hil.sim_node.SimNode`) runs its lockstep and real-time loops on it
+(:class:`hil.sim.node.SimNode`) runs its lockstep and real-time loops on it
 and does not know which transport it plays: CAN frames on a python-can bus
-(:class:`hil.sim_node.DeviceFrames`) or PX4's HIL MAVLink messages
-(:class:`hil.sim_mavlink.MavlinkDeviceFrames`).
+(:class:`hil.sim.can_frames.DeviceFrames`) or PX4's HIL MAVLink messages
+(:class:`hil.sim.mavlink_frames.MavlinkDeviceFrames`).
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ class SimDeviceLink(abc.ABC):
     #: Real time: whether the flight software sends commands before it has a sample. CAN: yes
     #: (its watchdog cycles send FIN_CMD), so the simulator waits for one before its first sample.
     #: A transport that answers only samples (PX4's HIL convention) sets False: the simulator then
-    #: streams samples on its own clock from the start (hil.sim_node, real time).
+    #: streams samples on its own clock from the start (hil.sim.loops, real time).
     commands_before_samples: bool = True
 
     @abc.abstractmethod
