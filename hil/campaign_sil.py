@@ -179,7 +179,7 @@ def run_sil_case(campaign, law: str, case_id: int, out_dir: Path, *,
     run_dir = out_dir / "run"
     cmd = [sys.executable, "-m", "hil", "run", str(scenario_path), "--json", "--no-progress", "--out", str(run_dir),
            "--bus-interface", "udp_multicast", "--netns", "fresh"]
-    from hil.orchestrator import FRESH_NETNS_ENV
+    from hil.run_bus import FRESH_NETNS_ENV
     env = dict(os.environ)
     env.pop(FRESH_NETNS_ENV, None)  # set only in a re-executed hil run: here it would skip the fresh namespace
     # A checkout's hil and flightsw in the children too (a worker started elsewhere may lack it).

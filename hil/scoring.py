@@ -18,8 +18,8 @@ import numpy as np
 
 from hil.scenario import Scenario, evaluate_acceptance, first_step
 
-if TYPE_CHECKING:  # the orchestrator imports this module
-    from hil.orchestrator import RunPaths
+if TYPE_CHECKING:
+    from hil.run_commands import RunPaths
 
 __all__ = ["score_run", "flown_reference", "judge", "format_verdict"]
 
@@ -89,10 +89,21 @@ def score_run(scenario: Scenario, paths: RunPaths, fin_limit_rad: float) -> dict
     first step, or, when the flight log's reference differs from the schedule
     (set from the ground during the run), the last step the flight log shows,
     on the record from that step on (``results["reference"]`` says which).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario flown (its schedule and faults).
+    paths : RunPaths
+        The run's files.
+    fin_limit_rad : float
+        The flight config's fin limit (limit hits, the step metrics' saturation).
+
+    Returns
+    -------
+    dict
+        The figures ``summary.json`` holds under ``results``.
     """
-    from flightsw.app.flight_log import deterministic_digest, read_flight_log
-    from flightsw.control.modes import Mode
-    from hil.metrics import step_metrics
     from hil.sim.truth import load_trace
 
     out: dict[str, Any] = {}
@@ -100,9 +111,44 @@ def score_run(scenario: Scenario, paths: RunPaths, fin_limit_rad: float) -> dict
     sim = meta["summary"]
     t = trace["t_s"]
     keep = t > 0.0  # the same grid as hil study (its record starts one physics step in)
+    step, flown_schedule, from_s = _reference_flown(scenario, paths, out)
+    if from_s is not None:
+        keep &= t >= from_s  # the response to what was asked last, from then on
+    if step is not None and keep.sum() > 10:
+        out.update(_step_figures(trace, keep, step, fin_limit_rad))
+    out["sim"] = sim
+    out["missed_cycles"] = sim["missed_cycles"]
+    out["real_time_factor"] = sim["real_time_factor"]
+    out["sim_round_trip_ms"] = sim["round_trip_ms"]
+    out["sim_time_s"] = sim["sim_time_s"]
+    out["events"] = meta.get("events", [])
+    fcc = json.loads(paths.fcc_summary.read_text()) if paths.fcc_summary.is_file() else None
+    out["flightsw"] = fcc
+    if fcc is not None:
+        out.update(_flight_software_figures(fcc, sim))
+    if paths.flight_log.is_file():
+        out.update(_flight_log_figures(scenario, paths, meta, trace, fin_limit_rad, flown_schedule))
+    monitor = (fcc or {}).get("actuator_monitor")
+    out["actuator_reports"] = monitor["losses_reported"] if monitor else None
+    if monitor and _servo_fault(scenario) and "fault_start_s" in out:
+        # a fin-servo fault is detected by the actuator monitor, not by a failsafe
+        first = monitor.get("first_loss_flight_time_s")
+        out["time_to_detect_s"] = (max(0.0, first - out["fault_start_s"])
+                                   if first is not None and first >= out["fault_start_s"] else None)
+    return out
+
+
+def _reference_flown(scenario: Scenario, paths: RunPaths, out: dict[str, Any]):
+    """The step to score, the schedule flown and the time to score from (None: the whole record).
+
+    The schedule's first step, unless the flight log's reference differs from
+    the schedule (`flown_reference`, written to ``out["reference"]``).
+    """
     step = first_step(scenario.schedule)
     flown_schedule = scenario.schedule
+    from_s = None
     if paths.flight_log.is_file():
+        from flightsw.app.flight_log import read_flight_log
         try:
             _, log_cols = read_flight_log(paths.flight_log)
         except (OSError, ValueError):
@@ -114,72 +160,72 @@ def score_run(scenario: Scenario, paths: RunPaths, fin_limit_rad: float) -> dict
                 step = reference["scored_step"]
                 flown_schedule = tuple((a, b) for a, b in reference["changes"])
                 if step is not None:
-                    keep &= t >= step[0]  # the response to what was asked last, from then on
-    if step is not None and keep.sum() > 10:
-        t_step, initial, size = step
-        m = step_metrics(t[keep], trace["theta_rad"][keep], trace["omega_rad_s"][keep],
-                         trace["fins_rad"][keep], t_step, initial, size, fin_limit_rad)
-        m["abs_final_error_rad"] = abs(m["final_error_rad"])
-        m["step"] = {"time_s": t_step, "initial_rad": initial, "size_rad": size}
-        out.update(m)
-    out["sim"] = sim
-    out["missed_cycles"] = sim["missed_cycles"]
-    out["real_time_factor"] = sim["real_time_factor"]
-    out["sim_round_trip_ms"] = sim["round_trip_ms"]
-    out["sim_time_s"] = sim["sim_time_s"]
-    out["events"] = meta.get("events", [])
+                    from_s = step[0]
+    return step, flown_schedule, from_s
 
-    fcc = json.loads(paths.fcc_summary.read_text()) if paths.fcc_summary.is_file() else None
-    out["flightsw"] = fcc
-    if fcc is not None:
-        ex = fcc["executive"]
-        out["cycles"] = ex["cycles"]
-        out["watchdog_releases"] = ex["watchdog_releases"]
-        out["fcc_cycle_slips"] = ex["cycle_slips"]
-        out["cycle_slips"] = ex["cycle_slips"] + sim.get("realtime_slips", 0)
-        out["final_mode_at_stop"] = fcc["mode"]
-        bus = fcc.get("bus_health")
-        out["bus_worst_status"] = bus["worst"] if bus else None
-        out["bus_status_changes"] = bus["history"] if bus else None
-    if paths.flight_log.is_file():
-        _, cols = read_flight_log(paths.flight_log)
-        # Judge the flight, not the stop: records after the last sample's period (the
-        # flight software's watchdog noticing the silent simulator) are left out. Both
-        # processes read the same CLOCK_MONOTONIC.
-        sent_ns = trace["sample_sent_ns"]
-        sent_ns = sent_ns[sent_ns > 0]
-        if sent_ns.size:
-            end_ns = sent_ns.max() + round(meta["sample_time_s"] * 1e9)
-            cols = {k: v[cols["release_ns"] <= end_ns] for k, v in cols.items()}
-        lat = cols["latency_ns"]
-        out["latency_ms"] = _percentiles_ms(lat[lat >= 0])
-        out["latency_p99_ms"] = out["latency_ms"]["p99"] if out["latency_ms"] else None
-        command = cols["command_rad"]
-        finite = np.isfinite(command)
-        out["fin_limit_hits"] = int(np.sum(np.abs(command[finite]) > fin_limit_rad))
-        mode = cols["mode"]
-        out["failsafe_entries"] = int(np.sum((mode[1:] == Mode.FAILSAFE) & (mode[:-1] != Mode.FAILSAFE)))
-        if mode.size:
-            out["final_mode"] = Mode(int(mode[-1])).name
-        perr = cols["period_error_ns"][1:]
-        out["fcc_period_error_ms"] = _percentiles_ms(np.abs(perr)) if perr.size else None
-        out["flight_log_records_scored"] = int(mode.size)
-        out["flight_log_digest"] = deterministic_digest(paths.flight_log)  # the whole file
-        out["foreign_samples_used"] = foreign_samples_used(cols, trace)
-        injection = json.loads(paths.injection.read_text()) if paths.injection.is_file() else None
-        out["injection"] = injection
-        out.update(fault_figures(scenario, cols, t, trace["theta_rad"],
-                                 injection.get("first_sent_ns") if injection else None, flown_schedule))
-        out["faulty_samples_used_after_detect"] = faulty_samples_used_after(
-            cols, trace, out["fault_start_s"] + out["time_to_detect_s"]
-            if out.get("time_to_detect_s") is not None else None)
-    monitor = (fcc or {}).get("actuator_monitor")
-    out["actuator_reports"] = monitor["losses_reported"] if monitor else None
-    if monitor and _servo_fault(scenario) and "fault_start_s" in out:
-        # a fin-servo fault is detected by the actuator monitor, not by a failsafe
-        first = monitor.get("first_loss_flight_time_s")
-        out["time_to_detect_s"] = (max(0.0, first - out["fault_start_s"])
-                                   if first is not None and first >= out["fault_start_s"] else None)
+
+def _step_figures(trace: dict[str, np.ndarray], keep: np.ndarray, step, fin_limit_rad: float) -> dict[str, Any]:
+    """The step response's metrics (:func:`hil.metrics.step_metrics`, as ``hil study``) on the truth kept."""
+    from hil.metrics import step_metrics
+
+    t_step, initial, size = step
+    m = step_metrics(trace["t_s"][keep], trace["theta_rad"][keep], trace["omega_rad_s"][keep],
+                     trace["fins_rad"][keep], t_step, initial, size, fin_limit_rad)
+    m["abs_final_error_rad"] = abs(m["final_error_rad"])
+    m["step"] = {"time_s": t_step, "initial_rad": initial, "size_rad": size}
+    return m
+
+
+def _flight_software_figures(fcc: dict[str, Any], sim: dict[str, Any]) -> dict[str, Any]:
+    """Cycles, slips, watchdog releases, the mode at the stop and bus health, from its --summary-json."""
+    ex = fcc["executive"]
+    bus = fcc.get("bus_health")
+    return {"cycles": ex["cycles"], "watchdog_releases": ex["watchdog_releases"],
+            "fcc_cycle_slips": ex["cycle_slips"],
+            "cycle_slips": ex["cycle_slips"] + sim.get("realtime_slips", 0),
+            "final_mode_at_stop": fcc["mode"],
+            "bus_worst_status": bus["worst"] if bus else None,
+            "bus_status_changes": bus["history"] if bus else None}
+
+
+def _flight_log_figures(scenario: Scenario, paths: RunPaths, meta: dict[str, Any], trace: dict[str, np.ndarray],
+                        fin_limit_rad: float, flown_schedule) -> dict[str, Any]:
+    """Latency, limit hits, failsafes, period error, digest, foreign and faulty samples, fault figures."""
+    from flightsw.app.flight_log import deterministic_digest, read_flight_log
+    from flightsw.control.modes import Mode
+
+    out: dict[str, Any] = {}
+    _, cols = read_flight_log(paths.flight_log)
+    # Judge the flight, not the stop: records after the last sample's period (the
+    # flight software's watchdog noticing the silent simulator) are left out. Both
+    # processes read the same CLOCK_MONOTONIC.
+    sent_ns = trace["sample_sent_ns"]
+    sent_ns = sent_ns[sent_ns > 0]
+    if sent_ns.size:
+        end_ns = sent_ns.max() + round(meta["sample_time_s"] * 1e9)
+        cols = {k: v[cols["release_ns"] <= end_ns] for k, v in cols.items()}
+    lat = cols["latency_ns"]
+    out["latency_ms"] = _percentiles_ms(lat[lat >= 0])
+    out["latency_p99_ms"] = out["latency_ms"]["p99"] if out["latency_ms"] else None
+    command = cols["command_rad"]
+    finite = np.isfinite(command)
+    out["fin_limit_hits"] = int(np.sum(np.abs(command[finite]) > fin_limit_rad))
+    mode = cols["mode"]
+    out["failsafe_entries"] = int(np.sum((mode[1:] == Mode.FAILSAFE) & (mode[:-1] != Mode.FAILSAFE)))
+    if mode.size:
+        out["final_mode"] = Mode(int(mode[-1])).name
+    perr = cols["period_error_ns"][1:]
+    out["fcc_period_error_ms"] = _percentiles_ms(np.abs(perr)) if perr.size else None
+    out["flight_log_records_scored"] = int(mode.size)
+    out["flight_log_digest"] = deterministic_digest(paths.flight_log)  # the whole file
+    out["foreign_samples_used"] = foreign_samples_used(cols, trace)
+    injection = json.loads(paths.injection.read_text()) if paths.injection.is_file() else None
+    out["injection"] = injection
+    out.update(fault_figures(scenario, cols, trace["t_s"], trace["theta_rad"],
+                             injection.get("first_sent_ns") if injection else None, flown_schedule))
+    out["faulty_samples_used_after_detect"] = faulty_samples_used_after(
+        cols, trace, out["fault_start_s"] + out["time_to_detect_s"]
+        if out.get("time_to_detect_s") is not None else None)
     return out
 
 
@@ -346,7 +392,18 @@ def _fmt_pcts(d: dict | None) -> str:
 
 
 def format_verdict(summary: dict[str, Any]) -> str:
-    """The verdict table: figures, their criteria and PASS/FAIL."""
+    """The verdict table: figures, their criteria and PASS/FAIL.
+
+    Parameters
+    ----------
+    summary : dict
+        A run's summary (what ``hil run`` writes to summary.json).
+
+    Returns
+    -------
+    str
+        The table, one line per figure and criterion, then events, errors and the verdict.
+    """
     sc = summary["scenario"]
     res = summary["results"]
     checks = {c["criterion"]: c for c in summary["acceptance"]}

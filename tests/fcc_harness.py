@@ -14,7 +14,7 @@ from flightsw.devices.can_bus import open_bus
 from flightsw.devices.can_codec import CODEC, FIN_CMD_ID, GYRO_PITCH_RATE_ID, node_status_id
 from flightsw.devices.can_receiver import FrameReceiver
 from flightsw.devices.link import NodeId
-from hil.orchestrator import SIL_FLIGHT_SETS  # the same overrides as hil run's
+from hil.run_commands import SIL_FLIGHT_SETS  # the same overrides as hil run's
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -35,7 +35,8 @@ from flightsw.control.airframe import load_airframe
 from flightsw.control.modes import Mode
 from hil.metrics import step_metrics
 from hil.offline import StepScenario, run_closed_loop
-from hil.orchestrator import BusChoice, RunPaths, flightsw_command, sim_command
+from hil.run_bus import BusChoice
+from hil.run_commands import RunPaths, flightsw_command, sim_command
 from hil.scenario import SCENARIO_DIR, flatten_overrides, load_scenario, scenario_from_dict
 from hil.sim.truth import load_trace
 

@@ -28,7 +28,8 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from flightsw.app.flight_log import read_flight_log  # noqa: E402
 from hil.ground_relay import RELAY_DIR_ENV, RELAY_PID_ENV, relay  # noqa: E402
 from hil.metrics import is_stable  # noqa: E402
-from hil.orchestrator import DEFAULT_GROUND_URL, BusChoice, RunPaths, flightsw_command  # noqa: E402
+from hil.run_bus import DEFAULT_GROUND_URL, BusChoice  # noqa: E402
+from hil.run_commands import RunPaths, flightsw_command  # noqa: E402
 from hil.scenario import load_scenario  # noqa: E402
 from hil.sim.truth import load_trace  # noqa: E402
 
@@ -223,3 +224,73 @@ def test_flown_reference_follows_the_schedule_unless_the_ground_set_one():
     assert diff["source"] == "flight_log" and diff["differs_from_s"] == pytest.approx(3.0)
     assert diff["changes"] == [[0.0, 0.0], [1.0, 0.02], [pytest.approx(3.0), 0.05]]
     assert diff["scored_step"] == (pytest.approx(3.0), 0.02, pytest.approx(0.03))
+
+
+def _started_relays(monkeypatch, tmp_path) -> list:
+    """Behind a (pretended) host-side relay: ``hil run --mavlink`` starts the namespace's side; record it."""
+    import hil.ground_relay
+
+    started = []
+    real_start = hil.ground_relay.start_netns_side
+
+    def recording(directory, counts_path):
+        relay_side = real_start(directory, counts_path)
+        started.append(relay_side[0])
+        return relay_side
+
+    monkeypatch.setattr(hil.ground_relay, "start_netns_side", recording)
+    relay_dir = tmp_path / "relay"
+    relay_dir.mkdir()
+    monkeypatch.setenv(RELAY_DIR_ENV, str(relay_dir))
+    monkeypatch.delenv(RELAY_PID_ENV, raising=False)
+    return started
+
+
+def _open_fds() -> set[str]:
+    return set(os.listdir("/proc/self/fd"))
+
+
+@pytest.mark.bus
+def test_a_recorder_that_cannot_start_leaves_nothing_running(bus_config, tmp_path, monkeypatch, capsys):
+    """The bus log cannot be written, with the ground-link relay already up: the run ends at once,
+    cannot start (3), saying why, and the relay, its sockets and the recorder's bus are all gone."""
+    import argparse
+    import threading
+
+    from hil.orchestrator import add_arguments, main
+
+    started = _started_relays(monkeypatch, tmp_path)
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    unwritable = tmp_path / "no_such_dir" / "bus.asc"
+    argv = ["nominal", "--mavlink", "udpout:127.0.0.1:9", "--record-bus", str(unwritable), "--no-progress",
+            "--out", str(tmp_path / "run"), "--bus-interface", bus_config.interface,
+            "--bus-channel", bus_config.channel]
+    if "port" in bus_config.options:
+        argv += ["--bus-port", str(bus_config.options["port"])]
+    fds, threads = _open_fds(), threading.active_count()
+    status = main(p.parse_args(argv))
+    err = capsys.readouterr().err
+    assert status == 3, err
+    assert f"cannot run: --record-bus {unwritable}: cannot write the bus log" in err
+    assert len(started) == 1 and started[0].poll() is not None  # the relay was up, and is stopped
+    assert not (tmp_path / "relay" / "netns.sock").exists()
+    assert _open_fds() == fds and threading.active_count() == threads
+
+
+@pytest.mark.bus
+def test_a_bus_log_format_python_can_cannot_write_is_a_config_error_with_nothing_left(bus_config, tmp_path,
+                                                                                   monkeypatch):
+    from flightsw.base.errors import EXIT_BAD_INPUT, ConfigError
+    from hil.orchestrator import run_scenario
+
+    started = _started_relays(monkeypatch, tmp_path)
+    bus = BusChoice(bus_config.interface, bus_config.channel, bus_config.options.get("port"), "test")
+    fds = _open_fds()
+    with pytest.raises(ConfigError, match="--record-bus .*bus.nosuch") as caught:
+        run_scenario(load_scenario("nominal"), bus, tmp_path / "run", airframe_path="configs/airframe.toml",
+                     record_bus=str(tmp_path / "bus.nosuch"), show_progress=False,
+                     ground_url="udpout:127.0.0.1:9")
+    assert caught.value.exit_status == EXIT_BAD_INPUT
+    assert len(started) == 1 and started[0].poll() is not None
+    assert _open_fds() == fds
