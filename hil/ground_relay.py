@@ -36,7 +36,9 @@ import tempfile
 import time
 from pathlib import Path
 
-__all__ = ["RELAY_DIR_ENV", "RELAY_PID_ENV", "relay", "start_host_side", "start_netns_side",
+from flightsw.base.errors import EXIT_CANNOT_START, EXIT_OK, ConfigError, FlightSwError
+
+__all__ = ["RELAY_DIR_ENV", "RELAY_PID_ENV", "RelayStartError", "relay", "start_host_side", "start_netns_side",
            "stop_host_side", "udp_endpoint", "main"]
 
 #: Set by the host-side start for the re-executed ``hil run``: the directory of the unix sockets
@@ -49,7 +51,11 @@ START_TIMEOUT_S = 20.0
 
 
 class _Stop(Exception):
-    """Raised by the signal handler: leave the loop, write the counts."""
+    """Raised by the signal handler: leave the loop, write the counts (a way out, not an error)."""
+
+
+class RelayStartError(FlightSwError, OSError):
+    """A relay process did not start (its "ready" line did not come): the run cannot start."""
 
 
 def udp_endpoint(url: str) -> tuple[str, str, int]:
@@ -67,16 +73,16 @@ def udp_endpoint(url: str) -> tuple[str, str, int]:
 
     Raises
     ------
-    ValueError
-        Not a UDP URL of that form.
+    ConfigError
+        Not a UDP URL of that form (a ValueError).
     """
     kind, _, rest = url.partition(":")
     host, _, port = rest.rpartition(":")
     if kind not in ("udpout", "udpin", "udp") or not host or not port.isdigit() or int(port) > 65535:
-        raise ValueError(f"{url!r}: expected udpout:HOST:PORT or udpin:HOST:PORT")
+        raise ConfigError(f"{url!r}: expected udpout:HOST:PORT or udpin:HOST:PORT")
     kind = "udpin" if kind == "udp" else kind
     if kind == "udpout" and int(port) == 0:
-        raise ValueError(f"{url!r}: udpout needs a port")
+        raise ConfigError(f"{url!r}: udpout needs a port")
     return kind, host, int(port)
 
 
@@ -184,7 +190,7 @@ def _start(cmd_args: tuple, stop_read: int, extra: tuple[str, ...] = ()) -> tupl
     if len(line) != 2 or line[0] != b"ready":
         proc.kill()
         proc.wait()
-        raise OSError(f"the ground-link relay did not start within {START_TIMEOUT_S:g} s")
+        raise RelayStartError(f"the ground-link relay did not start within {START_TIMEOUT_S:g} s")
     return proc, int(line[1])
 
 
@@ -202,7 +208,7 @@ def start_host_side(url: str) -> None:
 
     Raises
     ------
-    OSError
+    RelayStartError or OSError
         The relay could not start (its UDP port taken, ...).
     """
     directory = Path(tempfile.mkdtemp(prefix="hil-gcs-"))
@@ -238,7 +244,7 @@ def start_netns_side(directory: str, counts_path: Path) -> tuple[subprocess.Pope
 
     Raises
     ------
-    OSError
+    RelayStartError or OSError
         It could not start.
     """
     d = Path(directory)
@@ -328,14 +334,14 @@ def main(argv: list[str] | None = None) -> int:
         counts = relay(args.udp, args.unix_bind, args.unix_peer, stop_fd=args.stop_fd, on_ready=ready)
     except (OSError, ValueError) as exc:
         print(f"hil ground relay: {exc}", file=sys.stderr)
-        return 3
+        return EXIT_CANNOT_START
     if args.remove_on_eof and not signalled:
         shutil.rmtree(args.remove_on_eof, ignore_errors=True)
     elif args.counts_json:
         tmp = Path(args.counts_json + ".tmp")
         tmp.write_text(json.dumps(counts))
         os.replace(tmp, args.counts_json)
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from flightsw.base.errors import ConfigError  # noqa: E402
 from flightsw.devices.link import FinFrame, NodeState, NodeStatus  # noqa: E402
 from flightsw.devices.mavlink_hil import YGYRO_UPDATED, parse_datagram  # noqa: E402
 from hil.sim.link import SimDeviceLink  # noqa: E402
@@ -50,13 +51,13 @@ def parse_sim_url(url: str) -> tuple[str, int]:
 
     Raises
     ------
-    ValueError
-        Not of that form.
+    ConfigError
+        Not of that form (a ValueError).
     """
     kind, _, rest = url.partition(":")
     host, _, port = rest.rpartition(":")
     if kind != "udpout" or not host or not port.isdigit():
-        raise ValueError(f"simulator MAVLink endpoint {url!r}: expected udpout:HOST:PORT (e.g. {DEFAULT_SIM_URL})")
+        raise ConfigError(f"simulator MAVLink endpoint {url!r}: expected udpout:HOST:PORT (e.g. {DEFAULT_SIM_URL})")
     return host, int(port)
 
 
