@@ -138,7 +138,7 @@ def _toml(doc: dict[str, Any]) -> str:
 
 def _truth_digest(trace_path: Path) -> str:
     from hil.campaign import _digest
-    from hil.sim_node import load_trace
+    from hil.sim.truth import load_trace
     _, trace = load_trace(trace_path)
     return _digest(trace["theta_rad"][trace["t_s"] > 0.0])
 
@@ -179,7 +179,7 @@ def run_sil_case(campaign, law: str, case_id: int, out_dir: Path, *,
     run_dir = out_dir / "run"
     cmd = [sys.executable, "-m", "hil", "run", str(scenario_path), "--json", "--no-progress", "--out", str(run_dir),
            "--bus-interface", "udp_multicast", "--netns", "fresh"]
-    from hil.orchestrator import FRESH_NETNS_ENV
+    from hil.run_bus import FRESH_NETNS_ENV
     env = dict(os.environ)
     env.pop(FRESH_NETNS_ENV, None)  # set only in a re-executed hil run: here it would skip the fresh namespace
     # A checkout's hil and flightsw in the children too (a worker started elsewhere may lack it).
