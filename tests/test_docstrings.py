@@ -38,11 +38,6 @@ HIL_SIM = ("hil", "sim")
 #: here fails the test once it passes, and a module not listed fails it until it passes.
 _PENDING_HIL_SIM: frozenset[str] = frozenset({
     "hil/campaign.py",
-    "hil/orchestrator.py",
-    "hil/run_plots.py",
-    "hil/scoring.py",
-    "hil/sim_mavlink.py",
-    "hil/sim_node.py",
     "sim/actuator.py",
     "sim/airframe.py",
     "sim/delay.py",
