@@ -51,7 +51,7 @@ Layout (every key but ``schema`` and ``duration_s`` optional)::
     [sim]                            # hil sim options (see hil.sim.cli)
     fin_cmd_timeout_s = 0.25 ...
 
-    [acceptance]                     # see AcceptanceSection
+    [acceptance]                     # see hil.acceptance.AcceptanceSection
     settling_time_s_max = 10.0 ...
 
     [flight_overrides]               # passed to flightsw run as --set TABLE.KEY=VALUE
@@ -70,13 +70,14 @@ from typing import Any
 
 from flightsw.base.schema import ConfigError, build_section, load_toml, spec
 from flightsw.configs import SCENARIO_DIR as SHIPPED_SCENARIO_DIR
+from hil.acceptance import AcceptanceSection
 from hil.load import LoadSection
 
 __all__ = ["Scenario", "SensorSection", "PlantSection", "InjectorSection", "GyroFaultSection",
            "ServoFaultSection",
-           "BusOffSection", "SimSection", "AcceptanceSection", "load_scenario",
+           "BusOffSection", "SimSection", "load_scenario",
            "scenario_from_dict", "first_step", "flatten_overrides", "toml_value",
-           "evaluate_acceptance", "SCENARIO_DIR", "DEFAULT_SCHEDULE"]
+           "SCENARIO_DIR", "DEFAULT_SCHEDULE"]
 
 SCENARIO_DIR = SHIPPED_SCENARIO_DIR
 #: The offline study's step (hil study): 0.02 rad at 1 s.
@@ -205,50 +206,6 @@ class SimSection:
     fcc_watchdog_s: float = spec(gt=0.0, le=60.0, default=0.5)
     #: Real time: SCHED_FIFO priority of the simulator process where permitted (0 = stay SCHED_OTHER).
     sched_fifo_priority: int = spec(ge=0, le=99, default=0)
-
-
-@dataclass(frozen=True)
-class AcceptanceSection:
-    """[acceptance]: each criterion given is checked; a failing one makes ``hil run`` exit 1.
-
-    Step-response figures are those of :func:`hil.metrics.step_metrics` on the
-    simulator's truth (1 kHz body pitch and rate) for the first step of the
-    reference schedule.
-    """
-
-    settling_time_s_max: float | None = spec(gt=0.0, default=None)
-    overshoot_pct_max: float | None = spec(ge=0.0, default=None)
-    vibration_index_max: float | None = spec(gt=0.0, default=None)
-    #: A lower bound: the run must ring at least this much (a controller shown to fail).
-    vibration_index_min: float | None = spec(ge=0.0, default=None)
-    final_error_rad_max: float | None = spec(gt=0.0, default=None)
-    must_be_stable: bool | None = spec(default=None)
-    #: The run must NOT be stable (the paper's compensator at +40 %).
-    must_be_unstable: bool | None = spec(default=None)
-    missed_cycles_max: int | None = spec(ge=0, default=None)
-    cycle_slips_max: int | None = spec(ge=0, default=None)
-    latency_p99_ms_max: float | None = spec(gt=0.0, default=None)
-    fin_limit_hits_max: int | None = spec(ge=0, default=None)
-    #: The flight software must have entered failsafe at least this often (fault scenarios).
-    failsafe_entries_min: int | None = spec(ge=0, default=None)
-    failsafe_entries_max: int | None = spec(ge=0, default=None)
-    #: Gyro samples used that the simulated gyro never sent (garbage that reached the integrator).
-    foreign_samples_used_max: int | None = spec(ge=0, default=None)
-    #: Largest |theta - reference| of the truth from the fault's start on.
-    pitch_error_rad_max: float | None = spec(gt=0.0, default=None)
-    #: From the fault's start to its detection: the first failsafe cycle, or for a fin-servo fault
-    #: the actuator monitor's first report.
-    time_to_detect_s_max: float | None = spec(gt=0.0, default=None)
-    #: The flight software's actuator monitor must have reported at least this many losses (a fin
-    #: not following its commands, FIN_POS gone).
-    actuator_reports_min: int | None = spec(ge=0, default=None)
-    #: Samples the simulated gyro sent faulty (stuck, biased, delayed) that the flight software
-    #: used after it detected the fault: a command computed from a frame it should have rejected.
-    faulty_samples_used_after_detect_max: int | None = spec(ge=0, default=None)
-    #: Mode of the flight software at the end of the run (BOOT, STANDBY, ACTIVE, FAILSAFE).
-    final_mode: str | None = spec(choices=("BOOT", "STANDBY", "ACTIVE", "FAILSAFE", None), default=None)
-    #: The worst CAN bus health the flight software judged during the run (OK, DEGRADED, FAULT).
-    bus_worst_status: str | None = spec(choices=("OK", "DEGRADED", "FAULT", None), default=None)
 
 
 @dataclass(frozen=True)
@@ -619,67 +576,3 @@ def flatten_overrides(table: Mapping[str, Any], prefix: str = "") -> list[str]:
         else:
             out.append(f"{dotted}={toml_value(value)}")
     return out
-
-
-# -- acceptance -------------------------------------------------------------------------------
-#: criterion -> (measured key in the run summary, comparison, text)
-_CRITERIA = {
-    "settling_time_s_max": ("settling_time_s", "max"),
-    "overshoot_pct_max": ("overshoot_pct", "max"),
-    "vibration_index_max": ("vibration_index", "max"),
-    "vibration_index_min": ("vibration_index", "min"),
-    "final_error_rad_max": ("abs_final_error_rad", "max"),
-    "must_be_stable": ("stable", "is_true"),
-    "must_be_unstable": ("stable", "is_false"),
-    "missed_cycles_max": ("missed_cycles", "max"),
-    "cycle_slips_max": ("cycle_slips", "max"),
-    "latency_p99_ms_max": ("latency_p99_ms", "max"),
-    "fin_limit_hits_max": ("fin_limit_hits", "max"),
-    "failsafe_entries_min": ("failsafe_entries", "min"),
-    "failsafe_entries_max": ("failsafe_entries", "max"),
-    "foreign_samples_used_max": ("foreign_samples_used", "max"),
-    "pitch_error_rad_max": ("worst_pitch_error_rad", "max"),
-    "time_to_detect_s_max": ("time_to_detect_s", "max"),
-    "actuator_reports_min": ("actuator_reports", "min"),
-    "faulty_samples_used_after_detect_max": ("faulty_samples_used_after_detect", "max"),
-    "final_mode": ("final_mode", "equal"),
-    "bus_worst_status": ("bus_worst_status", "equal"),
-}
-
-
-def evaluate_acceptance(acceptance: AcceptanceSection, measured: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """Check every criterion given against the run's figures.
-
-    Parameters
-    ----------
-    acceptance : AcceptanceSection
-        The scenario's [acceptance] criteria (None: not judged).
-    measured : Mapping
-        The run's figures, by the keys of the run summary.
-
-    Returns
-    -------
-    list of dict
-        ``{"criterion", "limit", "measured", "pass"}`` per criterion set; a
-        figure the run could not produce (None, e.g. no step) fails.
-    """
-    results = []
-    for name, (key, how) in _CRITERIA.items():
-        limit = getattr(acceptance, name)
-        if limit is None or (how in ("is_true", "is_false") and limit is False):
-            continue
-        value = measured.get(key)
-        if value is None:
-            ok = False
-        elif how == "max":
-            ok = value <= limit
-        elif how == "min":
-            ok = value >= limit
-        elif how == "is_true":
-            ok = bool(value)
-        elif how == "is_false":
-            ok = not value
-        else:
-            ok = value == limit
-        results.append({"criterion": name, "limit": limit, "measured": value, "pass": bool(ok)})
-    return results

@@ -16,7 +16,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from hil.scenario import Scenario, evaluate_acceptance, first_step
+from hil.acceptance import evaluate_acceptance
+from hil.scenario import Scenario, first_step
 
 if TYPE_CHECKING:
     from hil.run_commands import RunPaths

@@ -386,7 +386,7 @@ def _airframe_tables() -> list[Table]:
 
 def _scenario_tables() -> list[Table]:
     """The scenario file's tables (hil.scenario's sections and the load of hil.load)."""
-    from hil import scenario
+    from hil import acceptance, scenario
     from hil.load import LoadSection
     top = scenario._Top  # the top-level keys' section is private to the module
     return [Table("", top, "The scenario itself: how long, which time mode, law and dispersion case."),
@@ -394,7 +394,7 @@ def _scenario_tables() -> list[Table]:
             Table("faults.injector", scenario.InjectorSection), Table("faults.gyro", scenario.GyroFaultSection),
             Table("faults.servo", scenario.ServoFaultSection), Table("faults.bus_off", scenario.BusOffSection),
             Table("faults.load", LoadSection), Table("sim", scenario.SimSection),
-            Table("acceptance", scenario.AcceptanceSection, also=_campaign_file_module().AcceptanceCriteria)]
+            Table("acceptance", acceptance.AcceptanceSection, also=_campaign_file_module().AcceptanceCriteria)]
 
 
 def _campaign_tables() -> list[Table]:
