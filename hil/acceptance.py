@@ -34,13 +34,16 @@ class AcceptanceSection:
     must_be_stable: bool | None = spec(default=None)
     #: The run must NOT be stable (the paper's compensator at +40 %).
     must_be_unstable: bool | None = spec(default=None)
-    missed_cycles_max: int | None = spec(ge=0, default=None)
-    cycle_slips_max: int | None = spec(ge=0, default=None)
-    latency_p99_ms_max: float | None = spec(gt=0.0, default=None)
-    fin_limit_hits_max: int | None = spec(ge=0, default=None)
+    missed_cycles_max: int | None = spec(ge=0, default=None, doc="missed cycles (samples not answered by a FIN_CMD "
+                                                                 "in time), at most")
+    cycle_slips_max: int | None = spec(ge=0, default=None, doc="cycle slips of the flight software's executive "
+                                                               "(and, in real time, the simulator's), at most")
+    latency_p99_ms_max: float | None = spec(gt=0.0, default=None, doc="gyro frame to FIN_CMD latency p99, ms, at most")
+    fin_limit_hits_max: int | None = spec(ge=0, default=None, doc="control cycles whose command exceeded the fin "
+                                                                  "limit, at most")
     #: The flight software must have entered failsafe at least this often (fault scenarios).
     failsafe_entries_min: int | None = spec(ge=0, default=None)
-    failsafe_entries_max: int | None = spec(ge=0, default=None)
+    failsafe_entries_max: int | None = spec(ge=0, default=None, doc="failsafe entries, at most")
     #: Gyro samples used that the simulated gyro never sent (garbage that reached the integrator).
     foreign_samples_used_max: int | None = spec(ge=0, default=None)
     #: Largest |theta - reference| of the truth from the fault's start on.

@@ -287,13 +287,19 @@ class Scenario:
 
 @dataclass(frozen=True)
 class _Top:
-    duration_s: float = spec(gt=0.0, le=3600.0)
-    description: str = spec(default="")
-    time_mode: str = spec(choices=("lockstep", "realtime"), default="lockstep")
-    dispersion_case: str = spec(default="nominal")
-    law: str = spec(choices=("dmpfc", "compensator"), default="dmpfc")
-    fcc_clock: str = spec(choices=("gyro", "wall"), default="gyro")
-    flight_config: str | None = spec(default=None)
+    duration_s: float = spec(gt=0.0, le=3600.0, doc="simulated flight time, s")
+    description: str = spec(default="", doc="what the scenario flies, in a sentence for the reader")
+    time_mode: str = spec(choices=("lockstep", "realtime"), default="lockstep",
+                          doc="lockstep: simulated time is the only clock (bit-identical runs); realtime: the "
+                              "simulator follows CLOCK_MONOTONIC")
+    dispersion_case: str = spec(default="nominal", doc="the airframe's dispersion case: nominal, plusNN / minusNN "
+                                                       "(C_L_alpha and C_L_delta both scaled by 1 +- NN %), "
+                                                       "cla+NN_cld-MM (each its own)")
+    law: str = spec(choices=("dmpfc", "compensator"), default="dmpfc", doc="control law flown: dmpfc or compensator")
+    fcc_clock: str = spec(choices=("gyro", "wall"), default="gyro",
+                          doc="the flight software's clock (flightsw run --clock); lockstep needs gyro")
+    flight_config: str | None = spec(default=None, doc="the flight config, relative to the scenario file; default "
+                                                       "the shipped one")
 
 
 def _pairs(raw: Any, where: str, what: str) -> tuple[tuple[float, float], ...]:

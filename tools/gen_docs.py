@@ -61,21 +61,6 @@ _UNITS = (("_kg_m3", "kg/m³"), ("_kg_m2", "kg·m²"), ("_m_s2", "m/s²"), ("_ra
 # "<file anchor>:<table>.<key>". They belong beside the keys: move each into its spec(doc=...) and drop it here.
 _MEANINGS_NOT_IN_CODE = {
     "flight:mavlink.baud": "serial ground link (a telemetry radio): its baud rate",
-    "scenario:.description": "what the scenario flies, in a sentence for the reader",
-    "scenario:.duration_s": "simulated flight time, s",
-    "scenario:.time_mode": "lockstep: simulated time is the only clock (bit-identical runs); realtime: the "
-                           "simulator follows CLOCK_MONOTONIC",
-    "scenario:.dispersion_case": "the airframe's dispersion case: nominal, plusNN / minusNN (C_L_alpha and "
-                                 "C_L_delta both scaled by 1 +- NN %), cla+NN_cld-MM (each its own)",
-    "scenario:.law": "control law flown: dmpfc or compensator",
-    "scenario:.fcc_clock": "the flight software's clock (flightsw run --clock); lockstep needs gyro",
-    "scenario:.flight_config": "the flight config, relative to the scenario file; default the shipped one",
-    "scenario:acceptance.missed_cycles_max": "missed cycles (samples not answered by a FIN_CMD in time), at most",
-    "scenario:acceptance.cycle_slips_max": "cycle slips of the flight software's executive (and, in real time, "
-                                           "the simulator's), at most",
-    "scenario:acceptance.latency_p99_ms_max": "gyro frame to FIN_CMD latency p99, ms, at most",
-    "scenario:acceptance.fin_limit_hits_max": "control cycles whose command exceeded the fin limit, at most",
-    "scenario:acceptance.failsafe_entries_max": "failsafe entries, at most",
 }
 
 
