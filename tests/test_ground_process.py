@@ -28,13 +28,15 @@ from test_ground_link import KEY, START_TIMEOUT_S, GroundStation, GyroPlayer, _t
 
 from flightsw.app.config import load_flight  # noqa: E402
 from flightsw.app.topology import build_flight_software  # noqa: E402
+from flightsw.app.vehicle_access import VehicleAccess  # noqa: E402
 from flightsw.base.errors import GroundLinkStartError  # noqa: E402
 from flightsw.control.modes import Mode  # noqa: E402
 from flightsw.ground import vehicle as gv  # noqa: E402
 from flightsw.ground import wire as gw  # noqa: E402
 from flightsw.ground.params import param_of_value_field  # noqa: E402
 from flightsw.ground.placement import PLACEMENTS  # noqa: E402
-from flightsw.ground.process import EarlyGroundProcess, GroundPort, RemoteVehicle  # noqa: E402
+from flightsw.ground.port import GroundPort  # noqa: E402
+from flightsw.ground.process import EarlyGroundProcess, RemoteVehicle  # noqa: E402
 from flightsw.ground.settings import MavlinkSection  # noqa: E402
 from flightsw.ground.signing import install_signing, write_signing_key  # noqa: E402
 
@@ -94,7 +96,7 @@ def port(request):
 def test_state_snapshot_and_records_round_trip(tmp_path):
     fs = _flight_software(f"gp-rt-{os.getpid()}", "udpout:127.0.0.1:9", mavlink={"process": "inline"})
     try:
-        access = gv.VehicleAccess(fs.config, fs.loop)
+        access = VehicleAccess(fs.config, fs.loop)
         fs.loop.fins = (0.01, -0.02, 0.03, -0.04)
         fs.loop.reference_rad = 0.125
         flat = access.flat()
@@ -227,7 +229,7 @@ def test_ground_link_process_is_restarted_after_a_crash(port):
     assert g.pid not in (None, first) and g.restarts == 1
     # The restart does not wait for the new process: check() returned before its start record.
     assert g._starting
-    assert any("ground link process exited" in text for _, text in fs.loop.events)
+    assert any("ground link process exited" in text for _, text in g.events.queue)  # the port's own text
     # Telemetry flows again from the new process, from the same port, and it still answers.
     while g._starting and time.monotonic() < deadline + START_TIMEOUT_S:
         g.check()  # takes the new process's start record
@@ -409,7 +411,7 @@ def test_a_stalled_flight_software_stops_the_telemetry(tmp_path):
     """No new snapshot for STATE_STALE_S: no state (so no HEARTBEAT), and a STATUSTEXT says why."""
     fs = _flight_software(f"gp-stale-{os.getpid()}", "udpout:127.0.0.1:9", mavlink={"process": "inline"})
     try:
-        access = gv.VehicleAccess(fs.config, fs.loop)
+        access = VehicleAccess(fs.config, fs.loop)
         shm = mmap.mmap(-1, gw.SHM_SIZE)
         now = [0]
         a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)

@@ -20,7 +20,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, Protocol
 
 if TYPE_CHECKING:
-    from flightsw.ground.vehicle import GroundSettings, VehicleAccess
+    from flightsw.ground.vehicle import FlightAccess, GroundSettings
 
 
 class GroundTask(Protocol):
@@ -52,14 +52,14 @@ class GroundTask(Protocol):
         ...
 
 
-def start_separate(settings: GroundSettings, access: VehicleAccess, early: Any = None) -> GroundTask:
+def start_separate(settings: GroundSettings, access: FlightAccess, early: Any = None) -> GroundTask:
     """Start the ground-link process and return the flight side's task for it.
 
     Parameters
     ----------
     settings : GroundSettings
         What the link needs of the config.
-    access : VehicleAccess
+    access : FlightAccess
         The vehicle the task publishes and serves requests on.
     early : flightsw.ground.process.EarlyGroundProcess, optional
         A ground-link process started early in boot, taken over instead of a new one.
@@ -67,9 +67,9 @@ def start_separate(settings: GroundSettings, access: VehicleAccess, early: Any =
     Returns
     -------
     GroundTask
-        A `flightsw.ground.process.GroundPort`, once the process reports its link up.
+        A `flightsw.ground.port.GroundPort`, once the process reports its link up.
     """
-    from flightsw.ground.process import GroundPort  # no pymavlink: that is in the child
+    from flightsw.ground.port import GroundPort  # no pymavlink: that is in the child
     return GroundPort(settings, access, early=early)
 
 
@@ -82,14 +82,14 @@ INLINE_LOG_FRAMES_PER_TICK = 1
 INLINE_PARAMS_PER_TICK = 2
 
 
-def start_inline(settings: GroundSettings, access: VehicleAccess) -> GroundTask:
+def start_inline(settings: GroundSettings, access: FlightAccess) -> GroundTask:
     """Open the ground link in this process.
 
     Parameters
     ----------
     settings : GroundSettings
         What the link needs of the config.
-    access : VehicleAccess
+    access : FlightAccess
         The vehicle the link reads and asks things of.
 
     Returns
@@ -104,7 +104,7 @@ def start_inline(settings: GroundSettings, access: VehicleAccess) -> GroundTask:
 
 
 #: Placement name -> what starts it; ``[mavlink].process`` is one of the names.
-PLACEMENTS: dict[str, Callable[[GroundSettings, VehicleAccess], GroundTask]] = {
+PLACEMENTS: dict[str, Callable[[GroundSettings, FlightAccess], GroundTask]] = {
     "separate": start_separate,
     "inline": start_inline,
 }

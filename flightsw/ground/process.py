@@ -1,13 +1,9 @@
-"""The ground link in its own process (``[mavlink].process = "separate"``).
+"""The ground-link process (``[mavlink].process = "separate"``): how it is started, and what it runs.
 
-`GroundPort` is the flight software's side: the telemetry group's task.
-Each call carries out requests (at most ``REQUESTS_PER_CALL``, and only when
-the ground side's request counter moved), publishes the `VehicleState` into
-shared memory (a few C calls, no syscall) and forwards up to
-``EVENTS_PER_CALL`` operator texts. Its ``__init__`` starts the ground-link
-process (``python -m flightsw.ground.process``) with the shared memory and
-one end of a socket pair, and waits for it to report its link up or why it
-could not start.
+`_spawn_process` (and `EarlyGroundProcess`, started at the very beginning of
+boot) create the shared memory, the socket pair and the process
+(``python -m flightsw.ground.process``); the flight software's end of them is
+`flightsw.ground.port.GroundPort`, the telemetry group's task.
 
 The ground-link process (`main`) runs :class:`flightsw.ground.link.GroundLink`
 at ``link_rate_hz`` on `RemoteVehicle`, and drains the ground port each time
@@ -18,8 +14,8 @@ the snapshot stands still for ``STATE_STALE_S`` (the flight software hangs).
 It ends when the flight software closes its end of the socket pair, dies, or
 is killed; SIGINT and SIGTERM, which a terminal or a service manager sends to
 the whole group, it leaves to the flight software. The flight software
-restarts it if it dies (1 Hz health task, `GroundPort.check`, which never
-waits for it). Layout and records: :mod:`flightsw.ground.wire`.
+restarts it if it dies (`GroundPort.check`). Layout and records:
+:mod:`flightsw.ground.wire`.
 """
 
 from __future__ import annotations
@@ -38,55 +34,40 @@ import time
 from collections import deque
 from collections.abc import Callable
 
-from flightsw.base.errors import ConfigError, FlightSwError, GroundLinkStartError
-from flightsw.base.events import Severity, Throttle, log_throttled
-from flightsw.ground.vehicle import RESULT_FAILED, GroundSettings, Reply, VehicleAccess
+from flightsw.base.errors import ConfigError
+from flightsw.base.events import EventReporter
+from flightsw.ground import events as ev
+from flightsw.ground.vehicle import GroundSettings
 from flightsw.ground.wire import (
-    COUNTER_NAMES,
     COUNTERS_OFFSET,
-    COUNTERS_SIZE,
     FAILED_CONFIG,
     FAILED_SYSTEM,
     RECORD_MAX,
     REPLY_SIZE,
-    REQUEST_SIZE,
     SHM_SIZE,
     STATE_OFFSET,
     STATE_SIZE,
     STREAMS_OFFSET,
-    STREAMS_SIZE,
     TAG_EVENT,
     TAG_FAILED,
     TAG_READY,
     TAG_REPLY,
-    TAG_REQUEST,
     TAG_SETTINGS,
     pack_counters,
-    pack_event,
-    pack_reply,
     pack_request,
-    pack_state,
     pack_streams,
     read_crc_region,
-    read_request_count,
-    unpack_counters,
     unpack_event,
     unpack_reply,
-    unpack_request,
     unpack_state,
-    unpack_streams,
     write_crc_region,
     write_request_count,
 )
 
 _log = logging.getLogger("flightsw.ground.link")
 
-START_TIMEOUT_S = 20.0     # it is up in ~0.1 s on the reference machine; a loaded one is slower
-RESTART_BACKOFF_S = 5.0    # between restarts of a ground-link process that died
 STOP_TIMEOUT_S = 2.0
 MAX_WAITING = 64           # requests the ground side waits for a reply to
-REQUESTS_PER_CALL = 4      # served per flight-side call (each may redesign, ~0.5 ms)
-EVENTS_PER_CALL = 4        # operator texts forwarded per flight-side call
 STATE_STALE_S = 1.0        # no new snapshot this long: the flight software is not responding
 TEXTS_PER_WAKE = 4         # STATUSTEXT chunks the ground side sends as soon as events arrive
 _U32_MASK = 0xFFFFFFFF
@@ -168,325 +149,6 @@ class EarlyGroundProcess:
         shm.close()
 
 
-class GroundPort:
-    """The flight software's end of a separate ground-link process: the telemetry group's task.
-
-    Starting it starts the process and waits for it to report its link up.
-
-    Parameters
-    ----------
-    settings : GroundSettings
-        Handed to the ground-link process (as JSON on its command line).
-    access : VehicleAccess
-        The vehicle published to it and the requests it sends carried out on.
-    clock_ns : callable, default time.monotonic_ns
-        Monotonic time in ns (the restart back-off).
-    early : EarlyGroundProcess, optional
-        A process `spawn_early` started while the flight software booted: it is
-        taken over instead of starting one (a restart later starts anew).
-
-    Raises
-    ------
-    ConfigError
-        The ground-link process refused its settings (a UDP port in use, an
-        unknown host: its transport reports those as config errors).
-    GroundLinkStartError
-        It did not start: it exited, said why otherwise, or gave no answer in
-        ``START_TIMEOUT_S``.
-
-    Attributes
-    ----------
-    rate_hz : int
-        Calls per second (the telemetry group's rate): one state publication each.
-    description : str
-        The link as the ground-link process reports it.
-    local_port : int or None
-        UDP: the port the ground-link process sends from and listens on.
-    """
-
-    def __init__(self, settings: GroundSettings, access: VehicleAccess, *,
-                 clock_ns: Callable[[], int] = time.monotonic_ns,
-                 early: EarlyGroundProcess | None = None) -> None:
-        self.settings = settings
-        self.access = access
-        self.rate_hz = settings.rate_hz
-        self._clock_ns = clock_ns
-        self._seq = 0
-        self._requests_seen = 0
-        self.events_dropped = 0
-        self.replies_dropped = 0
-        self.bad_records = 0
-        self.handler_errors = 0
-        self._tell_once = Throttle()  # a failing request is logged once, then only counted
-        self.restarts = 0
-        self._earlier = dict.fromkeys(COUNTER_NAMES, 0)  # of processes that died
-        self._counters_seen = dict.fromkeys(COUNTER_NAMES, 0)
-        self._next_restart_ns = 0
-        self.description = ""
-        self.local_port: int | None = None     # UDP: the ground-link process's own port
-        self._proc: subprocess.Popen[bytes] | None = None
-        self._sock: socket.socket | None = None
-        self._shm: mmap.mmap | None = None
-        self._starting = False     # spawned, its start record not taken yet
-        self._final: dict[str, int] | None = None
-        if early is not None:
-            self._adopt(early)
-        else:
-            self._spawn()
-        self._await_start_record()
-
-    # ------------------------------------------------------------- process
-    def _spawn(self) -> None:
-        """New shared memory, socket pair and ground-link process; returns at once."""
-        self._counters_seen = dict.fromkeys(COUNTER_NAMES, 0)
-        self._requests_seen = 0
-        self._shm, self._sock, self._proc = _spawn_process(json.dumps(self.settings._asdict()), self._publish_to)
-        self._starting = True
-
-    def _adopt(self, early: EarlyGroundProcess) -> None:
-        """Take over a process `spawn_early` started: publish the first state, then send it its settings."""
-        self._counters_seen = dict.fromkeys(COUNTER_NAMES, 0)
-        self._requests_seen = 0
-        self._shm, self._sock, self._proc = early.take()
-        self._publish()
-        try:
-            self._sock.send(TAG_SETTINGS + json.dumps(self.settings._asdict()).encode())
-        except OSError:
-            pass  # it died: the start record's wait says why
-        self._starting = True
-
-    def _publish_to(self, shm: mmap.mmap) -> None:
-        self._shm = shm
-        self._publish()
-
-    def _await_start_record(self) -> None:
-        """At start-up: wait for the ground-link process to say it is up, or why not."""
-        assert self._sock is not None and self._proc is not None and self._shm is not None  # _spawn set them
-        ready, _, _ = select.select([self._sock], [], [], START_TIMEOUT_S)
-        record = b""
-        if ready:
-            try:
-                record = self._sock.recv(RECORD_MAX)
-            except OSError:
-                pass
-        if self._take_start_record(record):
-            return
-        error: type[FlightSwError] = GroundLinkStartError
-        if record[:1] == TAG_FAILED:
-            # The child says whether its settings were refused (a config error)
-            # or the port could not be opened (the system's).
-            if record[1:2] == FAILED_CONFIG:
-                error = ConfigError
-            why = record[2:].decode("utf-8", "replace")
-        else:
-            try:
-                why = f"it exited with status {self._proc.wait(timeout=1.0 if ready else 0)}"
-            except subprocess.TimeoutExpired:
-                why = f"no answer in {START_TIMEOUT_S:.0f} s"
-        self._stop_process()
-        self._shm.close()
-        self._shm = None
-        prefix = f"ground link {self.settings.url!r}: "
-        raise error(why if why.startswith(prefix) else prefix + why)  # the child's text may name it already
-
-    def _take_start_record(self, record: bytes) -> bool:
-        """A READY record: note what the process reports (its link, its UDP port)."""
-        if record[:1] != TAG_READY:
-            return False
-        try:
-            ready = json.loads(record[1:])
-            self.description, self.local_port = ready["description"], ready["local_port"]
-        except (ValueError, KeyError, TypeError):
-            self.bad_records += 1
-        if self._starting and self.restarts:
-            assert self._proc is not None  # spawned
-            _log.info("ground link process %d up again: %s", self._proc.pid, self.description)
-        self._starting = False
-        return True
-
-    def _stop_process(self) -> None:
-        if self._sock is not None:
-            self._sock.close()  # the ground side sees end of file and stops
-            self._sock = None
-        proc = self._proc
-        if proc is not None and proc.poll() is None:
-            try:
-                proc.wait(timeout=STOP_TIMEOUT_S)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-
-    def check(self, info=None) -> None:
-        """1 Hz (health group): restart a ground-link process that died.
-
-        Never waits for it: the new process's start record is taken by a
-        later call (or `_serve`), and a start that fails is retried every
-        ``RESTART_BACKOFF_S``.
-
-        Parameters
-        ----------
-        info : CycleInfo, optional
-            The executive's cycle information (unused).
-        """
-        proc = self._proc
-        if proc is not None and proc.poll() is None:
-            if self._starting:
-                self._poll_start_record()
-            return
-        now = self._clock_ns()
-        if now < self._next_restart_ns:
-            return
-        self._next_restart_ns = now + int(RESTART_BACKOFF_S * 1e9)
-        if proc is not None:
-            current = self._current_counters()
-            self._earlier = {k: self._earlier[k] + current[k] for k in COUNTER_NAMES}
-            # What the old process accepted stays refused as a replay.
-            self.settings = self.settings._replace(signing_streams=self._signing_streams())
-            if self._starting:  # it died starting: say why, and let the kernel pick the port
-                self._poll_start_record()
-                self.settings = self.settings._replace(local_port=0)
-                self.local_port = None
-            self.access.loop.report(Severity.ERROR, f"ground link process exited (status {proc.returncode}); "
-                                       f"restarting")
-        if self._sock is not None:
-            self._sock.close()
-            self._sock = None
-        if self._shm is not None:
-            self._shm.close()
-            self._shm = None
-        self._proc = None
-        self.restarts += 1
-        if self.local_port:  # stations keep talking to the port they know
-            self.settings = self.settings._replace(local_port=self.local_port)
-        try:
-            self._spawn()
-        except OSError as exc:
-            _log.error("ground link restart failed: %s", exc)
-
-    def _poll_start_record(self) -> None:
-        assert self._sock is not None  # only while starting: spawned
-        try:
-            record = self._sock.recv(RECORD_MAX)
-        except OSError:  # nothing yet
-            return
-        if not self._take_start_record(record) and record[:1] == TAG_FAILED:
-            _log.error("ground link restart failed: %s", record[2:].decode("utf-8", "replace"))
-
-    # ----------------------------------------------------------- the task
-    def __call__(self, info) -> None:
-        if self._sock is None:
-            return  # no ground-link process (a restart failed): check() retries
-        if read_request_count(self._shm) != self._requests_seen:
-            self._serve()
-        # Published after the requests, so the snapshot already holds what they changed.
-        self._publish()
-        events = self.access.loop.events
-        for _ in range(EVENTS_PER_CALL):  # the rest waits in the loop's queue
-            if not events:
-                break
-            severity, text = events.popleft()
-            if not self._send(pack_event(severity, text)):
-                self.events_dropped += 1
-
-    def _publish(self) -> None:
-        self._seq += 1
-        write_crc_region(self._shm, STATE_OFFSET, pack_state(self._seq, self.access.flat()))
-
-    def _serve(self) -> None:
-        """Up to ``REQUESTS_PER_CALL`` requests; more wait for the next call.
-
-        The counter is read before the socket is drained, so a request whose
-        bump we saw is in the socket already; it is marked seen only once the
-        socket is empty.
-        """
-        sent = read_request_count(self._shm)
-        assert self._sock is not None  # __call__ checked it
-        for _ in range(REQUESTS_PER_CALL):
-            try:
-                record = self._sock.recv(RECORD_MAX)
-            except OSError:  # drained (EAGAIN), or the socket failed
-                self._requests_seen = sent
-                return
-            if not record:
-                self._requests_seen = sent
-                return  # the ground side is gone; check() restarts it
-            if self._take_start_record(record):
-                continue
-            if record[:1] != TAG_REQUEST or len(record) != REQUEST_SIZE:
-                self.bad_records += 1
-                continue
-            request_id, kind, index, value = unpack_request(record)
-            if not self._send(pack_reply(request_id, self._execute(kind, index, value))):
-                self.replies_dropped += 1
-
-    def _execute(self, kind: int, index: int, value: float) -> Reply:
-        try:
-            return self.access.execute(kind, index, value)
-        except Exception as exc:  # noqa: BLE001 - one bad request must not stop the loop
-            self.handler_errors += 1
-            log_throttled(_log, self._tell_once, "request", Severity.ERROR,
-                          "ground request %d failed (logged once, counted after): %s", kind, exc,
-                          exc_info=exc)
-            return Reply(RESULT_FAILED, 0, self.access.param_values)
-
-    def _send(self, record: bytes) -> bool:
-        """Send one record; False if it was dropped (full: the ground side stalls; or gone)."""
-        assert self._sock is not None  # __call__ checked it
-        try:
-            self._sock.send(record)
-        except OSError:  # never wait
-            return False
-        return True
-
-    # ------------------------------------------------------------ results
-    def _signing_streams(self) -> tuple:
-        body = (read_crc_region(self._shm, STREAMS_OFFSET, STREAMS_SIZE)
-                if self._shm is not None else None)
-        return unpack_streams(body) if body is not None else self.settings.signing_streams
-
-    def _current_counters(self) -> dict[str, int]:
-        """The running process's counters; a torn read gives the last good copy."""
-        body = (read_crc_region(self._shm, COUNTERS_OFFSET, COUNTERS_SIZE)
-                if self._shm is not None else None)
-        if body is not None:
-            self._counters_seen = unpack_counters(body)
-        return self._counters_seen
-
-    def counters(self) -> dict[str, int]:
-        """The ground-link process's counters and this side's.
-
-        Returns
-        -------
-        dict of str to int
-            The process's (``COUNTER_NAMES``, as last published, summed over
-            restarts), then events_dropped, replies_dropped, bad_records,
-            request_errors and restarts; after `close`, the final ones.
-        """
-        if self._final is not None:
-            return dict(self._final)
-        current = self._current_counters()
-        counters = {k: self._earlier[k] + current[k] for k in COUNTER_NAMES}
-        counters.update(events_dropped=self.events_dropped, replies_dropped=self.replies_dropped,
-                        bad_records=self.bad_records, request_errors=self.handler_errors,
-                        restarts=self.restarts)
-        return counters
-
-    @property
-    def pid(self) -> int | None:
-        """The ground-link process's id, or None while there is none."""
-        return self._proc.pid if self._proc is not None else None
-
-    def close(self) -> None:
-        """Stop the ground-link process (it publishes its counters as it ends) and log the counters."""
-        if self._final is not None:
-            return
-        self._stop_process()  # the ground side publishes its counters as it ends
-        self._final = self.counters()
-        _log.info("ground link counters: %s", self._final)
-        if self._shm is not None:
-            self._shm.close()
-
-
 # ------------------------------------------------------------ ground side
 class RemoteVehicle:
     """`GroundLink`'s view of the vehicle across the process boundary: a `Vehicle`.
@@ -524,6 +186,9 @@ class RemoteVehicle:
         self._request_id = 0
         self._waiting: dict[int, Callable] = {}
         self._events: deque = deque(maxlen=256)  # (severity, text) not yet sent
+        # This side's own texts (a stale snapshot) join the flight side's in the same queue.
+        self.events = EventReporter(_log, clock_ns)
+        self.events.queue = self._events
         self.torn_reads = 0
         self.requests_dropped = 0
 
@@ -543,10 +208,10 @@ class RemoteVehicle:
         stale = now - self._fresh_ns > self._stale_ns
         if stale != self._stale:
             self._stale = stale
-            self._events.append(
-                (Severity.CRITICAL, f"flight software not responding: no new state for "
-                                    f"{self._stale_ns / 1e9:g} s; telemetry stopped") if stale
-                else (Severity.NOTICE, "flight software responding again"))
+            if stale:
+                self.events.emit(ev.FLIGHT_STALLED, stale_s=self._stale_ns / 1e9)
+            else:
+                self.events.emit(ev.FLIGHT_RESPONDING)
         return None if stale else self._state
 
     def request(self, kind: int, index: int, value: float, on_reply: Callable) -> None:
@@ -651,59 +316,44 @@ def _keep_off_flight_cpus(flight_pid: int, everywhere: set[int]) -> None:
         pass
 
 
-def main(argv: list[str] | None = None) -> int:
-    """The ground-link process (``python -m flightsw.ground.process``, started by `GroundPort`).
-
-    Parameters
-    ----------
-    argv : list of str, optional
-        ``--shm-fd``, ``--ctl-fd``, ``--settings`` (`GroundSettings` as JSON),
-        ``--log-level``; default ``sys.argv[1:]``.
-
-    Returns
-    -------
-    int
-        0 when the flight software has gone, 2 if the link could not start
-        (the start record says why).
-    """
+def _arguments(argv: list[str] | None) -> argparse.Namespace:
+    """The command line `GroundPort` gives the process (`main`)."""
     p = argparse.ArgumentParser(description="The flight software's ground-link process "
                                             "(started by flightsw run; not for direct use).")
     p.add_argument("--shm-fd", type=int, required=True)
     p.add_argument("--ctl-fd", type=int, required=True)
     p.add_argument("--settings", help="GroundSettings as JSON; absent: the first record on --ctl-fd")
     p.add_argument("--log-level", type=int, default=logging.INFO)
-    args = p.parse_args(argv)
-    logging.basicConfig(level=args.log_level, stream=sys.stderr,
-                        format="%(asctime)s flightsw ground-link %(levelname)s %(message)s")
-    # A terminal's ^C or a service manager's SIGTERM reaches the whole group:
-    # the flight software stops, closes its end, and this process ends cleanly.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    _normal_scheduling()
-    flight_pid = os.getppid()
-    everywhere = set(range(os.cpu_count() or 1))
-    _keep_off_flight_cpus(flight_pid, everywhere)
-    sock = socket.socket(fileno=args.ctl_fd)
-    shm = mmap.mmap(args.shm_fd, SHM_SIZE)
-    os.close(args.shm_fd)
+    return p.parse_args(argv)
+
+
+def _open_link(settings_json: str | None, sock: socket.socket, vehicle: RemoteVehicle):
+    """The `GroundLink`, its start told to the flight side (READY, or FAILED and why); None if it did not start."""
     from flightsw.ground.link import GroundLink  # pymavlink: here only
-    settings_json = args.settings
     if settings_json is None:  # started early: the import above overlapped the flight side's boot
         record = sock.recv(RECORD_MAX)
         if record[:1] != TAG_SETTINGS:
-            return 0  # the flight software gave up before the link was needed
+            return None  # the flight software gave up before the link was needed
         settings_json = record[1:].decode()
-    vehicle = RemoteVehicle(shm, sock)
     try:
         link = GroundLink(GroundSettings(**json.loads(settings_json)), vehicle)
     except Exception as exc:  # noqa: BLE001 - reported to the flight software, which raises it
         kind = FAILED_CONFIG if isinstance(exc, ConfigError) else FAILED_SYSTEM
         sock.send(TAG_FAILED + kind + str(exc).encode("utf-8", "replace")[:RECORD_MAX - 2])
-        return 2
-    udp = getattr(link.transport, "sock", None)
+        raise _NotStarted from None
+    port = link.transport.local_port
     sock.send(TAG_READY + json.dumps({"description": link.transport.description,
-                                      "local_port": udp.getsockname()[1] if udp else None}).encode())
-    sock.setblocking(False)
+                                      "local_port": port}).encode())
+    return link
+
+
+class _NotStarted(Exception):
+    """The link could not start (the FAILED record told the flight side why)."""
+
+
+def _run(link, vehicle: RemoteVehicle, sock: socket.socket, flight_pid: int) -> None:
+    """Serve the port and the flight side until the flight software goes; the counters published at the end."""
+    everywhere = set(range(os.cpu_count() or 1))
     period_ns = 1_000_000_000 // link.rate_hz
     next_ns = time.monotonic_ns()
     counters_due = 0
@@ -741,6 +391,45 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         vehicle.publish_counters(link.counters(), link.signing_streams())
         link.transport.close()  # the flight software logs the counters, with its own
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The ground-link process (``python -m flightsw.ground.process``, started by `GroundPort`).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        ``--shm-fd``, ``--ctl-fd``, ``--settings`` (`GroundSettings` as JSON),
+        ``--log-level``; default ``sys.argv[1:]``.
+
+    Returns
+    -------
+    int
+        0 when the flight software has gone, 2 if the link could not start
+        (the start record says why).
+    """
+    args = _arguments(argv)
+    logging.basicConfig(level=args.log_level, stream=sys.stderr,
+                        format="%(asctime)s flightsw ground-link %(levelname)s %(message)s")
+    # A terminal's ^C or a service manager's SIGTERM reaches the whole group:
+    # the flight software stops, closes its end, and this process ends cleanly.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    _normal_scheduling()
+    flight_pid = os.getppid()
+    _keep_off_flight_cpus(flight_pid, set(range(os.cpu_count() or 1)))
+    sock = socket.socket(fileno=args.ctl_fd)
+    shm = mmap.mmap(args.shm_fd, SHM_SIZE)
+    os.close(args.shm_fd)
+    vehicle = RemoteVehicle(shm, sock)
+    try:
+        link = _open_link(args.settings, sock, vehicle)
+    except _NotStarted:
+        return 2
+    if link is None:
+        return 0
+    sock.setblocking(False)
+    _run(link, vehicle, sock, flight_pid)
     return 0
 
 

@@ -42,6 +42,8 @@ class Transport(Protocol):
     link_errors : int
         Reads and writes that failed (a serial port closed and reopened, an
         ICMP error on UDP).
+    rx_buffer_granted : int
+        The receive buffer the kernel gave, in bytes (UDP); 0 where there is none to ask for.
     """
 
     datagram: bool
@@ -49,6 +51,12 @@ class Transport(Protocol):
     queue: list[bytes]
     tx_dropped: int
     link_errors: int
+    rx_buffer_granted: int
+
+    @property
+    def local_port(self) -> int | None:
+        """The UDP port this end sends from and listens on; None on a serial port."""
+        ...
 
     @property
     def station_known(self) -> bool:
@@ -167,6 +175,11 @@ class UdpTransport:
         self.link_errors = 0
         self.queue: list[bytes] = []
 
+    @property
+    def local_port(self) -> int | None:
+        """The UDP port this end sends from and listens on (the kernel's pick for port 0)."""
+        return self.sock.getsockname()[1]
+
     def read(self) -> bytes:
         """One datagram (up to ``RX_DATAGRAM_MAX`` bytes), noting its sender.
 
@@ -266,6 +279,8 @@ class SerialTransport:
     """
 
     datagram = False
+    rx_buffer_granted = 0  # no receive buffer to ask the kernel for
+    local_port = None      # not UDP
 
     def __init__(self, device: str, baud: int, clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
         self.description = f"{device}@{baud}"

@@ -3,7 +3,8 @@
 The MAVLink ground link (:mod:`flightsw.ground.link`) never touches the
 flight software's objects. It reads a `VehicleState` (a flat snapshot:
 mode, pitch, fins, loop timing, parameter values) and sends requests (arm,
-disarm, mode, parameter set) that `VehicleAccess`, on the flight side,
+disarm, mode, parameter set) that the flight side (`FlightAccess`, the app's
+`flightsw.app.vehicle_access.VehicleAccess`)
 carries out on the `PitchLoop` and answers. Operator texts (mode changes,
 faults, parameter changes) come back as events for STATUSTEXT.
 
@@ -25,14 +26,11 @@ The snapshot and the requests cross the process boundary in the layout
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
-from typing import NamedTuple, Protocol
+from typing import Annotated, Any, NamedTuple, Protocol, get_type_hints
 
 from flightsw.base.errors import ConfigError
-from flightsw.base.events import Severity
-from flightsw.control.modes import Mode
-from flightsw.ground.params import SPECS, FlightParameters
+from flightsw.ground.params import SPECS
 from flightsw.ground.signing import load_signing_key
 from flightsw.ground.transport import parse_ground_url
 
@@ -73,44 +71,78 @@ class Reply(NamedTuple):
     params: tuple              # parameter values after the request
 
 
+class Wire(NamedTuple):
+    """A `VehicleState` field's wire form: a :mod:`struct` code and how many of it (more than 1: a tuple).
+
+    Parameters
+    ----------
+    code : str
+        The :mod:`struct` format character.
+    width : int
+        Values of that format; 1 is a scalar field, more a tuple of that many.
+    """
+
+    code: str
+    width: int = 1
+
+
 class VehicleState(NamedTuple):
-    """The snapshot the ground link reads (times in ns, angles in rad)."""
+    """The snapshot the ground link reads (times in ns, angles in rad), declared once.
 
-    mode: int                  # flightsw.control.modes.Mode
-    armed: bool
-    gyro_healthy: bool         # good samples flow (arming is allowed)
-    fins_fresh: bool           # FIN_POS newer than FIN_POS_STALE_NS
-    has_fin_positions: bool    # the device link reports FIN_POS at all
-    pitch_rad: float           # Theta_s, the integrated gyro
-    pitch_rate_rad_s: float    # newest gyro sample
-    reference_rad: float
-    fin_limit_rad: float
-    fins: tuple                # commanded, rad
-    fin_positions: tuple       # measured (FIN_POS), rad; zeros unless fins_fresh
-    cycles: int                # executive cycles and busy time: the load
-    busy_ns: int
-    period_ns: int
-    cycle_slips: int
-    overruns: int
-    can_rejected: int          # device-link input rejected (the link's rejection_kinds)
-    ctl_exec: tuple            # control group exec time (last, max, count)
-    ctl_period_error: tuple    # control group period error (last, max |.|, count)
-    link_exec: tuple           # telemetry group exec time (last, max, count)
-    bus_status: int            # flightsw.devices.bus_health.BusStatus (0 OK: also without a bus to judge)
-    bus_drop_rate_cpct: int    # rejected / received frames over the bus-health window, c%
-    params: tuple              # values, in flightsw.ground.params.SPECS order
+    Each field's annotation carries its `Wire` form: the shared memory's layout
+    (`STATE_WIRE`), the flat form's slices (`state_from_flat`) and its order
+    (`flat_of_state`) all derive from this class, so two fields cannot be swapped
+    in one place and not in another.
+    """
+
+    mode: Annotated[int, Wire("B")]                 # flightsw.control.modes.Mode
+    armed: Annotated[bool, Wire("?")]
+    gyro_healthy: Annotated[bool, Wire("?")]        # good samples flow (arming is allowed)
+    fins_fresh: Annotated[bool, Wire("?")]          # FIN_POS newer than FIN_POS_STALE_NS
+    has_fin_positions: Annotated[bool, Wire("?")]   # the device link reports FIN_POS at all
+    pitch_rad: Annotated[float, Wire("d")]          # Theta_s, the integrated gyro
+    pitch_rate_rad_s: Annotated[float, Wire("d")]   # newest gyro sample
+    reference_rad: Annotated[float, Wire("d")]
+    fin_limit_rad: Annotated[float, Wire("d")]
+    fins: Annotated[tuple, Wire("d", 4)]            # commanded, rad
+    fin_positions: Annotated[tuple, Wire("d", 4)]   # measured (FIN_POS), rad; zeros unless fins_fresh
+    cycles: Annotated[int, Wire("Q")]               # executive cycles and busy time: the load
+    busy_ns: Annotated[int, Wire("Q")]
+    period_ns: Annotated[int, Wire("Q")]
+    cycle_slips: Annotated[int, Wire("I")]
+    overruns: Annotated[int, Wire("I")]
+    can_rejected: Annotated[int, Wire("I")]         # device-link input rejected (the link's rejection_kinds)
+    ctl_exec: Annotated[tuple, Wire("q", 3)]        # control group exec time (last, max, count)
+    ctl_period_error: Annotated[tuple, Wire("q", 3)]  # control group period error (last, max |.|, count)
+    link_exec: Annotated[tuple, Wire("q", 3)]       # telemetry group exec time (last, max, count)
+    bus_status: Annotated[int, Wire("B")]           # flightsw.devices.bus_health.BusStatus (0 OK: also no bus)
+    bus_drop_rate_cpct: Annotated[int, Wire("H")]   # rejected / received frames over the bus-health window, c%
+    params: Annotated[tuple, Wire("d", N_PARAMS)]   # values, in flightsw.ground.params.SPECS order
 
 
-#: The flat wire layout of a VehicleState: (format, width) per field.
-STATE_WIRE = (("B", 1), ("?", 1), ("?", 1), ("?", 1), ("?", 1), ("d", 1), ("d", 1), ("d", 1),
-              ("d", 1), ("d", 4), ("d", 4), ("Q", 1), ("Q", 1), ("Q", 1), ("I", 1), ("I", 1),
-              ("I", 1), ("q", 3), ("q", 3), ("q", 3), ("B", 1), ("H", 1), ("d", N_PARAMS))
-assert len(STATE_WIRE) == len(VehicleState._fields)
-_SLICES = []
+def _declared_wire() -> tuple[Wire, ...]:
+    """Each `VehicleState` field's `Wire`, in field order, read from the annotations."""
+    hints = get_type_hints(VehicleState, include_extras=True)
+    out = []
+    for name in VehicleState._fields:
+        wire = [m for m in getattr(hints[name], "__metadata__", ()) if isinstance(m, Wire)]
+        if len(wire) != 1:
+            raise TypeError(f"VehicleState.{name}: its annotation carries no Wire")
+        out.append(wire[0])
+    return tuple(out)
+
+
+#: The flat wire layout of a VehicleState, derived: (format, count) per field, in field order.
+STATE_WIRE: tuple[tuple[str, int], ...] = tuple((w.code, w.width) for w in _declared_wire())
+#: Per field, 0 for a scalar, else its count: what `flat_of_state` spreads.
+_COUNTS = tuple(0 if n == 1 else n for _, n in STATE_WIRE)
+_SLICES: list[int | slice] = []
 _k = 0
 for _f, _n in STATE_WIRE:
     _SLICES.append(_k if _n == 1 else slice(_k, _k + _n))
     _k += _n
+#: Values in the flat form.
+FLAT_LEN = _k
 del _k, _f, _n
 
 
@@ -121,7 +153,7 @@ def state_from_flat(flat) -> VehicleState:
     ----------
     flat : sequence
         The fields in `STATE_WIRE` order, a tuple field spread over its width
-        (`VehicleAccess.flat`, or the shared memory's state region).
+        (`flat_of_state`, or the shared memory's state region).
 
     Returns
     -------
@@ -132,8 +164,29 @@ def state_from_flat(flat) -> VehicleState:
     return VehicleState(*[flat[s] if isinstance(s, int) else tuple(flat[s]) for s in _SLICES])  # type: ignore[arg-type]
 
 
-def _u32(value: int) -> int:
-    return value if value < 0xFFFFFFFF else 0xFFFFFFFF
+def flat_of_state(state: VehicleState) -> tuple:
+    """The flat form of a `VehicleState`: its fields in order, each tuple field spread.
+
+    Parameters
+    ----------
+    state : VehicleState
+        The snapshot.
+
+    Returns
+    -------
+    tuple
+        `FLAT_LEN` values, in `STATE_WIRE` order.
+    """
+    flat: list = []
+    values: tuple[Any, ...] = state
+    for value, count in zip(values, _COUNTS):
+        if count:
+            if len(value) != count:
+                raise ValueError(f"a tuple of {count} expected, got {len(value)}")
+            flat.extend(value)
+        else:
+            flat.append(value)
+    return tuple(flat)
 
 
 class GroundSettings(NamedTuple):
@@ -251,145 +304,28 @@ class Vehicle(Protocol):
         ...
 
 
-# ------------------------------------------------------------ the flight side
-class VehicleAccess:
-    """The flight side: reads the loop into a state, carries out requests.
+class FlightAccess(Protocol):
+    """What the ground layer needs of the flight side (`flightsw.app.vehicle_access.VehicleAccess`).
 
-    Parameters
-    ----------
-    cfg : FlightConfig
-        For the parameter table (initial values, airframe for redesigns).
-    loop : PitchLoop
-        The loop read and commanded.
-    clock_ns : callable, default time.monotonic_ns
-        The FIN_POS freshness clock (the device links stamp frames with it).
-    build : callable, optional
-        Passed to `FlightParameters` (tests use a failing one).
-
-    Attributes
-    ----------
-    executive : Executive or None
-        Set by the topology: the source of load and loop timing.
-    params : FlightParameters
+    `LocalVehicle` (inline) and `flightsw.ground.port.GroundPort` (across processes)
+    read the vehicle and carry out requests only through it, so the ground layer
+    imports nothing of the layers the flight side reads (app, devices, timing).
     """
-
-    def __init__(self, cfg, loop, clock_ns: Callable[[], int] = time.monotonic_ns,
-                 build: Callable | None = None) -> None:
-        self.loop = loop
-        self.link = loop.link
-        self.params = FlightParameters(cfg, loop, build)
-        self.executive = None
-        self._clock_ns = clock_ns
-        self._groups = None
-        self._param_values = self._read_params()
-        self._has_fin_positions = bool(getattr(self.link, "provides_fin_position", True))
-        self._can_rejected = 0
-        self._counter_calls = 0
 
     @property
     def param_values(self) -> tuple:
-        """Parameter values as last read (after the latest set)."""
-        return self._param_values
-
-    def _read_params(self) -> tuple:
-        p = self.params
-        return tuple(p.value(i) for i in range(len(p)))
-
-    def gyro_healthy(self) -> bool:
-        """Whether good gyro samples flow: the newest is valid, fewer are missed than failsafe takes,
-        the gyro stream is not declared INVALID, and the bus its data comes over is not
-        FAULT (SYS_STATUS's 3D_GYRO health).
-
-        Returns
-        -------
-        bool
-            True when arming is allowed.
-        """
-        sample = self.link.sample
-        st = self.loop.mode_state
-        return (sample is not None and sample.valid and not sample.sensor_fault
-                and st.missed_run < self.loop.rules.missed_cycles_to_failsafe
-                and not getattr(self.link, "stream_invalid", False)
-                and not self.bus_fault())
-
-    def bus_fault(self) -> bool:
-        """Whether the bus-health judge says FAULT (`flightsw.devices.bus_health`).
-
-        Returns
-        -------
-        bool
-            False also where the link has no bus to judge.
-        """
-        bus = getattr(self.link, "bus_health", None)
-        return bus is not None and bus.status == BUS_FAULT
-
-    def _bus_figures(self) -> tuple[int, int]:
-        bus = getattr(self.link, "bus_health", None)
-        if bus is None or bus.verdict is None:
-            return 0, 0
-        return int(bus.status), min(10000, round(bus.verdict.drop_rate * 10000))
-
-    def fins_fresh(self) -> bool:
-        """Whether a FIN_POS frame came within ``FIN_POS_STALE_NS``.
-
-        Returns
-        -------
-        bool
-            True when the measured fins are current.
-        """
-        link = self.link
-        return (link.fin_position is not None
-                and self._clock_ns() - link.fin_position_rx_ns < FIN_POS_STALE_NS)
-
-    def _timing_groups(self):
-        if self._groups is None:  # the executive's base group is the control group
-            ex = self.executive
-            telemetry = next((g for g in ex.groups if g.name == "telemetry"), None)
-            self._groups = (ex.groups[0], telemetry)
-        return self._groups
+        """Parameter values as last read (after the latest set), in ``SPECS`` order."""
+        ...
 
     def flat(self) -> tuple:
-        """The state in its flat form, from plain attribute reads (no objects built).
-
-        Called once per telemetry tick, it also retries a redesign that waited for the
-        designer process (`FlightParameters.poll`).
+        """The state now in its flat form (`flat_of_state`).
 
         Returns
         -------
         tuple
-            The `VehicleState` fields in `STATE_WIRE` order, tuple fields spread.
+            `FLAT_LEN` values in `STATE_WIRE` order.
         """
-        if self.params.poll():  # once per telemetry tick: a redesign that waited for the designer
-            self._param_values = self._read_params()
-        loop = self.loop
-        link = self.link
-        st = loop.mode_state
-        sample = link.sample
-        rate = sample.pitch_rate_rad_s if sample is not None else 0.0
-        fresh = self.fins_fresh()
-        pos = link.fin_position.fins_rad if fresh else (0.0, 0.0, 0.0, 0.0)
-        # The counters are a dict built on each call: a fresh sum every 50 calls
-        # (a second at the default link rate) is enough.
-        self._counter_calls -= 1
-        if self._counter_calls < 0:
-            self._counter_calls = 49
-            counters = link.counters()
-            self._can_rejected = sum(counters[k] for k in link.rejection_kinds)
-        ex = self.executive
-        if ex is None:
-            timing = (0, 0, 1, 0, 0, _u32(self._can_rejected), 0, 0, 0, 0, 0, 0, 0, 0, 0)
-        else:
-            control, mine = self._timing_groups()
-            ce, pe = control.exec_time, control.period_error
-            me = mine.exec_time if mine is not None else None
-            timing = (ex.cycles, ex.busy_ns, ex.period_ns, _u32(ex.cycle_slips),
-                      _u32(sum(g.overruns for g in ex.groups)), _u32(self._can_rejected),
-                      ce.last_ns or 0, ce.max_ns or 0, ce.count,
-                      pe.last_ns or 0, max(pe.max_ns or 0, -(pe.min_ns or 0)), pe.count,
-                      *((me.last_ns or 0, me.max_ns or 0, me.count) if me is not None else (0, 0, 0)))
-        return (int(st.mode), st.armed, self.gyro_healthy(), fresh, self._has_fin_positions,
-                loop.ctrl_state.pitch_rad, rate, loop.reference_rad, loop.fin_limit_rad,
-                *loop.fins, *pos, *timing, *self._bus_figures(), *self._param_values)
+        ...
 
     def state(self) -> VehicleState:
         """The state now.
@@ -397,100 +333,38 @@ class VehicleAccess:
         Returns
         -------
         VehicleState
-            The snapshot `flat` gives.
+            The snapshot.
         """
-        return state_from_flat(self.flat())
+        ...
+
+    def execute(self, kind: int, index: int, value: float) -> Reply:
+        """Carry out one request (``REQ_*``) on the loop.
+
+        Parameters
+        ----------
+        kind : int
+            ``REQ_*``.
+        index : int
+            The custom mode or the parameter index.
+        value : float
+            The parameter's new value.
+
+        Returns
+        -------
+        Reply
+            The result, its reason and the parameter values after it.
+        """
+        ...
 
     def take_event(self) -> tuple[int, str] | None:
-        """The oldest operator text of the loop not yet sent.
+        """The oldest operator text of the flight side not yet sent.
 
         Returns
         -------
         tuple of (int, str) or None
             ``(severity, text)``; None when there is none.
         """
-        events = self.loop.events
-        return events.popleft() if events else None
-
-    # --------------------------------------------------------------- requests
-    def execute(self, kind: int, index: int, value: float) -> Reply:
-        """Carry out one request on the loop; the operator texts it gives go out as events.
-
-        Parameters
-        ----------
-        kind : int
-            ``REQ_*``; another kind is answered ``RESULT_UNSUPPORTED``.
-        index : int
-            The custom mode (``REQ_SET_MODE``) or the parameter index (``REQ_PARAM_SET``).
-        value : float
-            The parameter's new value (``REQ_PARAM_SET``).
-
-        Returns
-        -------
-        Reply
-            MAV_RESULT, the ``DENY_*`` reason (commands) or the parameters changed
-            (sets), and the parameter values after it.
-        """
-        if kind == REQ_PARAM_SET:
-            return self._param_set(index, value)
-        if kind == REQ_ARM:
-            result, reason, text = self._arm()
-        elif kind == REQ_DISARM:
-            result, reason, text = self._disarm()
-        elif kind == REQ_SET_MODE:
-            result, reason, text = self._set_mode(index)
-        else:
-            result, reason, text = RESULT_UNSUPPORTED, 0, ""
-        if text:
-            self.loop.report(Severity.INFO if result == RESULT_ACCEPTED else Severity.WARNING, text)
-        return Reply(result, reason, self._param_values)
-
-    def _param_set(self, index: int, value: float) -> Reply:
-        if not 0 <= index < N_PARAMS:
-            return Reply(RESULT_DENIED, 0, self._param_values)
-        before = self._param_values
-        outcome = self.params.set(index, float(value))
-        after = self._param_values = self._read_params()
-        changed = sum(1 << i for i in range(N_PARAMS) if after[i] != before[i])
-        if outcome.message:
-            self.loop.report(outcome.severity, outcome.message)
-        return Reply(RESULT_ACCEPTED if outcome.accepted else RESULT_DENIED, changed, after)
-
-    def _arm(self):
-        loop = self.loop
-        if loop.mode_state.armed and loop.pending_arm is not False:
-            return RESULT_ACCEPTED, 0, ""
-        if self.bus_fault():
-            return self._bus_denied("arm")
-        if not self.gyro_healthy():
-            return RESULT_DENIED, DENY_NO_GYRO, "arm denied: no good gyro samples"
-        if loop.pending_controller is not None or self.params.redesign_waiting:
-            return (RESULT_TEMPORARILY_REJECTED, DENY_CONTROLLER_PENDING,
-                    "arm rejected: controller change not applied yet, try again")
-        loop.pending_arm = True
-        return (RESULT_ACCEPTED, 0,
-                f"armed by ground: active after {loop.rules.good_samples_to_activate} good samples")
-
-    def _bus_denied(self, what: str):
-        verdict = self.link.bus_health.verdict
-        why = verdict.reason if verdict is not None else ""
-        return RESULT_DENIED, DENY_BUS_FAULT, f"{what} denied: CAN bus FAULT ({why})"
-
-    def _disarm(self):
-        self.loop.pending_arm = False
-        return RESULT_ACCEPTED, 0, "disarmed by ground: standby, fins neutral"
-
-    def _set_mode(self, custom_mode: int):
-        if custom_mode == Mode.STANDBY:
-            return self._disarm()
-        if custom_mode == Mode.ACTIVE:
-            if self.bus_fault():
-                return self._bus_denied("active")
-            if not self.gyro_healthy():  # armed or not, active needs the gyro now
-                return RESULT_DENIED, DENY_NO_GYRO, "active denied: no good gyro samples"
-            return self._arm()
-        return (RESULT_DENIED, DENY_MODE,
-                f"set mode {custom_mode:g}: only 1 standby and 2 active can be commanded")
+        ...
 
 
 class LocalVehicle:
@@ -498,16 +372,16 @@ class LocalVehicle:
 
     Parameters
     ----------
-    access : VehicleAccess
+    access : FlightAccess
         The flight side it reads and asks directly.
     """
 
-    def __init__(self, access: VehicleAccess) -> None:
+    def __init__(self, access: FlightAccess) -> None:
         self.access = access
 
     @property
     def state(self) -> VehicleState:
-        """The state now (`VehicleAccess.state`)."""
+        """The state now (`FlightAccess.state`)."""
         return self.access.state()
 
     def request(self, kind: int, index: int, value: float, on_reply: Callable[[Reply], None]) -> None:
