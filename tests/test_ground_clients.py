@@ -35,7 +35,7 @@ from test_ground_link import (  # noqa: E402
 )
 
 from flightsw.control.modes import Mode  # noqa: E402
-from flightsw.ground import link as gl  # noqa: E402
+from flightsw.ground import identity as gid  # noqa: E402
 from flightsw.ground import messages as extra  # noqa: E402
 from flightsw.ground.params import param_from_wire, param_of_value_field, param_to_wire  # noqa: E402
 
@@ -313,4 +313,4 @@ def test_integer_parameter_encoding_choice(tmp_path, encoding):
 
 
 def test_capabilities_constant_is_what_is_served():
-    assert gl.CAPABILITIES & mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    assert gid.CAPABILITIES & mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT

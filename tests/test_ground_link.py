@@ -43,7 +43,7 @@ from flightsw.control.design import DesignError  # noqa: E402
 from flightsw.control.modes import Mode  # noqa: E402
 from flightsw.devices.can_codec import CODEC, GYRO_PITCH_RATE_ID  # noqa: E402
 from flightsw.ground import framing as gf  # noqa: E402
-from flightsw.ground import link as gl  # noqa: E402
+from flightsw.ground import telemetry as tm  # noqa: E402
 from flightsw.ground import transport as gt  # noqa: E402
 from flightsw.ground import vehicle as gv  # noqa: E402
 from flightsw.ground.params import SPECS, FlightParameters, param_of_value_field  # noqa: E402
@@ -282,14 +282,14 @@ def test_telemetry_framer_is_what_pymavlink_parses():
     mav = mavlink.MAVLink(None, 1, 1)
     framer = gf.TelemetryFramer(mav)
     fields = {
-        gl._HEARTBEAT: (2, 1, 0, 129, 4, 3),
-        gl._SYS_STATUS: (32769, 32769, 1, 17, 0xFFFF, -1, 0, 3, 4, 5, 0, 0, -1, 0, 0, 0),
-        gl._ATTITUDE: (123, 0.0, 0.05, 0.0, 0.0, -0.25, 0.0),
-        gl._ACTUATOR_OUTPUT_STATUS: (10**12, 0xFF, 0.01, 0.02, -0.03, 0.04, 0.0, 0.0, 0.05, 0.0,
+        tm.HEARTBEAT: (2, 1, 0, 129, 4, 3),
+        tm.SYS_STATUS: (32769, 32769, 1, 17, 0xFFFF, -1, 0, 3, 4, 5, 0, 0, -1, 0, 0, 0),
+        tm.ATTITUDE: (123, 0.0, 0.05, 0.0, 0.0, -0.25, 0.0),
+        tm.ACTUATOR_OUTPUT_STATUS: (10**12, 0xFF, 0.01, 0.02, -0.03, 0.04, 0.0, 0.0, 0.05, 0.0,
                                      *(0.0,) * 24),
-        gl._SERVO_OUTPUT_RAW: (4000000000, 1600, 1400, 1500, 2000, 0, 0, 1000, 0, 0, *(0,) * 8),
-        gl._NAMED_VALUE_FLOAT: (77, -1.5, b"pitch_err"),
-        gl._NAMED_VALUE_INT: (78, -3, b"gl_rx_bad"),
+        tm.SERVO_OUTPUT_RAW: (4000000000, 1600, 1400, 1500, 2000, 0, 0, 1000, 0, 0, *(0,) * 8),
+        tm.NAMED_VALUE_FLOAT: (77, -1.5, b"pitch_err"),
+        tm.NAMED_VALUE_INT: (78, -3, b"gl_rx_bad"),
     }
     for key in (None, KEY):
         parser = mavlink.MAVLink(None, 255, 190)
@@ -317,7 +317,7 @@ def test_telemetry_framer_is_what_pymavlink_parses():
     parser = mavlink.MAVLink(None, 255, 190)
     parser.robust_parsing = True
     install_signing(parser, KEY, accept_unsigned_ids=())
-    bad = parser.parse_char(gf.TelemetryFramer(other).pack(gl._ATTITUDE, *fields[gl._ATTITUDE]))
+    bad = parser.parse_char(gf.TelemetryFramer(other).pack(tm.ATTITUDE, *fields[tm.ATTITUDE]))
     assert bad.get_type() == "BAD_DATA" and bad.reason == "Invalid signature"
 
 
@@ -488,12 +488,16 @@ def test_parameter_list_unasked_at_start_and_for_a_new_ground_station(tmp_path):
         assert sorted(i for tick in per_tick for i in tick) == everything
         assert max(len(tick) for tick in per_tick) == INLINE_PARAMS_PER_TICK < len(SPECS)
         assert listed(_run_ticks(fs, gs, 10)) == []           # once
+        # The silence is the link's to set: an hour while the station keeps talking (so no stall of
+        # this machine makes its second HEARTBEAT a new contact), then none before its next one.
+        params = fs.ground_link.params
+        params.silence_ns = 3600 * 10**9
         heartbeat(mavlink.MAV_TYPE_GCS)
         assert listed(_run_ticks(fs, gs, 10)) == everything   # a new station's first HEARTBEAT
         heartbeat(mavlink.MAV_TYPE_GCS)
         heartbeat(mavlink.MAV_TYPE_FIXED_WING)                # not a ground station
-        assert listed(_run_ticks(fs, gs, 10)) == []
-        time.sleep(gl.GROUND_SILENCE_NS / 1e9 + 0.1)          # a stall only lengthens the silence
+        assert listed(_run_ticks(fs, gs, 10)) == []           # within the silence: the same contact
+        params.silence_ns = 0                                 # any gap now is a silence
         heartbeat(mavlink.MAV_TYPE_GCS)
         assert listed(_run_ticks(fs, gs, 10)) == everything   # back after a silence
     finally:

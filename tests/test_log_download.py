@@ -29,8 +29,8 @@ from test_ground_link import START_TIMEOUT_S, GroundStation, _flightsw, _past_bo
 
 from flightsw.app.flight_log import RECORD  # noqa: E402
 from flightsw.app.log_store import logs_in, open_new_log  # noqa: E402
-from flightsw.ground import link as gl  # noqa: E402
 from flightsw.ground import rates  # noqa: E402
+from flightsw.ground import telemetry as tm  # noqa: E402
 from flightsw.ground.log_download import LOG_DATA_BYTES, TO_THE_END  # noqa: E402
 
 MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
@@ -298,10 +298,10 @@ def test_download_over_a_57600_baud_pty_keeps_telemetry_rates(tmp_path):
 
 def _default_stream_bytes_s(hz: int = 10) -> float:
     """What the default streams take a second (unsigned frames, an upper bound: flightsw.ground.link)."""
-    streams = {gl._HEARTBEAT.id: 1, gl._SYS_STATUS.id: 1, gl._SYSTEM_TIME.id: 1, gl._ATTITUDE.id: hz,
-               gl._ACTUATOR_OUTPUT_STATUS.id: hz, gl._SERVO_OUTPUT_RAW.id: hz, gl._NAMED_VALUE_FLOAT.id: hz,
-               gl._NAMED_VALUE_INT.id: 1}
-    return gl._stream_bytes_s({k: ((), r) for k, r in streams.items()}, 12)
+    streams = {tm.HEARTBEAT.id: 1, tm.SYS_STATUS.id: 1, tm.SYSTEM_TIME.id: 1, tm.ATTITUDE.id: hz,
+               tm.ACTUATOR_OUTPUT_STATUS.id: hz, tm.SERVO_OUTPUT_RAW.id: hz, tm.NAMED_VALUE_FLOAT.id: hz,
+               tm.NAMED_VALUE_INT.id: 1}
+    return tm.stream_bytes_s({k: ((), r) for k, r in streams.items()}, 12)
 
 
 def test_log_budget_is_what_telemetry_leaves_of_a_radio():

@@ -143,36 +143,9 @@ class FrameReader:
                 continue
             self.messages += 1
             i = j + total
-            if head == 10:
-                seq, src_system, src_component = buf[j + 4], buf[j + 5], buf[j + 6]
-            else:
-                seq, src_system, src_component = buf[j + 2], buf[j + 3], buf[j + 4]
-            policy = self.policy
-            if policy is None:
-                self.trusted += 1
-            else:
-                good = bool(flags) and verify_signature(policy.signing, buf[j:i], src_system,
-                                                        src_component)
-                self.trusted += good
-            wanted = self._wanted.get(msg_id)
-            if wanted is None:
-                continue
-            if policy is not None and not policy.judge(msg_id, bool(flags), good):
-                continue
-            cls, unpacker, size, orders, strings, arrays = wanted
-            payload = buf[j + head:end]
-            if length < size:  # MAVLink 2 drops trailing zero bytes
-                payload += bytes(size - length)
-            wire = unpacker.unpack(payload[:size])
-            if arrays is not None:  # numeric arrays: one field per array, as pymavlink gives
-                wire = [wire[k] if isinstance(k, int) else list(wire[k]) for k in arrays]
-            fields = [wire[k] for k in orders]
-            for k in strings:
-                fields[k] = fields[k].rstrip(b"\0")
-            msg = cls(*fields)
-            msg._header = mavlink.MAVLink_header(msg_id, flags, 0, length, seq, src_system,
-                                                 src_component)
-            out.append(msg)
+            msg = self._accept(buf, j, head, length, total, flags, msg_id)
+            if msg is not None:
+                out.append(msg)
         rest = buf[i:]
         if self.datagram:
             if rest:
@@ -181,6 +154,38 @@ class FrameReader:
         else:
             self._rest = rest[-_MAX_FRAME:]
         return out
+
+    def _accept(self, buf: bytes, j: int, head: int, length: int, total: int, flags: int, msg_id: int):
+        """A good frame at ``j``: counted as trusted or not, and decoded if wanted (and passed)."""
+        if head == 10:
+            seq, src_system, src_component = buf[j + 4], buf[j + 5], buf[j + 6]
+        else:
+            seq, src_system, src_component = buf[j + 2], buf[j + 3], buf[j + 4]
+        policy = self.policy
+        if policy is None:
+            self.trusted += 1
+        else:
+            good = bool(flags) and verify_signature(policy.signing, buf[j:j + total], src_system,
+                                                    src_component)
+            self.trusted += good
+        wanted = self._wanted.get(msg_id)
+        if wanted is None:
+            return None
+        if policy is not None and not policy.judge(msg_id, bool(flags), good):
+            return None
+        cls, unpacker, size, orders, strings, arrays = wanted
+        payload = buf[j + head:j + head + length]
+        if length < size:  # MAVLink 2 drops trailing zero bytes
+            payload += bytes(size - length)
+        wire = unpacker.unpack(payload[:size])
+        if arrays is not None:  # numeric arrays: one field per array, as pymavlink gives
+            wire = [wire[k] if isinstance(k, int) else list(wire[k]) for k in arrays]
+        fields = [wire[k] for k in orders]
+        for k in strings:
+            fields[k] = fields[k].rstrip(b"\0")
+        msg = cls(*fields)
+        msg._header = mavlink.MAVLink_header(msg_id, flags, 0, length, seq, src_system, src_component)
+        return msg
 
     def _whole_frame_after(self, buf: bytes, start: int, n: int, before: int | None = None
                            ) -> int | None:

@@ -37,7 +37,8 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any, BinaryIO
 
-from flightsw.base.events import Severity
+from flightsw.base.events import EventReporter
+from flightsw.ground import events as ev
 from flightsw.ground.logs import LogDirectory, LogFile
 
 LOG_DATA_BYTES = 90              # LOG_DATA.data
@@ -100,8 +101,8 @@ class LogDownload:
         ``pack(wire, *fields) -> bytes``: frames a message (`TelemetryFramer.pack`).
     write : callable
         ``write(frame)``: queues a frame on the transport.
-    report : callable
-        ``report(severity, text)``: a STATUSTEXT and a log line.
+    events : EventReporter
+        Tells what went wrong or what an erase did (`flightsw.ground.events`: a STATUSTEXT and a log line).
     signed : bool, optional
         Frames carry a signature (13 bytes more each, for the budget).
 
@@ -112,12 +113,12 @@ class LogDownload:
     """
 
     def __init__(self, directory: LogDirectory | None, pack: Callable[..., bytes],
-                 write: Callable[[bytes], None], report: Callable[[Severity, str], None],
+                 write: Callable[[bytes], None], events: EventReporter,
                  signed: bool = False) -> None:
         self.directory = directory
         self._pack = pack
         self._write = write
-        self._report = report
+        self._events = events
         overhead = FRAME_OVERHEAD + (13 if signed else 0)
         self.entry_frame_bytes = LOG_ENTRY.unpacker.size + overhead
         self.data_frame_bytes = LOG_DATA.unpacker.size + overhead
@@ -166,7 +167,7 @@ class LogDownload:
         log_id = msg.id
         if not 1 <= log_id <= len(logs):
             known = f"ids 1-{len(logs)}" if logs else "none"
-            self._report(Severity.WARNING, f"log request data: no log {log_id} (logs: {known})")
+            self._events.emit(ev.LOG_NOT_FOUND, log_id=log_id, known=known)
             return
         log = logs[log_id - 1]
         t = self._transfer
@@ -175,8 +176,8 @@ class LogDownload:
             try:
                 handle = open(log.path, "rb", buffering=0)  # noqa: SIM115 - open across ticks
             except OSError as exc:
-                self._report(Severity.WARNING, f"log request data: log {log_id} ({log.path.name}): "
-                                               f"{exc.strerror or exc}")
+                self._events.emit(ev.LOG_UNREADABLE, log_id=log_id, name=log.path.name,
+                                  error=exc.strerror or exc)
                 return
             t = self._transfer = _Transfer(log_id, log, handle)
         # A closed log is served to its current end; the one being written to its listed size.
@@ -207,11 +208,11 @@ class LogDownload:
         self._entries.clear()
         self._listing = None  # ids change
         if self.directory is None:
-            self._report(Severity.WARNING, "log erase: no log directory")
+            self._events.emit(ev.LOG_ERASE_NO_DIRECTORY)
             return
         deleted, freed, kept = self.directory.erase()
-        self._report(Severity.NOTICE, f"log erase: {deleted} log(s) deleted ({freed / 1e6:.1f} MB)"
-                                      + ("; the log being written is kept" if kept else ""))
+        self._events.emit(ev.LOG_ERASED, deleted=deleted, freed_mb=freed / 1e6,
+                          kept="; the log being written is kept" if kept else "")
 
     # ---------------------------------------------------------------- sending
     def pump(self, budget_bytes: int) -> int:
