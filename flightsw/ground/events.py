@@ -4,11 +4,11 @@ Declared once here (`flightsw.base.events.Event`); the link, the log download an
 the two sides of the ground-link process tell them through an
 `flightsw.base.events.EventReporter`, whose queue is the link's STATUSTEXT queue.
 The templates are today's texts to the letter: ground stations, users and tests
-read them. Throttles: the texts told once a second (``RX_*``), a flood's start
-and end (told once a flood by `flightsw.ground.flood.FloodDetector`, a state the
-link acts on) and the operator's refusals are told each time they occur; a
-failing handler or request is logged once per kind, then only counted, as
-before.
+read them. Throttles: the texts told once a second (``RX_*``, by the link's
+schedule) and the operator's refusals are told each time they occur; a flood's
+start and end, told once a flood by `flightsw.ground.flood.FloodDetector` (a
+state the link acts on), at most once a second each; a failing handler or
+request is logged once per kind, then only counted, as before.
 """
 
 from __future__ import annotations
@@ -24,11 +24,13 @@ RX_UNSIGNED = Event(502, "GROUND_RX_UNSIGNED", _W,
                     "ground rx: {new} unsigned command(s)/set(s) ignored (total {total})")
 RX_BAD_SIGNATURE = Event(503, "GROUND_RX_BAD_SIGNATURE", _W,
                          "ground rx: {new} badly signed command(s)/set(s) ignored (total {total})")
+# At most one a second each: a flood lasts at least its one-second window and the next starts after it
+# ended, so two starts (or two ends) are always more than a second apart and none is held back.
 FLOOD_STARTED = Event(504, "GROUND_FLOOD_STARTED", _W,
-                      "ground rx: flood: over {limit} bad datagrams in 1 s{meanwhile}")
+                      "ground rx: flood: over {limit} bad datagrams in 1 s{meanwhile}", throttle_s=1.0)
 FLOOD_OVER = Event(505, "GROUND_FLOOD_OVER", _N,
                    "ground rx: flood over after {duration_s:.1f} s: {bad} bad datagrams, "
-                   "{dropped} dropped unread")
+                   "{dropped} dropped unread", throttle_s=1.0)
 HANDLER_FAILED = Event(506, "GROUND_HANDLER_FAILED", _E,
                        "ground link: handling {message} failed (logged once): {error}",
                        throttle_s=None, ground=False)

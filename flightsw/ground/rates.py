@@ -16,13 +16,18 @@ at least one LOG_DATA a second; on UDP a fixed ``[mavlink].log_udp_bytes_s``.
 
 from __future__ import annotations
 
+from flightsw.base.errors import EXIT_BAD_INPUT, FlightSwError
+
 SERIAL_SHARE = 0.8   # of a radio's bytes a second that telemetry streams may take
 LOG_SERIAL_SHARE = 0.9  # of a radio's bytes a second that telemetry and a log download take together
 BITS_PER_BYTE = 10   # 8N1
 
 
-class RateRefused(ValueError):
-    """A rate the link cannot carry; the text says why (for a STATUSTEXT)."""
+class RateRefused(FlightSwError, ValueError):
+    """A rate the link cannot carry; the text says why (for a STATUSTEXT): a ground station's bad input."""
+
+    exit_status = EXIT_BAD_INPUT
+    label = "rate refused"
 
 
 def rate_for_interval(interval_us: float, link_hz: int) -> int:

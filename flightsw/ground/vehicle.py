@@ -29,7 +29,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Annotated, Any, NamedTuple, Protocol, get_type_hints
 
-from flightsw.base.errors import ConfigError
+from flightsw.base.errors import EXIT_CANNOT_START, ConfigError, FlightSwError
 from flightsw.ground.params import SPECS
 from flightsw.ground.signing import load_signing_key
 from flightsw.ground.transport import parse_ground_url
@@ -69,6 +69,13 @@ class Reply(NamedTuple):
     result: int                # RESULT_*
     reason: int                # DENY_* for commands; bit i set: parameter i changed (sets)
     params: tuple              # parameter values after the request
+
+
+class StateShapeError(FlightSwError, ValueError):
+    """A `VehicleState` that does not fit its declared wire layout (a tuple field of the wrong width)."""
+
+    exit_status = EXIT_CANNOT_START
+    label = "cannot start"
 
 
 class Wire(NamedTuple):
@@ -127,7 +134,7 @@ def _declared_wire() -> tuple[Wire, ...]:
     for name in VehicleState._fields:
         wire = [m for m in getattr(hints[name], "__metadata__", ()) if isinstance(m, Wire)]
         if len(wire) != 1:
-            raise TypeError(f"VehicleState.{name}: its annotation carries no Wire")
+            raise StateShapeError(f"VehicleState.{name}: its annotation carries no Wire")
         out.append(wire[0])
     return tuple(out)
 
@@ -182,7 +189,7 @@ def flat_of_state(state: VehicleState) -> tuple:
     for value, count in zip(values, _COUNTS):
         if count:
             if len(value) != count:
-                raise ValueError(f"a tuple of {count} expected, got {len(value)}")
+                raise StateShapeError(f"a tuple of {count} expected, got {len(value)}")
             flat.extend(value)
         else:
             flat.append(value)

@@ -146,7 +146,7 @@ def pack_state(seq: int, flat) -> bytes:
     seq : int
         Bumped on each publication: a reader tells a new snapshot from the last.
     flat : sequence
-        `VehicleAccess.flat`.
+        `flightsw.ground.vehicle.flat_of_state` (`FlightAccess.flat`).
 
     Returns
     -------
