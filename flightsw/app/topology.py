@@ -515,8 +515,8 @@ def _ground_link(cfg: FlightConfig, url: str, loop: PitchLoop, designer: Designe
     `GroundLink` itself). A parameter that needs a redesign goes to the designer
     (its process starts at the first such request, not at boot). ``logs``: what
     log download serves (`_served_logs`)."""
-    from flightsw.ground.placement import PLACEMENTS
     from flightsw.app.vehicle_access import VehicleAccess
+    from flightsw.ground.placement import PLACEMENTS
     from flightsw.ground.vehicle import ground_settings
     settings = ground_settings(cfg, url, time.monotonic_ns(), **(logs or {}))
     access = VehicleAccess(cfg, loop, build=lambda airframe, law, tuning: designer.controller(airframe, law, tuning))
