@@ -55,6 +55,16 @@ LOG_NOT_FOUND = Event(520, "GROUND_LOG_NOT_FOUND", _W, "log request data: no log
 LOG_UNREADABLE = Event(521, "GROUND_LOG_UNREADABLE", _W, "log request data: log {log_id} ({name}): {error}")
 LOG_ERASE_NO_DIRECTORY = Event(522, "GROUND_LOG_ERASE_NO_DIRECTORY", _W, "log erase: no log directory")
 LOG_ERASED = Event(523, "GROUND_LOG_ERASED", _N, "log erase: {deleted} log(s) deleted ({freed_mb:.1f} MB){kept}")
+LOG_DIRECTORY_UNREADABLE = Event(524, "GROUND_LOG_DIRECTORY_UNREADABLE", _W, "log directory {directory}: {error}",
+                                 ground=False)
+LOG_ERASE_FAILED = Event(525, "GROUND_LOG_ERASE_FAILED", _W, "log erase: {name}: {error}", ground=False)
+
+# ------------------------------------------------------------------ a serial port
+SERIAL_UNAVAILABLE = Event(540, "GROUND_SERIAL_UNAVAILABLE", _W,
+                           "ground link: {device} not available; retrying every {retry_s:.0f} s", ground=False)
+SERIAL_FAILED = Event(541, "GROUND_SERIAL_FAILED", _W,
+                      "ground link: {device} failed ({error}); closed, retrying every {retry_s:.0f} s", ground=False)
+SERIAL_OPEN_AGAIN = Event(542, "GROUND_SERIAL_OPEN_AGAIN", _I, "ground link: {device} open again", ground=False)
 
 # ------------------------------------------------------------------ the link's life, the ground-link process
 LINK_UP = Event(530, "GROUND_LINK_UP", _I, "ground link {link}: {rate_hz} Hz task, {stream_hz} Hz streams, "
@@ -76,7 +86,8 @@ CATALOGUE = Catalogue("ground", 500, (
     RX_BAD_PACKETS, RX_TRUNCATED, RX_UNSIGNED, RX_BAD_SIGNATURE, FLOOD_STARTED, FLOOD_OVER, HANDLER_FAILED,
     PARAM_UNKNOWN, ARM_BAD_PARAM, SET_MODE_NOT_CUSTOM, SET_MODE_REFUSED, STANDARD_MODE_REFUSED,
     INTERVAL_NOT_STREAMED, INTERVAL_REFUSED, DATA_STREAM_REFUSED,
-    LOG_NOT_FOUND, LOG_UNREADABLE, LOG_ERASE_NO_DIRECTORY, LOG_ERASED,
+    LOG_NOT_FOUND, LOG_UNREADABLE, LOG_ERASE_NO_DIRECTORY, LOG_ERASED, LOG_DIRECTORY_UNREADABLE, LOG_ERASE_FAILED,
+    SERIAL_UNAVAILABLE, SERIAL_FAILED, SERIAL_OPEN_AGAIN,
     LINK_UP, LINK_COUNTERS, FLIGHT_STALLED, FLIGHT_RESPONDING, PROCESS_EXITED, PROCESS_UP_AGAIN,
     RESTART_FAILED, REQUEST_FAILED,
 ))

@@ -227,8 +227,9 @@ class GroundLink:
         key = load_signing_key(settings.signing_key_file) if settings.signing_key_file else None
         self.vehicle = vehicle
         self._clock_ns = clock_ns
+        self.events = EventReporter(_log, clock_ns)
         self.transport = open_transport(settings.url, settings.baud, settings.local_port,
-                                        settings.rx_buffer_bytes)
+                                        settings.rx_buffer_bytes, self.events)
         # Sequence number, ids and signing state; framing is TelemetryFramer's.
         self.mav = mavlink.MAVLink(None, SYSTEM_ID, COMPONENT_ID)
         self.signing = install_signing(self.mav, key) if key is not None else None
@@ -236,7 +237,6 @@ class GroundLink:
             for link_id, system, component, timestamp in settings.signing_streams:
                 self.mav.signing.stream_timestamps[(link_id, system, component)] = timestamp
                 self.mav.signing.timestamp = max(self.mav.signing.timestamp, timestamp)
-        self.events = EventReporter(_log, clock_ns)
         ctx = self._ctx = LinkContext(TelemetryFramer(self.mav).pack, self.transport.write, clock_ns,
                                       settings.start_ns, self.events)
         self.rx_bytes = 0
@@ -272,7 +272,7 @@ class GroundLink:
 
     def _log_download(self) -> LogDownload:
         s = self.settings
-        logs = (LogDirectory(s.log_directory, s.log_pattern, s.log_active)
+        logs = (LogDirectory(s.log_directory, s.log_pattern, s.log_active, self.events)
                 if s.log_directory and s.log_pattern else None)
         return LogDownload(logs, self._ctx.pack, self._write_log, self.events, signed=self.signing is not None)
 

@@ -18,6 +18,9 @@ import re
 from pathlib import Path
 from typing import NamedTuple
 
+from flightsw.base.events import EventReporter
+from flightsw.ground import events as ev
+
 _log = logging.getLogger("flightsw.ground.logs")
 
 
@@ -42,9 +45,13 @@ class LogDirectory:
         group, if any, orders the logs before their modification time.
     active_name : str, optional
         The file name of the log being written ("" = none).
+    events : EventReporter, optional
+        Tells what could not be read or deleted (`flightsw.ground.events`); default one of its own.
     """
 
-    def __init__(self, directory: str, pattern: str, active_name: str = "") -> None:
+    def __init__(self, directory: str, pattern: str, active_name: str = "",
+                 events: EventReporter | None = None) -> None:
+        self._events = events if events is not None else EventReporter(_log)
         self.directory = Path(directory)
         self._pattern = re.compile(pattern)
         self.active_name = active_name
@@ -69,7 +76,7 @@ class LogDirectory:
                     stamp = m.groupdict().get("stamp") or ""
                     found.append((stamp, st.st_mtime_ns, entry.name, st))
         except OSError as exc:
-            _log.warning("log directory %s: %s", self.directory, exc.strerror or exc)
+            self._events.emit(ev.LOG_DIRECTORY_UNREADABLE, directory=self.directory, error=exc.strerror or exc)
             return []
         found.sort(key=lambda f: f[:3])
         return [LogFile(self.directory / name, int(st.st_mtime), st.st_size, name == self.active_name)
@@ -98,7 +105,7 @@ class LogDirectory:
             except FileNotFoundError:
                 continue  # gone meanwhile
             except OSError as exc:
-                _log.warning("log erase: %s: %s", log.path.name, exc.strerror or exc)
+                self._events.emit(ev.LOG_ERASE_FAILED, name=log.path.name, error=exc.strerror or exc)
                 continue
             deleted += 1
             freed += log.size_bytes

@@ -14,6 +14,8 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 from flightsw.base.errors import ConfigError, GroundLinkStartError
+from flightsw.base.events import EventReporter
+from flightsw.ground import events as ev
 
 if TYPE_CHECKING:
     import serial
@@ -276,14 +278,18 @@ class SerialTransport:
         Its baud rate.
     clock_ns : callable, default time.monotonic_ns
         Monotonic time in ns, for the reopen back-off.
+    events : EventReporter, optional
+        Tells the port's failures and recoveries (`flightsw.ground.events`); default one of its own.
     """
 
     datagram = False
     rx_buffer_granted = 0  # no receive buffer to ask the kernel for
     local_port = None      # not UDP
 
-    def __init__(self, device: str, baud: int, clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
+    def __init__(self, device: str, baud: int, clock_ns: Callable[[], int] = time.monotonic_ns,
+                 events: EventReporter | None = None) -> None:
         self.description = f"{device}@{baud}"
+        self._events = events if events is not None else EventReporter(_log, clock_ns)
         self.device = device
         self.baud = baud
         self._clock_ns = clock_ns
@@ -296,7 +302,7 @@ class SerialTransport:
         self.link_errors = 0
         self._open()
         if self.fd < 0:
-            _log.warning("ground link: %s not available; retrying every %.0f s", device, SERIAL_REOPEN_S)
+            self._events.emit(ev.SERIAL_UNAVAILABLE, device=device, retry_s=SERIAL_REOPEN_S)
 
     def _open(self) -> None:
         import serial  # pyserial, only when a serial link is configured
@@ -311,8 +317,7 @@ class SerialTransport:
 
     def _fail(self, exc: OSError) -> None:
         self.link_errors += 1
-        _log.warning("ground link: %s failed (%s); closed, retrying every %.0f s",
-                     self.device, exc, SERIAL_REOPEN_S)
+        self._events.emit(ev.SERIAL_FAILED, device=self.device, error=exc, retry_s=SERIAL_REOPEN_S)
         try:
             assert self._port is not None  # _fail is only reached with the port open
             self._port.close()
@@ -400,7 +405,7 @@ class SerialTransport:
             if self._clock_ns() >= self._next_open_ns:
                 self._open()
                 if self.fd >= 0:
-                    _log.info("ground link: %s open again", self.device)
+                    self._events.emit(ev.SERIAL_OPEN_AGAIN, device=self.device)
             return
         if self._pending:
             self._push(self._pending)
@@ -463,7 +468,8 @@ def parse_ground_url(url: str, baud: int) -> GroundEndpoint:
                       f"/dev/DEVICE[,BAUD] or serial:/dev/DEVICE[,BAUD]")
 
 
-def open_transport(url: str, baud: int, local_port: int = 0, rx_buffer_bytes: int = 0) -> Transport:
+def open_transport(url: str, baud: int, local_port: int = 0, rx_buffer_bytes: int = 0,
+                   events: EventReporter | None = None) -> Transport:
     """Open the transport a ground URL names.
 
     Parameters
@@ -476,6 +482,8 @@ def open_transport(url: str, baud: int, local_port: int = 0, rx_buffer_bytes: in
         udpout: its own UDP port (0: any).
     rx_buffer_bytes : int, optional
         UDP receive buffer asked of the kernel (0: its default).
+    events : EventReporter, optional
+        Where a serial port tells its failures (the link's; default one of its own).
 
     Returns
     -------
@@ -491,7 +499,7 @@ def open_transport(url: str, baud: int, local_port: int = 0, rx_buffer_bytes: in
     """
     end = parse_ground_url(url, baud)
     if end.kind == "serial":
-        return SerialTransport(end.host, end.port)
+        return SerialTransport(end.host, end.port, events=events)
     try:
         return UdpTransport(end.kind, end.host, end.port, local_port, rx_buffer_bytes)
     except OSError as exc:  # a port in use, an unknown host: the URL was valid, the system refused
