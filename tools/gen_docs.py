@@ -57,13 +57,6 @@ _UNITS = (("_kg_m3", "kg/m³"), ("_kg_m2", "kg·m²"), ("_m_s2", "m/s²"), ("_ra
           ("_periods", "sample periods"), ("_cycles", "control cycles"), ("_samples", "samples"))
 
 
-# Meanings of keys whose section declares none (no spec doc, docstring entry or comment), by
-# "<file anchor>:<table>.<key>". They belong beside the keys: move each into its spec(doc=...) and drop it here.
-_MEANINGS_NOT_IN_CODE = {
-    "flight:mavlink.baud": "serial ground link (a telemetry radio): its baud rate",
-}
-
-
 # --------------------------------------------------------------------------- text helpers
 def _markdown(text: str) -> str:
     """reStructuredText of a docstring as Markdown: ``x`` and :role:`x` as `x`."""
@@ -258,7 +251,7 @@ def section_rows(table: Table, shipped: Mapping[str, typing.Any] | None, shipped
     shipped_path : Path, optional
         The shipped file, whose comments are the last place a key's meaning is looked for.
     anchor : str
-        The file's id (``flight``), for the meanings the code does not declare yet.
+        The file's id (``flight``), naming a key found without a meaning.
 
     Returns
     -------
@@ -275,8 +268,6 @@ def section_rows(table: Table, shipped: Mapping[str, typing.Any] | None, shipped
     for field in dataclasses.fields(table.section):
         meaning = field.metadata.get("doc", "").strip() or next(
             (source[field.name] for source in sources if source.get(field.name)), "")
-        if not meaning:
-            meaning = _MEANINGS_NOT_IN_CODE.get(f"{anchor}:{table.name}.{field.name}", "")
         if not meaning:
             undocumented.append(f"{anchor}: [{table.name}].{field.name}")
         meaning = _markdown(meaning)

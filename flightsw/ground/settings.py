@@ -19,7 +19,7 @@ class MavlinkSection:
     """
 
     ground_url: str = spec(default="")
-    baud: int = spec(gt=0, default=57600)
+    baud: int = spec(gt=0, default=57600, doc="serial ground link (a telemetry radio): its baud rate")
     # Ground link (flightsw.ground.link): how often its task serves the port,
     # how often the fast telemetry streams go out, the signing key (see
     # flightsw.ground.signing; "" = no signing).
