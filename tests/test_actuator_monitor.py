@@ -6,9 +6,11 @@ commands applied after a delay), so the monitor is judged against an independent
 
 from __future__ import annotations
 
+import logging
+
 import pytest
 
-from flightsw.base.events import Severity
+from flightsw.base.events import EventReporter, Severity
 from flightsw.control.actuator_monitor import ActuatorMonitor, ActuatorMonitorTask, servo_model
 from flightsw.control.airframe import load_airframe
 from flightsw.devices.link import FinFrame
@@ -52,11 +54,16 @@ def step_to(d):
     return lambda k: (0.0, 0.0, 0.0, 0.0) if k < 100 else (d, d, -d, -d)
 
 
+def told(occurrences):
+    """The monitor's declared events as (severity, text), as the ground station gets them."""
+    return [(o.event.severity, o.text) for o in occurrences]
+
+
 def fly(mon, servos, cycles, command=schedule):
     events = []
     position = (0.0, 0.0, 0.0, 0.0)
     for k in range(cycles):
-        events += mon.step(command(k), position)
+        events += told(mon.step(command(k), position))
         position = servos.period(command(k))
     return events
 
@@ -121,11 +128,11 @@ def test_fin_pos_lost_after_the_timeout_and_back_with_the_model_restarted():
     assert mon.step(zero, zero) == ()
     events = []
     for _ in range(10):
-        events += mon.step((0.01, 0.01, -0.01, -0.01), None)
+        events += told(mon.step((0.01, 0.01, -0.01, -0.01), None))
     assert len(events) == 1 and "no FIN_POS for 10 cycles" in events[0][1] and mon.fin_pos_lost
     # back where the servos held (not where the model went): back, and no false "not following"
     held = (0.0, 0.0, 0.0, 0.0)
-    assert mon.step(held, held) == ((Severity.INFO, "fin servos: FIN_POS back"),)
+    assert told(mon.step(held, held)) == [(Severity.INFO, "fin servos: FIN_POS back")]
     for _ in range(20):
         assert mon.step(held, held) == ()
     assert mon.counts == {"fin_not_following": 0, "fin_following_again": 0, "fin_pos_lost": 1, "fin_pos_back": 1}
@@ -151,10 +158,6 @@ class FakeLoop:
     def __init__(self):
         self.fins = (0.0, 0.0, 0.0, 0.0)
         self.flight_time_s = 0.0
-        self.reported = []
-
-    def report(self, severity, text):
-        self.reported.append((severity, text))
 
 
 class FakeLink:
@@ -164,11 +167,12 @@ class FakeLink:
 
 def test_the_task_reads_new_fin_pos_only_and_counts_the_losses():
     loop, link = FakeLoop(), FakeLink()
-    task = ActuatorMonitorTask(monitor(fin_pos_timeout_cycles=3), loop, link)
+    reporter = EventReporter(logging.getLogger("test.actuator_monitor"))
+    task = ActuatorMonitorTask(monitor(fin_pos_timeout_cycles=3), loop, link, reporter)
     link.fin_position, link.fin_position_rx_ns = FinFrame((0.0, 0.0, 0.0, 0.0), 0), 1
     for k in range(5):  # one FIN_POS, then the same one again: not new
         loop.flight_time_s = 0.01 * k
         task(None)
     assert task.losses_reported == 1 and task.first_loss_flight_time_s == pytest.approx(0.03)
-    assert "no FIN_POS" in loop.reported[0][1]
+    assert "no FIN_POS" in reporter.queue[0][1] and reporter.summary() == {"SERVO_FIN_POS_LOST": 1}
     assert task.summary()["fin_pos_lost"] == 1

@@ -1,10 +1,11 @@
 """The health monitor's freshness events: a source going stale is told once, its return once."""
 
+import logging
 import time
 from collections import namedtuple
 
-from flightsw.app.topology import NODE_STATUS_TIMEOUT_S, HealthMonitor
-from flightsw.base.events import Severity
+from flightsw.app.health_monitor import NODE_STATUS_TIMEOUT_S, HealthMonitor
+from flightsw.base.events import EventReporter, Severity
 from flightsw.control.modes import Mode
 from flightsw.devices.link import NodeId, NodeState, NodeStatus
 
@@ -14,16 +15,16 @@ _ModeState = namedtuple("_ModeState", "mode")
 class _Loop:
     def __init__(self):
         self.mode_state = _ModeState(Mode.ACTIVE)
-        self.events = []
-
-    def report(self, severity, text):
-        self.events.append((severity, text))
+        # The health monitor tells through the process's one reporter; its queue is what the ground gets.
+        self.reporter = EventReporter(logging.getLogger("test.health_monitor"))
+        self.events = self.reporter.queue
 
 
 class _Link:
     provides_fin_position = True
     rejection_kinds = ("crc",)
     kind = "CAN"
+    bus_health = None  # no bus to judge (DeviceLink declares it)
 
     def __init__(self):
         self.fin_position_rx_ns = 0
@@ -42,12 +43,12 @@ class _Link:
 def _told(loop, monitor):
     before = len(loop.events)
     monitor(None)
-    return loop.events[before:]
+    return list(loop.events)[before:]
 
 
 def test_a_stale_source_is_told_once_and_its_return_once():
     loop, link = _Loop(), _Link()
-    monitor = HealthMonitor(loop, link, time.monotonic_ns())
+    monitor = HealthMonitor(loop, link, time.monotonic_ns(), reporter=loop.reporter)
     assert _told(loop, monitor) == []  # the grace after start: nothing is stale yet
     monitor.started_ns -= int((NODE_STATUS_TIMEOUT_S + 1) * 1e9)  # now nothing came for 4 s
     lost = [(Severity.WARNING, f"gyro: no NODE_STATUS for {NODE_STATUS_TIMEOUT_S:.0f} s"),
@@ -68,7 +69,7 @@ def test_a_stale_source_is_told_once_and_its_return_once():
 
 def test_new_counts_are_told_every_second_and_the_fcc_status_is_sent():
     loop, link = _Loop(), _Link()
-    monitor = HealthMonitor(loop, link, time.monotonic_ns())
+    monitor = HealthMonitor(loop, link, time.monotonic_ns(), reporter=loop.reporter)
     link.counts["crc"] = 2
     link.counts["accepted"] = 50
     assert _told(loop, monitor) == [(Severity.WARNING, "CAN rx: 2 rejected: crc (total 2)")]

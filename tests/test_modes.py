@@ -20,7 +20,7 @@ def test_auto_arm_goes_active_after_good_run_and_failsafe_after_misses():
     s, _ = run(s, [(False, False, None)])
     assert s.mode == Mode.ACTIVE
     s, reasons = run(s, [(False, False, None)])
-    assert s.mode == Mode.FAILSAFE and "FAILSAFE" in reasons[-1]
+    assert s.mode == Mode.FAILSAFE and "FAILSAFE" in reasons[-1].text
     s, _ = run(s, [(True, False, None)] * 2)
     assert s.mode == Mode.FAILSAFE  # needs the full good run again
     s, _ = run(s, [(True, False, None)])
@@ -50,7 +50,7 @@ def test_an_invalid_gyro_stream_fails_safe_at_once():
     s, _ = run(s, [(True, False, None)] * 4)
     assert s.mode == Mode.ACTIVE
     s, reason = mode_step(RULES, s, False, False, None, stream_invalid=True)
-    assert s.mode == Mode.FAILSAFE and "stream INVALID" in reason
+    assert s.mode == Mode.FAILSAFE and "stream INVALID" in reason.text
     # while INVALID no sample is good: it stays in failsafe; good samples again bring it back
     s, _ = mode_step(RULES, s, False, False, None, stream_invalid=True)
     assert s.mode == Mode.FAILSAFE

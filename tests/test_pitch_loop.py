@@ -79,7 +79,8 @@ def test_mode_changes_are_told_critical_for_failsafe_info_otherwise(rig, caplog)
     assert [(r.levelno, r.getMessage()) for r in caplog.records] == [
         (logging.INFO, "boot complete: standby, fins neutral"),
         (logging.INFO, "active: armed, 3 good gyro samples"),
-        (logging.WARNING, "FAILSAFE: no good gyro sample for 4 cycles, fins neutral")]
+        (logging.ERROR, "FAILSAFE: no good gyro sample for 4 cycles, fins neutral")]  # Severity.log_level
+    assert loop.reporter.summary() == {"ACTIVE": 1, "BOOT_COMPLETE": 1, "FAILSAFE_NO_SAMPLE": 1}
 
 
 def test_flight_time_survives_an_outage_longer_than_the_counter_wraps():

@@ -9,6 +9,10 @@ cycle::
     clock: WallClock (poll the link each cycle) or TriggerClock(link.wait_for_sample)
     rate groups: control 100 Hz | telemetry (ground link) | health 1 Hz (NODE_STATUS, monitors)
                  | notify (under systemd: STATUS, WATCHDOG=1 while control keeps time)
+    events: one EventReporter -> the log, the ground link's STATUSTEXT queue, the summary's counts
+
+Every part it opens (the bus, the flight log, the ground link) is on one exit
+stack: a later step that fails closes them again before the error goes up.
 """
 
 from __future__ import annotations
@@ -16,23 +20,27 @@ from __future__ import annotations
 import json
 import logging
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
+from flightsw.app import events
 from flightsw.app.config import FlightConfig
 from flightsw.app.debug_stall import ControlStall
 from flightsw.app.designer import DesignCache, Designer, default_cache_dir
 from flightsw.app.flight_log import FlightLogWriter
+from flightsw.app.health_monitor import HealthMonitor
 from flightsw.app.log_store import LOG_NAME, open_new_log
 from flightsw.app.sd_notify import Notifier, WatchdogTask, watchdog_divisor
-from flightsw.base.events import Severity, Throttle
+from flightsw.base.events import EventReporter
 from flightsw.control.actuator_monitor import ActuatorMonitor, ActuatorMonitorTask
-from flightsw.control.modes import Mode, ModeRules
+from flightsw.control.law import PitchController
+from flightsw.control.modes import ModeRules
 from flightsw.control.pitch_loop import PitchLoop
-from flightsw.devices.bus_health import BusHealth, BusStatus
-from flightsw.devices.e2e import StreamState, StreamStateMachine, StuckCheck
-from flightsw.devices.link import DeviceLink, NodeId, NodeState
+from flightsw.devices.bus_health import BusHealth
+from flightsw.devices.e2e import StreamStateMachine, StuckCheck
+from flightsw.devices.link import BusObserved, DeviceLink
 from flightsw.devices.settings import BusHealthSection, GyroStreamSection
 from flightsw.devices.transports import TRANSPORTS
 from flightsw.timing.clocks import CLOCK_SOURCES
@@ -40,144 +48,19 @@ from flightsw.timing.executive import Executive, RateGroup
 
 _log = logging.getLogger("flightsw")
 
-#: A device whose NODE_STATUS is older than this is reported missing (ICD: 1 Hz).
-NODE_STATUS_TIMEOUT_S = 3.0
-#: What the health monitor watches for freshness: two nodes' NODE_STATUS, the servos' FIN_POS.
-_FRESHNESS_SOURCES = ("gyro", "fin servos", "fin positions")
-#: How a change of the bus's health is told (STATUSTEXT severity), and the FCC's state it gives.
-_BUS_STATUS_SEVERITY = {BusStatus.OK: Severity.INFO, BusStatus.DEGRADED: Severity.WARNING,
-                        BusStatus.FAULT: Severity.CRITICAL}
-_BUS_NODE_STATE = {BusStatus.OK: NodeState.BOOT, BusStatus.DEGRADED: NodeState.DEGRADED,
-                   BusStatus.FAULT: NodeState.FAULT}
 
+@runtime_checkable
+class HealthChecked(Protocol):
+    """A ground link with a check of its own for the health group (`flightsw.ground`'s GroundPort)."""
 
-class HealthMonitor:
-    """The health group's task, 1 Hz: the FCC's own NODE_STATUS, the devices' freshness, the counters.
+    def check(self, info: Any) -> None:
+        """Once a second, in the health group.
 
-    A device whose NODE_STATUS, or the servos' FIN_POS, is older than
-    :data:`NODE_STATUS_TIMEOUT_S` is told missing once, and back once; new
-    counts of the link's counters are told every second.
-
-    Parameters
-    ----------
-    loop : PitchLoop
-        Its mode gives the FCC's state; its ``report`` tells the events.
-    link : DeviceLink
-        The device link watched.
-    started_ns : int
-        CLOCK_MONOTONIC ns at start: uptime, and the grace before a device
-        never heard from counts as missing.
-    period_s : float, optional
-        The control period: the bus-health judge's time is the larger of the
-        wall-clock and the control-cycle time elapsed (`flightsw.devices.bus_health`).
-
-    The link's ``bus_health`` judge (CAN), where there is one, is fed the
-    link's `bus_observation` each second; a change of its status is told
-    (with the reason) and sets the FCC's state.
-    """
-
-    def __init__(self, loop: PitchLoop, link: DeviceLink, started_ns: int, period_s: float = 0.01) -> None:
-        self.loop = loop
-        self.link = link
-        self.started_ns = started_ns
-        self.period_s = period_s
-        #: The control group's actuator monitor (ActuatorMonitorTask), where there is one.
-        self.actuators: ActuatorMonitorTask | None = None
-        self._bus_time_s = 0.0
-        self._bus_mark: tuple[int, int | None] | None = None  # (monotonic ns, cycle index) of the last judgement
-        # A source going stale is told once, and its return once: each event of a
-        # pair is a throttled kind that the other one resets. Every source counts
-        # as present at start, so only a loss is news.
-        self._told = Throttle()
-        for source in _FRESHNESS_SOURCES:
-            self._told.allow((source, "back"))
-        self._last_counters: dict[str, int] = {}
-
-    def fcc_state(self) -> NodeState:
-        """The FCC's NODE_STATUS state from the mode.
-
-        Returns
-        -------
-        NodeState
-            DEGRADED in failsafe (it flies nothing), BOOT in boot, OPERATIONAL
-            otherwise; DEGRADED or FAULT at least while the bus is (bus health);
-            DEGRADED at least while a fin is not following its commands or FIN_POS
-            is lost (the actuator monitor, `actuators`).
+        Parameters
+        ----------
+        info : CycleInfo
+            The cycle's release information.
         """
-        mode = self.loop.mode_state.mode
-        if mode == Mode.FAILSAFE:
-            state = NodeState.DEGRADED
-        elif mode == Mode.BOOT:
-            state = NodeState.BOOT
-        else:
-            state = NodeState.OPERATIONAL
-        bus = getattr(self.link, "bus_health", None)
-        if bus is not None:
-            state = max(state, _BUS_NODE_STATE[bus.status])
-        am = self.actuators
-        if am is not None and (am.monitor.fin_pos_lost or any(am.monitor.not_following)):
-            state = max(state, NodeState.DEGRADED)  # it flies on, with less authority than it thinks
-        return state
-
-    def _judge_bus(self, bus: BusHealth, now_ns: int, info) -> None:
-        """Feed the bus-health judge one observation; tell a change of its status."""
-        index = getattr(info, "index", None)
-        mark = self._bus_mark
-        if mark is not None:
-            wall_s = (now_ns - mark[0]) * 1e-9
-            cycles_s = (index - mark[1]) * self.period_s if index is not None and mark[1] is not None else 0.0
-            self._bus_time_s += max(wall_s, cycles_s)
-        self._bus_mark = (now_ns, index)
-        before = bus.status
-        verdict = bus.update(self._bus_time_s, self.link.bus_observation())  # type: ignore[attr-defined]
-        if verdict.status != before:
-            why = verdict.reason if verdict.reason else f"no bad frames, every load nominal (was {before.name})"
-            self.loop.report(_BUS_STATUS_SEVERITY[verdict.status],
-                             f"{self.link.kind} bus {verdict.status.name}: {why}")
-
-    def _freshness(self, source: str, stale: bool, lost: str, back: str) -> None:
-        """Tell once that ``source`` went stale (``lost``), and once that it came back (``back``)."""
-        if stale:
-            if self._told.allow((source, "lost")):
-                self._told.reset((source, "back"))
-                self.loop.report(Severity.WARNING, lost)
-        elif self._told.allow((source, "back")):
-            self._told.reset((source, "lost"))
-            self.loop.report(Severity.INFO, back)
-
-    def __call__(self, info) -> None:
-        now = time.monotonic_ns()
-        bus = getattr(self.link, "bus_health", None)
-        if bus is not None:
-            self._judge_bus(bus, now, info)
-        self.link.send_fcc_status(int((now - self.started_ns) // 1_000_000_000), int(self.fcc_state()))
-        for node, name in ((NodeId.GYRO, "gyro"), (NodeId.FIN_SERVOS, "fin servos")):
-            entry = self.link.node_status.get(int(node))
-            seen_ns = entry[1] if entry is not None else self.started_ns  # grace after start
-            stale = (now - seen_ns) > NODE_STATUS_TIMEOUT_S * 1e9
-            state = entry[0].state if entry is not None else None  # back after a loss: a NODE_STATUS came
-            self._freshness(name, stale, f"{name}: no NODE_STATUS for {NODE_STATUS_TIMEOUT_S:.0f} s",
-                            f"{name}: NODE_STATUS back (state {state})")
-        # FIN_POS: the servos' measured positions, 100 Hz by the ICD
-        pos_ns = self.link.fin_position_rx_ns or self.started_ns
-        pos_stale = (self.link.provides_fin_position
-                     and (now - pos_ns) > NODE_STATUS_TIMEOUT_S * 1e9)
-        self._freshness("fin positions", pos_stale, f"fin servos: no FIN_POS for {NODE_STATUS_TIMEOUT_S:.0f} s",
-                        "fin servos: FIN_POS back")
-        counters = self.link.counters()
-        rejected = self.link.rejection_kinds
-        for kind, count in counters.items():
-            new = count - self._last_counters.get(kind, 0)
-            if kind == "accepted" or new <= 0:
-                continue
-            if kind == "send_errors":
-                text = f"tx: {new} send error(s)"
-            elif kind in rejected:
-                text = f"rx: {new} rejected: {kind}"
-            else:  # lost or superseded samples, other traffic: noted, not rejections
-                text = f"rx: {new} {kind}"
-            self.loop.report(Severity.WARNING, f"{self.link.kind} {text} (total {count})")
-        self._last_counters = counters
 
 
 @dataclass
@@ -206,6 +89,8 @@ class FlightSoftware:
         The old logs the log directory's retention deleted at start.
     notify : WatchdogTask or None
         The sd_notify task (under systemd): ``flightsw run`` sends READY and STOPPING through it.
+    reporter : EventReporter or None
+        The flight process's one event reporter (its counts are the summary's ``events``).
     """
 
     config: FlightConfig
@@ -219,6 +104,7 @@ class FlightSoftware:
     designer: Designer | None = None
     logs_removed: list[str] = field(default_factory=list)
     notify: WatchdogTask | None = None
+    reporter: EventReporter | None = None
 
     def close(self) -> None:
         """Shutdown: neutral fins, then the flight log, the ground link and the device link closed."""
@@ -246,11 +132,12 @@ class FlightSoftware:
             ``records``, why it ``stopped`` early (None: it did not) and the old logs
             ``removed`` at start (``log``), the actuator monitor's reports, where the
             designs came from (``design_sources``), the sd_notify counters
-            (``sd_notify``, under systemd) and which of the heavy
+            (``sd_notify``, under systemd), which of the heavy
             packages this process has loaded (``heavy_modules``: none of them,
-            in a lean flight process).
+            in a lean flight process) and the declared events' counts (``events``:
+            ``{name: occurrences}``, `EventReporter.summary`).
         """
-        bus = getattr(self.link, "bus_health", None)
+        bus = self.link.bus_health
         return {"cycles": self.loop.cycles, "mode": self.loop.mode_state.mode.name,
                 "can": self.link.counters(), "bus_health": bus.summary() if bus is not None else None,
                 "executive": self.executive.stats(),
@@ -262,7 +149,8 @@ class FlightSoftware:
                 "actuator_monitor": self.actuator_monitor.summary() if self.actuator_monitor else None,
                 "design_sources": dict(self.designer.sources) if self.designer is not None else {},
                 "sd_notify": self.notify.counters() if self.notify is not None else None,
-                "heavy_modules": heavy_modules_loaded()}
+                "heavy_modules": heavy_modules_loaded(),
+                "events": self.reporter.summary() if self.reporter is not None else {}}
 
 
 #: Packages a flight process does not need: the design tools and plotting (numpy too, on the hot path).
@@ -282,30 +170,21 @@ def heavy_modules_loaded() -> list[str]:
     return [name for name in HEAVY_PACKAGES if name in sys.modules]
 
 
-#: How a change of the gyro stream's state is told (STATUSTEXT severity).
-_STREAM_STATE_SEVERITY = {StreamState.INVALID: Severity.CRITICAL, StreamState.VALID: Severity.INFO,
-                          StreamState.INIT: Severity.NOTICE, StreamState.NODATA: Severity.WARNING}
-
-
 def _protect_gyro_stream(link: DeviceLink, s: GyroStreamSection, loop: PitchLoop, wall_clock: bool) -> None:
-    """Put the gyro stream under end-to-end protection; its state changes become the loop's events.
+    """Put the gyro stream under end-to-end protection; the link tells its state changes (its reporter).
 
     On the wall clock a cycle may see one sample more than the gyro sends per
     period (the two clocks drift); on the gyro clock each sample has its own cycle.
     """
     machine = StreamStateMachine(s.window_size, s.min_ok_init, s.max_error_init, s.min_ok_valid,
                                  s.max_error_valid, s.min_ok_invalid, s.max_error_invalid)
-
-    def on_state(state: StreamState, text: str) -> None:
-        loop.report(_STREAM_STATE_SEVERITY[state], text)
-
     stuck = StuckCheck(s.stuck_samples, s.stuck_min_fin_motion_rad) if s.detect_stuck else None
     link.protect_gyro_stream(s.max_counter_delta, s.max_rate_step_rad_s,
-                             s.max_samples_per_cycle + (1 if wall_clock else 0), machine, on_state,
+                             s.max_samples_per_cycle + (1 if wall_clock else 0), machine,
                              stuck=stuck, fin_command=lambda: loop.last_pitch_command_rad)
 
 
-def _bus_health(link: Any, s: BusHealthSection, period_s: float) -> BusHealth:
+def _bus_health(link: BusObserved, s: BusHealthSection, period_s: float) -> BusHealth:
     """The bus-health judge of a CAN link: [bus_health]'s thresholds, the ICD's loads at ``period_s``."""
     return BusHealth(s.window_s, link.expected_loads_hz(period_s), id_names=link.id_names(),
                      degraded_rejected_per_s=s.degraded_rejected_per_s,
@@ -338,6 +217,26 @@ def _check_log_space(flight_log: FlightLogWriter):
     return check_log_space
 
 
+@dataclass
+class _Parts:
+    """What `build_flight_software` has built so far, step by step (its steps' shared state)."""
+
+    cfg: FlightConfig
+    reporter: EventReporter
+    opened: ExitStack
+    period_s: float
+    link: Any = None
+    flight_log: FlightLogWriter | None = None
+    logs_removed: list[str] = field(default_factory=list)
+    log_directory: str = ""
+    loop: Any = None
+    actuators: ActuatorMonitorTask | None = None
+    ground: Any = None
+    access: Any = None
+    notify: WatchdogTask | None = None
+    groups: list[RateGroup] = field(default_factory=list)
+
+
 def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None, log_dir: str | None = None,
                           ground_url: str | None = None, designer: Designer | None = None,
                           notifier: Notifier | None = None,
@@ -346,8 +245,8 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None, log
 
     Gets the controller's design (flightsw.app.designer), opens the device link, the flight log, the clock
     and the ground link, and puts the tasks in their rate groups (control
-    100 Hz, telemetry, health 1 Hz). What was opened is closed again when a
-    later part fails.
+    100 Hz, telemetry, health 1 Hz). Everything opened is closed again when a
+    later step fails.
 
     Parameters
     ----------
@@ -390,110 +289,150 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None, log
     OSError
         A device, file or permission the system refused.
     """
-    af = cfg.airframe
     if designer is None:
         designer = Designer(DesignCache(default_cache_dir()))
-    # Boot waits for its design (from the cache, else a designer process): control never
-    # closes without one, and the design tools never load in this process.
-    design = designer.design(af, cfg.control.law, wait=True)
-    # A designer process that made the boot design holds the design stack (~150 MB): end it. A
-    # redesign in flight starts a new one (the request is refused as pending until it is up).
-    designer.close()
-    controller = design.controller
-    link = TRANSPORTS[cfg.device_link.transport].open(  # pymavlink, python-can only when chosen
-        cfg.bus, cfg.device_link, fin_limit_rad=cfg.control.fin_limit_rad,
-        sample_time_s=af.timing.sample_time_s, lockstep=cfg.clock.source == "gyro")
+    design = _boot_design(designer, cfg)
+    period_s = cfg.airframe.timing.sample_time_s
+    with ExitStack() as opened:  # each part opened goes on it: a later step that fails closes them
+        # The flight process's one reporter: the log, the ground's STATUSTEXT queue, the summary's counts.
+        parts = _Parts(cfg, EventReporter(_log), opened, period_s)
+        _open_devices(parts)                       # bus --frames--> link
+        _open_log(parts, log_path, log_dir)        # loop --record--> flight log
+        clock = CLOCK_SOURCES[cfg.clock.source](cfg.clock, period_s, parts.link.wait_for_sample, parts.reporter)
+        _build_control(parts, design)              # link --sample--> loop --fins--> link; actuator monitor
+        health = _build_health(parts)              # NODE_STATUS, freshness, bus health, counters, log space
+        _build_ground(parts, ground_url, designer, early_ground, health)  # telemetry <-> the ground station
+        parts.groups.append(RateGroup("health", round(1.0 / period_s), health, phase=round(1.0 / period_s) // 2))
+        _build_notify(parts, notifier, watchdog_period_s)  # sd_notify STATUS, WATCHDOG=1
+        # Lockstep intervals are the simulator's, not ours: count only real slips there.
+        slip = float("inf") if cfg.clock.source == "gyro" else None
+        executive = Executive(clock, parts.groups, slip_threshold_s=slip, reporter=parts.reporter)
+        if parts.access is not None:
+            parts.access.executive = executive
+        fs = FlightSoftware(cfg, parts.link, parts.loop, executive, parts.flight_log, parts.ground,
+                            actuator_monitor=parts.actuators, designer=designer, logs_removed=parts.logs_removed,
+                            notify=parts.notify, reporter=parts.reporter)
+        opened.pop_all()  # built: the parts are the FlightSoftware's to close now
+    return fs
 
+
+def _boot_design(designer: Designer, cfg: FlightConfig):
+    """The boot design: from the cache, else a designer process, which is ended after it.
+
+    Boot waits for its design: control never closes without one, and the design tools
+    never load in this process. A designer process that made the boot design holds the
+    design stack (~150 MB): it is ended. A redesign in flight starts a new one (the
+    request is refused as pending until it is up).
+    """
+    design = designer.design(cfg.airframe, cfg.control.law, wait=True)
+    designer.close()
+    return design
+
+
+def _open_devices(parts: _Parts) -> None:
+    """Open the device link (pymavlink, python-can only when chosen); it tells through the one reporter."""
+    cfg = parts.cfg
+    parts.link = link = TRANSPORTS[cfg.device_link.transport].open(
+        cfg.bus, cfg.device_link, fin_limit_rad=cfg.control.fin_limit_rad,
+        sample_time_s=parts.period_s, lockstep=cfg.clock.source == "gyro")
+    parts.opened.callback(link.close)
+    link.reporter = parts.reporter
+
+
+def _open_log(parts: _Parts, log_path: str | None, log_dir: str | None) -> None:
+    """Open this run's flight log (``--log``, ``--log-dir`` or the config's); its stop is told as an event."""
+    cfg = parts.cfg
     path = cfg.log.path if log_path is None else log_path
     if log_dir is not None and log_path is None:
         path = ""  # --log-dir: a new log in the directory, not the config's file
-    directory = cfg.log.directory if log_dir is None else log_dir
-    try:
-        flight_log, logs_removed = _open_flight_log(
-            cfg, path, directory, meta={
-                "config": cfg.source, "law": cfg.control.law, "clock": cfg.clock.source,
-                "bus": _link_name(cfg), "sample_time_s": af.timing.sample_time_s,
-                "fin_limit_rad": cfg.control.fin_limit_rad, "tuning": af.tuning_name,
-                "started_unix_s": time.time()})
-    except BaseException:
-        link.close()  # the bus is open already: release it before the error goes up
-        raise
+    parts.log_directory = cfg.log.directory if log_dir is None else log_dir
+    parts.flight_log, parts.logs_removed = _open_flight_log(
+        cfg, path, parts.log_directory, meta={
+            "config": cfg.source, "law": cfg.control.law, "clock": cfg.clock.source,
+            "bus": _link_name(cfg), "sample_time_s": parts.period_s,
+            "fin_limit_rad": cfg.control.fin_limit_rad, "tuning": cfg.airframe.tuning_name,
+            "started_unix_s": time.time()})
+    flight_log = parts.flight_log
+    if flight_log is not None:
+        parts.opened.callback(flight_log.close)
+        reporter = parts.reporter
 
-    period_s = af.timing.sample_time_s
-    clock = CLOCK_SOURCES[cfg.clock.source](cfg.clock, period_s, link.wait_for_sample)
+        def on_stop(reason: str) -> None:
+            # Logging may stop before the flight (disk full, size cap): told once, as every other event.
+            reporter.emit(events.FLIGHT_LOG_STOPPED, reason=reason)
 
-    loop = PitchLoop(controller, link, fin_limit_rad=cfg.control.fin_limit_rad,
-                     schedule=cfg.reference.schedule,
-                     rules=ModeRules(cfg.modes.good_samples_to_activate,
-                                     cfg.modes.missed_cycles_to_failsafe),
-                     auto_arm=cfg.modes.auto_arm, poll_bus=cfg.clock.source == "wall",
-                     flight_log=flight_log)
+        flight_log.on_stop = on_stop
+
+
+def _build_control(parts: _Parts, design) -> None:
+    """The control group: the pitch loop, then the actuator monitor (this cycle's FIN_POS and command)."""
+    cfg = parts.cfg
+    link: DeviceLink = parts.link
+    controller: PitchController = design.controller
+    parts.loop = loop = PitchLoop(controller, link, fin_limit_rad=cfg.control.fin_limit_rad,
+                                  schedule=cfg.reference.schedule,
+                                  rules=ModeRules(cfg.modes.good_samples_to_activate,
+                                                  cfg.modes.missed_cycles_to_failsafe),
+                                  auto_arm=cfg.modes.auto_arm, poll_bus=cfg.clock.source == "wall",
+                                  flight_log=parts.flight_log, reporter=parts.reporter)
     if cfg.gyro_stream.protect:
         _protect_gyro_stream(link, cfg.gyro_stream, loop, wall_clock=cfg.clock.source == "wall")
-    if hasattr(link, "bus_observation"):
-        link.bus_health = _bus_health(link, cfg.bus_health, period_s)
-    health = HealthMonitor(loop, link, time.monotonic_ns(), period_s)
-    if flight_log is not None:
-        # Logging may stop before the flight (disk full, size cap): told once, as every other event.
-        flight_log.on_stop = lambda reason: loop.report(Severity.WARNING,
-                                                        f"flight log stopped: {reason}; flying on")
-        flight_log.check_space()  # a disk already too full stops logging at start
-    base_hz = round(1.0 / period_s)
-
-    ground = None
-    url = cfg.mavlink.ground_url if ground_url is None else ground_url
-    control_tasks: list = [loop]
-    actuators = None
+    if isinstance(link, BusObserved):  # CAN: a bus whose health is judged
+        link.bus_health = _bus_health(link, cfg.bus_health, parts.period_s)
+    if parts.flight_log is not None:
+        parts.flight_log.check_space()  # a disk already too full stops logging at start
+    tasks: list = [loop]
     am = cfg.actuator_monitor
-    if am.enabled and link.provides_fin_position:  # after the loop: this cycle's FIN_POS and command
-        actuators = ActuatorMonitorTask(ActuatorMonitor(
+    if am.enabled and link.provides_fin_position:
+        parts.actuators = ActuatorMonitorTask(ActuatorMonitor(
             design.servo_model, tolerance_rad=am.tolerance_rad,
             persistence_cycles=am.persistence_cycles, max_delay_periods=am.max_delay_periods,
             fin_pos_timeout_cycles=am.fin_pos_timeout_cycles, recover_motion_rad=am.recover_motion_rad),
-            loop, link)
-        control_tasks.append(actuators)
-        health.actuators = actuators
+            loop, link, parts.reporter)
+        tasks.append(parts.actuators)
     if cfg.debug.stall_control_after_s > 0:  # test only: nothing wired otherwise
-        control_tasks.append(ControlStall(cfg.debug.stall_control_after_s, cfg.debug.stall_cycle_s))
-    groups = [RateGroup("control", 1, control_tasks)]
-    health_tasks: list = [health]
-    if flight_log is not None and flight_log.min_free_bytes:
-        health_tasks.append(_check_log_space(flight_log))
-    access = None
-    if url:
-        try:
-            ground, access = _ground_link(cfg, url, loop, designer, early_ground,
-                                          _served_logs(directory, flight_log))
-        except BaseException:
-            link.close()  # the bus is open already: release it before the error goes up
-            if flight_log is not None:
-                flight_log.close()
-            raise
-        divisor = max(1, base_hz // ground.rate_hz)
-        groups.append(RateGroup("telemetry", divisor, [ground], phase=1 % divisor))
-        if hasattr(ground, "check"):
-            health_tasks.append(ground.check)
-    groups.append(RateGroup("health", base_hz, health_tasks, phase=base_hz // 2))
-    notify = None
-    if notifier is not None:
-        divisor = watchdog_divisor(watchdog_period_s, period_s)
-        status = f"{base_hz} Hz, clock {cfg.clock.source}, law {cfg.control.law}, bus {_link_name(cfg)}"
-        notify = WatchdogTask(notifier, groups[0], period_s, lambda: f"mode {loop.mode_state.mode.name}, {status}",
-                              watchdog=watchdog_period_s is not None)
-        groups.append(RateGroup("notify", divisor, [notify], phase=2 % divisor))
-    # Lockstep intervals are the simulator's, not ours: count only real slips there.
-    slip = float("inf") if cfg.clock.source == "gyro" else None
-    try:
-        executive = Executive(clock, groups, slip_threshold_s=slip)
-    except BaseException:
-        for part in (ground, flight_log, link):
-            if part is not None:
-                part.close()
-        raise
-    if access is not None:
-        access.executive = executive
-    return FlightSoftware(cfg, link, loop, executive, flight_log, ground, actuator_monitor=actuators,
-                          designer=designer, logs_removed=logs_removed, notify=notify)
+        tasks.append(ControlStall(cfg.debug.stall_control_after_s, cfg.debug.stall_cycle_s))
+    parts.groups.append(RateGroup("control", 1, tasks))
+
+
+def _build_health(parts: _Parts) -> list:
+    """The health group's tasks: the health monitor and, with a free-space floor, the log's check."""
+    monitor = HealthMonitor(parts.loop, parts.link, time.monotonic_ns(), parts.period_s, parts.reporter)
+    monitor.actuators = parts.actuators
+    tasks: list = [monitor]
+    if parts.flight_log is not None and parts.flight_log.min_free_bytes:
+        tasks.append(_check_log_space(parts.flight_log))
+    return tasks
+
+
+def _build_ground(parts: _Parts, ground_url: str | None, designer: Designer, early_ground: Any,
+                  health_tasks: list) -> None:
+    """The telemetry group: the ground link, if a URL is given (and its own check in the health group)."""
+    cfg = parts.cfg
+    url = cfg.mavlink.ground_url if ground_url is None else ground_url
+    if not url:
+        return
+    ground, parts.access = _ground_link(cfg, url, parts.loop, designer, early_ground,
+                                        _served_logs(parts.log_directory, parts.flight_log))
+    parts.ground = ground
+    parts.opened.callback(ground.close)
+    divisor = max(1, round(1.0 / parts.period_s) // ground.rate_hz)
+    parts.groups.append(RateGroup("telemetry", divisor, [ground], phase=1 % divisor))
+    if isinstance(ground, HealthChecked):
+        health_tasks.append(ground.check)
+
+
+def _build_notify(parts: _Parts, notifier: Notifier | None, watchdog_period_s: float | None) -> None:
+    """The notify group (under systemd): the mode as STATUS, WATCHDOG=1 while control keeps time."""
+    if notifier is None:
+        return
+    cfg, loop, period_s = parts.cfg, parts.loop, parts.period_s
+    divisor = watchdog_divisor(watchdog_period_s, period_s)
+    status = f"{round(1.0 / period_s)} Hz, clock {cfg.clock.source}, law {cfg.control.law}, bus {_link_name(cfg)}"
+    parts.notify = WatchdogTask(notifier, parts.groups[0], period_s,
+                                lambda: f"mode {loop.mode_state.mode.name}, {status}",
+                                watchdog=watchdog_period_s is not None)
+    parts.groups.append(RateGroup("notify", divisor, [parts.notify], phase=2 % divisor))
 
 
 def _served_logs(directory: str, flight_log: FlightLogWriter | None) -> dict[str, str]:

@@ -25,6 +25,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Hashable, Iterator
 from dataclasses import dataclass
+from typing import NamedTuple
 
 
 class Severity(enum.IntEnum):
@@ -194,6 +195,26 @@ class Event:
         return self.template.format(**fields)
 
 
+class Occurrence(NamedTuple):
+    """An event that occurred, with its template's fields: what a pure function hands its caller to tell.
+
+    Parameters
+    ----------
+    event : Event
+        The declared event.
+    fields : dict
+        The template's named fields.
+    """
+
+    event: Event
+    fields: dict[str, object]
+
+    @property
+    def text(self) -> str:
+        """The event's text with the fields filled in."""
+        return self.event.text(**self.fields)
+
+
 _NAME = re.compile(r"^[A-Z][A-Z0-9_]*$")
 #: Every catalogue declared, by layer, in the order they were imported; the docs are generated from it.
 CATALOGUES: dict[str, Catalogue] = {}
@@ -303,7 +324,8 @@ class EventReporter:
         self.counts: dict[str, int] = {}
         self._throttles: dict[float | None, Throttle] = {}
 
-    def emit(self, event: Event, key: Hashable = None, **fields: object) -> bool:
+    def emit(self, event: Event, key: Hashable = None, *, exc_info: BaseException | None = None,
+             **fields: object) -> bool:
         """Count an occurrence of ``event`` and tell it unless its throttle holds it back.
 
         Parameters
@@ -312,6 +334,8 @@ class EventReporter:
             The declared event.
         key : hashable, optional
             What the throttle tells apart within the event (a task, an exception type); None for one.
+        exc_info : BaseException, optional
+            An exception whose traceback the log record carries (not the ground's text).
         **fields : object
             The template's named fields.
 
@@ -320,6 +344,11 @@ class EventReporter:
         bool
             True when it was told (logged, and queued for the ground when the event goes there).
         """
+        return self._tell(event, key, exc_info, fields)
+
+    def _tell(self, event: Event, key: Hashable, exc_info: BaseException | None,
+              fields: dict[str, object]) -> bool:
+        """Count, throttle, log and queue one occurrence (`emit`'s and `tell`'s work)."""
         self.counts[event.name] = self.counts.get(event.name, 0) + 1
         if event.throttle_s != 0.0:
             throttle = self._throttles.get(event.throttle_s)
@@ -328,11 +357,28 @@ class EventReporter:
             if not throttle.allow((event.id, key)):
                 return False
         text = event.text(**fields)
-        self.logger.log(event.severity.log_level, "%s", text,
+        self.logger.log(event.severity.log_level, "%s", text, exc_info=exc_info,
                         extra={"event_id": event.id, "event_name": event.name})
         if event.ground:
             self.queue.append((event.severity, text))
         return True
+
+    def tell(self, occurrence: Occurrence, key: Hashable = None) -> bool:
+        """:meth:`emit` an occurrence a pure function returned.
+
+        Parameters
+        ----------
+        occurrence : Occurrence
+            The event and its fields.
+        key : hashable, optional
+            As for :meth:`emit`.
+
+        Returns
+        -------
+        bool
+            True when it was told.
+        """
+        return self._tell(occurrence.event, key, None, occurrence.fields)
 
     def reset(self, event: Event, key: Hashable = None) -> None:
         """The condition behind ``event`` cleared: its next occurrence (for ``key``) is told again.

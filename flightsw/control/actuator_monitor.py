@@ -37,13 +37,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from flightsw.base.events import Severity
+from flightsw.base.events import EventReporter, Occurrence, Severity
+from flightsw.control import events as ev
 from flightsw.control.airframe import Actuator
 from flightsw.control.gains import ServoModel
 
 __all__ = ["ServoModel", "servo_model", "ActuatorMonitor"]
 
-_NO_EVENTS: tuple[tuple[Severity, str], ...] = ()
+_NO_EVENTS: tuple[Occurrence, ...] = ()
 
 
 def servo_model(actuator: Actuator, sample_time_s: float) -> ServoModel:
@@ -157,7 +158,7 @@ class ActuatorMonitor:
             self._outside[i] = 0
 
     def step(self, commanded_rad: Sequence[float],
-             measured_rad: Sequence[float] | None) -> tuple[tuple[Severity, str], ...]:
+             measured_rad: Sequence[float] | None) -> tuple[Occurrence, ...]:
         """One control cycle: judge this cycle's FIN_POS, then feed the model the command sent.
 
         Parameters
@@ -169,8 +170,8 @@ class ActuatorMonitor:
 
         Returns
         -------
-        tuple of (Severity, str)
-            The reports of this cycle (usually none).
+        tuple of Occurrence
+            The reports of this cycle (usually none), declared in `flightsw.control.events`.
         """
         events = _NO_EVENTS
         if measured_rad is None:
@@ -179,8 +180,7 @@ class ActuatorMonitor:
                 if self._missing >= self.fin_pos_timeout_cycles:
                     self.fin_pos_lost = True
                     self.counts["fin_pos_lost"] += 1
-                    events = ((Severity.WARNING, f"fin servos: no FIN_POS for {self._missing} cycles "
-                                                 "(fin positions unknown)"),)
+                    events = (Occurrence(ev.SERVO_FIN_POS_LOST, {"cycles": self._missing}),)
         else:
             self._seen = True
             self._missing = 0
@@ -188,14 +188,14 @@ class ActuatorMonitor:
                 self.fin_pos_lost = False
                 self.counts["fin_pos_back"] += 1
                 self.reset_at(measured_rad)
-                events = ((Severity.INFO, "fin servos: FIN_POS back"),)
+                events = (Occurrence(ev.SERVO_FIN_POS_BACK, {}),)
             else:
                 events = self._judge(measured_rad, events)
         self._advance(commanded_rad)
         return events
 
     def _judge(self, measured: Sequence[float],
-               events: tuple[tuple[Severity, str], ...]) -> tuple[tuple[Severity, str], ...]:
+               events: tuple[Occurrence, ...]) -> tuple[Occurrence, ...]:
         tol = self.tolerance_rad
         for i in range(4):
             h = self._hist[i]
@@ -217,9 +217,8 @@ class ActuatorMonitor:
                         self._outside[i] = 0
                         self._flag_position[i] = p
                         self.counts["fin_not_following"] += 1
-                        events = events + ((Severity.CRITICAL,
-                                            f"fin {i + 1} not following its commands: {residual:.4f} rad off the "
-                                            f"servo model for {self.persistence_cycles} cycles; flying on"),)
+                        events = events + (Occurrence(ev.FIN_NOT_FOLLOWING, {
+                            "fin": i + 1, "residual_rad": residual, "cycles": self.persistence_cycles}),)
                 else:
                     self._outside[i] = 0
             elif residual <= tol and abs(p - self._flag_position[i]) > self.recover_motion_rad:
@@ -228,7 +227,7 @@ class ActuatorMonitor:
                     self.not_following[i] = False
                     self._outside[i] = 0
                     self.counts["fin_following_again"] += 1
-                    events = events + ((Severity.INFO, f"fin {i + 1} following its commands again"),)
+                    events = events + (Occurrence(ev.FIN_FOLLOWING_AGAIN, {"fin": i + 1}),)
             else:
                 self._outside[i] = 0
         return events
@@ -267,16 +266,18 @@ class ActuatorMonitor:
 class ActuatorMonitorTask:
     """The monitor as a task of the control group, after the pitch loop: its FIN_POS and command in.
 
-    Reports go out as the loop's events (STATUSTEXT); losses are counted.
+    Reports go out as declared events (STATUSTEXT and the log); losses are counted.
 
     Parameters
     ----------
     monitor : ActuatorMonitor
         The monitor.
     loop : PitchLoop
-        Gives ``fins`` (the command sent this cycle), ``flight_time_s`` and ``report``.
+        Gives ``fins`` (the command sent this cycle) and ``flight_time_s``.
     link : device link
         Gives ``fin_position`` (a FinFrame or None) and ``fin_position_rx_ns``.
+    reporter : EventReporter
+        Tells the reports (the flight process's one reporter).
 
     Attributes
     ----------
@@ -286,8 +287,9 @@ class ActuatorMonitorTask:
         Flight time of the first of them.
     """
 
-    def __init__(self, monitor: ActuatorMonitor, loop, link) -> None:
+    def __init__(self, monitor: ActuatorMonitor, loop, link, reporter: EventReporter) -> None:
         self.monitor = monitor
+        self.reporter = reporter
         self.loop = loop
         self.link = link
         self._last_rx_ns = 0
@@ -302,9 +304,9 @@ class ActuatorMonitorTask:
             self._last_rx_ns = rx_ns
             measured = link.fin_position.fins_rad
         loop = self.loop
-        for severity, text in self.monitor.step(loop.fins, measured):
-            loop.report(severity, text)
-            if severity <= Severity.WARNING:
+        for occurrence in self.monitor.step(loop.fins, measured):
+            self.reporter.tell(occurrence)
+            if occurrence.event.severity <= Severity.WARNING:
                 self.losses_reported += 1
                 if self.first_loss_flight_time_s is None:
                     self.first_loss_flight_time_s = loop.flight_time_s

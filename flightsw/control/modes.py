@@ -18,6 +18,9 @@ from __future__ import annotations
 from enum import IntEnum
 from typing import NamedTuple
 
+from flightsw.base.events import Occurrence
+from flightsw.control import events
+
 
 class Mode(IntEnum):
     """The flight-software modes; the value is HEARTBEAT's custom_mode and the flight log's ``mode``."""
@@ -81,7 +84,7 @@ def initial_mode_state(auto_arm: bool) -> ModeState:
 
 
 def mode_step(rules: ModeRules, state: ModeState, good_sample: bool, sensor_fault: bool,
-              arm: bool | None = None, stream_invalid: bool = False) -> tuple[ModeState, str | None]:
+              arm: bool | None = None, stream_invalid: bool = False) -> tuple[ModeState, Occurrence | None]:
     """Advance the mode machine by one control cycle (the transitions of the module docstring).
 
     Parameters
@@ -104,8 +107,9 @@ def mode_step(rules: ModeRules, state: ModeState, good_sample: bool, sensor_faul
     -------
     state : ModeState
         After this cycle.
-    reason : str or None
-        Why the mode changed (for STATUSTEXT and the log), None if it did not.
+    reason : Occurrence or None
+        Why the mode changed: the declared event (`flightsw.control.events`) for the
+        caller to tell (STATUSTEXT and the log), None if it did not.
     """
     armed = state.armed if arm is None else arm
     good_run = state.good_run + 1 if good_sample else 0
@@ -113,22 +117,22 @@ def mode_step(rules: ModeRules, state: ModeState, good_sample: bool, sensor_faul
     mode = state.mode
     reason = None
     if mode == Mode.BOOT:
-        mode, reason = Mode.STANDBY, "boot complete: standby, fins neutral"
+        mode, reason = Mode.STANDBY, Occurrence(events.BOOT_COMPLETE, {})
     elif mode == Mode.STANDBY:
         if armed and good_run >= rules.good_samples_to_activate:
-            mode, reason = Mode.ACTIVE, f"active: armed, {good_run} good gyro samples"
+            mode, reason = Mode.ACTIVE, Occurrence(events.ACTIVE, {"good_run": good_run})
     elif mode == Mode.ACTIVE:
         if not armed:
-            mode, reason = Mode.STANDBY, "standby: disarmed"
+            mode, reason = Mode.STANDBY, Occurrence(events.DISARMED, {})
         elif sensor_fault:
-            mode, reason = Mode.FAILSAFE, "FAILSAFE: gyro reports a sensor fault, fins neutral"
+            mode, reason = Mode.FAILSAFE, Occurrence(events.FAILSAFE_SENSOR_FAULT, {})
         elif stream_invalid:
-            mode, reason = Mode.FAILSAFE, "FAILSAFE: gyro stream INVALID (bad frames), fins neutral"
+            mode, reason = Mode.FAILSAFE, Occurrence(events.FAILSAFE_STREAM_INVALID, {})
         elif missed_run >= rules.missed_cycles_to_failsafe:
-            mode, reason = Mode.FAILSAFE, f"FAILSAFE: no good gyro sample for {missed_run} cycles, fins neutral"
+            mode, reason = Mode.FAILSAFE, Occurrence(events.FAILSAFE_NO_SAMPLE, {"missed_run": missed_run})
     elif mode == Mode.FAILSAFE:
         if not armed:
-            mode, reason = Mode.STANDBY, "standby: disarmed"
+            mode, reason = Mode.STANDBY, Occurrence(events.DISARMED, {})
         elif good_run >= rules.good_samples_to_activate:
-            mode, reason = Mode.ACTIVE, f"active again: {good_run} good gyro samples"
+            mode, reason = Mode.ACTIVE, Occurrence(events.ACTIVE_AGAIN, {"good_run": good_run})
     return ModeState(mode, armed, good_run, missed_run), reason

@@ -19,11 +19,11 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from flightsw.base.events import Severity
+from flightsw.base.events import EventReporter, Severity
+from flightsw.control import events
 from flightsw.control.law import ControllerState, PitchController
 from flightsw.control.mixer import NEUTRAL_FINS, mix
 from flightsw.control.modes import Mode, ModeRules, initial_mode_state, mode_step
@@ -61,6 +61,8 @@ class PitchLoop:
         Gets one record per cycle; None logs nothing.
     clock_ns : callable, optional
         Monotonic ns for the cycle's execution time (tests pass a fake).
+    reporter : EventReporter, optional
+        The flight process's one reporter (the topology's); default one of its own.
 
     Attributes
     ----------
@@ -70,14 +72,17 @@ class PitchLoop:
         An arm (True) or disarm (False) command for the next cycle.
     pending_controller : PitchController or None
         New gains or law, taken at the next cycle outside closed loop.
+    reporter : EventReporter
+        Tells the loop's declared events (`flightsw.control.events`).
     events : collections.deque of (Severity, str)
-        Events not yet sent to the ground as STATUSTEXT (the newest 64).
+        Events not yet sent to the ground as STATUSTEXT (the newest 64): the reporter's `queue`.
     """
 
     def __init__(self, controller: PitchController, link, *, fin_limit_rad: float,
                  schedule: Sequence[Sequence[float]], rules: ModeRules, auto_arm: bool,
                  poll_bus: bool, flight_log=None,
-                 clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
+                 clock_ns: Callable[[], int] = time.monotonic_ns,
+                 reporter: EventReporter | None = None) -> None:
         self.controller = controller
         self.link = link
         self.fin_limit_rad = fin_limit_rad
@@ -101,25 +106,28 @@ class PitchLoop:
         self._sample_flight_time_s = 0.0  # flight time of the newest sample
         self._started = False          # a first sample arrived
         self._prev_exec_ns = 0
-        self.events: deque[tuple[Severity, str]] = deque(maxlen=64)  # (severity, text) for STATUSTEXT
+        self.reporter = reporter if reporter is not None else EventReporter(_log)
+        self.events = self.reporter.queue  # (severity, text) for STATUSTEXT, the ground link drains it
         self.reference_rad = 0.0
         self.latency_ns = -1
         self.cycles = 0
 
     # ---------------------------------------------------------------- helpers
     def report(self, severity: Severity, text: str) -> None:
-        """Tell an event: log it and queue it for the ground link's STATUSTEXT.
+        """Tell a text that is no declared event: log it and queue it for the ground link's STATUSTEXT.
+
+        The ground link's own texts come this way (for now); the flight software's
+        own events are declared and go through `reporter`.
 
         Parameters
         ----------
         severity : Severity
-            Its MAV_SEVERITY; EMERGENCY to WARNING are logged as warnings,
-            the rest as info.
+            Its MAV_SEVERITY; the log level is the one `Severity.log_level` maps it to.
         text : str
             The text, as the log and the ground station show it.
         """
         self.events.append((severity, text))
-        _log.log(logging.WARNING if severity <= Severity.WARNING else logging.INFO, text)
+        self.reporter.logger.log(severity.log_level, "%s", text)
 
     def _advance_time(self, sample) -> int:
         """Advance flight time; return the sample periods the new sample stands for.
@@ -170,7 +178,7 @@ class PitchLoop:
         self.mode_state, reason = mode_step(self.rules, self.mode_state, good, fault, arm, link.stream_invalid)
         mode = self.mode_state.mode
         if reason is not None:
-            self.report(Severity.CRITICAL if mode == Mode.FAILSAFE else Severity.INFO, reason)
+            self.reporter.tell(reason)
 
         reference = self.reference_override
         if reference is None:
@@ -182,7 +190,7 @@ class PitchLoop:
             self.controller = self.pending_controller
             self.pending_controller = None
             self.ctrl_state = self.controller.initial_state(self.ctrl_state.pitch_rad)
-            self.report(Severity.INFO, f"controller updated: {self.controller.law}")
+            self.reporter.emit(events.CONTROLLER_UPDATED, law=self.controller.law)
 
         rate = sample.pitch_rate_rad_s if good else None
         command = _NAN
@@ -212,7 +220,7 @@ class PitchLoop:
         log = self.flight_log
         if log is not None:
             cs = self.ctrl_state
-            states = _flat_states(cs)
+            states = _flat_states(cs, self.controller.law)
             f1, f2, f3, f4 = self.fins
             q = self._fin_quantum_rad  # log what was sent
             if q:
@@ -240,10 +248,10 @@ class PitchLoop:
             self.link.send_fin_cmd(NEUTRAL_FINS, self.last_seq)
 
 
-def _flat_states(cs: ControllerState) -> tuple[float, float, float]:
-    # DmpfcState or CompensatorState, told apart by hasattr (no cast() call per cycle).
+def _flat_states(cs: ControllerState, law_name: str) -> tuple[float, float, float]:
+    # DmpfcState or CompensatorState: the controller's declared `law` says which (no cast() per cycle).
     law: Any = cs.law_state
-    if hasattr(law, "x_m1"):
+    if law_name == "dmpfc":
         x = law.x_m1
         return (x[0] if len(x) > 0 else _NAN, x[1] if len(x) > 1 else _NAN, law.x_m2)
     f = law.filter_state

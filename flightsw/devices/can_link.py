@@ -27,8 +27,8 @@ from typing import Any
 
 import can
 
-from flightsw.base.events import Severity, Throttle, log_throttled
 from flightsw.base.icd import NODE_STATUS_RATE_HZ
+from flightsw.devices import events
 from flightsw.devices.bus_health import BusObservation, ControllerState, decode_error_frame
 from flightsw.devices.can_codec import FIN_CMD_ID, FIN_POS_ID, GYRO_PITCH_RATE_ID, FrameCodec, icd_codec, node_status_id
 from flightsw.devices.can_receiver import REJECTION_KINDS, FrameReceiver
@@ -139,7 +139,6 @@ class CanDeviceLink(DeviceLink):
         self._last_gyro_data = b""  # the last accepted gyro frame's data
         self._fin_pos_id = FIN_POS_ID
         self.send_errors = 0
-        self._send_log = Throttle()  # the first send failure is told; all are counted
         self._fcc_status_seq = 0
         self._fin_cmd_id = FIN_CMD_ID
         self._fcc_status_id = node_status_id(NodeId.FCC)
@@ -313,8 +312,7 @@ class CanDeviceLink(DeviceLink):
             return True
         except (can.CanError, OSError) as exc:
             self.send_errors += 1
-            log_throttled(_log, self._send_log, "send", Severity.ERROR,
-                          "CAN send failed (%s); counting further failures silently", exc)
+            self.reporter.emit(events.CAN_SEND_FAILED, error=exc)  # the first is told; all are counted
             return False
 
     def counters(self) -> dict[str, int]:

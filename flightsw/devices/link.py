@@ -17,15 +17,18 @@ other.
 from __future__ import annotations
 
 import abc
+import logging
 import time
 from collections.abc import Callable, Sequence
 from enum import IntEnum
-from typing import ClassVar, NamedTuple
+from typing import ClassVar, NamedTuple, Protocol, runtime_checkable
 
-from flightsw.devices.bus_health import BusHealth
+from flightsw.base.events import EventReporter, Occurrence
+from flightsw.devices import events
+from flightsw.devices.bus_health import BusHealth, BusObservation
 from flightsw.devices.e2e import CycleStatus, SampleCheck, StreamState, StreamStateMachine, StuckCheck
 
-__all__ = ["DeviceLink", "NodeId", "NodeState", "GyroSample", "FinFrame", "NodeStatus",
+__all__ = ["DeviceLink", "BusObserved", "NodeId", "NodeState", "GyroSample", "FinFrame", "NodeStatus",
            "STREAM_REJECTION_KINDS", "STREAM_NOTES"]
 
 # take_sample's per-cycle compares, as plain ints
@@ -141,9 +144,13 @@ class DeviceLink(abc.ABC):
     #: The bus-health judge (`flightsw.devices.bus_health.BusHealth`) the health group feeds;
     #: None where the transport has no bus to judge (set by the topology on a CAN link).
     bus_health: BusHealth | None = None
+    #: Tells the link's events (`flightsw.devices.events`: the gyro stream's states, send
+    #: failures); the topology gives it the flight process's one reporter.
+    reporter: EventReporter
 
     def __init__(self, clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
         self._clock_ns = clock_ns
+        self.reporter = EventReporter(logging.getLogger(type(self).__module__))  # the transport's logger
         self.sample: GyroSample | None = None
         self.sample_timestamp_s = 0.0
         self.sample_time_usec = 0
@@ -465,15 +472,54 @@ class DeviceLink(abc.ABC):
         return out
 
     def _stream_state_changed(self, state: StreamState) -> None:
+        """Count an entry into INVALID; tell the change (its declared event, and ``on_state``)."""
         if state == StreamState.INVALID:
             self._stream_counts["stream_invalid"] += 1
-        callback = self._on_stream_state
-        if callback is None:
-            return
         stream = self._stream
         assert stream is not None
         oks, errors, _ = stream.counts()
         rejected = {k: v for k, v in self.counters().items() if k in self.rejection_kinds and v}
         why = ", ".join(f"{k} {v}" for k, v in rejected.items()) or "none"
-        callback(state, f"gyro stream {state.name}: {oks} good and {errors} bad of the last "
-                        f"{stream.window_size} cycles (rejected so far: {why})")
+        change = Occurrence(events.STREAM_STATE_EVENTS[state],
+                            {"oks": oks, "errors": errors, "window": stream.window_size, "rejected": why})
+        self.reporter.tell(change)
+        callback = self._on_stream_state
+        if callback is not None:
+            callback(state, change.text)
+
+
+@runtime_checkable
+class BusObserved(Protocol):
+    """A link over a bus whose health can be judged (`CanDeviceLink`): what `BusHealth` is fed from."""
+
+    def expected_loads_hz(self, sample_time_s: float) -> dict[int, float]:
+        """The ICD's load of each identifier at ``sample_time_s``.
+
+        Parameters
+        ----------
+        sample_time_s : float
+            The control period, s.
+
+        Returns
+        -------
+        dict of int to float
+            Frames per second by identifier.
+        """
+
+    def id_names(self) -> dict[int, str]:
+        """The identifiers' names, for the health texts.
+
+        Returns
+        -------
+        dict of int to str
+            Name by identifier.
+        """
+
+    def bus_observation(self) -> BusObservation:
+        """What the bus did since the last call (counts, loads, the controller's state).
+
+        Returns
+        -------
+        BusObservation
+            One observation for the judge.
+        """

@@ -22,14 +22,15 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
-from flightsw.base.events import Severity, Throttle, log_throttled
+from flightsw.base.events import EventReporter
+from flightsw.timing import events
 
 if TYPE_CHECKING:  # settings.py takes its choices from here
     from flightsw.timing.settings import ClockSection
 
-__all__ = ["CycleInfo", "Clock", "WallClock", "TriggerClock", "CLOCK_SOURCES"]
+__all__ = ["CycleInfo", "Clock", "Interruptible", "WallClock", "TriggerClock", "CLOCK_SOURCES"]
 
 _log = logging.getLogger(__name__)
 
@@ -96,6 +97,7 @@ class CycleInfo:
         return f"CycleInfo({fields})"
 
 
+@runtime_checkable
 class Clock(Protocol):
     """What the executive needs from a clock: `WallClock` and `TriggerClock` implement it.
 
@@ -110,8 +112,9 @@ class Clock(Protocol):
 
     Notes
     -----
-    A clock that waits on an event may also offer ``interrupt()``, which the
-    executive calls on a stop request to end a long wait early.
+    A clock that waits on an event may also offer ``interrupt()`` (it is then
+    `Interruptible`), which the executive calls on a stop request to end a long
+    wait early.
     """
 
     period_ns: int
@@ -128,6 +131,14 @@ class Clock(Protocol):
         info : CycleInfo
             Reused record, overwritten in place.
         """
+
+
+@runtime_checkable
+class Interruptible(Protocol):
+    """A clock whose wait a stop request can end early (`TriggerClock`)."""
+
+    def interrupt(self) -> None:
+        """End the current or next wait soon; safe from a signal handler."""
 
 
 def _check_period_s(name: str, value) -> float:
@@ -246,6 +257,8 @@ class TriggerClock(Clock):
         telemetry and health keep running while the sensor is silent.
         Must be >= period_s. For lockstep simulation choose it longer than the
         simulator's slowest step.
+    reporter : EventReporter, optional
+        Tells a trigger fault (the flight process's one reporter); default one of its own.
 
     Notes
     -----
@@ -253,14 +266,15 @@ class TriggerClock(Clock):
     ``STOP_POLL_NS`` as a watchdog release, which the executive does not run.
 
     An exception from `wait_for_trigger` is counted in `trigger_errors`,
-    logged once per exception type, and treated as "no event": the clock
+    told once per exception type (``TRIGGER_ERROR``), and treated as "no event": the clock
     sleeps to the watchdog deadline and makes a watchdog release. A failing
     driver thus degrades the rate instead of killing the loop.
     """
 
     absolute_schedule = False
 
-    def __init__(self, wait_for_trigger: Callable[[float], bool], period_s: float, watchdog_s: float):
+    def __init__(self, wait_for_trigger: Callable[[float], bool], period_s: float, watchdog_s: float,
+                 reporter: EventReporter | None = None):
         if not callable(wait_for_trigger):
             raise TypeError("wait_for_trigger must be callable(timeout_s) -> bool")
         period_s = _check_period_s("period_s", period_s)
@@ -276,7 +290,9 @@ class TriggerClock(Clock):
         self.period_ns = round(period_s * 1e9)
         self.watchdog_ns = round(watchdog_s * 1e9)
         self.trigger_errors = 0
-        self._error_log = Throttle()  # once per exception type; all are counted
+        #: Tells a trigger fault (`flightsw.timing.events.TRIGGER_ERROR`, once per exception type; all
+        #: counted in `trigger_errors`).
+        self.reporter = reporter if reporter is not None else EventReporter(_log)
         self._last_release_ns: int | None = None
         self._index = 0
         self._first = True
@@ -342,24 +358,25 @@ class TriggerClock(Clock):
     def _count_trigger_error(self, exc: Exception) -> None:
         self.trigger_errors += 1
         kind = type(exc).__name__
-        log_throttled(_log, self._error_log, kind, Severity.ERROR,
-                      "wait_for_trigger raised %s (logged once per kind): %s", kind, exc, exc_info=exc)
+        self.reporter.emit(events.TRIGGER_ERROR, kind, exc_info=exc, kind=kind, error=exc)
 
 
-def _wall_clock(section: ClockSection, period_s: float, wait_for_sample: Callable[[float], bool]) -> Clock:
-    return WallClock(period_s, section.spin_s)
+def _wall_clock(section: ClockSection, period_s: float, wait_for_sample: Callable[[float], bool],
+                reporter: EventReporter | None = None) -> Clock:
+    return WallClock(period_s, section.spin_s)  # it tells nothing: a late release is the executive's slip
 
 
-def _gyro_clock(section: ClockSection, period_s: float, wait_for_sample: Callable[[float], bool]) -> Clock:
-    return TriggerClock(wait_for_sample, period_s, max(section.watchdog_s, period_s))
+def _gyro_clock(section: ClockSection, period_s: float, wait_for_sample: Callable[[float], bool],
+                reporter: EventReporter | None = None) -> Clock:
+    return TriggerClock(wait_for_sample, period_s, max(section.watchdog_s, period_s), reporter=reporter)
 
 
 #: The clock sources by name, what ``[clock].source`` and ``--clock`` choose from:
-#: ``CLOCK_SOURCES[name](section, period_s, wait_for_sample)`` -> a `Clock`, ``section``
-#: being the config's [clock] and ``wait_for_sample`` the device link's. "wall": release
-#: on CLOCK_MONOTONIC deadlines (the cycle polls the link); "gyro": each new gyro sample
-#: releases the cycle, the watchdog at the latest.
-CLOCK_SOURCES: dict[str, Callable[[ClockSection, float, Callable[[float], bool]], Clock]] = {
+#: ``CLOCK_SOURCES[name](section, period_s, wait_for_sample, reporter)`` -> a `Clock`, ``section``
+#: being the config's [clock], ``wait_for_sample`` the device link's and ``reporter`` the
+#: flight process's event reporter. "wall": release on CLOCK_MONOTONIC deadlines (the cycle
+#: polls the link); "gyro": each new gyro sample releases the cycle, the watchdog at the latest.
+CLOCK_SOURCES: dict[str, Callable[[ClockSection, float, Callable[[float], bool], EventReporter | None], Clock]] = {
     "wall": _wall_clock,
     "gyro": _gyro_clock,
 }

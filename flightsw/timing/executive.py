@@ -24,8 +24,9 @@ import math
 import time
 from collections.abc import Callable, Sequence
 
-from flightsw.base.events import Severity, Throttle, log_throttled
-from flightsw.timing.clocks import Clock, CycleInfo
+from flightsw.base.events import EventReporter
+from flightsw.timing import events
+from flightsw.timing.clocks import Clock, CycleInfo, Interruptible
 from flightsw.timing.stats import TimingStats
 
 __all__ = ["RateGroup", "Executive"]
@@ -36,6 +37,8 @@ _monotonic_ns = time.monotonic_ns
 
 
 def _task_name(task) -> str:
+    # A task is any callable; a function's or method's __qualname__ is Python's, not an interface
+    # of ours (an instance such as PitchLoop has none: its repr names it).
     return getattr(task, "__qualname__", None) or getattr(task, "__name__", None) or repr(task)
 
 
@@ -65,6 +68,9 @@ class RateGroup:
         task exceptions.
     errors_by_kind : dict
         ``(task name, exception type name) -> count``.
+    reporter : EventReporter
+        Tells a task's exception (`flightsw.timing.events.TASK_ERROR`, once per kind) and a
+        slip (``CYCLE_SLIP``); the `Executive` gives every group its own reporter.
     period_error, exec_time : TimingStats
         Period error and execution time of each run, ns. Period error is
         ``group start - scheduled release`` of the cycle it runs in for the
@@ -89,7 +95,7 @@ class RateGroup:
         "slips",
         "errors",
         "errors_by_kind",
-        "_error_log",
+        "reporter",
         "period_error",
         "exec_time",
         "_next_due",
@@ -119,7 +125,7 @@ class RateGroup:
         self.period_error = TimingStats(stats_capacity)
         self.exec_time = TimingStats(stats_capacity)
         self.errors_by_kind: dict[tuple[str, str], int] = {}
-        self._error_log = Throttle()  # once per (task, exception type); errors_by_kind counts all
+        self.reporter = EventReporter(_log)  # the executive's replaces it
         self.count = 0
         self.overruns = 0
         self.slips = 0
@@ -145,9 +151,13 @@ class RateGroup:
         self.errors += 1
         key = (self._task_names[task_number], type(exc).__name__)
         self.errors_by_kind[key] = self.errors_by_kind.get(key, 0) + 1
-        log_throttled(_log, self._error_log, key, Severity.ERROR,
-                      "rate group %r: task %s raised %s (logged once per kind, counted after): %s",
-                      self.name, key[0], key[1], exc, exc_info=exc)
+        self.reporter.emit(events.TASK_ERROR, (self.name, *key), exc_info=exc,
+                           group=self.name, task=key[0], kind=key[1], error=exc)
+
+    def _record_slip(self, slipped: int) -> None:
+        # Off the 100 Hz path's common case: only a late or skipped run comes here.
+        self.slips += slipped
+        self.reporter.emit(events.CYCLE_SLIP, self.name, group=self.name, slips=self.slips)
 
     def summary(self) -> dict:
         """Counters and timing summaries (µs) of this group.
@@ -189,6 +199,9 @@ class Executive:
         and a watchdog release (interval >= watchdog_s) count too. Pass
         ``math.inf`` to count only skipped releases (e.g. lockstep, where the
         interval is the simulator's pace, not a fault of ours).
+    reporter : EventReporter, optional
+        Tells the groups' events (`flightsw.timing.events`: task exceptions, cycle slips): the
+        flight process's one reporter; default one of the executive's own.
 
     Notes
     -----
@@ -202,10 +215,11 @@ class Executive:
     cycles per cycle: those would only be reclaimed after the run.
     """
 
-    def __init__(self, clock: Clock, groups: Sequence[RateGroup], slip_threshold_s: float | None = None):
-        for attribute in ("period_ns", "absolute_schedule", "start", "wait"):  # Clock, for untyped callers
-            if not hasattr(clock, attribute):
-                raise TypeError(f"clock {clock!r} lacks {attribute!r}; use WallClock or TriggerClock")
+    def __init__(self, clock: Clock, groups: Sequence[RateGroup], slip_threshold_s: float | None = None,
+                 reporter: EventReporter | None = None):
+        if not isinstance(clock, Clock):  # the Protocol's members, for untyped callers
+            raise TypeError(f"clock {clock!r} is no Clock (period_ns, absolute_schedule, start, wait); "
+                            "use WallClock or TriggerClock")
         groups = tuple(groups)
         if not groups:
             raise ValueError("at least one rate group (the base control group) is required")
@@ -232,6 +246,10 @@ class Executive:
                 raise ValueError(f"slip_threshold_s must be > 0 s, got {slip_threshold_s!r}")
             slip_threshold_ns = math.inf if math.isinf(slip_threshold_s) else round(slip_threshold_s * 1e9)
         self.clock = clock
+        self._interrupt = clock.interrupt if isinstance(clock, Interruptible) else None
+        self.reporter = reporter if reporter is not None else EventReporter(_log)
+        for group in groups:
+            group.reporter = self.reporter
         self.groups = groups
         self.period_ns = period_ns
         self.slip_threshold_ns = slip_threshold_ns
@@ -256,7 +274,7 @@ class Executive:
         ends within a fraction of a second however long its watchdog.
         """
         self._stop_requested = True
-        interrupt = getattr(self.clock, "interrupt", None)
+        interrupt = self._interrupt
         if interrupt is not None:
             interrupt()
 
@@ -359,7 +377,9 @@ class Executive:
                 group.count += 1
                 group.period_error.add(period_error_ns)
                 group.exec_time.add(group_end_ns - start_ns)
-                group.slips += missed + (period_error_ns > threshold_ns)
+                slipped = missed + (period_error_ns > threshold_ns)
+                if slipped:
+                    group._record_slip(slipped)
                 if group_end_ns > deadline_ns:
                     group.overruns += 1
                 start_ns = group_end_ns
