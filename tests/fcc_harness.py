@@ -11,7 +11,8 @@ from pathlib import Path
 import can
 
 from flightsw.devices.can_bus import open_bus
-from flightsw.devices.can_codec import CODEC, FIN_CMD_ID, GYRO_PITCH_RATE_ID, node_status_id
+from flightsw.devices.can_codec import FIN_CMD_ID, GYRO_PITCH_RATE_ID, node_status_id
+from flightsw.devices.can_icd import CODEC
 from flightsw.devices.can_receiver import FrameReceiver
 from flightsw.devices.link import NodeId
 from hil.orchestrator import SIL_FLIGHT_SETS  # the same overrides as hil run's

@@ -35,7 +35,8 @@ from flightsw.devices.bus_health import (
     ControllerState,
     decode_error_frame,
 )
-from flightsw.devices.can_codec import CODEC, FIN_CMD_ID, FIN_POS_ID, GYRO_PITCH_RATE_ID, node_status_id
+from flightsw.devices.can_codec import FIN_CMD_ID, FIN_POS_ID, GYRO_PITCH_RATE_ID, node_status_id
+from flightsw.devices.can_icd import CODEC
 from flightsw.devices.can_link import CanDeviceLink
 from flightsw.devices.link import NodeId, NodeState
 

@@ -26,6 +26,7 @@ import pytest
 from flightsw.base.errors import BusUnavailableError
 from flightsw.devices import can_bus, can_receiver
 from flightsw.devices import can_codec as cf
+from flightsw.devices import can_icd as icd
 from hil import netns
 
 REPO = Path(__file__).resolve().parent.parent
@@ -87,7 +88,7 @@ def test_virtual_bus_carries_icd_frames_without_self_reception():
     with can_bus.open_bus("virtual", channel) as gyro, can_bus.open_bus("virtual", channel) as fcc:
         rx = can_receiver.FrameReceiver([cf.GYRO_PITCH_RATE_ID])
         for seq in range(5):
-            data = cf.encode_gyro_pitch_rate(0.1 * seq, seq)
+            data = icd.encode_gyro_pitch_rate(0.1 * seq, seq)
             gyro.send(can.Message(arbitration_id=cf.GYRO_PITCH_RATE_ID, data=data, is_extended_id=False))
             msg = fcc.recv(timeout=1.0)
             assert msg is not None
@@ -110,7 +111,7 @@ def test_udp_multicast_does_not_hear_itself(udp_endpoint):
     with can_bus.open_bus("udp_multicast", group, port=port) as a, can_bus.open_bus(
         "udp_multicast", group, port=port
     ) as b:
-        frame = can.Message(arbitration_id=0x101, data=cf.encode_fin_cmd((0.0,) * 4, 1), is_extended_id=False)
+        frame = can.Message(arbitration_id=0x101, data=icd.encode_fin_cmd((0.0,) * 4, 1), is_extended_id=False)
         a.send(frame)
         got = b.recv(timeout=1.0)
         assert got is not None and bytes(got.data) == bytes(frame.data) and got.arbitration_id == 0x101
@@ -127,8 +128,8 @@ def test_udp_multicast_own_echoes_do_not_hide_queued_frames(udp_endpoint):
         "udp_multicast", group, port=port
     ) as gyro:
         for seq in range(3):
-            fcc.send(can.Message(arbitration_id=0x101, data=cf.encode_fin_cmd((0.0,) * 4, seq), is_extended_id=False))
-        gyro.send(can.Message(arbitration_id=0x100, data=cf.encode_gyro_pitch_rate(0.2, 7), is_extended_id=False))
+            fcc.send(can.Message(arbitration_id=0x101, data=icd.encode_fin_cmd((0.0,) * 4, seq), is_extended_id=False))
+        gyro.send(can.Message(arbitration_id=0x100, data=icd.encode_gyro_pitch_rate(0.2, 7), is_extended_id=False))
         time.sleep(0.05)  # all four datagrams queued at the FCC
         got = fcc.recv(timeout=0.0)
         assert got is not None and got.arbitration_id == 0x100
@@ -167,6 +168,7 @@ GYRO_NODE = textwrap.dedent(
     import can
     from flightsw.devices import can_bus
     from flightsw.devices import can_codec as cf
+    from flightsw.devices import can_icd as icd
     from flightsw.devices import can_receiver
 
     cfg = json.loads(sys.argv[1])
@@ -182,10 +184,10 @@ GYRO_NODE = textwrap.dedent(
         sys.stdin.readline()  # the test is listening
         for k in range(n):
             rate = 0.001 * (k - n // 2)
-            good = cf.encode_gyro_pitch_rate(rate, k % 256)
+            good = icd.encode_gyro_pitch_rate(rate, k % 256)
             send(cf.GYRO_PITCH_RATE_ID, good)
             if k == 10:
-                bad = bytearray(cf.encode_gyro_pitch_rate(rate, (k + 1) % 256))
+                bad = bytearray(icd.encode_gyro_pitch_rate(rate, (k + 1) % 256))
                 bad[0] ^= 0x01
                 send(cf.GYRO_PITCH_RATE_ID, bytes(bad))  # crc
                 send(cf.GYRO_PITCH_RATE_ID, good[:6])  # length
@@ -239,10 +241,10 @@ def test_lockstep_exchange_between_two_processes(bus_config):
                     continue
                 d = 10.0 * sample.pitch_rate_rad_s  # a pure pitch command, (+d, +d, -d, -d)
                 fins = (d, d, -d, -d)
-                commanded.append(cf.decode_fin_frame(cf.encode_fin_cmd(fins, sample.seq)).fins_rad)
+                commanded.append(icd.decode_fin_frame(icd.encode_fin_cmd(fins, sample.seq)).fins_rad)
                 fcc.send(
                     can.Message(
-                        arbitration_id=cf.FIN_CMD_ID, data=cf.encode_fin_cmd(fins, sample.seq), is_extended_id=False
+                        arbitration_id=cf.FIN_CMD_ID, data=icd.encode_fin_cmd(fins, sample.seq), is_extended_id=False
                     )
                 )
             out, err = child.communicate(timeout=10)
@@ -271,7 +273,7 @@ def test_lockstep_exchange_between_two_processes(bus_config):
 @pytest.mark.vcan
 def test_socketcan_vcan0_round_trip(vcan_channel):
     with can_bus.open_bus("socketcan", vcan_channel) as a, can_bus.open_bus("socketcan", vcan_channel) as b:
-        data = cf.encode_fin_pos((0.01, 0.01, -0.01, -0.01), 9)
+        data = icd.encode_fin_pos((0.01, 0.01, -0.01, -0.01), 9)
         a.send(can.Message(arbitration_id=cf.FIN_POS_ID, data=data, is_extended_id=False))
         msg = b.recv(timeout=1.0)
         assert msg is not None and bytes(msg.data) == data

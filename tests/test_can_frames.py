@@ -14,6 +14,7 @@ import pytest
 from flightsw.base.icd import FIN_CMD_LIMIT_RAD, FIN_CMD_QUANTUM_RAD
 from flightsw.devices import can_codec as cf
 from flightsw.devices import can_crc, can_receiver, link
+from flightsw.devices import can_icd as icd
 
 N_RANDOM = 3000
 
@@ -142,8 +143,8 @@ def test_dbc_comment_defines_fin_numbering_and_sign(db):
 
 
 def test_codec_constants_come_from_dbc():
-    assert cf.FIN_ENCODING_LIMIT_RAD == 0.2047
-    assert cf.FIN_QUANTUM_RAD == 1e-4
+    assert icd.FIN_ENCODING_LIMIT_RAD == 0.2047
+    assert icd.FIN_QUANTUM_RAD == 1e-4
     assert [cf.node_status_id(n) for n in link.NodeId] == [0x701, 0x702, 0x703]
     with pytest.raises(ValueError, match="not an ICD node"):
         cf.node_status_id(4)
@@ -161,10 +162,11 @@ def test_importing_the_devices_does_not_parse_the_dbc():
     probe = textwrap.dedent("""
         import sys
         import flightsw.devices.can_codec as codec
+        import flightsw.devices.can_icd as icd
         import flightsw.devices.can_link, flightsw.devices.can_receiver, flightsw.devices.link
         assert codec._icd_codec is None and "cantools" not in sys.modules, "parsed at import"
-        assert codec.FIN_QUANTUM_RAD == 1e-4
-        assert codec._icd_codec is codec.CODEC and "cantools" in sys.modules
+        assert icd.FIN_QUANTUM_RAD == 1e-4
+        assert codec._icd_codec is icd.CODEC and "cantools" in sys.modules
         print("ok")
     """)
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60)
@@ -177,21 +179,21 @@ def test_gyro_round_trip(rng):
         rate = rng.uniform(-30.0, 30.0)
         seq = rng.randrange(256)
         flags = [rng.random() < 0.5 for _ in range(3)]
-        data = cf.encode_gyro_pitch_rate(rate, seq, valid=flags[0], sensor_fault=flags[1], over_range=flags[2])
+        data = icd.encode_gyro_pitch_rate(rate, seq, valid=flags[0], sensor_fault=flags[1], over_range=flags[2])
         assert len(data) == 8 and data[7] == reference_frame_crc(0x100, data)
-        sample = cf.decode_gyro_pitch_rate(data)
+        sample = icd.decode_gyro_pitch_rate(data)
         assert abs(sample.pitch_rate_rad_s - rate) <= 0.5e-6 + 1e-12
         assert (sample.seq, sample.valid, sample.sensor_fault, sample.over_range) == (seq, *flags)
 
 
-@pytest.mark.parametrize("encode, frame_id", [(cf.encode_fin_cmd, 0x101), (cf.encode_fin_pos, 0x102)])
+@pytest.mark.parametrize("encode, frame_id", [(icd.encode_fin_cmd, 0x101), (icd.encode_fin_pos, 0x102)])
 def test_fin_round_trip_rounds_to_quantum(rng, encode, frame_id):
     for _ in range(N_RANDOM):
         fins = tuple(rng.uniform(-0.2047, 0.2047) for _ in range(4))
         seq = rng.randrange(256)
         data = encode(fins, seq)
         assert data[7] == reference_frame_crc(frame_id, data)
-        frame = cf.decode_fin_frame(data)
+        frame = icd.decode_fin_frame(data)
         assert frame.seq == seq
         for sent, got in zip(fins, frame.fins_rad):
             assert got == round(sent / 1e-4) * 1e-4
@@ -200,7 +202,7 @@ def test_fin_round_trip_rounds_to_quantum(rng, encode, frame_id):
 
 def test_fin_pure_pitch_pattern_survives():
     d = 0.0371
-    frame = cf.decode_fin_frame(cf.encode_fin_cmd((d, d, -d, -d), 7))
+    frame = icd.decode_fin_frame(icd.encode_fin_cmd((d, d, -d, -d), 7))
     assert frame.fins_rad == (d, d, -d, -d)
 
 
@@ -210,19 +212,19 @@ def test_node_status_round_trip(rng):
         uptime = rng.randrange(2**32)
         state = rng.choice(list(link.NodeState))
         seq = rng.randrange(256)
-        data = cf.encode_node_status(node, uptime, state, seq)
+        data = icd.encode_node_status(node, uptime, state, seq)
         frame_id = cf.node_status_id(node)
         assert data[7] == reference_frame_crc(frame_id, data)
-        assert cf.decode_node_status(frame_id, data) == link.NodeStatus(node, uptime, state, seq)
+        assert icd.decode_node_status(frame_id, data) == link.NodeStatus(node, uptime, state, seq)
 
 
 def test_decoders_refuse_wrong_length_and_id():
     with pytest.raises(ValueError, match="8 bytes"):
-        cf.decode_gyro_pitch_rate(bytes(7))
+        icd.decode_gyro_pitch_rate(bytes(7))
     with pytest.raises(ValueError, match="8 bytes"):
-        cf.decode_fin_frame(bytes(9))
+        icd.decode_fin_frame(bytes(9))
     with pytest.raises(ValueError, match="not a NODE_STATUS"):
-        cf.decode_node_status(0x100, bytes(8))
+        icd.decode_node_status(0x100, bytes(8))
 
 
 # --- the compiled fast path equals cantools ------------------------------------------
@@ -246,12 +248,12 @@ def test_fast_encode_equals_cantools(db, rng):
                 "crc": 0,
             },
         )
-        got = cf.encode_gyro_pitch_rate(rate, seq, valid=flags[0], sensor_fault=flags[1], over_range=flags[2])
+        got = icd.encode_gyro_pitch_rate(rate, seq, valid=flags[0], sensor_fault=flags[1], over_range=flags[2])
         assert got == _with_reference_crc(0x100, expected)
 
         fins = [rng.uniform(-0.2047, 0.2047) for _ in range(4)]
         signals = {f"fin{i + 1}": v for i, v in enumerate(fins)} | {"seq": seq, "crc": 0}
-        for frame_id, encode in ((0x101, cf.encode_fin_cmd), (0x102, cf.encode_fin_pos)):
+        for frame_id, encode in ((0x101, icd.encode_fin_cmd), (0x102, icd.encode_fin_pos)):
             expected = db.encode_message(frame_id, signals)
             assert encode(fins, seq) == _with_reference_crc(frame_id, expected)
 
@@ -259,14 +261,14 @@ def test_fast_encode_equals_cantools(db, rng):
         uptime, state = rng.randrange(2**32), rng.randrange(4)
         frame_id = 0x700 + node
         expected = db.encode_message(frame_id, {"uptime": uptime, "state": state, "seq": seq, "crc": 0})
-        assert cf.encode_node_status(node, uptime, state, seq) == _with_reference_crc(frame_id, expected)
+        assert icd.encode_node_status(node, uptime, state, seq) == _with_reference_crc(frame_id, expected)
 
 
 def test_fast_decode_equals_cantools(db, rng):
     for _ in range(N_RANDOM):
         data = bytes(rng.randrange(256) for _ in range(8))
         ref = db.decode_message(0x100, data, decode_choices=False)
-        sample = cf.decode_gyro_pitch_rate(data)
+        sample = icd.decode_gyro_pitch_rate(data)
         assert sample.pitch_rate_rad_s == ref["pitch_rate"]
         assert sample.seq == ref["seq"]
         assert (sample.valid, sample.sensor_fault, sample.over_range) == (
@@ -276,13 +278,13 @@ def test_fast_decode_equals_cantools(db, rng):
         )
         for frame_id in (0x101, 0x102):
             ref = db.decode_message(frame_id, data, decode_choices=False)
-            frame = cf.decode_fin_frame(data)
+            frame = icd.decode_fin_frame(data)
             assert frame.fins_rad == tuple(ref[f"fin{i + 1}"] for i in range(4))
             assert frame.seq == ref["seq"]
         node_data = data[:4] + bytes((rng.randrange(4),)) + data[5:]
         for frame_id in (0x701, 0x702, 0x703):
             ref = db.decode_message(frame_id, node_data, decode_choices=False)
-            status = cf.decode_node_status(frame_id, node_data)
+            status = icd.decode_node_status(frame_id, node_data)
             assert (status.uptime_s, int(status.state), status.seq) == (ref["uptime"], ref["state"], ref["seq"])
 
 
@@ -325,39 +327,39 @@ def test_fin_encode_refuses_nan_inf_out_of_range(bad, position):
     fins = [0.01, -0.01, 0.02, -0.02]
     fins[position] = bad
     with pytest.raises(ValueError, match=f"fin{position + 1}"):
-        cf.encode_fin_cmd(fins, 0)
+        icd.encode_fin_cmd(fins, 0)
     with pytest.raises(ValueError, match=f"fin{position + 1}"):
-        cf.encode_fin_pos(fins, 0)
+        icd.encode_fin_pos(fins, 0)
 
 
 def test_fin_encode_configured_limit_refuses_without_clamping():
-    assert cf.decode_fin_frame(cf.encode_fin_cmd((0.05, -0.05, 0.05, -0.05), 1, fin_limit_rad=0.05)).fins_rad == (
+    assert icd.decode_fin_frame(icd.encode_fin_cmd((0.05, -0.05, 0.05, -0.05), 1, fin_limit_rad=0.05)).fins_rad == (
         0.05,
         -0.05,
         0.05,
         -0.05,
     )
     with pytest.raises(ValueError, match="send neutral"):
-        cf.encode_fin_cmd((0.0, 0.0500001, 0.0, 0.0), 1, fin_limit_rad=0.05)
+        icd.encode_fin_cmd((0.0, 0.0500001, 0.0, 0.0), 1, fin_limit_rad=0.05)
     with pytest.raises(ValueError, match="fin_limit_rad"):
-        cf.encode_fin_cmd((0.0, 0.0, 0.0, 0.0), 1, fin_limit_rad=0.3)
+        icd.encode_fin_cmd((0.0, 0.0, 0.0, 0.0), 1, fin_limit_rad=0.3)
 
 
 @pytest.mark.parametrize(
     "call, exc, match",
     [
-        (lambda: cf.encode_fin_cmd((0.0, 0.0, 0.0), 0), ValueError, "4 fin values"),
-        (lambda: cf.encode_fin_cmd((0.0,) * 4, 256), ValueError, "uint8"),
-        (lambda: cf.encode_fin_cmd((0.0,) * 4, -1), ValueError, "uint8"),
-        (lambda: cf.encode_fin_cmd((0.0,) * 4, 1.0), TypeError, None),
-        (lambda: cf.encode_gyro_pitch_rate(math.nan, 0), ValueError, "pitch_rate_rad_s"),
-        (lambda: cf.encode_gyro_pitch_rate(math.inf, 0), ValueError, "pitch_rate_rad_s"),
-        (lambda: cf.encode_gyro_pitch_rate(2148.0, 0), ValueError, "pitch_rate_rad_s"),
-        (lambda: cf.encode_node_status(1, 10, 4, 0), ValueError, "NodeState"),
-        (lambda: cf.encode_node_status(5, 10, 1, 0), ValueError, "not an ICD node"),
-        (lambda: cf.encode_node_status(1, -1, 1, 0), ValueError, "uptime_s"),
-        (lambda: cf.encode_node_status(1, 2**32, 1, 0), ValueError, "uptime_s"),
-        (lambda: cf.encode_node_status(1, 1.5, 1, 0), TypeError, None),
+        (lambda: icd.encode_fin_cmd((0.0, 0.0, 0.0), 0), ValueError, "4 fin values"),
+        (lambda: icd.encode_fin_cmd((0.0,) * 4, 256), ValueError, "uint8"),
+        (lambda: icd.encode_fin_cmd((0.0,) * 4, -1), ValueError, "uint8"),
+        (lambda: icd.encode_fin_cmd((0.0,) * 4, 1.0), TypeError, None),
+        (lambda: icd.encode_gyro_pitch_rate(math.nan, 0), ValueError, "pitch_rate_rad_s"),
+        (lambda: icd.encode_gyro_pitch_rate(math.inf, 0), ValueError, "pitch_rate_rad_s"),
+        (lambda: icd.encode_gyro_pitch_rate(2148.0, 0), ValueError, "pitch_rate_rad_s"),
+        (lambda: icd.encode_node_status(1, 10, 4, 0), ValueError, "NodeState"),
+        (lambda: icd.encode_node_status(5, 10, 1, 0), ValueError, "not an ICD node"),
+        (lambda: icd.encode_node_status(1, -1, 1, 0), ValueError, "uptime_s"),
+        (lambda: icd.encode_node_status(1, 2**32, 1, 0), ValueError, "uptime_s"),
+        (lambda: icd.encode_node_status(1, 1.5, 1, 0), TypeError, None),
     ],
 )
 def test_encode_refuses_bad_input(call, exc, match):
@@ -377,44 +379,44 @@ def _expect(counters: dict[str, int], **nonzero: int) -> None:
 
 def test_receiver_accepts_and_counts_each_rejection_kind():
     rx = can_receiver.FrameReceiver([cf.GYRO_PITCH_RATE_ID, cf.FIN_POS_ID, 0x702])
-    good = cf.encode_gyro_pitch_rate(0.5, 10)
+    good = icd.encode_gyro_pitch_rate(0.5, 10)
     assert rx.accept(0x100, good) == link.GyroSample(0.5, 10, True, False, False)
 
     assert rx.accept(0x123, good) is None  # unknown id
-    assert rx.accept(0x101, cf.encode_fin_cmd((0.0,) * 4, 0)) is None  # ICD id, not handled here
+    assert rx.accept(0x101, icd.encode_fin_cmd((0.0,) * 4, 0)) is None  # ICD id, not handled here
     assert rx.accept(0x100, good, is_extended_id=True) is None  # 29-bit frame
     assert rx.accept(0x100, good[:7]) is None  # dlc 7
     assert rx.accept(0x100, good + b"\x00") is None  # dlc 9
-    corrupted = bytearray(cf.encode_gyro_pitch_rate(0.5, 11))
+    corrupted = bytearray(icd.encode_gyro_pitch_rate(0.5, 11))
     corrupted[2] ^= 0x10
     assert rx.accept(0x100, corrupted) is None  # crc
-    assert rx.accept(0x100, cf.encode_gyro_pitch_rate(0.7, 10)) is None  # counter did not advance
-    assert rx.accept(0x100, cf.encode_gyro_pitch_rate(25.0, 11)) is None  # |rate| > 20 rad/s
+    assert rx.accept(0x100, icd.encode_gyro_pitch_rate(0.7, 10)) is None  # counter did not advance
+    assert rx.accept(0x100, icd.encode_gyro_pitch_rate(25.0, 11)) is None  # |rate| > 20 rad/s
     _expect(rx.counters(), accepted=1, unknown_id=3, length=2, crc=1, stale_counter=1, range=1)
 
     # Only accepted frames advance the counter: seq 11 was dropped, 12 is a gap of one.
-    assert rx.accept(0x100, cf.encode_gyro_pitch_rate(-0.5, 12)).seq == 12
+    assert rx.accept(0x100, icd.encode_gyro_pitch_rate(-0.5, 12)).seq == 12
     _expect(rx.counters(), accepted=2, unknown_id=3, length=2, crc=1, stale_counter=1, range=1, seq_gap=1,
             frames_lost=1)
 
 
 def test_receiver_range_checks_fins_and_node_state():
     rx = can_receiver.FrameReceiver([cf.FIN_POS_ID, 0x702], fin_limit_rad=0.06)
-    assert rx.accept(0x102, cf.encode_fin_pos((0.06, -0.06, 0.0, 0.0), 1)) is not None
-    assert rx.accept(0x102, cf.encode_fin_pos((0.0, 0.0, 0.0601, 0.0), 2)) is None
+    assert rx.accept(0x102, icd.encode_fin_pos((0.06, -0.06, 0.0, 0.0), 1)) is not None
+    assert rx.accept(0x102, icd.encode_fin_pos((0.0, 0.0, 0.0601, 0.0), 2)) is None
     # The gyro limit is inclusive in the same way.
     rx_gyro = can_receiver.FrameReceiver([cf.GYRO_PITCH_RATE_ID], max_pitch_rate_rad_s=3.0)
-    assert rx_gyro.accept(0x100, cf.encode_gyro_pitch_rate(-3.0, 1)) is not None
-    assert rx_gyro.accept(0x100, cf.encode_gyro_pitch_rate(3.000001, 2)) is None
+    assert rx_gyro.accept(0x100, icd.encode_gyro_pitch_rate(-3.0, 1)) is not None
+    assert rx_gyro.accept(0x100, icd.encode_gyro_pitch_rate(3.000001, 2)) is None
     # raw -2048 (-0.2048 rad) is the one value the 12-bit field holds beyond the DBC range.
     rx_default = can_receiver.FrameReceiver([cf.FIN_POS_ID])
     raw_min = _with_valid_crc(0x102, (0x800).to_bytes(7, "little") + b"\x00")
-    assert cf.decode_fin_frame(raw_min).fins_rad[0] == -0.2048
+    assert icd.decode_fin_frame(raw_min).fins_rad[0] == -0.2048
     assert rx_default.accept(0x102, raw_min) is None
     _expect(rx_default.counters(), range=1)
     bad_state = _with_valid_crc(0x702, (100).to_bytes(4, "little") + bytes((7, 1, 0, 0)))
     assert rx.accept(0x702, bad_state) is None
-    good_state = cf.encode_node_status(link.NodeId.GYRO, 100, link.NodeState.DEGRADED, 1)
+    good_state = icd.encode_node_status(link.NodeId.GYRO, 100, link.NodeState.DEGRADED, 1)
     assert rx.accept(0x702, good_state) == link.NodeStatus(link.NodeId.GYRO, 100, link.NodeState.DEGRADED, 1)
     _expect(rx.counters(), accepted=2, range=2)
 
@@ -422,28 +424,28 @@ def test_receiver_range_checks_fins_and_node_state():
 def test_receiver_counters_are_per_id_and_wrap():
     rx = can_receiver.FrameReceiver([cf.GYRO_PITCH_RATE_ID, cf.FIN_CMD_ID])
     for seq in (254, 255, 0, 1):
-        assert rx.accept(0x100, cf.encode_gyro_pitch_rate(0.0, seq)) is not None
+        assert rx.accept(0x100, icd.encode_gyro_pitch_rate(0.0, seq)) is not None
     # Same seq on another id is not stale (nor would it be on FIN_CMD, an echo).
-    assert rx.accept(0x101, cf.encode_fin_cmd((0.0,) * 4, 1)) is not None
+    assert rx.accept(0x101, icd.encode_fin_cmd((0.0,) * 4, 1)) is not None
     assert rx.last_seq(0x100) == 1 and rx.last_seq(0x101) == 1
     # 1 -> 200 loses 198 samples; 200 -> 3 across the wrap loses 58.
-    assert rx.accept(0x100, cf.encode_gyro_pitch_rate(0.0, 200)) is not None
-    assert rx.accept(0x100, cf.encode_gyro_pitch_rate(0.0, 3)) is not None
+    assert rx.accept(0x100, icd.encode_gyro_pitch_rate(0.0, 200)) is not None
+    assert rx.accept(0x100, icd.encode_gyro_pitch_rate(0.0, 3)) is not None
     _expect(rx.counters(), accepted=7, seq_gap=2, frames_lost=198 + 58)
 
 
 def test_echo_seq_frames_may_repeat_their_seq():
     """FIN_CMD/FIN_POS seq echoes the sample/command: a repeat is the failsafe's neutral command."""
     rx = can_receiver.FrameReceiver([cf.FIN_CMD_ID, cf.FIN_POS_ID, cf.GYRO_PITCH_RATE_ID])
-    assert rx.accept(0x101, cf.encode_fin_cmd((0.03, 0.03, -0.03, -0.03), 7)) is not None
-    neutral = rx.accept(0x101, cf.encode_fin_cmd((0.0,) * 4, 7))
+    assert rx.accept(0x101, icd.encode_fin_cmd((0.03, 0.03, -0.03, -0.03), 7)) is not None
+    neutral = rx.accept(0x101, icd.encode_fin_cmd((0.0,) * 4, 7))
     assert neutral is not None and neutral.fins_rad == (0.0,) * 4
-    assert rx.accept(0x102, cf.encode_fin_pos((0.0,) * 4, 7)) is not None
-    assert rx.accept(0x102, cf.encode_fin_pos((0.0,) * 4, 7)) is not None
-    assert rx.accept(0x101, cf.encode_fin_cmd((0.0,) * 4, 30)) is not None  # no gap either
+    assert rx.accept(0x102, icd.encode_fin_pos((0.0,) * 4, 7)) is not None
+    assert rx.accept(0x102, icd.encode_fin_pos((0.0,) * 4, 7)) is not None
+    assert rx.accept(0x101, icd.encode_fin_cmd((0.0,) * 4, 30)) is not None  # no gap either
     # the gyro's seq is a real alive counter
-    assert rx.accept(0x100, cf.encode_gyro_pitch_rate(0.1, 7)) is not None
-    assert rx.accept(0x100, cf.encode_gyro_pitch_rate(0.1, 7)) is None
+    assert rx.accept(0x100, icd.encode_gyro_pitch_rate(0.1, 7)) is not None
+    assert rx.accept(0x100, icd.encode_gyro_pitch_rate(0.1, 7)) is None
     _expect(rx.counters(), accepted=6, stale_counter=1)
 
 
@@ -467,7 +469,7 @@ def test_receiver_refuses_bad_configuration():
 def test_receiver_rejects_every_single_bit_flip():
     # CRC-8 detects all single-bit errors in the 7 covered bytes and in the CRC byte.
     rx = can_receiver.FrameReceiver([cf.FIN_CMD_ID])
-    good = cf.encode_fin_cmd((0.01, 0.01, -0.01, -0.01), 5)
+    good = icd.encode_fin_cmd((0.01, 0.01, -0.01, -0.01), 5)
     for bit in range(64):
         flipped = bytearray(good)
         flipped[bit // 8] ^= 1 << (bit % 8)

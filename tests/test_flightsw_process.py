@@ -18,7 +18,8 @@ from flightsw.app.flight_log import read_flight_log
 from flightsw.control.airframe import load_airframe
 from flightsw.control.law import build_controller
 from flightsw.control.mixer import mix
-from flightsw.devices.can_codec import CODEC, FIN_QUANTUM_RAD, GYRO_PITCH_RATE_ID
+from flightsw.devices.can_codec import GYRO_PITCH_RATE_ID
+from flightsw.devices.can_icd import CODEC, FIN_QUANTUM_RAD
 
 GOOD_TO_ACTIVATE = 3
 MISSED_TO_FAILSAFE = 4

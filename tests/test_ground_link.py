@@ -41,7 +41,8 @@ from flightsw.app.topology import build_flight_software  # noqa: E402
 from flightsw.base.errors import SigningKeyError  # noqa: E402
 from flightsw.control.design import DesignError  # noqa: E402
 from flightsw.control.modes import Mode  # noqa: E402
-from flightsw.devices.can_codec import CODEC, GYRO_PITCH_RATE_ID  # noqa: E402
+from flightsw.devices.can_codec import GYRO_PITCH_RATE_ID  # noqa: E402
+from flightsw.devices.can_icd import CODEC  # noqa: E402
 from flightsw.ground import framing as gf  # noqa: E402
 from flightsw.ground import link as gl  # noqa: E402
 from flightsw.ground import transport as gt  # noqa: E402
@@ -1136,6 +1137,7 @@ PLANT_NODE = textwrap.dedent(
     import can
     from flightsw.devices import can_bus
     from flightsw.devices import can_codec as cf
+    from flightsw.devices import can_icd as icd
     from flightsw.devices.can_receiver import FrameReceiver
     from sim.plant import Plant
 
@@ -1154,7 +1156,7 @@ PLANT_NODE = textwrap.dedent(
         k, applied, next_t = 0, 0, time.monotonic()
         while not stop:
             g = plant.sample_gyro()
-            send(cf.GYRO_PITCH_RATE_ID, cf.CODEC.encode_gyro_pitch_rate(
+            send(cf.GYRO_PITCH_RATE_ID, icd.CODEC.encode_gyro_pitch_rate(
                 g.rate_rad_s, k & 0xFF, sensor_fault=g.fault, over_range=g.over_range))
             deadline = next_t + 0.008
             while True:  # the FCC answers sample k with FIN_CMD seq k
@@ -1167,7 +1169,7 @@ PLANT_NODE = textwrap.dedent(
                     applied = f.seq
                     break
             plant.advance(0.01)
-            send(cf.FIN_POS_ID, cf.CODEC.encode_fin_pos(plant.actuators.positions_rad, applied))
+            send(cf.FIN_POS_ID, icd.CODEC.encode_fin_pos(plant.actuators.positions_rad, applied))
             trace.append((time.monotonic(), plant.theta_rad - theta0))
             k += 1
             next_t += 0.01

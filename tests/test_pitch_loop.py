@@ -10,7 +10,8 @@ from flightsw.control.airframe import load_airframe
 from flightsw.control.law import build_controller
 from flightsw.control.modes import Mode, ModeRules
 from flightsw.control.pitch_loop import MAX_INTEGRATED_GAP, PitchLoop
-from flightsw.devices.can_codec import CODEC, GYRO_PITCH_RATE_ID
+from flightsw.devices.can_codec import GYRO_PITCH_RATE_ID
+from flightsw.devices.can_icd import CODEC
 from flightsw.devices.can_link import CanDeviceLink
 from flightsw.timing.clocks import CycleInfo
 

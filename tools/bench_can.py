@@ -26,6 +26,7 @@ import cantools
 
 from flightsw.devices import can_codec as cf
 from flightsw.devices import can_crc, can_receiver, link
+from flightsw.devices import can_icd as icd
 
 
 def _time_each(call, args_list) -> list[float]:
@@ -49,7 +50,7 @@ def _cantools_paths(db):
     gyro = db.get_message_by_frame_id(cf.GYRO_PITCH_RATE_ID)
     fin_cmd = db.get_message_by_frame_id(cf.FIN_CMD_ID)
     max_rate = can_receiver.DEFAULT_MAX_PITCH_RATE_RAD_S
-    fin_limit = cf.FIN_ENCODING_LIMIT_RAD
+    fin_limit = icd.FIN_ENCODING_LIMIT_RAD
 
     def with_crc(frame_id, head):
         return head[:7] + bytes((can_crc.frame_crc(frame_id, head),))
@@ -120,8 +121,8 @@ def main() -> None:
 
     gyro_args = [(rng.uniform(-5.0, 5.0), k % 256) for k in range(frames)]
     fin_args = [(tuple(rng.uniform(-0.05, 0.05) for _ in range(4)), k % 256) for k in range(frames)]
-    gyro_frames = [(cf.GYRO_PITCH_RATE_ID, cf.encode_gyro_pitch_rate(*a)) for a in gyro_args]
-    fin_frames = [(cf.FIN_CMD_ID, cf.encode_fin_cmd(*a)) for a in fin_args]
+    gyro_frames = [(cf.GYRO_PITCH_RATE_ID, icd.encode_gyro_pitch_rate(*a)) for a in gyro_args]
+    fin_frames = [(cf.FIN_CMD_ID, icd.encode_fin_cmd(*a)) for a in fin_args]
 
     # Both paths must produce the same frames and values before their times mean anything.
     for a, (_, data) in zip(gyro_args[:500], gyro_frames):
@@ -133,11 +134,11 @@ def main() -> None:
     rx_fins = can_receiver.FrameReceiver([cf.FIN_CMD_ID])
     rows = [
         ("timer overhead", "-", _time_each(lambda: None, [()] * frames)),
-        ("GYRO_PITCH_RATE encode + CRC", "fast", _time_each(cf.encode_gyro_pitch_rate, gyro_args)),
+        ("GYRO_PITCH_RATE encode + CRC", "fast", _time_each(icd.encode_gyro_pitch_rate, gyro_args)),
         ("GYRO_PITCH_RATE encode + CRC", "cantools", _time_each(ref_encode_gyro, gyro_args)),
         ("GYRO_PITCH_RATE decode + check", "fast", _time_each(rx_gyro.accept, gyro_frames)),
         ("GYRO_PITCH_RATE decode + check", "cantools", _time_each(ref_decode_gyro, gyro_frames)),
-        ("FIN_CMD encode + CRC", "fast", _time_each(cf.encode_fin_cmd, fin_args)),
+        ("FIN_CMD encode + CRC", "fast", _time_each(icd.encode_fin_cmd, fin_args)),
         ("FIN_CMD encode + CRC", "cantools", _time_each(ref_encode_fins, fin_args)),
         ("FIN_CMD decode + check", "fast", _time_each(rx_fins.accept, fin_frames)),
         ("FIN_CMD decode + check", "cantools", _time_each(ref_decode_fins, fin_frames)),

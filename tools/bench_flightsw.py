@@ -38,7 +38,8 @@ sys.path.insert(0, str(REPO))
 
 from flightsw.app.flight_log import read_flight_log  # noqa: E402
 from flightsw.devices.can_bus import choose_default_bus, open_bus, vcan_available  # noqa: E402
-from flightsw.devices.can_codec import CODEC, FIN_CMD_ID, GYRO_PITCH_RATE_ID  # noqa: E402
+from flightsw.devices.can_codec import FIN_CMD_ID, GYRO_PITCH_RATE_ID  # noqa: E402
+from flightsw.devices.can_icd import CODEC  # noqa: E402
 
 ECHO = r"""
 import sys, can

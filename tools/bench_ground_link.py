@@ -52,7 +52,8 @@ import can
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from flightsw.app.config import load_flight  # noqa: E402
 from flightsw.app.topology import build_flight_software  # noqa: E402
-from flightsw.devices.can_codec import CODEC, GYRO_PITCH_RATE_ID  # noqa: E402
+from flightsw.devices.can_codec import GYRO_PITCH_RATE_ID  # noqa: E402
+from flightsw.devices.can_icd import CODEC  # noqa: E402
 from flightsw.ground.placement import PLACEMENTS  # noqa: E402
 from flightsw.timing.realtime import apply_realtime  # noqa: E402
 from flightsw.timing.stats import percentile_sorted  # noqa: E402

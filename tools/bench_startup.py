@@ -49,7 +49,8 @@ sys.path.insert(0, str(REPO))
 import can  # noqa: E402
 
 from flightsw.devices.can_bus import choose_default_bus, open_bus, vcan_available  # noqa: E402
-from flightsw.devices.can_codec import CODEC, FIN_CMD_ID, GYRO_PITCH_RATE_ID, node_status_id  # noqa: E402
+from flightsw.devices.can_codec import FIN_CMD_ID, GYRO_PITCH_RATE_ID, node_status_id  # noqa: E402
+from flightsw.devices.can_icd import CODEC  # noqa: E402
 from flightsw.devices.link import NodeId  # noqa: E402
 
 _STATUS_FIELDS = ("VmRSS", "VmLck")

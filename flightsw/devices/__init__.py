@@ -39,8 +39,10 @@ command on the wire, 0 for none). Then it gets an entry in ``TRANSPORTS`` and
 the simulator its side (``hil.sim_node.SIM_TRANSPORTS``).
 
 Modules: ``link`` (the interface and its values), ``transports`` (by name),
-``can_link`` with ``can_bus``, ``can_codec``, ``can_crc`` and ``can_receiver``
-(CAN), ``mavlink_hil`` (MAVLink HIL), ``settings`` ([bus], [device_link]).
+``can_link`` with ``can_bus``, ``can_codec`` (with ``can_layout``, the DBC's
+compiled signals, and ``can_icd``, the shipped codec's module attributes),
+``can_crc`` and ``can_receiver`` (CAN), ``mavlink_hil`` (MAVLink HIL),
+``settings`` ([bus], [device_link]), ``events`` (the layer's declared events).
 
 Allowed imports: flightsw.base, flightsw.timing, flightsw.configs.
 """

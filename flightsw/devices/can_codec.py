@@ -18,22 +18,21 @@ Every frame ends with the CRC of :mod:`~flightsw.devices.can_crc` in byte 7.
 - ``decode_*`` unpack a frame without integrity checks; the checked receive
   path is :class:`~flightsw.devices.can_receiver.FrameReceiver`.
 
-The module attributes ``CODEC`` (the codec of the shipped DBC),
-``FIN_ENCODING_LIMIT_RAD``, ``FIN_QUANTUM_RAD`` and the functions
-``encode_gyro_pitch_rate`` ... ``decode_node_status`` (that codec's bound
-methods) are made on first access.
+The signal layouts are compiled by :mod:`~flightsw.devices.can_layout`; the
+shipped DBC's codec as module attributes (``CODEC``, ``FIN_QUANTUM_RAD``,
+``encode_fin_cmd`` ...) is :mod:`~flightsw.devices.can_icd`.
 """
 
 from __future__ import annotations
 
-import math
 import operator
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, NamedTuple, cast
+from typing import cast
 
 from flightsw.configs import DBC_FILE
-from flightsw.devices.can_crc import CRC_TABLE, CRC_XOROUT, crc_seed
+from flightsw.devices.can_crc import CRC_TABLE, CRC_XOROUT
+from flightsw.devices.can_layout import Layout, compile_message, raw_limit, raw_value, seq_raw, unsigned_value
 from flightsw.devices.link import FinFrame, GyroSample, NodeId, NodeState, NodeStatus
 
 __all__ = [
@@ -47,16 +46,6 @@ __all__ = [
     "FrameCodec",
     "load_codec",
     "icd_codec",
-    "CODEC",
-    "FIN_ENCODING_LIMIT_RAD",
-    "FIN_QUANTUM_RAD",
-    "encode_gyro_pitch_rate",
-    "decode_gyro_pitch_rate",
-    "encode_fin_cmd",
-    "encode_fin_pos",
-    "decode_fin_frame",
-    "encode_node_status",
-    "decode_node_status",
 ]
 
 #: The machine-readable ICD, shipped as package data (flightsw.configs).
@@ -96,105 +85,6 @@ def node_status_id(node: int) -> int:
         ) from None
 
 
-# --- layout compiled from the DBC -------------------------------------------
-class _Field(NamedTuple):
-    """One DBC signal as shift/mask arithmetic (Intel byte order)."""
-
-    name: str
-    start_bit: int
-    mask: int
-    sign_bit: int  # 0 for unsigned signals
-    scale: float
-    offset: float
-    minimum: float
-    maximum: float
-
-
-def _compile_field(message, name: str) -> _Field:
-    try:
-        signal = message.get_signal_by_name(name)
-    except KeyError:
-        raise ValueError(f"DBC message {message.name} has no signal {name!r}") from None
-    if signal.byte_order != "little_endian" or signal.is_float or signal.is_multiplexer:
-        raise ValueError(
-            f"DBC signal {message.name}.{name} must be a little-endian integer "
-            "signal for the compiled codec"
-        )
-    if signal.offset != 0:
-        # The ICD has no offsets; range limits are compared in raw units.
-        raise ValueError(f"DBC signal {message.name}.{name} has an offset; the ICD signals have none")
-    length = signal.length
-    minimum = signal.minimum
-    maximum = signal.maximum
-    if minimum is None or maximum is None:
-        raise ValueError(f"DBC signal {message.name}.{name} needs a [min|max] range")
-    return _Field(
-        name=name,
-        start_bit=signal.start,
-        mask=(1 << length) - 1,
-        sign_bit=(1 << (length - 1)) if signal.is_signed else 0,
-        scale=signal.scale,
-        offset=signal.offset,
-        minimum=minimum,
-        maximum=maximum,
-    )
-
-
-class _Layout(NamedTuple):
-    frame_id: int
-    name: str
-    crc_seed: int
-    fields: dict[str, _Field]
-
-
-def _compile_message(db, frame_id: int, expected_name: str, signal_names: Sequence[str]) -> _Layout:
-    try:
-        message = db.get_message_by_frame_id(frame_id)
-    except KeyError:
-        raise ValueError(f"DBC has no message with id {frame_id:#x} ({expected_name})") from None
-    if message.name != expected_name or message.length != FRAME_LENGTH_BYTES:
-        raise ValueError(
-            f"DBC message {frame_id:#x} is {message.name} with {message.length} bytes; "
-            f"the ICD needs {expected_name} with {FRAME_LENGTH_BYTES} bytes"
-        )
-    fields = {name: _compile_field(message, name) for name in signal_names}
-    crc = fields["crc"]
-    if crc.start_bit != 56 or crc.mask != 0xFF:
-        raise ValueError(f"DBC {message.name}.crc must be bits 56..63 (byte 7)")
-    return _Layout(frame_id, message.name, crc_seed(frame_id), fields)
-
-
-def _raw(field: _Field, value: float, what: str) -> int:
-    """Scaled value -> two's complement raw, exactly as cantools rounds it."""
-    # The chained comparison is False for NaN, so NaN and inf are refused here.
-    if not field.minimum <= value <= field.maximum:
-        raise ValueError(
-            f"{what} = {value!r} is outside [{field.minimum}, {field.maximum}] "
-            "or not finite; refused (nothing is clamped)"
-        )
-    return round((value - field.offset) / field.scale) & field.mask
-
-
-def _unsigned(u: int, field: _Field) -> int:
-    return (u >> field.start_bit) & field.mask
-
-
-def _raw_limit(limit: float, field: _Field) -> int:
-    """Largest |raw| whose value is within ``limit`` (offset-free fields).
-
-    Limits are compared in raw units: 600 * 1e-4 is 0.06000000000000001, so a
-    float comparison would drop a frame carrying exactly the limit.
-    """
-    return math.floor(limit / field.scale + 1e-6)
-
-
-def _seq_raw(seq: int) -> int:
-    seq = operator.index(seq)
-    if not 0 <= seq <= 0xFF:
-        raise ValueError(f"seq = {seq} is not a uint8 counter (0..255)")
-    return seq
-
-
 _FIN_NAMES = ("fin1", "fin2", "fin3", "fin4")
 _BYTE = tuple(bytes((i,)) for i in range(256))
 
@@ -223,18 +113,20 @@ class FrameCodec:
 
     def __init__(self, database) -> None:
         self.database = database
-        self._gyro = _compile_message(
+        self._gyro = compile_message(
             database,
             GYRO_PITCH_RATE_ID,
             "GYRO_PITCH_RATE",
             ("pitch_rate", "seq", "status_valid", "status_sensor_fault", "status_over_range", "crc"),
+            FRAME_LENGTH_BYTES,
         )
         fin_signals = (*_FIN_NAMES, "seq", "crc")
-        self._fin_cmd = _compile_message(database, FIN_CMD_ID, "FIN_CMD", fin_signals)
-        self._fin_pos = _compile_message(database, FIN_POS_ID, "FIN_POS", fin_signals)
+        self._fin_cmd = compile_message(database, FIN_CMD_ID, "FIN_CMD", fin_signals, FRAME_LENGTH_BYTES)
+        self._fin_pos = compile_message(database, FIN_POS_ID, "FIN_POS", fin_signals, FRAME_LENGTH_BYTES)
         self._node_status = {
-            node_status_id(node): _compile_message(
-                database, node_status_id(node), f"NODE_STATUS_{node.name}", ("uptime", "state", "seq", "crc")
+            node_status_id(node): compile_message(
+                database, node_status_id(node), f"NODE_STATUS_{node.name}", ("uptime", "state", "seq", "crc"),
+                FRAME_LENGTH_BYTES,
             )
             for node in NodeId
         }
@@ -333,7 +225,7 @@ class FrameCodec:
         int
             The limit in raw units (inclusive).
         """
-        return _raw_limit(limit_rad_s, self._g_rate)
+        return raw_limit(limit_rad_s, self._g_rate)
 
     def fin_raw_limit(self, limit_rad: float) -> int:
         """Largest |raw fin| within ``limit_rad``, for `unpack_fins`.
@@ -348,7 +240,7 @@ class FrameCodec:
         int
             The limit in raw units (inclusive).
         """
-        return _raw_limit(limit_rad, self._fins[0])
+        return raw_limit(limit_rad, self._fins[0])
 
     # -- GYRO_PITCH_RATE -----------------------------------------------------
     def encode_gyro_pitch_rate(
@@ -383,8 +275,8 @@ class FrameCodec:
         """
         rate = self._g_rate
         u = (
-            (_raw(rate, pitch_rate_rad_s, "pitch_rate_rad_s") << rate.start_bit)
-            | (_seq_raw(seq) << self._g_seq)
+            (raw_value(rate, pitch_rate_rad_s, "pitch_rate_rad_s") << rate.start_bit)
+            | (seq_raw(seq) << self._g_seq)
             | ((1 if valid else 0) << self._g_valid)
             | ((1 if sensor_fault else 0) << self._g_fault)
             | ((1 if over_range else 0) << self._g_over)
@@ -443,7 +335,7 @@ class FrameCodec:
         return cast(GyroSample, self.unpack_gyro_pitch_rate(int.from_bytes(data, "little"), self._g_rate.mask))
 
     # -- FIN_CMD / FIN_POS ---------------------------------------------------
-    def _encode_fins(self, layout: _Layout, fins_rad: Sequence[float], seq: int, fin_limit_rad: float | None) -> bytes:
+    def _encode_fins(self, layout: Layout, fins_rad: Sequence[float], seq: int, fin_limit_rad: float | None) -> bytes:
         if len(fins_rad) != 4:
             raise ValueError(f"{layout.name} needs 4 fin values (fin1..fin4), got {len(fins_rad)}")
         if fin_limit_rad is not None:
@@ -459,11 +351,11 @@ class FrameCodec:
                     )
         f1, f2, f3, f4 = self._fins
         u = (
-            (_raw(f1, fins_rad[0], f"{layout.name} fin1 [rad]") << f1.start_bit)
-            | (_raw(f2, fins_rad[1], f"{layout.name} fin2 [rad]") << f2.start_bit)
-            | (_raw(f3, fins_rad[2], f"{layout.name} fin3 [rad]") << f3.start_bit)
-            | (_raw(f4, fins_rad[3], f"{layout.name} fin4 [rad]") << f4.start_bit)
-            | (_seq_raw(seq) << self._fin_seq)
+            (raw_value(f1, fins_rad[0], f"{layout.name} fin1 [rad]") << f1.start_bit)
+            | (raw_value(f2, fins_rad[1], f"{layout.name} fin2 [rad]") << f2.start_bit)
+            | (raw_value(f3, fins_rad[2], f"{layout.name} fin3 [rad]") << f3.start_bit)
+            | (raw_value(f4, fins_rad[3], f"{layout.name} fin4 [rad]") << f4.start_bit)
+            | (seq_raw(seq) << self._fin_seq)
         )
         return self._finish(layout.crc_seed, u)
 
@@ -598,9 +490,9 @@ class FrameCodec:
         uptime_s = operator.index(uptime_s)
         state = NodeState(state)  # ValueError names the bad state
         u = (
-            (_raw(self._n_uptime, uptime_s, "uptime_s") << self._n_uptime.start_bit)
-            | (_raw(self._n_state, state, "state") << self._n_state.start_bit)
-            | (_seq_raw(seq) << self._n_seq)
+            (raw_value(self._n_uptime, uptime_s, "uptime_s") << self._n_uptime.start_bit)
+            | (raw_value(self._n_state, state, "state") << self._n_state.start_bit)
+            | (seq_raw(seq) << self._n_seq)
         )
         return self._finish(layout.crc_seed, u)
 
@@ -630,7 +522,7 @@ class FrameCodec:
         u = int.from_bytes(data, "little")
         status = self.unpack_node_status(arbitration_id, u)
         if status is None:
-            raise ValueError(f"NODE_STATUS state {_unsigned(u, self._n_state)} is not a NodeState (0..3)")
+            raise ValueError(f"NODE_STATUS state {unsigned_value(u, self._n_state)} is not a NodeState (0..3)")
         return status
 
     def unpack_node_status(self, arbitration_id: int, u: int) -> NodeStatus | None:
@@ -648,12 +540,12 @@ class FrameCodec:
         NodeStatus or None
             None when the state is not a `NodeState`.
         """
-        state = _unsigned(u, self._n_state)
+        state = unsigned_value(u, self._n_state)
         if state > NodeState.FAULT:
             return None
         return NodeStatus(
             NodeId(arbitration_id - NODE_STATUS_BASE_ID),
-            _unsigned(u, self._n_uptime),
+            unsigned_value(u, self._n_uptime),
             NodeState(state),
             (u >> self._n_seq) & 0xFF,
         )
@@ -702,44 +594,3 @@ def icd_codec() -> FrameCodec:
     if _icd_codec is None:
         _icd_codec = load_codec()
     return _icd_codec
-
-
-#: Module attributes made from `icd_codec` on first access: name -> the codec's attribute
-#: (None: the codec itself).
-_FROM_ICD_CODEC = {
-    "CODEC": None,
-    "FIN_ENCODING_LIMIT_RAD": "fin_encoding_limit_rad",
-    "FIN_QUANTUM_RAD": "fin_quantum_rad",
-    "encode_gyro_pitch_rate": "encode_gyro_pitch_rate",
-    "decode_gyro_pitch_rate": "decode_gyro_pitch_rate",
-    "encode_fin_cmd": "encode_fin_cmd",
-    "encode_fin_pos": "encode_fin_pos",
-    "decode_fin_frame": "decode_fin_frame",
-    "encode_node_status": "encode_node_status",
-    "decode_node_status": "decode_node_status",
-}
-
-if TYPE_CHECKING:  # declared for the type checker; made by __getattr__
-    from collections.abc import Callable
-
-    CODEC: FrameCodec
-    FIN_ENCODING_LIMIT_RAD: float
-    FIN_QUANTUM_RAD: float
-    encode_gyro_pitch_rate: Callable[..., bytes]
-    decode_gyro_pitch_rate: Callable[[bytes | bytearray], GyroSample]
-    encode_fin_cmd: Callable[..., bytes]
-    encode_fin_pos: Callable[..., bytes]
-    decode_fin_frame: Callable[[bytes | bytearray], FinFrame]
-    encode_node_status: Callable[[int, int, int, int], bytes]
-    decode_node_status: Callable[[int, bytes | bytearray], NodeStatus]
-
-
-def __getattr__(name: str) -> Any:
-    """``CODEC``, ``FIN_QUANTUM_RAD``, ``encode_fin_cmd``, ...: loads the DBC on the first of them (PEP 562)."""
-    if name not in _FROM_ICD_CODEC:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    attribute = _FROM_ICD_CODEC[name]
-    codec = icd_codec()
-    value = codec if attribute is None else getattr(codec, attribute)
-    globals()[name] = value  # from now on a plain module attribute
-    return value
