@@ -109,6 +109,42 @@ def _cmd_log(args: argparse.Namespace) -> int:
 COMMANDS = ("design", "config", "run", "preflight", "log", "service")
 
 
+def _add_design_parser(sub) -> None:
+    """``flightsw design``: print the design, or (``--write``) store what boot needs in the cache."""
+    p = sub.add_parser("design", help="print the DMPFC design (gains, basis, paper comparison)",
+                       description="Design the DMPFC from the airframe config and print g0, K_d, "
+                                   "K_xm1 and the paper's published values side by side.")
+    p.add_argument("--config", metavar="F", help="airframe config (default: configs/airframe.toml)")
+    p.add_argument("--tuning", metavar="NAME", help="a [dmpfc.tunings.NAME] table (default: the config's choice)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    p.add_argument("--write", action="store_true",
+                   help="instead: design what `flightsw run` with --flight-config and --set would fly "
+                        "(each law) and store it in the design cache, so that boot needs no design tools")
+    p.add_argument("--flight-config", metavar="F",
+                   help="with --write: the flight config (default: configs/flight.toml)")
+    p.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                   help="with --write: the same overrides as flightsw run --set (repeatable)")
+    p.add_argument("--cache", metavar="DIR",
+                   help="with --write: the design cache (default $FLIGHTSW_DESIGN_CACHE, else "
+                        "~/.cache/dmpfc-pitch/designs)")
+    p.set_defaults(func=_cmd_design)
+
+
+def _add_config_parser(sub) -> None:
+    """``flightsw config init DIR``: write the shipped configs out for editing."""
+    p = sub.add_parser("config", help="the shipped configs: write them out for editing",
+                       description="The configs flightsw and hil fly by default ship inside the package. "
+                                   "`config init DIR` writes flight.toml, airframe.toml and the DBC to DIR; "
+                                   "fly them with `flightsw run --config DIR/flight.toml`.")
+    config_sub = p.add_subparsers(dest="config_command", required=True, metavar="ACTION")
+    q = config_sub.add_parser("init", help="write the shipped flight and airframe configs and the DBC to DIR",
+                              description="Write the shipped flight.toml, airframe.toml and pitch_axis.dbc to "
+                                          "DIR (created), for editing: onboard, /etc/dmpfc-pitch.")
+    q.add_argument("directory", metavar="DIR", help="where to write them (relative to the working directory)")
+    q.add_argument("--force", action="store_true", help="replace files that exist")
+    q.set_defaults(func=_cmd_config_init)
+
+
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The ``flightsw`` argument parser with its subcommands (design, run, config, preflight, log, service).
 
@@ -129,36 +165,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     if only in (None, "design"):
-        p = sub.add_parser("design", help="print the DMPFC design (gains, basis, paper comparison)",
-                           description="Design the DMPFC from the airframe config and print g0, K_d, "
-                                       "K_xm1 and the paper's published values side by side.")
-        p.add_argument("--config", metavar="F", help="airframe config (default: configs/airframe.toml)")
-        p.add_argument("--tuning", metavar="NAME", help="a [dmpfc.tunings.NAME] table (default: the config's choice)")
-        p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
-        p.add_argument("--write", action="store_true",
-                       help="instead: design what `flightsw run` with --flight-config and --set would fly "
-                            "(each law) and store it in the design cache, so that boot needs no design tools")
-        p.add_argument("--flight-config", metavar="F",
-                       help="with --write: the flight config (default: configs/flight.toml)")
-        p.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
-                       help="with --write: the same overrides as flightsw run --set (repeatable)")
-        p.add_argument("--cache", metavar="DIR",
-                       help="with --write: the design cache (default $FLIGHTSW_DESIGN_CACHE, else "
-                            "~/.cache/dmpfc-pitch/designs)")
-        p.set_defaults(func=_cmd_design)
-
+        _add_design_parser(sub)
     if only in (None, "config"):
-        p = sub.add_parser("config", help="the shipped configs: write them out for editing",
-                           description="The configs flightsw and hil fly by default ship inside the package. "
-                                       "`config init DIR` writes flight.toml, airframe.toml and the DBC to DIR; "
-                                       "fly them with `flightsw run --config DIR/flight.toml`.")
-        config_sub = p.add_subparsers(dest="config_command", required=True, metavar="ACTION")
-        q = config_sub.add_parser("init", help="write the shipped flight and airframe configs and the DBC to DIR",
-                                  description="Write the shipped flight.toml, airframe.toml and pitch_axis.dbc to "
-                                              "DIR (created), for editing: onboard, /etc/dmpfc-pitch.")
-        q.add_argument("directory", metavar="DIR", help="where to write them (relative to the working directory)")
-        q.add_argument("--force", action="store_true", help="replace files that exist")
-        q.set_defaults(func=_cmd_config_init)
+        _add_config_parser(sub)
 
     if only in (None, "run"):
         from flightsw.app.run import add_run_arguments
