@@ -49,6 +49,7 @@ _NOT_BUS_KINDS = ("stuck",)
 
 def _reports_state(bus: can.BusABC) -> bool:
     """Whether the interface overrides python-can's constant ``BusABC.state`` (ACTIVE) with its own."""
+    # getattr on python-can's class: asking whether this interface has the optional feature.
     return getattr(type(bus), "state", can.BusABC.state) is not can.BusABC.state
 
 
@@ -73,11 +74,12 @@ def _filter_in_kernel(bus: can.BusABC, ids: Sequence[int]) -> bool:
     bool
         True when the interface filters (the kernel drops the rest).
     """
+    # getattr on python-can's bus (third party): the optional features of an interface.
     set_filters = getattr(bus, "set_filters", None)  # a bus stand-in may have none
     if set_filters is None:
         return False
     set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids])
-    if getattr(bus, "_is_filtered", False):
+    if getattr(bus, "_is_filtered", False):  # python-can's own flag: the interface filters itself
         return True
     set_filters(None)
     return False

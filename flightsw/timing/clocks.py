@@ -93,7 +93,7 @@ class CycleInfo:
         self.slips_before = 0
 
     def __repr__(self) -> str:
-        fields = ", ".join(f"{name}={getattr(self, name)!r}" for name in self.__slots__)
+        fields = ", ".join(f"{name}={getattr(self, name)!r}" for name in self.__slots__)  # its own slots
         return f"CycleInfo({fields})"
 
 

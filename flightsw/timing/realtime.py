@@ -21,6 +21,7 @@ _log = logging.getLogger(__name__)
 _MCL_CURRENT = 1
 _MCL_FUTURE = 2
 
+# getattr on the os module: the policies a platform has (optional features, not an interface of ours).
 _POLICY_NAMES = {
     getattr(os, name): name
     for name in ("SCHED_OTHER", "SCHED_FIFO", "SCHED_RR", "SCHED_BATCH", "SCHED_IDLE")
@@ -30,7 +31,7 @@ _POLICY_NAMES = {
 
 def _policy_name() -> str:
     try:
-        policy = os.sched_getscheduler(0) & ~getattr(os, "SCHED_RESET_ON_FORK", 0)
+        policy = os.sched_getscheduler(0) & ~getattr(os, "SCHED_RESET_ON_FORK", 0)  # Linux only: optional
         return _POLICY_NAMES.get(policy, "unknown policy")
     except (AttributeError, OSError):
         return "unknown policy"
