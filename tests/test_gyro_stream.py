@@ -83,6 +83,9 @@ def test_a_clean_start_goes_valid_on_the_second_sample():
     assert first.valid is False and first.seq == 0   # INIT: its seq counts, its rate is not used
     assert second.valid and third.valid
     assert link.stream_state is StreamState.VALID
+    # Each change of state is a declared event of the link's reporter (the topology's one, in flight).
+    assert link.reporter.summary() == {"STREAM_INIT": 1, "STREAM_VALID": 1}
+    assert [text.split(":")[0] for _, text in link.reporter.queue] == ["gyro stream INIT", "gyro stream VALID"]
 
 
 def test_a_cycle_with_a_rejected_frame_hands_out_nothing():
