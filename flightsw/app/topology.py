@@ -293,6 +293,7 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None, log
         designer = Designer(DesignCache(default_cache_dir()))
     design = _boot_design(designer, cfg)
     period_s = cfg.airframe.timing.sample_time_s
+    base_hz = round(1.0 / period_s)
     with ExitStack() as opened:  # each part opened goes on it: a later step that fails closes them
         # The flight process's one reporter: the log, the ground's STATUSTEXT queue, the summary's counts.
         parts = _Parts(cfg, EventReporter(_log), opened, period_s)
@@ -300,9 +301,9 @@ def build_flight_software(cfg: FlightConfig, *, log_path: str | None = None, log
         _open_log(parts, log_path, log_dir)        # loop --record--> flight log
         clock = CLOCK_SOURCES[cfg.clock.source](cfg.clock, period_s, parts.link.wait_for_sample, parts.reporter)
         _build_control(parts, design)              # link --sample--> loop --fins--> link; actuator monitor
-        health = _build_health(parts)              # NODE_STATUS, freshness, bus health, counters, log space
-        _build_ground(parts, ground_url, designer, early_ground, health)  # telemetry <-> the ground station
-        parts.groups.append(RateGroup("health", round(1.0 / period_s), health, phase=round(1.0 / period_s) // 2))
+        health_tasks = _build_health(parts)        # NODE_STATUS, freshness, bus health, counters, log space
+        _build_ground(parts, ground_url, designer, early_ground, health_tasks)  # telemetry <-> ground station
+        parts.groups.append(RateGroup("health", base_hz, health_tasks, phase=base_hz // 2))
         _build_notify(parts, notifier, watchdog_period_s)  # sd_notify STATUS, WATCHDOG=1
         # Lockstep intervals are the simulator's, not ours: count only real slips there.
         slip = float("inf") if cfg.clock.source == "gyro" else None
