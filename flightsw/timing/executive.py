@@ -22,6 +22,7 @@ import gc
 import logging
 import math
 import time
+import types
 from collections.abc import Callable, Sequence
 
 from flightsw.base.events import EventReporter
@@ -36,10 +37,12 @@ _log = logging.getLogger(__name__)
 _monotonic_ns = time.monotonic_ns
 
 
+#: The callables that name themselves (``__qualname__``); any other task (an object such as PitchLoop) has its repr.
+_NAMED_CALLABLES = (types.FunctionType, types.MethodType, types.BuiltinFunctionType, type)
+
+
 def _task_name(task) -> str:
-    # A task is any callable; a function's or method's __qualname__ is Python's, not an interface
-    # of ours (an instance such as PitchLoop has none: its repr names it).
-    return getattr(task, "__qualname__", None) or getattr(task, "__name__", None) or repr(task)
+    return task.__qualname__ if isinstance(task, _NAMED_CALLABLES) else repr(task)
 
 
 class RateGroup:
