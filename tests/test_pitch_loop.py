@@ -10,7 +10,8 @@ from flightsw.control.airframe import load_airframe
 from flightsw.control.law import build_controller
 from flightsw.control.modes import Mode, ModeRules
 from flightsw.control.pitch_loop import MAX_INTEGRATED_GAP, PitchLoop
-from flightsw.devices.can_codec import CODEC, GYRO_PITCH_RATE_ID
+from flightsw.devices.can_codec import GYRO_PITCH_RATE_ID
+from flightsw.devices.can_icd import CODEC
 from flightsw.devices.can_link import CanDeviceLink
 from flightsw.timing.clocks import CycleInfo
 
@@ -79,7 +80,8 @@ def test_mode_changes_are_told_critical_for_failsafe_info_otherwise(rig, caplog)
     assert [(r.levelno, r.getMessage()) for r in caplog.records] == [
         (logging.INFO, "boot complete: standby, fins neutral"),
         (logging.INFO, "active: armed, 3 good gyro samples"),
-        (logging.WARNING, "FAILSAFE: no good gyro sample for 4 cycles, fins neutral")]
+        (logging.ERROR, "FAILSAFE: no good gyro sample for 4 cycles, fins neutral")]  # Severity.log_level
+    assert loop.reporter.summary() == {"ACTIVE": 1, "BOOT_COMPLETE": 1, "FAILSAFE_NO_SAMPLE": 1}
 
 
 def test_flight_time_survives_an_outage_longer_than_the_counter_wraps():

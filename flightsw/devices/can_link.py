@@ -27,8 +27,8 @@ from typing import Any
 
 import can
 
-from flightsw.base.events import Severity, Throttle, log_throttled
 from flightsw.base.icd import NODE_STATUS_RATE_HZ
+from flightsw.devices import events
 from flightsw.devices.bus_health import BusObservation, ControllerState, decode_error_frame
 from flightsw.devices.can_codec import FIN_CMD_ID, FIN_POS_ID, GYRO_PITCH_RATE_ID, FrameCodec, icd_codec, node_status_id
 from flightsw.devices.can_receiver import REJECTION_KINDS, FrameReceiver
@@ -49,6 +49,7 @@ _NOT_BUS_KINDS = ("stuck",)
 
 def _reports_state(bus: can.BusABC) -> bool:
     """Whether the interface overrides python-can's constant ``BusABC.state`` (ACTIVE) with its own."""
+    # getattr on python-can's class: asking whether this interface has the optional feature.
     return getattr(type(bus), "state", can.BusABC.state) is not can.BusABC.state
 
 
@@ -73,11 +74,12 @@ def _filter_in_kernel(bus: can.BusABC, ids: Sequence[int]) -> bool:
     bool
         True when the interface filters (the kernel drops the rest).
     """
+    # getattr on python-can's bus (third party): the optional features of an interface.
     set_filters = getattr(bus, "set_filters", None)  # a bus stand-in may have none
     if set_filters is None:
         return False
     set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids])
-    if getattr(bus, "_is_filtered", False):
+    if getattr(bus, "_is_filtered", False):  # python-can's own flag: the interface filters itself
         return True
     set_filters(None)
     return False
@@ -139,7 +141,6 @@ class CanDeviceLink(DeviceLink):
         self._last_gyro_data = b""  # the last accepted gyro frame's data
         self._fin_pos_id = FIN_POS_ID
         self.send_errors = 0
-        self._send_log = Throttle()  # the first send failure is told; all are counted
         self._fcc_status_seq = 0
         self._fin_cmd_id = FIN_CMD_ID
         self._fcc_status_id = node_status_id(NodeId.FCC)
@@ -313,8 +314,7 @@ class CanDeviceLink(DeviceLink):
             return True
         except (can.CanError, OSError) as exc:
             self.send_errors += 1
-            log_throttled(_log, self._send_log, "send", Severity.ERROR,
-                          "CAN send failed (%s); counting further failures silently", exc)
+            self.reporter.emit(events.CAN_SEND_FAILED, error=exc)  # the first is told; all are counted
             return False
 
     def counters(self) -> dict[str, int]:
