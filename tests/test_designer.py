@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import math
 import os
 import subprocess
@@ -16,6 +17,7 @@ import pytest
 
 from flightsw.app.designer import DesignCache, Designer, DesignPending, compute_record, inputs_for
 from flightsw.base.errors import DesignError
+from flightsw.base.events import EventReporter
 from flightsw.control.actuator_monitor import servo_model
 from flightsw.control.airframe import load_airframe
 from flightsw.control.gains import design_key, designs_from_record
@@ -162,10 +164,11 @@ class _Loop:
         from flightsw.control.modes import Mode
         self.mode_state = type("S", (), {"mode": Mode.STANDBY})()
         self.pending_controller = None
-        self.events = []
+        self.reporter = EventReporter(logging.getLogger("test.designer"))
 
-    def report(self, severity, text):
-        self.events.append(text)
+    @property
+    def events(self):
+        return [text for _, text in self.reporter.queue]
 
 
 def _params(build):

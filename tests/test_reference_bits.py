@@ -21,7 +21,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from numpy._core._multiarray_umath import __cpu_features__
-
 from test_sil import _hil_run
 
 REFERENCE = json.loads((Path(__file__).parent / "data" / "reference_bits.json").read_text())

@@ -1,4 +1,4 @@
-"""The application layer's events (ids 400-499): the health group's freshness and counter reports, the log's stop.
+"""The application layer's events (ids 400-499): freshness and counter reports, the log's stop, ground commands.
 
 Declared once here (``flightsw.base.events``); the health monitor and the
 flight log's stop tell them through the flight process's one `EventReporter`.
@@ -23,6 +23,20 @@ RX_NOTED = Event(412, "RX_NOTED", Severity.WARNING, "{link} rx: {new} {what} (to
 #: The flight log stopped before the flight (disk full, size cap).
 FLIGHT_LOG_STOPPED = Event(420, "FLIGHT_LOG_STOPPED", Severity.WARNING, "flight log stopped: {reason}; flying on")
 
+# -- the operator's commands (flightsw.app.vehicle_access): what a ground command did, for STATUSTEXT
+ARMED_BY_GROUND = Event(430, "ARMED_BY_GROUND", Severity.INFO,
+                        "armed by ground: active after {good_samples} good samples")
+DISARMED_BY_GROUND = Event(431, "DISARMED_BY_GROUND", Severity.INFO, "disarmed by ground: standby, fins neutral")
+COMMAND_DENIED_NO_GYRO = Event(432, "COMMAND_DENIED_NO_GYRO", Severity.WARNING, "{what} denied: no good gyro samples")
+COMMAND_DENIED_BUS_FAULT = Event(433, "COMMAND_DENIED_BUS_FAULT", Severity.WARNING,
+                                 "{what} denied: CAN bus FAULT ({why})")
+ARM_REJECTED_CONTROLLER_PENDING = Event(434, "ARM_REJECTED_CONTROLLER_PENDING", Severity.WARNING,
+                                        "arm rejected: controller change not applied yet, try again")
+MODE_NOT_COMMANDABLE = Event(435, "MODE_NOT_COMMANDABLE", Severity.WARNING,
+                             "set mode {mode:g}: only 1 standby and 2 active can be commanded")
+
 #: The application layer's catalogue.
 CATALOGUE = Catalogue("app", 400, (NODE_STATUS_LOST, NODE_STATUS_BACK, FIN_POS_STALE, FIN_POS_FRESH,
-                                   TX_SEND_ERRORS, RX_REJECTED, RX_NOTED, FLIGHT_LOG_STOPPED))
+                                   TX_SEND_ERRORS, RX_REJECTED, RX_NOTED, FLIGHT_LOG_STOPPED,
+                                   ARMED_BY_GROUND, DISARMED_BY_GROUND, COMMAND_DENIED_NO_GYRO,
+                                   COMMAND_DENIED_BUS_FAULT, ARM_REJECTED_CONTROLLER_PENDING, MODE_NOT_COMMANDABLE))

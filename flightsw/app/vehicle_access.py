@@ -15,7 +15,8 @@ import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
-from flightsw.base.events import Severity
+from flightsw.app import events
+from flightsw.base.events import Occurrence
 from flightsw.control.modes import Mode
 from flightsw.ground.params import FlightParameters
 from flightsw.ground.vehicle import (
@@ -240,15 +241,15 @@ class VehicleAccess:
         if kind == REQ_PARAM_SET:
             return self._param_set(index, value)
         if kind == REQ_ARM:
-            result, reason, text = self._arm()
+            result, reason, told = self._arm()
         elif kind == REQ_DISARM:
-            result, reason, text = self._disarm()
+            result, reason, told = self._disarm()
         elif kind == REQ_SET_MODE:
-            result, reason, text = self._set_mode(index)
+            result, reason, told = self._set_mode(index)
         else:
-            result, reason, text = RESULT_UNSUPPORTED, 0, ""
-        if text:
-            self.loop.report(Severity.INFO if result == RESULT_ACCEPTED else Severity.WARNING, text)
+            result, reason, told = RESULT_UNSUPPORTED, 0, None
+        if told is not None:
+            self.loop.reporter.tell(told)
         return Reply(result, reason, self._param_values)
 
     def _param_set(self, index: int, value: float) -> Reply:
@@ -258,34 +259,34 @@ class VehicleAccess:
         outcome = self.params.set(index, float(value))
         after = self._param_values = self._read_params()
         changed = sum(1 << i for i in range(N_PARAMS) if after[i] != before[i])
-        if outcome.message:
-            self.loop.report(outcome.severity, outcome.message)
+        if outcome.told is not None:
+            self.loop.reporter.tell(outcome.told)
         return Reply(RESULT_ACCEPTED if outcome.accepted else RESULT_DENIED, changed, after)
 
     def _arm(self):
         loop = self.loop
         if loop.mode_state.armed and loop.pending_arm is not False:
-            return RESULT_ACCEPTED, 0, ""
+            return RESULT_ACCEPTED, 0, None
         if self.bus_fault():
             return self._bus_denied("arm")
         if not self.gyro_healthy():
-            return RESULT_DENIED, DENY_NO_GYRO, "arm denied: no good gyro samples"
+            return RESULT_DENIED, DENY_NO_GYRO, Occurrence(events.COMMAND_DENIED_NO_GYRO, {"what": "arm"})
         if loop.pending_controller is not None or self.params.redesign_waiting:
             return (RESULT_TEMPORARILY_REJECTED, DENY_CONTROLLER_PENDING,
-                    "arm rejected: controller change not applied yet, try again")
+                    Occurrence(events.ARM_REJECTED_CONTROLLER_PENDING, {}))
         loop.pending_arm = True
         return (RESULT_ACCEPTED, 0,
-                f"armed by ground: active after {loop.rules.good_samples_to_activate} good samples")
+                Occurrence(events.ARMED_BY_GROUND, {"good_samples": loop.rules.good_samples_to_activate}))
 
     def _bus_denied(self, what: str):
         bus = self.link.bus_health
         verdict = bus.verdict if bus is not None else None
         why = verdict.reason if verdict is not None else ""
-        return RESULT_DENIED, DENY_BUS_FAULT, f"{what} denied: CAN bus FAULT ({why})"
+        return RESULT_DENIED, DENY_BUS_FAULT, Occurrence(events.COMMAND_DENIED_BUS_FAULT, {"what": what, "why": why})
 
     def _disarm(self):
         self.loop.pending_arm = False
-        return RESULT_ACCEPTED, 0, "disarmed by ground: standby, fins neutral"
+        return RESULT_ACCEPTED, 0, Occurrence(events.DISARMED_BY_GROUND, {})
 
     def _set_mode(self, custom_mode: int):
         if custom_mode == Mode.STANDBY:
@@ -294,7 +295,6 @@ class VehicleAccess:
             if self.bus_fault():
                 return self._bus_denied("active")
             if not self.gyro_healthy():  # armed or not, active needs the gyro now
-                return RESULT_DENIED, DENY_NO_GYRO, "active denied: no good gyro samples"
+                return RESULT_DENIED, DENY_NO_GYRO, Occurrence(events.COMMAND_DENIED_NO_GYRO, {"what": "active"})
             return self._arm()
-        return (RESULT_DENIED, DENY_MODE,
-                f"set mode {custom_mode:g}: only 1 standby and 2 active can be commanded")
+        return RESULT_DENIED, DENY_MODE, Occurrence(events.MODE_NOT_COMMANDABLE, {"mode": custom_mode})

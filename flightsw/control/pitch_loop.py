@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from flightsw.base.events import EventReporter, Severity
+from flightsw.base.events import EventReporter
 from flightsw.control import events
 from flightsw.control.law import ControllerState, PitchController
 from flightsw.control.mixer import NEUTRAL_FINS, mix
@@ -113,22 +113,6 @@ class PitchLoop:
         self.cycles = 0
 
     # ---------------------------------------------------------------- helpers
-    def report(self, severity: Severity, text: str) -> None:
-        """Tell a text that is no declared event: log it and queue it for the ground link's STATUSTEXT.
-
-        The ground link's own texts come this way (for now); the flight software's
-        own events are declared and go through `reporter`.
-
-        Parameters
-        ----------
-        severity : Severity
-            Its MAV_SEVERITY; the log level is the one `Severity.log_level` maps it to.
-        text : str
-            The text, as the log and the ground station show it.
-        """
-        self.events.append((severity, text))
-        self.reporter.logger.log(severity.log_level, "%s", text)
-
     def _advance_time(self, sample) -> int:
         """Advance flight time; return the sample periods the new sample stands for.
 

@@ -18,7 +18,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from flightsw.base.events import Event
+from flightsw.base.events import Event, Occurrence
 from flightsw.ground import events as ev
 from flightsw.ground import messages as extra
 from flightsw.ground.context import LinkContext, for_us, is_small_int
@@ -124,7 +124,7 @@ class Commands:
 
     def _refuse(self, msg: Any, deny: int, event: Event, **fields: object) -> None:
         self._ack(msg.command, mavlink.MAV_RESULT_DENIED, deny, msg)
-        self._ctx.events.emit(event, **fields)
+        self._ctx.events.tell(Occurrence(event, fields))
 
     def _ack(self, command: int, result: int, reason: int, msg: Any) -> None:
         self._ctx.write(self._ctx.pack(COMMAND_ACK, command, result, 0, reason, msg.get_srcSystem(),

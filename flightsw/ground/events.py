@@ -82,6 +82,16 @@ REQUEST_FAILED = Event(537, "GROUND_REQUEST_FAILED", _E,
                        "ground request {kind} failed (logged once, counted after): {error}",
                        throttle_s=None, ground=False)
 
+# ------------------------------------------------------------------ the parameter table (flightsw.ground.params)
+PARAM_APPLIED = Event(550, "GROUND_PARAM_APPLIED", _I, "{name} = {value:g}{unit}")
+PARAM_APPLIED_NOTED = Event(551, "GROUND_PARAM_APPLIED_NOTED", _N, "{name} = {value:g}{unit} ({note})")
+PARAM_REFUSED = Event(552, "GROUND_PARAM_REFUSED", _W, "{name} refused: {why}; stays {old:g}{unit}")
+CONTROLLER_REFUSED = Event(553, "GROUND_CONTROLLER_REFUSED", _W,
+                           "controller change refused by the designer: {error}; "
+                           "the parameters are back to the controller flown")
+CONTROLLER_DESIGNED = Event(554, "GROUND_CONTROLLER_DESIGNED", _N, "controller designed: {when}")
+
+
 CATALOGUE = Catalogue("ground", 500, (
     RX_BAD_PACKETS, RX_TRUNCATED, RX_UNSIGNED, RX_BAD_SIGNATURE, FLOOD_STARTED, FLOOD_OVER, HANDLER_FAILED,
     PARAM_UNKNOWN, ARM_BAD_PARAM, SET_MODE_NOT_CUSTOM, SET_MODE_REFUSED, STANDARD_MODE_REFUSED,
@@ -90,4 +100,5 @@ CATALOGUE = Catalogue("ground", 500, (
     SERIAL_UNAVAILABLE, SERIAL_FAILED, SERIAL_OPEN_AGAIN,
     LINK_UP, LINK_COUNTERS, FLIGHT_STALLED, FLIGHT_RESPONDING, PROCESS_EXITED, PROCESS_UP_AGAIN,
     RESTART_FAILED, REQUEST_FAILED,
+    PARAM_APPLIED, PARAM_APPLIED_NOTED, PARAM_REFUSED, CONTROLLER_REFUSED, CONTROLLER_DESIGNED,
 ))

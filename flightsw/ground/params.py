@@ -44,11 +44,12 @@ import struct
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, NamedTuple
 
-from flightsw.base.events import Severity
+from flightsw.base.events import Occurrence
 from flightsw.base.icd import FIN_CMD_QUANTUM_RAD
 from flightsw.control.airframe import DmpfcTuning
 from flightsw.control.modes import Mode
 from flightsw.control.settings import PITCH_REFERENCE_LIMIT_RAD, ControlSection, ModesSection
+from flightsw.ground import events
 
 # MAV_PARAM_TYPE values (MAVLink common.xml).
 MAV_PARAM_TYPE_INT32 = 6
@@ -126,16 +127,18 @@ class ParamSetResult(NamedTuple):
         False when refused; nothing changed then.
     value : float
         The value now set (the unchanged one if refused).
-    message : str
-        For a STATUSTEXT; "" when there is nothing to say.
-    severity : Severity
-        The STATUSTEXT's severity.
+    told : Occurrence or None
+        The operator's event (`flightsw.ground.events`), None when there is nothing to say.
     """
 
     accepted: bool
     value: float
-    message: str
-    severity: Severity
+    told: Occurrence | None
+
+    @property
+    def message(self) -> str:
+        """The operator's text ("" when there is nothing to say)."""
+        return self.told.text if self.told is not None else ""
 
 
 def _spec_of(section: type, key: str) -> Mapping[str, Any]:
@@ -298,19 +301,23 @@ class FlightParameters:
         if not spec.admits(value):
             return self._refuse(spec, old, f"{value:g} out of range {spec.interval}{_unit(spec)}")
         if value == old:
-            return ParamSetResult(True, old, "", Severity.INFO)
+            return ParamSetResult(True, old, None)
         try:
             note = self._setters[index](value)
         except self._design_error as exc:
             return self._refuse(spec, old, f"no controller for {value:g}: {exc}")
         new = self.value(index)
-        message = f"{spec.name} = {new:g}{_unit(spec)}" + (f" ({note})" if note else "")
-        return ParamSetResult(True, new, message, Severity.NOTICE if note else Severity.INFO)
+        if note:
+            told = Occurrence(events.PARAM_APPLIED_NOTED, {"name": spec.name, "value": new, "unit": _unit(spec),
+                                                          "note": note})
+        else:
+            told = Occurrence(events.PARAM_APPLIED, {"name": spec.name, "value": new, "unit": _unit(spec)})
+        return ParamSetResult(True, new, told)
 
     @staticmethod
     def _refuse(spec: ParamSpec, old: float, why: str) -> ParamSetResult:
-        return ParamSetResult(False, old, f"{spec.name} refused: {why}; stays {old:g}{_unit(spec)}",
-                              Severity.WARNING)
+        return ParamSetResult(False, old, Occurrence(events.PARAM_REFUSED, {"name": spec.name, "why": why,
+                                                                            "old": old, "unit": _unit(spec)}))
 
     # ---------------------------------------------------------------- values
     def _get_pitch_ref(self):
@@ -425,12 +432,11 @@ class FlightParameters:
         except self._design_error as exc:
             self._deferred = None
             self._law, self._tuning = law_before, tuning_before
-            self.loop.report(Severity.WARNING, f"controller change refused by the designer: {exc}; "
-                                               "the parameters are back to the controller flown")
+            self.loop.reporter.emit(events.CONTROLLER_REFUSED, error=exc)
             return True
         self._deferred = None
         self.loop.pending_controller = controller
-        self.loop.report(Severity.NOTICE, f"controller designed: {self._when()}")
+        self.loop.reporter.emit(events.CONTROLLER_DESIGNED, when=self._when())
         return False
 
 
