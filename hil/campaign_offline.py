@@ -593,40 +593,16 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
         theta_rows, fin_rows = chunks.theta, chunks.fin
         omega_rec = np.empty((n_phys, n_cases), dtype=np.float64 if return_traces else np.float32)
         theta_rec = np.empty((n_phys, n_cases)) if return_traces else None
-        # The law's state, vectorised.
-        pitch = np.zeros(n_cases)
-        if law == "dmpfc":
-            d = ctrl.dmpfc
-            assert d is not None and len(d.b_m1) == 2
-            x1a, x1b, x2 = np.zeros(n_cases), np.zeros(n_cases), np.zeros(n_cases)
-            yhist = [np.zeros(n_cases) for _ in range(d.delay_samples)]
-        else:
-            cd = ctrl.compensator
-            assert cd is not None
-            s1, s2 = np.zeros(n_cases), np.zeros(n_cases)
+        # The flight's own controller step (gyro integration and law), on arrays of cases: its float
+        # initial state broadcasts to arrays at the first step.
+        c_state = ctrl.initial_state()
         i = 0
         for k in range(n_ctrl):
             rate = _products(g_c_row, gx, rate_row, g_tmp[:1])[0] + bias + noise[k]
             w_rows[0] = x[3]
             ref = scenario.size_rad if k >= step_k else 0.0
-            pitch = pitch + ctrl.sample_time_s * 1 * rate
-            if law == "dmpfc":
-                y_m = d.c_m1[0] * x1a + d.c_m1[1] * x1b + d.c_m2 * x2
-                y_hat = pitch - (yhist[0] if yhist else y_m) + y_m
-                u = d.k_d * (ref - y_hat) + d.k_xm1[0] * x1a + d.k_xm1[1] * x1b
-                u_c = np.clip(u, -fin_limit, fin_limit)
-                (a00, a01), (a10, a11) = d.a_m1
-                x1a, x1b = a00 * x1a + a01 * x1b + d.b_m1[0] * u_c, a10 * x1a + a11 * x1b + d.b_m1[1] * u_c
-                if yhist:
-                    yhist = yhist[1:] + [y_m]
-                x2 = x2 + d.b_m2 * u_c
-            else:
-                b0, b1, b2 = cd.b
-                a1, a2 = cd.a
-                filtered = b0 * rate + s1
-                s1, s2 = b1 * rate - a1 * filtered + s2, b2 * rate - a2 * filtered
-                u = cd.pitch_gain * (ref - pitch) - cd.rate_gain * filtered
-                u_c = np.clip(u, -fin_limit, fin_limit)
+            c_state, c_out = ctrl.step(c_state, ref, rate, fin_limit, clip=np.clip)
+            u_c = c_out.limited_command_rad
             command = np.clip(u_c, -fin_limit, fin_limit)  # the mixer's per-fin limit (fin 1; the rest follow)
             i_period = i
             for _ in range(n_sub):

@@ -19,7 +19,7 @@ fin limit like the DMPFC's (Eq. 25).
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from flightsw.control.airframe import Compensator
 from flightsw.control.gains import CompensatorDesign
@@ -27,6 +27,7 @@ from flightsw.control.gains import CompensatorDesign
 if TYPE_CHECKING:  # the design tools: design time only, never in the flight process
     import control
 
+    from flightsw.control.dmpfc import Clip
 
 class CompensatorState(NamedTuple):
     """The compensator's only state: the rate filter's two delays (transposed direct form II)."""
@@ -127,10 +128,13 @@ def compensator_initial_state() -> CompensatorState:
     return CompensatorState((0.0, 0.0))
 
 
-def compensator_step(design: CompensatorDesign, state: CompensatorState, reference_rad: float,
-                     pitch_rad: float, rate_rad_s: float,
-                     limit_rad: float) -> tuple[CompensatorState, CompensatorOutput]:
+def compensator_step(design: CompensatorDesign, state: CompensatorState, reference_rad: Any,
+                     pitch_rad: Any, rate_rad_s: Any, limit_rad: float,
+                     clip: Clip | None = None) -> tuple[CompensatorState, CompensatorOutput]:
     """One sample of the compensator: delta = K_p (Theta_r - Theta_s) - K_r G_f Omega_s, limited.
+
+    Written once for both tiers: on floats in the flight process and, with
+    ``clip=numpy.clip``, on arrays of cases in the campaign's offline tier.
 
     Parameters
     ----------
@@ -138,14 +142,17 @@ def compensator_step(design: CompensatorDesign, state: CompensatorState, referen
         Gains and discrete rate filter (:func:`design_compensator`).
     state : CompensatorState
         The rate filter's delays after the previous sample.
-    reference_rad : float
+    reference_rad : float or array
         The pitch reference Theta_r, rad.
-    pitch_rad : float
+    pitch_rad : float or array
         The measured pitch Theta_s (the integrated gyro), rad.
-    rate_rad_s : float
+    rate_rad_s : float or array
         The measured pitch rate Omega_s, rad/s.
     limit_rad : float
         The fin limit, rad; the command is clamped to +-limit like the DMPFC's (Eq. 25).
+    clip : callable, optional
+        ``clip(u, lo, hi)`` for array operands (``numpy.clip``); None, the
+        default, clamps a float with two comparisons (the flight's path).
 
     Returns
     -------
@@ -165,5 +172,8 @@ def compensator_step(design: CompensatorDesign, state: CompensatorState, referen
     filtered = b0 * rate_rad_s + s1
     new = (b1 * rate_rad_s - a1 * filtered + s2, b2 * rate_rad_s - a2 * filtered)
     u = design.pitch_gain * (reference_rad - pitch_rad) - design.rate_gain * filtered
-    u_c = limit_rad if u > limit_rad else (-limit_rad if u < -limit_rad else u)
+    if clip is None:
+        u_c = limit_rad if u > limit_rad else (-limit_rad if u < -limit_rad else u)
+    else:
+        u_c = clip(u, -limit_rad, limit_rad)
     return CompensatorState(new), CompensatorOutput(u, u_c, filtered)

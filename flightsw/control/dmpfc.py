@@ -1,9 +1,17 @@
 """The DMPFC control law as a pure step (paper Eq. 16-25).
 
-``dmpfc_step(design, state, reference_rad, pitch_rad) -> (state, output)``:
+``dmpfc_step(design, state, reference_rad, pitch_rad, limit_rad) -> (state, output)``:
 no clock, no I/O, no globals. The state is an immutable tuple, so a step can
 be replayed exactly and compared bit for bit. Plain float arithmetic only:
 the design is 2x2 and numpy would cost more per call than it saves.
+
+The step is written once, as the source text :data:`_STEP_SOURCE`, whose sums
+over the n states of x_m1 are unrolled for the design's n when it is compiled
+(:func:`dmpfc_step_for`, once per n): a loop over the state would cost more
+than the whole unrolled 2-state step, and two hand-written forms (one
+unrolled, one general) drifted apart before. The same step runs on floats in
+the flight process and, given ``clip=numpy.clip``, on arrays of cases in the
+campaign's offline tier (this module imports no numpy).
 
 One step at sample k:
 
@@ -18,9 +26,15 @@ The model history holds y_m(k-d) ... y_m(k-1) (oldest first), d entries.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import functools
+import linecache
+from collections.abc import Callable
+from typing import Any, NamedTuple, Protocol
 
 from flightsw.control.gains import DmpfcDesign
+
+#: ``clip(u, lo, hi)``: the constraint for array operands (``numpy.clip``); the module imports no numpy.
+Clip = Callable[[Any, float, float], Any]
 
 
 class DmpfcState(NamedTuple):
@@ -88,57 +102,122 @@ def dmpfc_initial_state(design: DmpfcDesign) -> DmpfcState:
     return DmpfcState(tuple(0.0 for _ in design.b_m1), 0.0, (0.0,) * design.delay_samples)
 
 
-def dmpfc_step(design: DmpfcDesign, state: DmpfcState, reference_rad: float,
-               pitch_rad: float, limit_rad: float) -> tuple[DmpfcState, DmpfcOutput]:
-    """One DMPFC sample: estimate, control law, constraint, model update (see the module docstring).
+class DmpfcStep(Protocol):
+    """The signature of :data:`dmpfc_step` and of every step :func:`dmpfc_step_for` returns."""
+
+    def __call__(self, design: DmpfcDesign, state: DmpfcState, reference_rad: Any, pitch_rad: Any,
+                 limit_rad: float, clip: Clip | None = None) -> tuple[DmpfcState, DmpfcOutput]:
+        """One DMPFC sample: estimate, control law, constraint, model update (see the module docstring).
+
+        Parameters
+        ----------
+        design : DmpfcDesign
+            Gains and internal model (:func:`flightsw.control.design.design_dmpfc`).
+        state : DmpfcState
+            The model after the previous sample.
+        reference_rad : float or array
+            The pitch reference w(k), rad, held constant over the horizon.
+        pitch_rad : float or array
+            The measured, delayed output y_p(k): the integrated gyro Theta_s, rad.
+        limit_rad : float
+            u_max = -u_min of the constraint, rad (the fin limit).
+        clip : callable, optional
+            ``clip(u, lo, hi)`` for array operands (``numpy.clip``); None, the
+            default, clamps a float with two comparisons (the flight's path).
+
+        Returns
+        -------
+        state : DmpfcState
+            The model fed u_c(k), for the next sample.
+        output : DmpfcOutput
+            u(k), u_c(k), y^_p(k) and y_m(k).
+
+        References
+        ----------
+        I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+        Pitch-angle Control, 2006: Eq. 23-25.
+        """
+        ...
+
+
+#: The one source of the step (Eq. 15-25) for an n-state G_mp; ``{...}`` are the unrolled sums over the
+#: state. Sums run left to right from the first term (the order the bit-exact references were taken in).
+_STEP_SOURCE = '''\
+def dmpfc_step(design, state, reference_rad, pitch_rad, limit_rad, clip=None):
+    x_m1 = state.x_m1
+    if len(x_m1) != {n}:  # another design's order: its own step, from this same source
+        return dmpfc_step_for(len(x_m1))(design, state, reference_rad, pitch_rad, limit_rad, clip)
+    {x}, = x_m1
+    c = design.c_m1
+    y_m = {c_x} + design.c_m2 * state.x_m2                      # Eq. 15, 17
+    hist = state.y_m_history
+    y_hat = pitch_rad - (hist[0] if hist else y_m) + y_m        # Eq. 23
+    k = design.k_xm1
+    u = design.k_d * (reference_rad - y_hat) + {k_x}            # Eq. 24
+    if clip is None:                                            # Eq. 25
+        u_c = limit_rad if u > limit_rad else (-limit_rad if u < -limit_rad else u)
+    else:
+        u_c = clip(u, -limit_rad, limit_rad)
+    {a}, = design.a_m1
+    b = design.b_m1
+    new_x1 = ({rows},)                                          # the model fed u_c
+    new_hist = hist[1:] + (y_m,) if hist else hist
+    return (DmpfcState(new_x1, state.x_m2 + design.b_m2 * u_c, new_hist),
+            DmpfcOutput(u, u_c, y_hat, y_m))
+'''
+
+
+def step_source(n_states: int) -> str:
+    """The Python source of the DMPFC step for an n-state proportional part, its sums unrolled.
 
     Parameters
     ----------
-    design : DmpfcDesign
-        Gains and internal model (:func:`flightsw.control.design.design_dmpfc`).
-    state : DmpfcState
-        The model after the previous sample.
-    reference_rad : float
-        The pitch reference w(k), rad, held constant over the horizon.
-    pitch_rad : float
-        The measured, delayed output y_p(k): the integrated gyro Theta_s, rad.
-    limit_rad : float
-        u_max = -u_min of the constraint, rad (the fin limit).
+    n_states : int
+        n, the number of states of x_m1 (2 on the pitch axis).
 
     Returns
     -------
-    state : DmpfcState
-        The model fed u_c(k), for the next sample.
-    output : DmpfcOutput
-        u(k), u_c(k), y^_p(k) and y_m(k).
-
-    References
-    ----------
-    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
-    Pitch-angle Control, 2006: Eq. 23-25.
+    str
+        A ``def dmpfc_step(design, state, reference_rad, pitch_rad, limit_rad, clip=None)``.
     """
-    x1 = state.x_m1
-    if len(x1) == 2:  # the pitch-axis case, unrolled: this is the 100 Hz hot path
-        x1a, x1b = x1
-        c = design.c_m1
-        y_m = c[0] * x1a + c[1] * x1b + design.c_m2 * state.x_m2
-        hist = state.y_m_history
-        y_hat = pitch_rad - (hist[0] if hist else y_m) + y_m
-        k = design.k_xm1
-        u = design.k_d * (reference_rad - y_hat) + k[0] * x1a + k[1] * x1b
-        u_c = limit_rad if u > limit_rad else (-limit_rad if u < -limit_rad else u)
-        (a00, a01), (a10, a11) = design.a_m1
-        b = design.b_m1
-        new_x1: tuple[float, ...] = (a00 * x1a + a01 * x1b + b[0] * u_c, a10 * x1a + a11 * x1b + b[1] * u_c)
-    else:
-        c = design.c_m1
-        y_m = sum(ci * xi for ci, xi in zip(c, x1)) + design.c_m2 * state.x_m2
-        hist = state.y_m_history
-        y_hat = pitch_rad - (hist[0] if hist else y_m) + y_m
-        u = design.k_d * (reference_rad - y_hat) + sum(ki * xi for ki, xi in zip(design.k_xm1, x1))
-        u_c = limit_rad if u > limit_rad else (-limit_rad if u < -limit_rad else u)
-        new_x1 = tuple(sum(aij * xj for aij, xj in zip(row, x1)) + bi * u_c
-                       for row, bi in zip(design.a_m1, design.b_m1))
-    new_hist = hist[1:] + (y_m,) if hist else hist
-    new_state = DmpfcState(new_x1, state.x_m2 + design.b_m2 * u_c, new_hist)
-    return new_state, DmpfcOutput(u, u_c, y_hat, y_m)
+    if n_states < 1:
+        raise ValueError(f"the proportional part needs at least one state, got {n_states}")
+    idx = range(n_states)
+    return _STEP_SOURCE.format(
+        n=n_states, x=", ".join(f"x_{j}" for j in idx),
+        c_x=" + ".join(f"c[{j}] * x_{j}" for j in idx), k_x=" + ".join(f"k[{j}] * x_{j}" for j in idx),
+        a=", ".join("(" + ", ".join(f"a_{i}_{j}" for j in idx) + ",)" for i in idx),
+        rows=", ".join(" + ".join(f"a_{i}_{j} * x_{j}" for j in idx) + f" + b[{i}] * u_c" for i in idx))
+
+
+@functools.cache  # one compiled step per model order
+def dmpfc_step_for(n_states: int) -> DmpfcStep:
+    """The DMPFC step for an n-state proportional part, compiled from :data:`_STEP_SOURCE`.
+
+    Parameters
+    ----------
+    n_states : int
+        n, the number of states of x_m1.
+
+    Returns
+    -------
+    DmpfcStep
+        The step; for 2 states it is :data:`dmpfc_step` itself.
+    """
+    source = step_source(n_states)
+    filename = f"<flightsw.control.dmpfc step, {n_states} states>"
+    linecache.cache[filename] = (len(source), None, source.splitlines(True), filename)  # for tracebacks
+    namespace: dict[str, Any] = {"DmpfcState": DmpfcState, "DmpfcOutput": DmpfcOutput,
+                                 "dmpfc_step_for": dmpfc_step_for}
+    exec(compile(source, filename, "exec"), namespace)  # noqa: S102 - our own template, design time only
+    step = namespace["dmpfc_step"]
+    step.__doc__ = DmpfcStep.__call__.__doc__
+    step.__module__ = __name__
+    step.__qualname__ = "dmpfc_step" if n_states == 2 else f"dmpfc_step_for({n_states})"
+    return step
+
+
+#: One DMPFC sample (the signature and docstring of :class:`DmpfcStep`): the 2-state step of the pitch
+#: axis, the 100 Hz hot path, which hands another order to its own step. Used with floats by the flight
+#: process and with arrays (``clip=numpy.clip``) by the campaign's offline tier.
+dmpfc_step: DmpfcStep = dmpfc_step_for(2)

@@ -15,7 +15,7 @@ design model takes of the same integrator.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from flightsw.base.errors import ConfigError
 from flightsw.control.airframe import AirframeConfig, DmpfcTuning
@@ -25,7 +25,7 @@ from flightsw.control.compensator import (
     compensator_initial_state,
     compensator_step,
 )
-from flightsw.control.dmpfc import DmpfcOutput, DmpfcState, dmpfc_initial_state, dmpfc_step
+from flightsw.control.dmpfc import Clip, DmpfcOutput, DmpfcState, dmpfc_initial_state, dmpfc_step
 from flightsw.control.gains import CompensatorDesign, DmpfcDesign
 from flightsw.control.settings import CONTROL_LAWS  # the names [control].law allows
 
@@ -113,9 +113,13 @@ class PitchController:
             return ControllerState(pitch_rad, dmpfc_initial_state(self.dmpfc))
         return ControllerState(pitch_rad, compensator_initial_state())
 
-    def step(self, state: ControllerState, reference_rad: float, rate_rad_s: float,
-             limit_rad: float, sample_periods: int = 1) -> tuple[ControllerState, ControllerOutput]:
+    def step(self, state: ControllerState, reference_rad: Any, rate_rad_s: Any,
+             limit_rad: float, sample_periods: int = 1,
+             clip: Clip | None = None) -> tuple[ControllerState, ControllerOutput]:
         """One closed-loop cycle: integrate the gyro sample, then one step of the law.
+
+        The flight process calls it with floats; the campaign's offline tier
+        with arrays of cases and ``clip=numpy.clip`` (the same code).
 
         Parameters
         ----------
@@ -130,6 +134,9 @@ class PitchController:
         sample_periods : int, optional
             How many gyro sample periods this sample stands for (more than 1
             when samples were lost or superseded); the rate is integrated over them.
+        clip : callable, optional
+            ``clip(u, lo, hi)`` for array operands; None (the flight's path)
+            clamps a float (see :data:`flightsw.control.dmpfc.dmpfc_step`).
 
         Returns
         -------
@@ -145,13 +152,13 @@ class PitchController:
             assert self.dmpfc is not None
             # self.law says which state it is (per cycle: a comment, not a cast() call).
             law_state, out = dmpfc_step(self.dmpfc, state.law_state,  # type: ignore[arg-type]
-                                        reference_rad, pitch, limit_rad)
+                                        reference_rad, pitch, limit_rad, clip)
             return (ControllerState(pitch, law_state),
                     ControllerOutput(out.command_rad, out.limited_command_rad, pitch,
                                      out.estimated_pitch_rad))
         assert self.compensator is not None
         law_state, out = compensator_step(self.compensator, state.law_state,  # type: ignore[arg-type]
-                                          reference_rad, pitch, rate_rad_s, limit_rad)
+                                          reference_rad, pitch, rate_rad_s, limit_rad, clip)
         return (ControllerState(pitch, law_state),
                 ControllerOutput(out.command_rad, out.limited_command_rad, pitch, pitch))
 
