@@ -53,7 +53,7 @@ from flightsw.control.law import PitchController, build_controller
 from hil.metrics import SETTLING_BAND, VIBRATION_CUTOFF_HZ, VIBRATION_WINDOW_S, step_metrics
 from hil.offline import StepScenario, run_closed_loop
 from sim.actuator import ActuatorParams
-from sim.airframe import AirframeParams, trim_loads
+from sim.airframe import NO_TRIM, AirframeParams, make_derivatives, make_rk4_step, trim_loads
 from sim.gyro import GyroParams
 from sim.integrators import zoh_discretise
 from sim.plant import Plant
@@ -201,33 +201,52 @@ def run_case(cfg: AirframeConfig, law: str, draw: dict[str, float], scenario: St
     return tr, m
 
 
+def _stack(items: list[Any]) -> Any:
+    """One dataclass of the cases' per-case dataclasses, each field an array with one element per case."""
+    return dataclasses.replace(items[0], **{f.name: np.array([getattr(it, f.name) for it in items])
+                                            for f in dataclasses.fields(items[0])})
+
+
 def _batch_params(cfg: AirframeConfig, draws: list[dict[str, float]], gravity: bool):
-    """Per-case coefficient arrays, folded once so a physics stage needs as few array operations as possible."""
-    keys = ("lift", "control", "drag", "body_moment", "control_moment", "parm", "trim_x", "trim_z", "trim_m",
-            "g", "v")
-    cols: dict[str, list[float]] = {k: [] for k in keys}
-    servo_a, servo_b, delays = [], [], []
+    """The batch's airframe right-hand side (``sim.airframe.make_derivatives`` on arrays), servo and gyro.
+
+    Parameters
+    ----------
+    cfg : AirframeConfig
+        The nominal airframe config.
+    draws : list of dict
+        One draw per case.
+    gravity : bool
+        Include gravity (Eq. 1).
+
+    Returns
+    -------
+    derivatives : callable
+        ``sim.airframe.make_derivatives`` of the cases' parameters and trim loads, on numpy arrays.
+    servo : tuple
+        (j, i, B) Ad, (3, B) Bd and the output row C of each case's ZOH servo.
+    gyro : tuple
+        The gyro's (3, 3) Ad, (3, 1) Bd and (3,) C, the same for every case.
+    gyro_ss : numpy.ndarray
+        (3,) the gyro's steady state per unit rate.
+    delays : numpy.ndarray
+        Each case's transport delay in physics steps.
+    fin_limit : float
+        The fin limit, rad.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 1.
+    """
+    airframes, trims, servo_a, servo_b, delays = [], [], [], [], []
     gyro = servo_c = None
     h = cfg.simulation.physics_step_s
     for draw in draws:
         air, act, gyro, delay_s = case_params(cfg, draw)
-        trim = (trim_loads(air, (air.airspeed_m_s, 0.0, 0.0, 0.0), gravity=gravity)
-                if cfg.simulation.trim_forces else None)
-        # Forces per unit mass and moments per unit inertia, per (v_x^2 + v_z^2): q_s = rho S / 2 |v|^2.
-        half_rho_s = 0.5 * air.air_density_kg_m3 * air.reference_area_m2
-        inv_m, inv_i = 1.0 / air.mass_kg, 1.0 / air.pitch_inertia_kg_m2
-        control_slope = air.elevator_effectiveness * air.control_lift_slope_per_rad
-        cols["lift"].append(half_rho_s * air.lift_slope_per_rad * inv_m)
-        cols["control"].append(half_rho_s * control_slope * inv_m)
-        cols["drag"].append(half_rho_s * air.drag_coefficient * inv_m)
-        cols["body_moment"].append(half_rho_s * air.reference_length_m * air.moment_slope_per_rad * inv_i)
-        cols["control_moment"].append(half_rho_s * control_slope * air.control_arm_m * inv_i)
-        cols["parm"].append(air.pressure_arm_m)
-        cols["trim_x"].append((trim.force_x_n if trim else 0.0) * inv_m)
-        cols["trim_z"].append((trim.force_z_n if trim else 0.0) * inv_m)
-        cols["trim_m"].append((trim.moment_n_m if trim else 0.0) * inv_i)
-        cols["g"].append(air.gravity_m_s2 if gravity else 0.0)
-        cols["v"].append(air.airspeed_m_s)
+        airframes.append(air)
+        trims.append(trim_loads(air, (air.airspeed_m_s, 0.0, 0.0, 0.0), gravity=gravity)
+                     if cfg.simulation.trim_forces else NO_TRIM)
         a, b, c = act.state_space()
         ad, bd = zoh_discretise(a, b, h)
         servo_a.append(ad)
@@ -235,7 +254,8 @@ def _batch_params(cfg: AirframeConfig, draws: list[dict[str, float]], gravity: b
         servo_c = c
         delays.append(round(delay_s / h))
     assert gyro is not None and servo_c is not None
-    p = {k: np.array(v) for k, v in cols.items()}
+    derivatives = make_derivatives(_stack(airframes), trim=_stack(trims), gravity=gravity,
+                                   airspeed_hold=cfg.simulation.airspeed_hold, math_module=np)
     ad_all = np.array(servo_a)
     # Servo x+ = Ad x + Bd u per case as (j, i, B): one einsum over j covers the 3 states of every case.
     servo = (np.ascontiguousarray(ad_all.transpose(2, 1, 0)), np.ascontiguousarray(np.array(servo_b).T),
@@ -243,95 +263,8 @@ def _batch_params(cfg: AirframeConfig, draws: list[dict[str, float]], gravity: b
     ga, gb, gc = gyro.state_space()
     gad, gbd = zoh_discretise(ga, gb, h)
     gyro_ss = np.linalg.solve(np.eye(3) - gad, gbd)
-    return (p, servo, (gad, gbd[:, None], np.asarray(gc, dtype=float)), gyro_ss,
+    return (derivatives, servo, (gad, gbd[:, None], np.asarray(gc, dtype=float)), gyro_ss,
             np.array(delays, dtype=np.int64), act.fin_limit_rad)
-
-
-class _Stage:
-    """The airframe's derivatives over a batch, into preallocated buffers (no temporaries per stage).
-
-    The same equations as ``sim.airframe.make_derivatives`` with the constants
-    folded per case (see :func:`_batch_params`), so the products are ordered
-    differently: the two agree to rounding (~1e-16 relative), not bit for bit.
-    """
-
-    def __init__(self, p: dict[str, np.ndarray], hold: bool) -> None:
-        self.p = p
-        self.hold = hold
-        #: The sign of row 0 of the derivatives: -1 when it holds -dv_x/dt.
-        self.sign = -1.0 if hold else 1.0
-        n = len(p["v"])
-        self.fz, self.al, self.vx2, self.ca, self.sa, self.s, self.t1, self.t2 = (np.empty(n) for _ in range(8))
-
-    def __call__(self, y: np.ndarray, cm: np.ndarray, k: np.ndarray) -> None:
-        """Write d(v_x, v_z, theta, omega)/dt at the states ``y`` (4, B) into ``k`` (4, B).
-
-        With the airspeed held, row 0 is -dv_x/dt (one operation less; see :attr:`sign`).
-
-        Parameters
-        ----------
-        y : numpy.ndarray
-            (4, B) v_x, v_z, theta, omega.
-        cm : numpy.ndarray
-            (2, B) the control force and moment coefficients times delta_a.
-        k : numpy.ndarray
-            (4, B) output.
-
-        Returns
-        -------
-        None
-        """
-        p, fz, al, vx2, ca, sa, s, t1, t2 = self.p, self.fz, self.al, self.vx2, self.ca, self.sa, self.s, \
-            self.t1, self.t2
-        vx, vz, th, w = y
-        cc, mc = cm
-        np.multiply(w, p["parm"], out=fz)
-        fz += vz                                     # flow at the centre of pressure
-        np.arctan2(fz, vx, out=al)
-        np.multiply(vx, vx, out=vx2)
-        np.multiply(fz, fz, out=t1)
-        t1 += vx2
-        np.sqrt(t1, out=t1)
-        np.divide(vx, t1, out=ca)                    # cos and sin of alpha from its triangle
-        np.divide(fz, t1, out=sa)
-        np.multiply(vz, vz, out=s)
-        s += vx2                                     # |v|^2
-        np.multiply(p["lift"], al, out=t1)
-        if not self.hold:
-            np.add(cc, t1, out=t2)
-            t2 *= sa
-        np.subtract(cc, t1, out=t1)
-        t1 *= ca
-        if not self.hold:
-            np.multiply(p["drag"], ca, out=k[0])
-            t2 -= k[0]                              # (lift + control) sin a - drag cos a
-        np.multiply(p["drag"], sa, out=k[1])
-        t1 -= k[1]
-        t1 *= s
-        t1 += p["trim_z"]
-        np.cos(th, out=k[1])
-        k[1] *= p["g"]
-        t1 += k[1]
-        np.multiply(w, vx, out=k[1])
-        np.add(t1, k[1], out=k[1])                   # dv_z
-        if self.hold:
-            # |v| held: v_x dv_x + v_z dv_z = 0. Row 0 holds -dv_x (the RK4 weights carry the sign).
-            np.multiply(vz, k[1], out=t1)
-            np.divide(t1, vx, out=k[0])
-        else:
-            t2 *= s
-            t2 += p["trim_x"]
-            np.sin(th, out=t1)
-            t1 *= p["g"]
-            t2 -= t1
-            np.multiply(w, vz, out=t1)
-            np.subtract(t2, t1, out=k[0])
-        np.multiply(p["body_moment"], al, out=t1)
-        np.multiply(mc, ca, out=t2)
-        t1 += t2
-        t1 *= s
-        np.add(t1, p["trim_m"], out=k[3])
-        k[2] = w
 
 
 class _Chunks:
@@ -538,9 +471,9 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
     n_sub = round(ts / h)
     ctrl = controller or build_controller(cfg, law)
     n_cases = len(draws)
-    p, (servo_a, servo_b, servo_c), gyro_mats, gyro_ss, delays, fin_limit = _batch_params(cfg, draws,
-                                                                                              sim.gravity)
-    stage = _Stage(p, sim.airspeed_hold)
+    derivatives, (servo_a, servo_b, servo_c), gyro_mats, gyro_ss, delays, fin_limit = _batch_params(
+        cfg, draws, sim.gravity)
+    rk4 = make_rk4_step(derivatives)
     n_ctrl = int(round(scenario.duration_s / ts))
     n_phys = n_ctrl * n_sub
     step_k = int(round(scenario.step_time_s / ts))
@@ -557,9 +490,8 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
 
     with np.errstate(all="ignore"):  # a diverging case goes to inf/nan; its metrics say so
         omega0 = np.array([d["initial_pitch_rate_rad_s"] for d in draws])
-        x = np.stack([p["v"], np.zeros(n_cases), np.zeros(n_cases), omega0])   # v_x, v_z, theta, omega
-        y = np.empty_like(x)
-        k1, k2, k3, k4 = (np.empty_like(x) for _ in range(4))
+        airspeed = np.array([case_params(cfg, d)[0].airspeed_m_s for d in draws])
+        x = (airspeed, np.zeros(n_cases), np.zeros(n_cases), omega0)   # v_x, v_z, theta, omega
         gx = gyro_ss[:, None] * omega0[None, :]
         g_ad, g_bd, g_c = gyro_mats
         # The gyro is linear and the same for every case, and only its output at the samples is read: its
@@ -586,10 +518,7 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
         gather = [((r - delays) % hist_len) * n_cases + cols for r in range(hist_len)]
         hist_flat = hist.reshape(-1)
         any_limited = bool(limited.any())
-        cm_coef = np.stack([p["control"], p["control_moment"]])
-        cm_start, cm_end, cm_mid = np.zeros((2, n_cases)), np.empty((2, n_cases)), np.empty((2, n_cases))
-        # The RK4 weights per state row (row 0 may hold -dv_x/dt: stage.sign).
-        half, full, sixth = (np.array([stage.sign * w, w, w, w])[:, None] for w in (0.5 * h, h, h / 6.0))
+        fin_start = np.zeros(n_cases)
         theta_rows, fin_rows = chunks.theta, chunks.fin
         omega_rec = np.empty((n_phys, n_cases), dtype=np.float64 if return_traces else np.float32)
         theta_rec = np.empty((n_phys, n_cases)) if return_traces else None
@@ -628,26 +557,8 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
                 for j, cj in rest:
                     np.multiply(sx[j], cj, out=f_tmp)
                     fin += f_tmp
-                # RK4 with delta_a linear over the step (start, mid, end), on the stacked (4, B) state.
-                np.multiply(cm_coef, fin, out=cm_end)
-                np.add(cm_start, cm_end, out=cm_mid)
-                cm_mid *= 0.5
-                stage(x, cm_start, k1)
-                np.multiply(k1, half, out=y)
-                y += x
-                stage(y, cm_mid, k2)
-                np.multiply(k2, half, out=y)
-                y += x
-                stage(y, cm_mid, k3)
-                np.multiply(k3, full, out=y)
-                y += x
-                stage(y, cm_end, k4)
-                np.add(k2, k3, out=y)
-                y *= 2.0
-                y += k1
-                y += k4
-                y *= sixth
-                x += y
+                # The plant's own RK4 step of the airframe, delta_a linear over the step (sim.airframe).
+                x = rk4(x, fin_start, fin, h)
                 w_rows[i - i_period + 1] = x[3]
                 row = i - chunks.start
                 theta_rows[row] = x[2]
@@ -659,7 +570,7 @@ def run_batch(cfg: AirframeConfig, law: str, draws: list[dict[str, float]], scen
                     chunks.flush()
                     if progress is not None:
                         progress((i + 1) / n_phys)
-                cm_start, cm_end = cm_end, cm_start
+                fin_start, fin = fin, fin_start      # this step's end is the next one's start
                 i += 1
             _products(g_an, gx, gx_next, g_tmp)
             gx, gx_next = gx_next, gx

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 State = tuple[float, float, float, float]
 FastDerivatives = Callable[[float, float, float, float, float], tuple[float, float, float]]
@@ -125,13 +126,20 @@ NO_TRIM = TrimLoads()
 
 def make_derivatives(
     params: AirframeParams, *, trim: TrimLoads = NO_TRIM, gravity: bool = True,
-    airspeed_hold: bool = False,
+    airspeed_hold: bool = False, math_module: Any = math,
 ) -> FastDerivatives:
     """Build the fast right-hand side f(v_x, v_z, theta, omega, delta_a).
 
-    The returned function is pure and uses only float arithmetic and ``math``;
-    every constant is bound once here. It returns (dv_x/dt, dv_z/dt,
-    domega/dt); dtheta/dt is omega and is left to the caller.
+    The returned function is pure and uses only arithmetic and
+    ``math_module``'s atan2, sqrt, sin and cos; every constant is bound once
+    here. It returns (dv_x/dt, dv_z/dt, domega/dt); dtheta/dt is omega and is
+    left to the caller.
+
+    This is the one statement of Eq. 1-8 in the project: the plant calls it
+    with floats and ``math``; the campaign's offline tier with ``numpy``, the
+    parameters' and loads' fields arrays of cases (one element per case) and
+    the states arrays of the same shape. The operations and their order are
+    the same on both paths.
 
     Parameters
     ----------
@@ -146,11 +154,21 @@ def make_derivatives(
         force (thrust/brake) makes d|v|/dt = 0, so dv_x/dt = -v_z dv_z/dt / v_x.
         Without it, pitching up trades speed for height (phugoid) over tens of
         seconds, which no pitch-attitude study of the paper includes.
+    math_module : module, default math
+        ``math`` for floats; ``numpy`` for arrays of cases.
+
+    Returns
+    -------
+    callable
+        ``f(v_x, v_z, theta, omega, delta_a) -> (dv_x/dt, dv_z/dt, domega/dt)``.
     """
-    atan2 = math.atan2
-    sqrt = math.sqrt
-    sin = math.sin
-    cos = math.cos
+    atan2 = math_module.atan2
+    sqrt = math_module.sqrt
+    sin = math_module.sin
+    cos = math_module.cos
+    # A float flow of zero length has no direction: alpha's sin and cos are taken as (0, 1) then. An array
+    # has no branch per element: a zero-length case divides to nan (only a diverged case gets there).
+    guard_zero_flow = math_module is math
     half_rho_s = 0.5 * params.air_density_kg_m3 * params.reference_area_m2
     lift_slope = params.lift_slope_per_rad
     drag_coefficient = params.drag_coefficient
@@ -171,24 +189,25 @@ def make_derivatives(
         flow_z = v_z + omega * pressure_arm
         alpha = atan2(flow_z, v_x)
         # sin and cos of alpha straight from its triangle, cheaper than sin(atan2()).
-        hyp = sqrt(v_x * v_x + flow_z * flow_z)
-        if hyp > 0.0:
-            sin_a = flow_z / hyp
-            cos_a = v_x / hyp
-        else:
+        v_x2 = v_x * v_x
+        hyp = sqrt(v_x2 + flow_z * flow_z)
+        if guard_zero_flow and not hyp > 0.0:
             sin_a = 0.0
             cos_a = 1.0
-        q_s = half_rho_s * (v_x * v_x + v_z * v_z)
+        else:
+            sin_a = flow_z / hyp
+            cos_a = v_x / hyp
+        q_s = half_rho_s * (v_x2 + v_z * v_z)
         lift = q_s * lift_slope * alpha
         drag = q_s * drag_coefficient
         control = q_s * control_slope * delta_a  # n_e F_C
-        force_x = (lift + control) * sin_a - drag * cos_a + trim_x
         force_z = (control - lift) * cos_a - drag * sin_a + trim_z
         moment = q_s * body_moment_slope * alpha + control * cos_a * control_arm + trim_m
         dv_z = force_z * inv_mass + g * cos(theta) + omega * v_x
-        if hold:
+        if hold:  # F_X is not needed: the axial force that holds |v| takes its place
             dv_x = -v_z * dv_z / v_x
         else:
+            force_x = (lift + control) * sin_a - drag * cos_a + trim_x
             dv_x = force_x * inv_mass - g * sin(theta) - omega * v_z
         return (dv_x, dv_z, moment * inv_inertia)
 
