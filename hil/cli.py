@@ -23,7 +23,7 @@ SUBCOMMANDS = (
     ("run", "hil.orchestrator", "run a scenario: simulator + flight software over the bus"),
     ("inject", "hil.inject", "a faulty node on the bus: babble, masquerade or replay on the gyro's frame"),
     ("faults", "hil.faults", "fly the fault scenarios (and intensity sweeps) and write one report"),
-    ("campaign", "hil.campaign", "a Monte Carlo dispersion campaign on Dask: thousands of cases, P(criterion)"),
+    ("campaign", "hil.campaign.cli", "a Monte Carlo dispersion campaign on Dask: thousands of cases, P(criterion)"),
     ("timing", "hil.timing_suite", "timing qualification against this machine's own floor (CI, the target)"),
 )
 

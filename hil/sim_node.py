@@ -149,7 +149,7 @@ def _dispersed_plant(cfg: AirframeConfig, options: SimOptions, command_delay_s: 
     """The plant of a scenario's [plant] table, built exactly as a campaign case's.
 
     The mapping of a draw onto the simulator's parameters is the campaign's own
-    (:func:`hil.campaign_offline.case_params`), so that the SIL tier flies the
+    (:func:`hil.campaign.offline.case_params`), so that the SIL tier flies the
     plant the offline tier flies.
 
     Parameters
@@ -168,7 +168,7 @@ def _dispersed_plant(cfg: AirframeConfig, options: SimOptions, command_delay_s: 
     Plant
         Reset at the drawn initial pitch rate, trimmed at zero rate.
     """
-    from hil.campaign_offline import case_params
+    from hil.campaign.offline import case_params
     draw = dict(asdict(options.plant), gyro_noise_std_rad_s=options.gyro_noise_std_rad_s,
                 gyro_bias_rad_s=options.gyro_bias_rad_s, computational_delay_s=command_delay_s)
     airframe, actuator, gyro, _ = case_params(cfg, draw)

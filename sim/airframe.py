@@ -130,16 +130,12 @@ def make_derivatives(
 ) -> FastDerivatives:
     """Build the fast right-hand side f(v_x, v_z, theta, omega, delta_a).
 
-    The returned function is pure and uses only arithmetic and
-    ``math_module``'s atan2, sqrt, sin and cos; every constant is bound once
-    here. It returns (dv_x/dt, dv_z/dt, domega/dt); dtheta/dt is omega and is
-    left to the caller.
-
-    This is the one statement of Eq. 1-8 in the project: the plant calls it
-    with floats and ``math``; the campaign's offline tier with ``numpy``, the
-    parameters' and loads' fields arrays of cases (one element per case) and
-    the states arrays of the same shape. The operations and their order are
-    the same on both paths.
+    The returned function is pure: arithmetic and ``math_module``'s atan2,
+    sqrt, sin and cos, every constant bound once here. The one statement of
+    Eq. 1-8 in the project: the plant calls it with floats and ``math``, the
+    campaign's offline tier with ``numpy`` and arrays of cases (in the fields
+    of ``params`` and ``trim`` and in the states), the same operations in the
+    same order.
 
     Parameters
     ----------
@@ -162,10 +158,7 @@ def make_derivatives(
     callable
         ``f(v_x, v_z, theta, omega, delta_a) -> (dv_x/dt, dv_z/dt, domega/dt)``.
     """
-    atan2 = math_module.atan2
-    sqrt = math_module.sqrt
-    sin = math_module.sin
-    cos = math_module.cos
+    atan2, sqrt, sin, cos = math_module.atan2, math_module.sqrt, math_module.sin, math_module.cos
     # A float flow of zero length has no direction: alpha's sin and cos are taken as (0, 1) then. An array
     # has no branch per element: a zero-length case divides to nan (only a diverged case gets there).
     guard_zero_flow = math_module is math
@@ -180,9 +173,7 @@ def make_derivatives(
     inv_mass = 1.0 / params.mass_kg
     inv_inertia = 1.0 / params.pitch_inertia_kg_m2
     g = params.gravity_m_s2 if gravity else 0.0
-    trim_x = trim.force_x_n
-    trim_z = trim.force_z_n
-    trim_m = trim.moment_n_m
+    trim_x, trim_z, trim_m = trim.force_x_n, trim.force_z_n, trim.moment_n_m
     hold = bool(airspeed_hold)
 
     def derivatives(v_x: float, v_z: float, theta: float, omega: float, delta_a: float):

@@ -13,8 +13,8 @@ import pytest
 
 from flightsw.base.schema import ConfigError
 from flightsw.control.airframe import load_airframe
-from hil.campaign_file import DEFAULT_CAMPAIGN, campaign_from_dict, draw_case, draw_cases, load_campaign
-from hil.campaign_offline import run_batch, run_case
+from hil.campaign.file import DEFAULT_CAMPAIGN, campaign_from_dict, draw_case, draw_cases, load_campaign
+from hil.campaign.offline import run_batch, run_case
 from hil.offline import StepScenario
 
 REPO = Path(__file__).resolve().parent.parent
@@ -171,7 +171,9 @@ def _strip(rows):
 
 
 def test_same_rows_on_1_and_2_workers_and_after_resume(tmp_path):
-    from hil.campaign import ResultStore, rows_fingerprint, run_campaign
+    from hil.campaign.rows import rows_fingerprint
+    from hil.campaign.runner import run_campaign
+    from hil.campaign.store import ResultStore
     c = campaign_from_dict(_raw(), str(tmp_path / "c.toml"), "repro")
     opts = dict(processes=False, progress=False, map_resolution=0, plots=False)
     # Run A: 4 cases on 1 worker in batches of 2; then resumed to 6 cases on 2 workers in batches of 3.
@@ -208,7 +210,9 @@ def test_a_running_dask_cluster_flies_the_same_rows_as_a_local_one(tmp_path):
     import json
     import time
 
-    from hil.campaign import ResultStore, rows_fingerprint, run_campaign
+    from hil.campaign.rows import rows_fingerprint
+    from hil.campaign.runner import run_campaign
+    from hil.campaign.store import ResultStore
     path = _write(tmp_path, "cluster", _raw(cases=3))
     c = load_campaign(path)
     address_file = tmp_path / "scheduler.json"
@@ -244,7 +248,7 @@ def test_a_running_dask_cluster_flies_the_same_rows_as_a_local_one(tmp_path):
 
 
 def test_stability_map_is_flown_once_and_read_back_on_resume(tmp_path):
-    from hil.campaign import run_campaign
+    from hil.campaign.runner import run_campaign
     c = campaign_from_dict(_raw(cases=2), str(tmp_path / "c.toml"), "map")
     opts = dict(processes=False, workers=2, progress=False, plots=False)
     s1 = run_campaign(c, tmp_path, map_resolution=3, **opts)
@@ -261,7 +265,7 @@ def test_stability_map_is_flown_once_and_read_back_on_resume(tmp_path):
 
 def test_progress_line_counts_the_running_batch(tmp_path, capfd):
     """One batch of 4 cases: the line must move before the batch ends (the workers' progress events)."""
-    from hil.campaign import run_campaign
+    from hil.campaign.runner import run_campaign
     c = campaign_from_dict(_raw(cases=4, controllers=["dmpfc"], qualify=["dmpfc"]), str(tmp_path / "c.toml"), "bar")
     run_campaign(c, tmp_path, processes=False, workers=1, batch_size=4, progress=True, map_resolution=0,
                  plots=False)
@@ -280,8 +284,8 @@ def test_a_failing_case_is_recorded_with_its_rerun_command(tmp_path):
                            "--map", "0", "--no-plots", "--no-progress", "--json"],
                           cwd=REPO, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 1, proc.stderr[-2000:]                 # a failed case fails every criterion
-    from hil.campaign import _read_rows
-    rows = {r["case_id"]: r for r in _read_rows(out / "failing" / "cases.parquet", "parquet")}
+    from hil.campaign.store import read_rows
+    rows = {r["case_id"]: r for r in read_rows(out / "failing" / "cases.parquet", "parquet")}
     assert rows[1]["verdict"] == "error" and "raises on purpose" in rows[1]["error"]
     assert rows[1]["rerun"] == f"hil campaign rerun {path} 1"
     assert rows[0]["verdict"] in ("pass", "fail") and rows[2]["error"] == ""
@@ -298,14 +302,14 @@ def test_a_failing_case_is_recorded_with_its_rerun_command(tmp_path):
 
 
 def test_without_dask_the_command_names_the_extra(monkeypatch, capsys):
-    from hil import campaign
+    from hil.campaign import cli, runner
     monkeypatch.setitem(sys.modules, "dask.distributed", None)
     args = argparse.Namespace(target=[str(DEFAULT_CAMPAIGN)], tier=None, cases=2, workers=1, scheduler=None,
                               out="/nonexistent-never-written", batch_size=None, map=0, worst=3, no_plots=True,
                               no_progress=True, json=False)
-    monkeypatch.setattr(campaign, "_airframe", lambda c: load_airframe())
-    monkeypatch.setattr(campaign, "ResultStore", lambda *a, **k: _NoStore())
-    assert campaign.main(args) == 3
+    monkeypatch.setattr(runner, "campaign_airframe", lambda c: load_airframe())
+    monkeypatch.setattr(runner, "ResultStore", lambda *a, **k: _NoStore())
+    assert cli.main(args) == 3
     assert "pip install 'dmpfc-pitch[campaign]'" in capsys.readouterr().err
 
 
@@ -316,7 +320,7 @@ class _NoStore:
 
 def test_vectorised_draws_are_numpys_streams_bit_for_bit():
     """draw_cases computes SeedSequence + PCG64 itself (fast); it must be numpy's stream exactly."""
-    from hil.campaign_file import _first_uniforms
+    from hil.campaign.file import _first_uniforms
     rows = np.array([[s, cid, q] for s in (0, 11, 2**32 - 1) for cid in (0, 1, 7, 65535, 2**31, 2**32 - 1)
                      for q in (0, 5, 12, 1000)], dtype=np.int64)
     expect = [np.random.Generator(np.random.PCG64(np.random.SeedSequence([int(v) for v in r]))).random()
@@ -330,13 +334,13 @@ def test_vectorised_draws_are_numpys_streams_bit_for_bit():
 
 def test_batch_metrics_and_digests_are_those_of_its_own_1khz_trace():
     """The running (chunked) metrics and digest equal step_metrics and the digest of the whole record."""
-    from hil.campaign import _digest
-    from hil.campaign_offline import _CHUNK_ROWS
+    from hil.campaign.batch_metrics import CHUNK_ROWS
+    from hil.campaign.rows import theta_digest
     from hil.metrics import step_metrics
     c = campaign_from_dict(_raw(seed=9))
     cfg = load_airframe()
     sc = StepScenario(size_rad=-0.02, step_time_s=0.5, duration_s=2.37)   # chunks end off the step and the end
-    assert round(2.37 / cfg.simulation.physics_step_s) % _CHUNK_ROWS != 0
+    assert round(2.37 / cfg.simulation.physics_step_s) % CHUNK_ROWS != 0
     ids = list(range(5))
     out = run_batch(cfg, "compensator", draw_cases(c, ids), sc, c.seed, ids, return_traces=True)
     for j in range(len(ids)):
@@ -346,5 +350,5 @@ def test_batch_metrics_and_digests_are_those_of_its_own_1khz_trace():
         for key in ("stable", "settling_time_s", "overshoot_pct", "rise_time_s", "final_error_rad"):
             assert got[key] == ref[key], key
         assert got["vibration_index"] == pytest.approx(ref["vibration_index"], rel=1e-12)
-        assert out["digests"][j] == _digest(th)
+        assert out["digests"][j] == theta_digest(th)
     assert len(set(out["digests"])) == len(ids)

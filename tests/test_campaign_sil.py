@@ -20,10 +20,11 @@ from test_campaign import ALL_DISPERSED, _raw, _write
 from test_sil import QUANTISATION_BOUND_RAD
 
 from flightsw.control.airframe import load_airframe
-from hil.campaign import _client, run_campaign
-from hil.campaign_file import campaign_from_dict, draw_case, load_campaign
-from hil.campaign_offline import case_plant, run_case
-from hil.campaign_sil import sil_task
+from hil.campaign.cluster import dask_client
+from hil.campaign.file import campaign_from_dict, draw_case, load_campaign
+from hil.campaign.offline import case_plant, run_case
+from hil.campaign.runner import run_campaign
+from hil.campaign.sil import sil_task
 from hil.offline import StepScenario, run_closed_loop
 from hil.sim_node import load_trace
 
@@ -57,7 +58,8 @@ def test_sil_rows_do_not_depend_on_the_workers(tmp_path):
     for n in (1, 2):
         summary = run_campaign(campaign, tmp_path / f"w{n}", workers=n, progress=False, map_resolution=0,
                                plots=False)
-        from hil.campaign import ResultStore, rows_fingerprint
+        from hil.campaign.rows import rows_fingerprint
+        from hil.campaign.store import ResultStore
         runs[n] = ResultStore(tmp_path / f"w{n}" / campaign.name, rows_fingerprint(campaign), "parquet").read()
         assert summary["workers"] == n
     one, two = runs[1], runs[2]
@@ -116,7 +118,7 @@ def test_offline_and_sil_tiers_agree_on_the_same_draw(tmp_path):
 
 def test_the_printed_dashboard_serves_a_page():
     pytest.importorskip("bokeh")
-    client, cluster = _client(None, 1)
+    client, cluster = dask_client(None, 1)
     try:
         link = client.dashboard_link
         assert link.startswith("http://127.0.0.1:")
@@ -130,7 +132,7 @@ def test_the_printed_dashboard_serves_a_page():
 
 def test_a_sil_campaign_refuses_what_it_cannot_fly(tmp_path):
     from flightsw.base.schema import ConfigError
-    from hil.campaign_sil import check_sil_campaign
+    from hil.campaign.sil import check_sil_campaign
     campaign = dataclasses.replace(_campaign(tmp_path), tuning="aggressive")
     with pytest.raises(ConfigError, match="tuning"):
         check_sil_campaign(campaign)

@@ -12,7 +12,7 @@ import pytest
 from flightsw.app.config import DebugSection, LogSection
 from flightsw.control import airframe
 from flightsw.control.settings import ActuatorMonitorSection, ControlSection, ModesSection, ReferenceSection
-from hil import campaign_file
+from hil.campaign import file as campaign_file
 
 SECTIONS = (ControlSection, ModesSection, ReferenceSection, ActuatorMonitorSection, LogSection, DebugSection,
             airframe.Environment, airframe.Airframe,

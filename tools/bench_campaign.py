@@ -52,9 +52,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
 
-    from hil.campaign import _airframe, _scenario, run_campaign
-    from hil.campaign_file import draw_case, load_campaign
-    from hil.campaign_offline import run_case
+    from hil.campaign.file import draw_case, load_campaign
+    from hil.campaign.offline import run_case
+    from hil.campaign.runner import run_campaign
+    from hil.campaign.tasks import campaign_airframe, campaign_scenario
     from hil.offline import StepScenario
 
     c = load_campaign(args.campaign)
@@ -72,8 +73,8 @@ def main(argv: list[str] | None = None) -> int:
         ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     load_after = os.getloadavg()
     worker_cpu_s = (ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime)
-    cfg = _airframe(c)
-    scenario: StepScenario = _scenario(c)
+    cfg = campaign_airframe(c)
+    scenario: StepScenario = campaign_scenario(c)
     run_case(cfg, args.controller, draw_case(c, 0), scenario, c.seed, 0)  # warm up (design, imports)
     t1, c1 = time.perf_counter(), time.process_time()
     for i in range(args.per_case):

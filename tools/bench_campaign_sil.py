@@ -46,8 +46,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = p.parse_args(argv)
 
-    from hil.campaign import ResultStore, rows_fingerprint, run_campaign
-    from hil.campaign_file import load_campaign
+    from hil.campaign.file import load_campaign
+    from hil.campaign.rows import rows_fingerprint
+    from hil.campaign.runner import run_campaign
+    from hil.campaign.store import ResultStore
     campaign = load_campaign(args.campaign).with_changes(cases=args.cases, tier="sil", controllers=("dmpfc",),
                                                           qualify=("dmpfc",))
     campaign = dataclasses.replace(campaign, reference=dataclasses.replace(campaign.reference,

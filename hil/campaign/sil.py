@@ -2,7 +2,7 @@
 
 A case's draw becomes a scenario file (:func:`case_scenario`): the
 simulator's plant dispersed through ``[plant]`` (built by the offline tier's
-own :func:`hil.campaign_offline.case_params`, so both tiers fly one plant),
+own :func:`hil.campaign.offline.case_params`, so both tiers fly one plant),
 the plant's T_d in ``[sim].computational_delay_s``, the gyro's noise and bias
 in ``[sensor]`` with the case's own noise stream (``seed_entropy = [seed,
 case id, NOISE_STREAM]``, as offline), the campaign's step as the reference
@@ -35,7 +35,16 @@ import time
 from pathlib import Path
 from typing import Any
 
-from flightsw.base.schema import ConfigError
+from flightsw.base.errors import ConfigError
+from flightsw.control.airframe import load_airframe
+from hil.campaign.batch_metrics import METRIC_KEYS
+from hil.campaign.cluster import worker_name
+from hil.campaign.file import NOISE_STREAM, QUANTITIES, draw_case
+from hil.campaign.offline import case_params
+from hil.campaign.rows import case_row, theta_digest
+from hil.orchestrator import FRESH_NETNS_ENV
+from hil.scenario import toml_value
+from hil.sim_node import load_trace
 
 __all__ = ["check_sil_campaign", "case_scenario", "run_sil_case", "sil_task", "LOCKSTEP_PATIENCE"]
 
@@ -46,7 +55,7 @@ LOCKSTEP_PATIENCE = {"fin_cmd_timeout_s": 5.0, "fcc_watchdog_s": 5.0, "startup_t
 _PLANT_KEYS = ("lift_slope_fraction", "control_lift_slope_fraction", "moment_slope_fraction", "mass_fraction",
                "pitch_inertia_fraction", "airspeed_fraction", "air_density_fraction", "servo_bandwidth_fraction",
                "servo_rate_limit_rad_s", "initial_pitch_rate_rad_s")
-_REPO = Path(__file__).resolve().parent.parent
+_REPO = Path(__file__).resolve().parents[2]
 
 
 def check_sil_campaign(campaign) -> None:
@@ -66,7 +75,6 @@ def check_sil_campaign(campaign) -> None:
     ConfigError
         Naming the key the SIL tier cannot honour.
     """
-    from hil.campaign_file import QUANTITIES
     if campaign.airframe_config is not None:
         raise ConfigError(f"{campaign.source}: airframe_config: the sil tier flies the flight software's own "
                           "airframe (flight.toml); use the offline tier for another airframe")
@@ -91,16 +99,13 @@ def case_scenario(campaign, law: str, case_id: int, draw: dict[str, float]) -> d
     case_id : int
         The case (its noise stream).
     draw : dict
-        The case's draw (:func:`hil.campaign_file.draw_case`).
+        The case's draw (:func:`hil.campaign.file.draw_case`).
 
     Returns
     -------
     dict
         Ready for :func:`hil.scenario.scenario_from_dict` or a TOML file.
     """
-    from flightsw.control.airframe import load_airframe
-    from hil.campaign_file import NOISE_STREAM
-    from hil.campaign_offline import case_params
     ref = campaign.reference
     schedule = ([[0.0, ref.size_rad]] if ref.step_time_s == 0.0 else
                 [[0.0, 0.0], [float(ref.step_time_s), float(ref.size_rad)]])
@@ -127,7 +132,6 @@ def case_scenario(campaign, law: str, case_id: int, draw: dict[str, float]) -> d
 
 
 def _toml(doc: dict[str, Any]) -> str:
-    from hil.scenario import toml_value
     lines = [f"{k} = {toml_value(v)}" for k, v in doc.items() if not isinstance(v, dict)]
     for k, v in doc.items():
         if isinstance(v, dict):
@@ -137,10 +141,8 @@ def _toml(doc: dict[str, Any]) -> str:
 
 
 def _truth_digest(trace_path: Path) -> str:
-    from hil.campaign import _digest
-    from hil.sim_node import load_trace
     _, trace = load_trace(trace_path)
-    return _digest(trace["theta_rad"][trace["t_s"] > 0.0])
+    return theta_digest(trace["theta_rad"][trace["t_s"] > 0.0])
 
 
 def run_sil_case(campaign, law: str, case_id: int, out_dir: Path, *,
@@ -165,13 +167,11 @@ def run_sil_case(campaign, law: str, case_id: int, out_dir: Path, *,
     metrics : dict or None
         The step-response figures of ``hil run``'s scoring; None when the case failed.
     facts : dict
-        ``digest`` (BLAKE2b-64 of the truth theta, as offline: hil.campaign._digest), ``flight_log_digest``,
+        ``digest`` (BLAKE2b-64 of the truth theta, as offline: hil.campaign.rows.theta_digest), ``flight_log_digest``,
         ``missed_cycles``, ``exit_status``.
     error : str
         Empty, or why the case failed.
     """
-    from hil.campaign_file import draw_case
-    from hil.campaign_offline import METRIC_KEYS
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     scenario_path = out_dir / "case.toml"
@@ -179,7 +179,6 @@ def run_sil_case(campaign, law: str, case_id: int, out_dir: Path, *,
     run_dir = out_dir / "run"
     cmd = [sys.executable, "-m", "hil", "run", str(scenario_path), "--json", "--no-progress", "--out", str(run_dir),
            "--bus-interface", "udp_multicast", "--netns", "fresh"]
-    from hil.orchestrator import FRESH_NETNS_ENV
     env = dict(os.environ)
     env.pop(FRESH_NETNS_ENV, None)  # set only in a re-executed hil run: here it would skip the fresh namespace
     # A checkout's hil and flightsw in the children too (a worker started elsewhere may lack it).
@@ -233,8 +232,6 @@ def sil_task(campaign, law: str, case_id: int, keep_dir: str | None = None) -> l
     list of dict
         The case's row (a list, as the offline task returns), with ``flight_log_digest``.
     """
-    from hil.campaign import _row, _worker_name
-    from hil.campaign_file import draw_case
     t0 = time.perf_counter()
     if keep_dir:
         case_dir = Path(keep_dir) / f"case-{case_id:06d}-{law}"
@@ -248,7 +245,7 @@ def sil_task(campaign, law: str, case_id: int, keep_dir: str | None = None) -> l
     finally:
         if not keep_dir:
             shutil.rmtree(case_dir, ignore_errors=True)
-    row = _row(campaign, case_id, law, draw_case(campaign, case_id), metrics, error, time.perf_counter() - t0,
-               _worker_name(), facts["digest"])
+    row = case_row(campaign, case_id, law, draw_case(campaign, case_id), metrics, error, time.perf_counter() - t0,
+                   worker_name(), facts["digest"])
     row["flight_log_digest"] = facts["flight_log_digest"]
     return [row]

@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from flightsw.base.errors import EXIT_CHECK_FAILED, EXIT_OK
+
 __all__ = ["clopper_pearson", "write_report"]
 
 HIST_METRICS = ("settling_time_s", "overshoot_pct", "vibration_index")
@@ -218,7 +220,8 @@ def write_report(campaign, rows, out_dir: Path, stability_map: list[dict[str, An
         "requirement": {"probability_min": campaign.requirement.probability_min,
                         "judge": campaign.requirement.judge, "confidence": campaign.requirement.confidence},
         "criteria": campaign.acceptance.criteria(), "probabilities": probs, "paired": _paired(campaign, rows),
-        "worst_cases": _worst(campaign, rows, worst), "requirement_met": met, "exit_status": 0 if met else 1,
+        "worst_cases": _worst(campaign, rows, worst), "requirement_met": met,
+        "exit_status": EXIT_OK if met else EXIT_CHECK_FAILED,
     }
     if stability_map:
         summary["stability_map"] = {law: {"points": sum(1 for p in stability_map if p["controller"] == law),
