@@ -103,7 +103,7 @@ def test_the_offline_tier_flies_the_simulators_own_airframe(batch, monkeypatch):
 
     monkeypatch.setattr(offline, "make_derivatives", softer)
     assert _fly(batch, "dmpfc")["digests"] != reference["digests"]
-    assert modules == [np]
+    assert modules == [offline._ArrayMath]                             # numpy functions, on arrays
 
 
 def test_the_2_state_step_is_compiled_from_the_one_source():

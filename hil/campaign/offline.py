@@ -201,6 +201,29 @@ def run_case(cfg: AirframeConfig, law: str, draw: dict[str, float], scenario: St
     return tr, m
 
 
+class _ArrayMath:
+    """The math module of the airframe on arrays of cases: numpy's functions, and cos from tan.
+
+    numpy's float64 cos (and sin) is the C library's, one element at a time
+    (7 us per 1,000 cases on the project's VM), where its tan is vectorised
+    (1.1 us); cos(theta) = (1 - t^2) / (1 + t^2), t = tan(theta / 2), is
+    within a few ulp of it and took a batch 8 % less time. Only the last bits
+    of the offline tier move (it agrees with the per-case path to 1e-9 rad:
+    tests/test_campaign.py).
+    """
+
+    atan2 = staticmethod(np.arctan2)
+    sqrt = staticmethod(np.sqrt)
+    sin = staticmethod(np.sin)
+
+    @staticmethod
+    def cos(theta: np.ndarray) -> np.ndarray:
+        """cos(theta) by the half-angle tangent (see the class docstring)."""
+        t2 = np.tan(0.5 * theta)
+        t2 *= t2
+        return (1.0 - t2) / (1.0 + t2)
+
+
 def _stack(items: list[Any]) -> Any:
     """One dataclass of the cases' per-case dataclasses, each field an array with one element per case."""
     return dataclasses.replace(items[0], **{f.name: np.array([getattr(it, f.name) for it in items])
@@ -255,7 +278,7 @@ def _batch_params(cfg: AirframeConfig, draws: list[dict[str, float]], gravity: b
         delays.append(round(delay_s / h))
     assert gyro is not None and servo_c is not None
     derivatives = make_derivatives(_stack(airframes), trim=_stack(trims), gravity=gravity,
-                                   airspeed_hold=cfg.simulation.airspeed_hold, math_module=np)
+                                   airspeed_hold=cfg.simulation.airspeed_hold, math_module=_ArrayMath)
     ad_all = np.array(servo_a)
     # Servo x+ = Ad x + Bd u per case as (j, i, B): one einsum over j covers the 3 states of every case.
     servo = (np.ascontiguousarray(ad_all.transpose(2, 1, 0)), np.ascontiguousarray(np.array(servo_b).T),
