@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from sim.integrators import DiscreteThirdOrder, second_order_first_order_state_space
 
@@ -93,6 +94,36 @@ def limit_fin_command_rad(command_rad: float, fin_limit_rad: float) -> float:
     return command_rad
 
 
+def slew_limited(command_rad: Any, previous_rad: Any, step_rad: Any, clip: Any = None) -> Any:
+    """What a slow servo's dynamics follow: the command, moved at most ``step_rad`` from ``previous_rad``.
+
+    Written once for the plant's floats and the campaign's arrays of cases.
+
+    Parameters
+    ----------
+    command_rad : float or array
+        The (limited) fin command, rad.
+    previous_rad : float or array
+        What the dynamics followed at the previous physics step, rad.
+    step_rad : float or array
+        The slew limit times the physics step, rad (inf: no limit).
+    clip : callable, optional
+        ``clip(x, lo, hi)`` for arrays (``numpy.clip``); None for floats.
+
+    Returns
+    -------
+    float or array
+        ``command_rad`` clamped to ``previous_rad +- step_rad``.
+    """
+    if clip is not None:
+        return clip(command_rad, previous_rad - step_rad, previous_rad + step_rad)
+    if command_rad > previous_rad + step_rad:
+        return previous_rad + step_rad
+    if command_rad < previous_rad - step_rad:
+        return previous_rad - step_rad
+    return command_rad
+
+
 class FinServo:
     """One fin servo: command limit, then G_a discretised exactly (ZOH) at step_s.
 
@@ -140,15 +171,7 @@ class FinServo:
     def _faulty_step(self, command_rad: float) -> float:
         if self.fault == "stuck":
             return self.position_rad
-        slow = self._slow_command_rad
-        step = self._slew_step_rad
-        if command_rad > slow + step:
-            slow += step
-        elif command_rad < slow - step:
-            slow -= step
-        else:
-            slow = command_rad
-        self._slow_command_rad = slow
+        self._slow_command_rad = slow = slew_limited(command_rad, self._slow_command_rad, self._slew_step_rad)
         self.position_rad = position = self._dynamics.step(slow)
         return position
 

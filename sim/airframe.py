@@ -130,12 +130,10 @@ def make_derivatives(
 ) -> FastDerivatives:
     """Build the fast right-hand side f(v_x, v_z, theta, omega, delta_a).
 
-    The returned function is pure: arithmetic and ``math_module``'s atan2,
-    sqrt, sin and cos, every constant bound once here. The one statement of
-    Eq. 1-8 in the project: the plant calls it with floats and ``math``, the
-    campaign's offline tier with ``numpy`` and arrays of cases (in the fields
-    of ``params`` and ``trim`` and in the states), the same operations in the
-    same order.
+    Pure: arithmetic and ``math_module``'s atan2, sqrt, sin and cos, every
+    constant bound here. The one statement of Eq. 1-8: the plant calls it on
+    floats with ``math``, the offline tier on arrays of cases (the fields of
+    ``params`` and ``trim``, the states) with numpy's functions.
 
     Parameters
     ----------
@@ -151,27 +149,29 @@ def make_derivatives(
         Without it, pitching up trades speed for height (phugoid) over tens of
         seconds, which no pitch-attitude study of the paper includes.
     math_module : module, default math
-        ``math`` for floats; ``numpy`` for arrays of cases.
+        ``math`` for floats; ``numpy`` (or the like) for arrays of cases.
 
     Returns
     -------
     callable
         ``f(v_x, v_z, theta, omega, delta_a) -> (dv_x/dt, dv_z/dt, domega/dt)``.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 1-8.
     """
     atan2, sqrt, sin, cos = math_module.atan2, math_module.sqrt, math_module.sin, math_module.cos
     # A float flow of zero length has no direction: alpha's sin and cos are taken as (0, 1) then. An array
     # has no branch per element: a zero-length case divides to nan (only a diverged case gets there).
     guard_zero_flow = math_module is math
     half_rho_s = 0.5 * params.air_density_kg_m3 * params.reference_area_m2
-    lift_slope = params.lift_slope_per_rad
-    drag_coefficient = params.drag_coefficient
+    lift_slope, drag_coefficient = params.lift_slope_per_rad, params.drag_coefficient
     # n_e folded into the control coefficient: F_XC, F_ZC both carry n_e F_C (Eq. 7).
     control_slope = params.elevator_effectiveness * params.control_lift_slope_per_rad
     body_moment_slope = params.reference_length_m * params.moment_slope_per_rad
-    control_arm = params.control_arm_m
-    pressure_arm = params.pressure_arm_m
-    inv_mass = 1.0 / params.mass_kg
-    inv_inertia = 1.0 / params.pitch_inertia_kg_m2
+    control_arm, pressure_arm = params.control_arm_m, params.pressure_arm_m
+    inv_mass, inv_inertia = 1.0 / params.mass_kg, 1.0 / params.pitch_inertia_kg_m2
     g = params.gravity_m_s2 if gravity else 0.0
     trim_x, trim_z, trim_m = trim.force_x_n, trim.force_z_n, trim.moment_n_m
     hold = bool(airspeed_hold)
@@ -213,6 +213,18 @@ def make_rk4_step(derivatives: FastDerivatives) -> Callable[[State, float, float
     two midpoint stages, end value at the last); pass equal values for an input
     held constant. The servo output is smooth, so the linear form keeps the
     coupling second-order accurate where a held value would lag half a step.
+    Pure arithmetic: it steps floats (the plant) or arrays of cases (the
+    campaign's offline tier) alike.
+
+    Parameters
+    ----------
+    derivatives : callable
+        ``f(v_x, v_z, theta, omega, delta_a) -> (dv_x/dt, dv_z/dt, domega/dt)``.
+
+    Returns
+    -------
+    callable
+        ``step(state, delta_start, delta_end, step_s) -> state``.
     """
     f = derivatives
 

@@ -42,6 +42,21 @@ class ChunkedMetrics:
     fraction), kept as per-case accumulators, so a case holds no 1 kHz theta
     trace; the digest (BLAKE2b-64 of the 1 kHz theta, as ``hil campaign``
     defines it) is fed chunk by chunk. The results are the same numbers, not approximations.
+
+    Parameters
+    ----------
+    t_phys : numpy.ndarray
+        (n,) the physics steps' times, s.
+    n_cases : int
+        B, the cases of the batch.
+    scenario : StepScenario
+        The reference step.
+    fin_limit : float
+        The fin limit, rad (a fin at 99.9 % of it counts as limited).
+    rows : int
+        Physics steps held per case before they are reduced.
+    digests : bool
+        Also feed each case's digest.
     """
 
     def __init__(self, t_phys: np.ndarray, n_cases: int, scenario: StepScenario, fin_limit: float,

@@ -57,7 +57,7 @@ from hil.campaign.batch_metrics import CHUNK_ROWS, ChunkedMetrics, batch_vibrati
 from hil.campaign.file import NOISE_STREAM
 from hil.metrics import step_metrics
 from hil.offline import StepScenario, run_closed_loop
-from sim.actuator import ActuatorParams
+from sim.actuator import ActuatorParams, slew_limited
 from sim.airframe import NO_TRIM, AirframeParams, make_derivatives, make_rk4_step, trim_loads
 from sim.gyro import GyroParams
 from sim.integrators import zoh_discretise
@@ -404,7 +404,7 @@ class _BatchServo:
         self.f_tmp, self.cmd = np.empty(n_cases), np.empty(n_cases)
         self.slew_step = slew_step
         self.any_limited = bool(np.isfinite(slew_step).any())
-        self.slow, self.lo_slew, self.hi_slew = np.zeros(n_cases), np.empty(n_cases), np.empty(n_cases)
+        self.slow = np.zeros(n_cases)
         self.hist_len = int(delays.max()) + 1
         self.hist = np.zeros((self.hist_len, n_cases))
         self.hist_flat = self.hist.reshape(-1)
@@ -420,13 +420,8 @@ class _BatchServo:
         # The servo's own limit is a no-op here: the mixer already limited the command.
         self.hist_flat.take(self.gather[r], out=self.cmd)
         c = self.cmd
-        if self.any_limited:
-            # The slow servo: clip to [slow - step, slow + step]; an infinite step leaves c.
-            np.subtract(self.slow, self.slew_step, out=self.lo_slew)
-            np.add(self.slow, self.slew_step, out=self.hi_slew)
-            np.maximum(c, self.lo_slew, out=self.slow)
-            np.minimum(self.slow, self.hi_slew, out=self.slow)
-            c = self.slow
+        if self.any_limited:  # the simulator's slow servo (an infinite step leaves c)
+            self.slow = c = slew_limited(c, self.slow, self.slew_step, clip=np.clip)
         np.einsum("jib,jb->ib", self.a, self.sx, out=self.sx_new)
         np.multiply(self.b, c, out=self.s_tmp)
         self.sx_new += self.s_tmp
