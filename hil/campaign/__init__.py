@@ -12,9 +12,10 @@
 - :mod:`~hil.campaign.report`: summary, probabilities and figures; :mod:`~hil.campaign.runner`: a whole campaign
   (or one case again); :mod:`~hil.campaign.cli`: the ``hil campaign`` command.
 
-Imports run one way, file -> batch_metrics -> offline -> rows -> store / cluster -> tasks / sil ->
-stability_map / report -> runner -> cli; a module imports another's public names at its top. Dask, pyarrow
-and scipy are optional extras, imported where they are used.
+Imports run one way: each module imports public names, at its top, of modules earlier in the order errors,
+file, batch_metrics, offline, rows, store, cluster, tasks, sil, stability_map, report, runner, cli. Of the rest of
+hil it uses hil.metrics, hil.offline and hil.scenario, and for the SIL tier hil.orchestrator and
+hil.sim_node. Dask, pyarrow and scipy are optional extras, imported where they are used.
 
 Allowed imports: flightsw.base, flightsw.configs, flightsw.control, sim, hil.
 """

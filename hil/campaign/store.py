@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import time
@@ -120,7 +121,6 @@ def write_rows(rows: list[dict[str, Any]], path: Path, fmt: str) -> None:
         import pyarrow.parquet as pq
         pq.write_table(pa.Table.from_pylist(rows), path)
         return
-    import csv
     with path.open("w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]) if rows else ["case_id"])
         writer.writeheader()
@@ -145,7 +145,6 @@ def read_rows(path: Path, fmt: str) -> list[dict[str, Any]]:
     if fmt == "parquet":
         import pyarrow.parquet as pq
         return pq.read_table(path).to_pylist()
-    import csv
     with path.open(newline="") as fh:
         rows = list(csv.DictReader(fh))
     out = []
