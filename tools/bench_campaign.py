@@ -56,7 +56,6 @@ def main(argv: list[str] | None = None) -> int:
     from hil.campaign.offline import run_case
     from hil.campaign.runner import run_campaign
     from hil.campaign.tasks import campaign_airframe, campaign_scenario
-    from hil.offline import StepScenario
 
     c = load_campaign(args.campaign)
     c = c.with_changes(cases=args.cases, controllers=(args.controller,), qualify=(args.controller,),
@@ -74,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     load_after = os.getloadavg()
     worker_cpu_s = (ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime)
     cfg = campaign_airframe(c)
-    scenario: StepScenario = campaign_scenario(c)
+    scenario = campaign_scenario(c)  # a hil.offline.StepScenario
     run_case(cfg, args.controller, draw_case(c, 0), scenario, c.seed, 0)  # warm up (design, imports)
     t1, c1 = time.perf_counter(), time.process_time()
     for i in range(args.per_case):
