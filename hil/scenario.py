@@ -103,7 +103,7 @@ class SensorSection:
 
 @dataclass(frozen=True)
 class PlantSection:
-    """[plant]: the simulator's plant dispersed, as a campaign case draws it (hil.campaign_file.QUANTITIES).
+    """[plant]: the simulator's plant dispersed, as a campaign case draws it (hil.campaign.file.QUANTITIES).
 
     Only the simulator's airframe, servos and initial state change: the flight
     software keeps flying its design for the nominal airframe (the robustness

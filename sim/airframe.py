@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 State = tuple[float, float, float, float]
 FastDerivatives = Callable[[float, float, float, float, float], tuple[float, float, float]]
@@ -125,13 +126,14 @@ NO_TRIM = TrimLoads()
 
 def make_derivatives(
     params: AirframeParams, *, trim: TrimLoads = NO_TRIM, gravity: bool = True,
-    airspeed_hold: bool = False,
+    airspeed_hold: bool = False, math_module: Any = math,
 ) -> FastDerivatives:
     """Build the fast right-hand side f(v_x, v_z, theta, omega, delta_a).
 
-    The returned function is pure and uses only float arithmetic and ``math``;
-    every constant is bound once here. It returns (dv_x/dt, dv_z/dt,
-    domega/dt); dtheta/dt is omega and is left to the caller.
+    Pure: arithmetic and ``math_module``'s atan2, sqrt, sin and cos, every
+    constant bound here. The one statement of Eq. 1-8: the plant calls it on
+    floats with ``math``, the offline tier on arrays of cases (the fields of
+    ``params`` and ``trim``, the states) with numpy's functions.
 
     Parameters
     ----------
@@ -146,49 +148,57 @@ def make_derivatives(
         force (thrust/brake) makes d|v|/dt = 0, so dv_x/dt = -v_z dv_z/dt / v_x.
         Without it, pitching up trades speed for height (phugoid) over tens of
         seconds, which no pitch-attitude study of the paper includes.
+    math_module : module, default math
+        ``math`` for floats; ``numpy`` (or the like) for arrays of cases.
+
+    Returns
+    -------
+    callable
+        ``f(v_x, v_z, theta, omega, delta_a) -> (dv_x/dt, dv_z/dt, domega/dt)``.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 1-8.
     """
-    atan2 = math.atan2
-    sqrt = math.sqrt
-    sin = math.sin
-    cos = math.cos
+    atan2, sqrt, sin, cos = math_module.atan2, math_module.sqrt, math_module.sin, math_module.cos
+    # A float flow of zero length has no direction: alpha's sin and cos are taken as (0, 1) then. An array
+    # has no branch per element: a zero-length case divides to nan (only a diverged case gets there).
+    guard_zero_flow = math_module is math
     half_rho_s = 0.5 * params.air_density_kg_m3 * params.reference_area_m2
-    lift_slope = params.lift_slope_per_rad
-    drag_coefficient = params.drag_coefficient
+    lift_slope, drag_coefficient = params.lift_slope_per_rad, params.drag_coefficient
     # n_e folded into the control coefficient: F_XC, F_ZC both carry n_e F_C (Eq. 7).
     control_slope = params.elevator_effectiveness * params.control_lift_slope_per_rad
     body_moment_slope = params.reference_length_m * params.moment_slope_per_rad
-    control_arm = params.control_arm_m
-    pressure_arm = params.pressure_arm_m
-    inv_mass = 1.0 / params.mass_kg
-    inv_inertia = 1.0 / params.pitch_inertia_kg_m2
+    control_arm, pressure_arm = params.control_arm_m, params.pressure_arm_m
+    inv_mass, inv_inertia = 1.0 / params.mass_kg, 1.0 / params.pitch_inertia_kg_m2
     g = params.gravity_m_s2 if gravity else 0.0
-    trim_x = trim.force_x_n
-    trim_z = trim.force_z_n
-    trim_m = trim.moment_n_m
+    trim_x, trim_z, trim_m = trim.force_x_n, trim.force_z_n, trim.moment_n_m
     hold = bool(airspeed_hold)
 
     def derivatives(v_x: float, v_z: float, theta: float, omega: float, delta_a: float):
         flow_z = v_z + omega * pressure_arm
         alpha = atan2(flow_z, v_x)
         # sin and cos of alpha straight from its triangle, cheaper than sin(atan2()).
-        hyp = sqrt(v_x * v_x + flow_z * flow_z)
-        if hyp > 0.0:
-            sin_a = flow_z / hyp
-            cos_a = v_x / hyp
-        else:
+        v_x2 = v_x * v_x
+        hyp = sqrt(v_x2 + flow_z * flow_z)
+        if guard_zero_flow and not hyp > 0.0:
             sin_a = 0.0
             cos_a = 1.0
-        q_s = half_rho_s * (v_x * v_x + v_z * v_z)
+        else:
+            sin_a = flow_z / hyp
+            cos_a = v_x / hyp
+        q_s = half_rho_s * (v_x2 + v_z * v_z)
         lift = q_s * lift_slope * alpha
         drag = q_s * drag_coefficient
         control = q_s * control_slope * delta_a  # n_e F_C
-        force_x = (lift + control) * sin_a - drag * cos_a + trim_x
         force_z = (control - lift) * cos_a - drag * sin_a + trim_z
         moment = q_s * body_moment_slope * alpha + control * cos_a * control_arm + trim_m
         dv_z = force_z * inv_mass + g * cos(theta) + omega * v_x
-        if hold:
+        if hold:  # F_X is not needed: the axial force that holds |v| takes its place
             dv_x = -v_z * dv_z / v_x
         else:
+            force_x = (lift + control) * sin_a - drag * cos_a + trim_x
             dv_x = force_x * inv_mass - g * sin(theta) - omega * v_z
         return (dv_x, dv_z, moment * inv_inertia)
 
@@ -203,6 +213,18 @@ def make_rk4_step(derivatives: FastDerivatives) -> Callable[[State, float, float
     two midpoint stages, end value at the last); pass equal values for an input
     held constant. The servo output is smooth, so the linear form keeps the
     coupling second-order accurate where a held value would lag half a step.
+    Pure arithmetic: it steps floats (the plant) or arrays of cases (the
+    campaign's offline tier) alike.
+
+    Parameters
+    ----------
+    derivatives : callable
+        ``f(v_x, v_z, theta, omega, delta_a) -> (dv_x/dt, dv_z/dt, domega/dt)``.
+
+    Returns
+    -------
+    callable
+        ``step(state, delta_start, delta_end, step_s) -> state``.
     """
     f = derivatives
 

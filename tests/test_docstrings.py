@@ -37,7 +37,6 @@ HIL_SIM = ("hil", "sim")
 #: rewritten by others as this list was made. Empty it as they are merged: a module listed
 #: here fails the test once it passes, and a module not listed fails it until it passes.
 _PENDING_HIL_SIM: frozenset[str] = frozenset({
-    "hil/campaign.py",
     "sim/actuator.py",
     "sim/airframe.py",
     "sim/delay.py",

@@ -331,12 +331,7 @@ def file_section(title: str, intro: str, tables: Sequence[Table], shipped_path: 
 # --------------------------------------------------------------------------- the configuration page
 def _campaign_file_module():
     """The module that declares the campaign file's sections."""
-    try:
-        from hil.campaign import file as campaign_file
-    except ImportError:
-        # The campaign package's move (hil/campaign_file.py -> hil/campaign/file.py) is in flight; this
-        # fallback is to be removed once the move lands.
-        import hil.campaign_file as campaign_file
+    from hil.campaign import file as campaign_file
     return campaign_file
 
 

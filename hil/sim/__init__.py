@@ -8,5 +8,5 @@ plant a run flies (:mod:`~hil.sim.flown_plant`), the faults the devices suffer
 :mod:`~hil.sim.loops`), the truth trace and counters (:mod:`~hil.sim.truth`),
 its options (:mod:`~hil.sim.options`) and its command line (:mod:`~hil.sim.cli`).
 
-Allowed imports: flightsw, sim, hil.scenario, hil.campaign_offline.
+Allowed imports: flightsw, sim, hil.scenario, hil.campaign.offline.
 """
