@@ -30,6 +30,7 @@ nav:
       - Configuration: reference/configuration.md
       - MAVLink parameters: reference/parameters.md
       - Command line: reference/cli.md
+      - Events: reference/events.md
   - Design:
       - The paper's open choices: design/paper-choices.md
       - Tuning: design/tuning.md

@@ -552,6 +552,48 @@ def cli_page() -> str:
             "every criterion met), 1 a check or criterion failed, 2 bad input (a config or command-line error, "
             "which names the file, table and key), 3 the command could not start or run.\n\n" + "\n".join(parts))
 
+#: The layers whose ``events.py`` declares a catalogue, in the order of their id blocks.
+EVENT_LAYERS = ("control", "timing", "devices", "app", "ground")
+
+
+def events_page() -> str:
+    """The event catalogue: every declared event of the flight software, by layer.
+
+    Returns
+    -------
+    str
+        The page's Markdown.
+    """
+    import importlib
+
+    from flightsw.base.events import CATALOGUES, fields_of
+
+    for layer in EVENT_LAYERS:
+        importlib.import_module(f"flightsw.{layer}.events")
+    parts = [_HEADER.format(source="the event catalogues (flightsw/<layer>/events.py)"),
+             "# Events\n\n"
+             "Every event the flight software tells is declared once, in its layer's catalogue, with an id, a "
+             "severity (MAVLink's MAV_SEVERITY, which STATUSTEXT carries), a text template and a throttle. The "
+             "log record, the ground station's STATUSTEXT and the count in `flightsw run --summary-json` "
+             "(`events`) all come from that declaration. The log level follows the severity: EMERGENCY to ERROR "
+             "log as errors, WARNING as a warning, NOTICE and INFO as info, DEBUG as debug.\n\n"
+             "Throttle: *every* occurrence is told; *once* is told the first time (per key) until the "
+             "condition clears; *N s* is told at most once every N seconds (per key). Every occurrence is "
+             "counted, told or not.\n"]
+    for layer in EVENT_LAYERS:
+        catalogue = CATALOGUES[layer]
+        rows = []
+        for event in catalogue:
+            throttle = ("every" if event.throttle_s == 0.0 else "once" if event.throttle_s is None
+                        else f"{event.throttle_s:g} s")
+            fields = ", ".join(fields_of(event))
+            rows.append([str(event.id), _code(event.name), event.severity.name, _cell(_code(event.template)),
+                         fields or "–", throttle, "STATUSTEXT and log" if event.ground else "log"])
+        parts.append(f"\n## {layer} (ids {catalogue.first_id}–{catalogue.first_id + 99})\n\n"
+                     + _table(["id", "name", "severity", "text", "fields", "throttle", "told to"], rows))
+    return "".join(parts)
+
+
 
 # --------------------------------------------------------------------------- the pages, and the command
 #: Every generated page: its path under the repository root and the function that writes its text.
@@ -559,6 +601,7 @@ PAGES: dict[str, Callable[[], str]] = {
     "docs/reference/configuration.md": configuration_page,
     "docs/reference/parameters.md": parameters_page,
     "docs/reference/cli.md": cli_page,
+    "docs/reference/events.md": events_page,
 }
 
 
