@@ -112,10 +112,7 @@ def run_closed_loop(cfg: AirframeConfig, law: str, case: str, scenario: StepScen
     state = ctrl.initial_state()
     n_ctrl = int(round(scenario.duration_s / ts))
     n_phys = n_ctrl * n_sub
-    t = np.empty(n_phys) if record_physics else np.empty(0)
-    theta = np.empty(n_phys) if record_physics else np.empty(0)
-    omega = np.empty(n_phys) if record_physics else np.empty(0)
-    fins_rec = np.empty((n_phys, 4)) if record_physics else np.empty((0, 4))
+    physics = _PhysicsRecord(n_phys if record_physics else 0)
     t_ctrl = np.arange(n_ctrl) * ts
     ref_rec = np.empty(n_ctrl)
     gyro_rec = np.empty(n_ctrl)
@@ -123,7 +120,6 @@ def run_closed_loop(cfg: AirframeConfig, law: str, case: str, scenario: StepScen
     cmd_rec = np.empty(n_ctrl)
     raw_rec = np.empty(n_ctrl)
     step_k = int(round(scenario.step_time_s / ts))
-    i = 0
     for k in range(n_ctrl):
         rate = plant.sample_gyro().rate_rad_s
         if gyro_quantum_rad_s:
@@ -136,17 +132,32 @@ def run_closed_loop(cfg: AirframeConfig, law: str, case: str, scenario: StepScen
         plant.set_fin_commands(*fins)
         ref_rec[k], gyro_rec[k], est_rec[k] = ref, rate, out.pitch_rad
         cmd_rec[k], raw_rec[k] = out.limited_command_rad, out.command_rad
-        if record_physics:
-            for _ in range(n_sub):
-                plant.step(1)
-                t[i] = plant.time_s
-                theta[i] = plant.theta_rad
-                omega[i] = plant.omega_rad_s
-                fins_rec[i] = plant.fin_positions_rad
-                i += 1
-        else:
+        physics.advance(plant, n_sub)
+    return Trace(physics.t, physics.theta, physics.omega, physics.fins, t_ctrl, ref_rec, gyro_rec, est_rec,
+                 cmd_rec, raw_rec)
+
+
+class _PhysicsRecord:
+    """The physics-step arrays of a run, filled as the plant advances (empty: not recorded)."""
+
+    def __init__(self, n: int) -> None:
+        self.t, self.theta, self.omega = np.empty(n), np.empty(n), np.empty(n)
+        self.fins = np.empty((n, 4))
+        self._i = 0
+
+    def advance(self, plant: Plant, n_sub: int) -> None:
+        """Advance ``plant`` by one control period of ``n_sub`` physics steps, recording each when recording."""
+        if not len(self.t):
             plant.step(n_sub)
-    return Trace(t, theta, omega, fins_rec, t_ctrl, ref_rec, gyro_rec, est_rec, cmd_rec, raw_rec)
+            return
+        for _ in range(n_sub):
+            plant.step(1)
+            i = self._i
+            self.t[i] = plant.time_s
+            self.theta[i] = plant.theta_rad
+            self.omega[i] = plant.omega_rad_s
+            self.fins[i] = plant.fin_positions_rad
+            self._i = i + 1
 
 
 def open_loop_step(cfg: AirframeConfig, fin_pitch_rad: float, duration_s: float,

@@ -370,6 +370,39 @@ def _check_consistency(sc: Scenario, source: str) -> None:
                           "so a delay cannot start at 0 s")
 
 
+def _faults(faults: Any, source: str, duration_s: float) -> dict[str, Any]:
+    """The [faults] tables validated, as `Scenario`'s fault fields (None where a table is absent)."""
+    known = {"gyro_dropout_s", "injector", "gyro", "servo", "bus_off", "load"}
+    if not isinstance(faults, Mapping) or set(faults) - known:
+        raise ConfigError(f"{source}: [faults]: only gyro_dropout_s, [faults.injector], [faults.gyro], "
+                          "[faults.servo], [faults.bus_off] and [faults.load] are known")
+    sections = {"gyro": GyroFaultSection, "injector": InjectorSection, "servo": ServoFaultSection,
+                "bus_off": BusOffSection, "load": LoadSection}
+    built = {key: build_section(cls, faults[key], f"{source}: [faults.{key}]") if key in faults else None
+             for key, cls in sections.items()}
+    for key in ("injector", "load"):
+        table = built[key]
+        if table is not None and table.start_s >= duration_s:
+            raise ConfigError(f"{source}: [faults.{key}].start_s: {table.start_s} s is not before "
+                              f"duration_s {duration_s}")
+    dropouts = _dropouts(faults.get("gyro_dropout_s", []), f"{source}: [faults].gyro_dropout_s", duration_s)
+    return {"gyro_dropout_s": dropouts, "injector": built["injector"], "gyro_faults": built["gyro"],
+            "servo_faults": built["servo"], "bus_off": built["bus_off"], "load": built["load"]}
+
+
+def _overrides(raw: Mapping[str, Any], source: str) -> dict[str, dict[str, Any]]:
+    """[flight_overrides] and [airframe_overrides], checked to be tables, each in its own place."""
+    overrides = {}
+    for table in ("flight_overrides", "airframe_overrides"):
+        value = raw.get(table, {})
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{source}: [{table}]: expected a table, got {value!r}")
+        overrides[table] = dict(value)
+    if "airframe_overrides" in overrides["flight_overrides"]:
+        raise ConfigError(f"{source}: [flight_overrides]: put airframe changes in [airframe_overrides]")
+    return overrides
+
+
 def scenario_from_dict(raw: Mapping[str, Any], source: str, name: str) -> Scenario:
     """Validate a parsed scenario document; errors name ``source`` and the key.
 
@@ -405,36 +438,8 @@ def scenario_from_dict(raw: Mapping[str, Any], source: str, name: str) -> Scenar
         raise ConfigError(f"{source}: [reference]: only the key 'schedule' is known")
     schedule = (_schedule(reference["schedule"], f"{source}: [reference].schedule")
                 if "schedule" in reference else DEFAULT_SCHEDULE)
-    faults = raw.get("faults", {})
-    known = {"gyro_dropout_s", "injector", "gyro", "servo", "bus_off", "load"}
-    if not isinstance(faults, Mapping) or set(faults) - known:
-        raise ConfigError(f"{source}: [faults]: only gyro_dropout_s, [faults.injector], [faults.gyro], "
-                          "[faults.servo], [faults.bus_off] and [faults.load] are known")
-    gyro_faults = (build_section(GyroFaultSection, faults["gyro"], f"{source}: [faults.gyro]")
-                   if "gyro" in faults else None)
-    injector = (build_section(InjectorSection, faults["injector"], f"{source}: [faults.injector]")
-                if "injector" in faults else None)
-    if injector is not None and injector.start_s >= top.duration_s:
-        raise ConfigError(f"{source}: [faults.injector].start_s: {injector.start_s} s is not before "
-                          f"duration_s {top.duration_s}")
-    servo_faults = (build_section(ServoFaultSection, faults["servo"], f"{source}: [faults.servo]")
-                    if "servo" in faults else None)
-    bus_off = (build_section(BusOffSection, faults["bus_off"], f"{source}: [faults.bus_off]")
-               if "bus_off" in faults else None)
-    load = build_section(LoadSection, faults["load"], f"{source}: [faults.load]") if "load" in faults else None
-    if load is not None and load.start_s >= top.duration_s:
-        raise ConfigError(f"{source}: [faults.load].start_s: {load.start_s} s is not before "
-                          f"duration_s {top.duration_s}")
-    dropouts = _dropouts(faults.get("gyro_dropout_s", []), f"{source}: [faults].gyro_dropout_s",
-                         top.duration_s)
-    overrides = {}
-    for table in ("flight_overrides", "airframe_overrides"):
-        value = raw.get(table, {})
-        if not isinstance(value, Mapping):
-            raise ConfigError(f"{source}: [{table}]: expected a table, got {value!r}")
-        overrides[table] = dict(value)
-    if "airframe_overrides" in overrides["flight_overrides"]:
-        raise ConfigError(f"{source}: [flight_overrides]: put airframe changes in [airframe_overrides]")
+    faults = _faults(raw.get("faults", {}), source, top.duration_s)
+    overrides = _overrides(raw, source)
     flight_config = top.flight_config
     if flight_config is not None and not Path(flight_config).is_absolute():
         flight_config = str(Path(source).resolve().parent / flight_config)
@@ -443,10 +448,9 @@ def scenario_from_dict(raw: Mapping[str, Any], source: str, name: str) -> Scenar
         time_mode=top.time_mode, dispersion_case=top.dispersion_case, law=top.law,
         fcc_clock=top.fcc_clock, flight_config=flight_config, schedule=schedule,
         sensor=build_section(SensorSection, raw.get("sensor", {}), f"{source}: [sensor]"),
-        gyro_dropout_s=dropouts, injector=injector, gyro_faults=gyro_faults,
         sim=build_section(SimSection, raw.get("sim", {}), f"{source}: [sim]"),
         acceptance=build_section(AcceptanceSection, raw.get("acceptance", {}), f"{source}: [acceptance]"),
-        servo_faults=servo_faults, bus_off=bus_off, load=load,
+        **faults,
         plant=build_section(PlantSection, raw["plant"], f"{source}: [plant]") if "plant" in raw else None,
         **overrides)
     _check_consistency(sc, source)
