@@ -37,6 +37,11 @@ class ActuatorParams:
         tau_a2 (denominator).
     fin_limit_rad : float
         Command limit per fin, rad.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 11 (G_a), and the fin constraint of Sec. 2.
     """
 
     natural_frequency_rad_s: float
@@ -47,7 +52,19 @@ class ActuatorParams:
 
     @classmethod
     def from_config(cls, cfg: dict) -> ActuatorParams:
-        """Pick [actuator] from the whole parsed TOML; corners in Hz become tau = 1/(2 pi f)."""
+        """Pick [actuator] from the whole parsed TOML; corners in Hz become tau = 1/(2 pi f).
+
+        Parameters
+        ----------
+        cfg : dict
+            The whole parsed airframe TOML (configs/airframe.toml); only its
+            [actuator] table is read (natural frequency and corners in Hz).
+
+        Returns
+        -------
+        ActuatorParams
+            The parameters in SI: omega_1 in rad/s, tau_a1 and tau_a2 in s.
+        """
         act = cfg["actuator"]
         return cls(
             natural_frequency_rad_s=2.0 * math.pi * float(act["natural_frequency_hz"]),
@@ -58,7 +75,14 @@ class ActuatorParams:
         )
 
     def state_space(self):
-        """Continuous (A, B, C) of G_a; see ``sim.integrators``."""
+        """Continuous (A, B, C) of G_a; see ``sim.integrators``.
+
+        Returns
+        -------
+        a, b, c : numpy.ndarray
+            Shapes (3, 3), (3,), (3,); input the fin command, output the fin
+            position, both rad.
+        """
         return second_order_first_order_state_space(
             self.natural_frequency_rad_s,
             self.damping_ratio,
@@ -75,18 +99,58 @@ def pitch_deflection_rad(f1: float, f2: float, f3: float, f4: float) -> float:
     The mean (not the sum) is right because the paper's n_e = 2 sqrt 2 in
     Eq. 7, four fins times cos 45 deg, already accounts for the four fins
     acting on pitch: delta_a is the deflection of one equivalent fin.
+
+    Parameters
+    ----------
+    f1, f2, f3, f4 : float
+        Positions of fins 1 (upper right), 2 (lower right), 3 (lower left)
+        and 4 (upper left), rad.
+
+    Returns
+    -------
+    float
+        delta_a, the deflection of the one equivalent pitch fin, rad.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 7 (n_e).
     """
     return 0.25 * (f1 + f2 - f3 - f4)
 
 
 def pure_pitch_fins_rad(delta_rad: float) -> tuple[float, float, float, float]:
-    """Fin deflections (fin1..fin4) for a pure pitch deflection ``delta_rad``."""
+    """Fin deflections (fin1..fin4) for a pure pitch deflection ``delta_rad``.
+
+    Parameters
+    ----------
+    delta_rad : float
+        Pitch deflection d, rad.
+
+    Returns
+    -------
+    tuple of float
+        (+d, +d, -d, -d) for fins 1 to 4, rad.
+    """
     d = float(delta_rad)
     return (d, d, -d, -d)
 
 
 def limit_fin_command_rad(command_rad: float, fin_limit_rad: float) -> float:
-    """Clamp a fin command to +-fin_limit_rad."""
+    """Clamp a fin command to +-fin_limit_rad.
+
+    Parameters
+    ----------
+    command_rad : float
+        Fin command, rad.
+    fin_limit_rad : float
+        Command limit per fin, rad (> 0).
+
+    Returns
+    -------
+    float
+        ``command_rad`` clamped to [-fin_limit_rad, fin_limit_rad], rad.
+    """
     if command_rad > fin_limit_rad:
         return fin_limit_rad
     if command_rad < -fin_limit_rad:
@@ -130,6 +194,7 @@ class FinServo:
     Parameters
     ----------
     params : ActuatorParams
+        Parameters of G_a and the fin command limit.
     step_s : float
         Physics step, s; the command is held over each step.
     """
@@ -157,6 +222,19 @@ class FinServo:
         from there when the fault clears). ``slow``: the command the servo's
         dynamics follow moves towards the real command at most ``slew_rad_s``
         (a servo short of speed), starting from the fin's present position.
+
+        Parameters
+        ----------
+        kind : {None, 'stuck', 'slow'}
+            The fault; None makes the servo healthy again.
+        slew_rad_s : float, default 0
+            Slew-rate limit of the ``slow`` fault, rad/s (> 0 for ``slow``;
+            ignored otherwise).
+
+        Raises
+        ------
+        ValueError
+            If ``kind`` is none of those, or ``slew_rad_s`` is not > 0 for ``slow``.
         """
         if kind not in (None, "stuck", "slow"):
             raise ValueError(f"servo fault {kind!r} is not None, 'stuck' or 'slow'")
@@ -176,12 +254,29 @@ class FinServo:
         return position
 
     def reset(self, position_rad: float = 0.0) -> None:
-        """Put the servo at rest at ``position_rad`` (limited)."""
+        """Put the servo at rest at ``position_rad`` (limited).
+
+        Parameters
+        ----------
+        position_rad : float, default 0
+            Fin position to hold at rest, rad; clamped to +-fin_limit_rad.
+        """
         held = limit_fin_command_rad(float(position_rad), self.fin_limit_rad)
         self.position_rad = self._dynamics.reset(held)
 
     def step(self, command_rad: float) -> float:
-        """Advance one step with ``command_rad`` held; return the new fin position, rad."""
+        """Advance one step with ``command_rad`` held; return the new fin position, rad.
+
+        Parameters
+        ----------
+        command_rad : float
+            Fin command, rad, held over the step; clamped to +-fin_limit_rad.
+
+        Returns
+        -------
+        float
+            Fin position at the end of the step, rad.
+        """
         limit = self.fin_limit_rad
         if command_rad > limit:
             command_rad = limit
@@ -199,6 +294,7 @@ class FinActuators:
     Parameters
     ----------
     params : ActuatorParams
+        Parameters shared by the four servos.
     step_s : float
         Physics step, s.
     """
@@ -209,7 +305,18 @@ class FinActuators:
         self._steps = tuple(servo.step for servo in self.servos)
 
     def reset(self, positions_rad=(0.0, 0.0, 0.0, 0.0)) -> None:
-        """Put all four servos at rest at the given positions."""
+        """Put all four servos at rest at the given positions.
+
+        Parameters
+        ----------
+        positions_rad : sequence of 4 float, default (0, 0, 0, 0)
+            Positions of fins 1 to 4, rad; each clamped to the fin limit.
+
+        Raises
+        ------
+        ValueError
+            If ``positions_rad`` does not hold four values.
+        """
         positions = tuple(positions_rad)
         if len(positions) != 4:
             raise ValueError(f"need four fin positions, got {len(positions)}")
@@ -217,7 +324,19 @@ class FinActuators:
             servo.reset(position)
 
     def step(self, f1: float, f2: float, f3: float, f4: float) -> float:
-        """Advance all servos one step with the commands held; return delta_a, rad."""
+        """Advance all servos one step with the commands held; return delta_a, rad.
+
+        Parameters
+        ----------
+        f1, f2, f3, f4 : float
+            Commands of fins 1 to 4, rad, held over the step.
+
+        Returns
+        -------
+        float
+            delta_a of the fin positions at the end of the step, rad
+            (see ``pitch_deflection_rad``).
+        """
         s1, s2, s3, s4 = self._steps
         return pitch_deflection_rad(s1(f1), s2(f2), s3(f3), s4(f4))
 

@@ -55,6 +55,11 @@ class AirframeParams:
         n_e of Eq. 7 (2 sqrt 2).
     drag_coefficient : float
         C_D (not in paper; only the nonlinear model uses it).
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 1-8, and the linearisation point of Sec. 2.
     """
 
     air_density_kg_m3: float
@@ -74,7 +79,19 @@ class AirframeParams:
 
     @classmethod
     def from_config(cls, cfg: dict) -> AirframeParams:
-        """Pick [environment] and [airframe] from the whole parsed airframe TOML."""
+        """Pick [environment] and [airframe] from the whole parsed airframe TOML.
+
+        Parameters
+        ----------
+        cfg : dict
+            The whole parsed airframe TOML (configs/airframe.toml); its
+            [environment] and [airframe] tables are read, already in SI units.
+
+        Returns
+        -------
+        AirframeParams
+            The parameters, as floats.
+        """
         env = cfg["environment"]
         air = cfg["airframe"]
         return cls(
@@ -95,11 +112,33 @@ class AirframeParams:
         )
 
     def linearisation_state(self) -> State:
-        """The paper's linearisation point (v_x, 0, 0, 0), Sec. 2 after Eq. 8."""
+        """The paper's linearisation point (v_x, 0, 0, 0), Sec. 2 after Eq. 8.
+
+        Returns
+        -------
+        State
+            (v_x, v_z, theta, omega) = (airspeed_m_s, 0, 0, 0) in m/s, m/s, rad, rad/s.
+
+        References
+        ----------
+        I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+        Pitch-angle Control, 2006: Sec. 2, after Eq. 8.
+        """
         return (self.airspeed_m_s, 0.0, 0.0, 0.0)
 
     def dynamic_pressure_pa(self, airspeed_m_s: float | None = None) -> float:
-        """q = rho v^2 / 2 at the given airspeed (default: the linearisation airspeed)."""
+        """q = rho v^2 / 2 at the given airspeed (default: the linearisation airspeed).
+
+        Parameters
+        ----------
+        airspeed_m_s : float, optional
+            Airspeed v, m/s; None for ``self.airspeed_m_s``.
+
+        Returns
+        -------
+        float
+            Dynamic pressure q, Pa.
+        """
         v = self.airspeed_m_s if airspeed_m_s is None else float(airspeed_m_s)
         return 0.5 * self.air_density_kg_m3 * v * v
 
@@ -114,6 +153,11 @@ class TrimLoads:
         Added to F_X and F_Z, N.
     moment_n_m : float
         Added to M, N m.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 8 (the sums F_X, F_Z and M).
     """
 
     force_x_n: float = 0.0
@@ -138,6 +182,7 @@ def make_derivatives(
     Parameters
     ----------
     params : AirframeParams
+        The airframe and environment, bound into the returned function.
     trim : TrimLoads
         Constant body-frame loads added to Eq. 8.
     gravity : bool
@@ -264,6 +309,25 @@ def trim_loads(params: AirframeParams, state: State, *, gravity: bool = True) ->
     states. The loads are fixed in the body frame and do not change with the
     state afterwards, so pitching away from the trim attitude turns gravity
     against them as it would turn it against a fixed wing lift and thrust.
+
+    Parameters
+    ----------
+    params : AirframeParams
+        The airframe and environment.
+    state : State
+        (v_x, v_z, theta, omega) to trim at, in m/s, m/s, rad, rad/s.
+    gravity : bool, default True
+        Include the m g terms of Eq. 1; give the value of the model the loads are for.
+
+    Returns
+    -------
+    TrimLoads
+        Forces in N and moment in N m that cancel the rates at ``state``.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 1-8, and the linearisation point of Sec. 2.
     """
     v_x, v_z, theta, omega = (float(v) for v in state)
     rates = make_derivatives(params, gravity=gravity)(v_x, v_z, theta, omega, 0.0)
@@ -275,7 +339,25 @@ def trim_loads(params: AirframeParams, state: State, *, gravity: bool = True) ->
 
 
 def angle_of_attack_rad(params: AirframeParams, state: State) -> float:
-    """alpha = atan2(v_z + omega l_cp, v_x), exactly as Eq. 2."""
+    """alpha = atan2(v_z + omega l_cp, v_x), exactly as Eq. 2.
+
+    Parameters
+    ----------
+    params : AirframeParams
+        Gives l_cp (``pressure_arm_m``).
+    state : State
+        (v_x, v_z, theta, omega) in m/s, m/s, rad, rad/s.
+
+    Returns
+    -------
+    float
+        Angle of attack alpha, rad.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 2.
+    """
     v_x, v_z, _theta, omega = state
     return math.atan2(v_z + omega * params.pressure_arm_m, v_x)
 
@@ -284,6 +366,16 @@ def earth_velocity_m_s(state: State) -> tuple[float, float]:
     """(dx/dt, dh/dt): ground-track speed forward and climb rate, from body velocity.
 
     x is horizontal, h is altitude (up); body z points down.
+
+    Parameters
+    ----------
+    state : State
+        (v_x, v_z, theta, omega) in m/s, m/s, rad, rad/s.
+
+    Returns
+    -------
+    tuple of float
+        (dx/dt, dh/dt), m/s.
     """
     v_x, v_z, theta, _omega = state
     s = math.sin(theta)
@@ -297,12 +389,20 @@ class Airframe:
     Parameters
     ----------
     params : AirframeParams
+        The airframe and environment.
     trim_forces : bool, default True
         At every reset, add the constant loads of ``trim_loads`` for the reset
         state, so the initial state is an equilibrium. With False the paper's
         point starts with gravity and drag unbalanced (dv_z/dt = g).
     gravity : bool, default True
         Include gravity (Eq. 1).
+    airspeed_hold : bool, default False
+        Hold the airspeed |v| constant (paper Sec. 4); see ``make_derivatives``.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 1-8.
     """
 
     def __init__(self, params: AirframeParams, *, trim_forces: bool = True, gravity: bool = True,
@@ -316,7 +416,26 @@ class Airframe:
         self.reset(params.linearisation_state())
 
     def reset(self, state: State) -> TrimLoads:
-        """Recompute the trim loads for ``state`` (zero loads if trim_forces is off)."""
+        """Recompute the trim loads for ``state`` (zero loads if trim_forces is off).
+
+        Also rebuilds the right-hand side and ``step_rk4`` with those loads.
+
+        Parameters
+        ----------
+        state : State
+            (v_x, v_z, theta, omega) to trim at, in m/s, m/s, rad, rad/s; finite,
+            with v_x > 0.
+
+        Returns
+        -------
+        TrimLoads
+            The loads now applied (``NO_TRIM`` if trim_forces is off).
+
+        Raises
+        ------
+        ValueError
+            If ``state`` is not four finite numbers with v_x > 0.
+        """
         state = _checked_state(state)
         self.trim = trim_loads(self.params, state, gravity=self.gravity) if self.trim_forces else NO_TRIM
         self._fast = make_derivatives(self.params, trim=self.trim, gravity=self.gravity,
@@ -325,13 +444,42 @@ class Airframe:
         return self.trim
 
     def derivatives(self, state: State, delta_a: float) -> State:
-        """d/dt (v_x, v_z, theta, omega) at ``state`` for deflection ``delta_a`` (pure)."""
+        """d/dt (v_x, v_z, theta, omega) at ``state`` for deflection ``delta_a`` (pure).
+
+        Parameters
+        ----------
+        state : State
+            (v_x, v_z, theta, omega) in m/s, m/s, rad, rad/s.
+        delta_a : float
+            Effective pitch deflection, rad.
+
+        Returns
+        -------
+        State
+            (dv_x/dt, dv_z/dt, dtheta/dt, domega/dt) in m/s^2, m/s^2, rad/s, rad/s^2.
+        """
         v_x, v_z, theta, omega = state
         dv_x, dv_z, domega = self._fast(v_x, v_z, theta, omega, delta_a)
         return (dv_x, dv_z, omega, domega)
 
     def angle_of_attack_rad(self, state: State) -> float:
-        """alpha of Eq. 2 at ``state``."""
+        """alpha of Eq. 2 at ``state``.
+
+        Parameters
+        ----------
+        state : State
+            (v_x, v_z, theta, omega) in m/s, m/s, rad, rad/s.
+
+        Returns
+        -------
+        float
+            Angle of attack alpha, rad.
+
+        References
+        ----------
+        I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+        Pitch-angle Control, 2006: Eq. 2.
+        """
         return angle_of_attack_rad(self.params, state)
 
 

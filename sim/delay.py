@@ -12,6 +12,18 @@ DELAY_MULTIPLE_TOLERANCE_S = 1e-9
 def delay_steps(delay_s: float, step_s: float) -> int:
     """Number of physics steps in ``delay_s``.
 
+    Parameters
+    ----------
+    delay_s : float
+        The delay, s (>= 0).
+    step_s : float
+        The physics step, s (> 0).
+
+    Returns
+    -------
+    int
+        ``delay_s / step_s``, rounded to the whole number it must be.
+
     Raises
     ------
     ValueError
@@ -54,12 +66,30 @@ class TransportDelay:
         self.reset(initial)
 
     def reset(self, initial: Any = 0.0) -> None:
-        """Fill the line with ``initial``."""
+        """Fill the line with ``initial``.
+
+        Parameters
+        ----------
+        initial : object, default 0.0
+            Value returned by the next ``steps`` pushes (the signal before time zero).
+        """
         self._buffer = [initial] * self.steps
         self._index = 0
 
     def push(self, value: Any) -> Any:
-        """Put in this step's value; return the value from ``steps`` steps ago."""
+        """Put in this step's value; return the value from ``steps`` steps ago.
+
+        Parameters
+        ----------
+        value : object
+            The signal at this step.
+
+        Returns
+        -------
+        object
+            The signal ``steps`` steps ago (``value`` itself when ``steps`` is 0),
+            or the initial value while the line fills.
+        """
         if not self.steps:
             return value
         buffer = self._buffer

@@ -41,6 +41,11 @@ class GyroParams:
         Constant bias added to every sample, rad/s. Not in the paper.
     range_rad_s : float, default inf
         Measurement range: samples are clipped to +-range and flagged over-range.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 11 (G_s).
     """
 
     natural_frequency_rad_s: float
@@ -57,6 +62,17 @@ class GyroParams:
 
         The optional keys noise_density_rad_s_sqrt_hz, noise_std_rad_s,
         bias_rad_s and range_rad_s default to an ideal sensor when absent.
+
+        Parameters
+        ----------
+        cfg : dict
+            The whole parsed airframe TOML (configs/airframe.toml); only its
+            [gyro] table is read (natural frequency in Hz).
+
+        Returns
+        -------
+        GyroParams
+            The parameters in SI: omega_2 in rad/s, tau in s.
         """
         gyro = cfg["gyro"]
         return cls(
@@ -70,7 +86,14 @@ class GyroParams:
         )
 
     def state_space(self):
-        """Continuous (A, B, C) of G_s; see ``sim.integrators``."""
+        """Continuous (A, B, C) of G_s; see ``sim.integrators``.
+
+        Returns
+        -------
+        a, b, c : numpy.ndarray
+            Shapes (3, 3), (3,), (3,); input the true pitch rate, output the
+            filtered rate, both rad/s.
+        """
         tau = self.allpass_time_constant_s
         return second_order_first_order_state_space(
             self.natural_frequency_rad_s, self.damping_ratio, -tau, tau
@@ -96,7 +119,25 @@ class GyroSample(NamedTuple):
 
 
 def sample_noise_std_rad_s(params: GyroParams, sample_interval_s: float) -> float:
-    """Per-sample noise std for the given sample interval, rad/s."""
+    """Per-sample noise std for the given sample interval, rad/s.
+
+    Parameters
+    ----------
+    params : GyroParams
+        Gives the noise as a density or as a per-sample std (at most one > 0).
+    sample_interval_s : float
+        Interval T between samples, s (> 0; only read for a density).
+
+    Returns
+    -------
+    float
+        ``noise_std_rad_s`` if given, else density / sqrt(T), rad/s (0 for no noise).
+
+    Raises
+    ------
+    ValueError
+        If the density or std is negative, both are given, or T is not finite and > 0.
+    """
     if params.noise_density_rad_s_sqrt_hz < 0.0 or params.noise_std_rad_s < 0.0:
         raise ValueError("gyro noise density and std must be >= 0")
     if params.noise_density_rad_s_sqrt_hz > 0.0 and params.noise_std_rad_s > 0.0:
@@ -114,6 +155,7 @@ class Gyro:
     Parameters
     ----------
     params : GyroParams
+        Parameters of G_s, the noise, bias and range.
     step_s : float
         Physics step, s.
     sample_interval_s : float
@@ -122,6 +164,11 @@ class Gyro:
     rng : numpy.random.Generator, optional
         Source of the noise. Required when there is noise, so that every run
         is reproducible from its seed.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 11 (G_s).
     """
 
     def __init__(
@@ -144,7 +191,13 @@ class Gyro:
         self.fault = False
 
     def reset(self, rate_rad_s: float = 0.0) -> None:
-        """Put the sensor at rest reading the constant true rate ``rate_rad_s``; clear the fault."""
+        """Put the sensor at rest reading the constant true rate ``rate_rad_s``; clear the fault.
+
+        Parameters
+        ----------
+        rate_rad_s : float, default 0
+            True pitch rate Omega held before time zero, rad/s.
+        """
         self._dynamics.reset(rate_rad_s)
         self.fault = False
 
@@ -157,11 +210,25 @@ class Gyro:
         return self._dynamics.output()
 
     def set_fault(self, fault: bool) -> None:
-        """Set or clear the sensor-fault flag (reported in every sample)."""
+        """Set or clear the sensor-fault flag (reported in every sample).
+
+        Parameters
+        ----------
+        fault : bool
+            True to set the flag, False to clear it.
+        """
         self.fault = bool(fault)
 
     def sample(self) -> GyroSample:
-        """Take one output sample: G_s output + bias + noise, clipped to the range."""
+        """Take one output sample: G_s output + bias + noise, clipped to the range.
+
+        Draws one normal variate from ``rng`` when there is noise.
+
+        Returns
+        -------
+        GyroSample
+            The measured rate Omega_s in rad/s, the over-range flag and the fault flag.
+        """
         value = self._dynamics.output() + self.params.bias_rad_s
         if self.noise_std_rad_s > 0.0:
             value += self.noise_std_rad_s * float(self._rng.standard_normal())

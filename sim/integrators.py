@@ -116,7 +116,8 @@ class DiscreteThirdOrder:
     Parameters
     ----------
     ad, bd, c : array_like
-        (3, 3), (3,), (3,) discrete matrices (D is zero).
+        (3, 3), (3,), (3,) discrete matrices (D is zero); I - Ad must be
+        invertible (a steady state exists).
     """
 
     __slots__ = (
@@ -144,12 +145,40 @@ class DiscreteThirdOrder:
 
     @classmethod
     def zoh(cls, a, b, c, sample_time_s: float) -> DiscreteThirdOrder:
-        """Discretise continuous (A, B, C) with a zero-order hold at sample_time_s."""
+        """Discretise continuous (A, B, C) with a zero-order hold at sample_time_s.
+
+        Parameters
+        ----------
+        a : array_like
+            (3, 3) continuous system matrix.
+        b : array_like
+            (3,) continuous input vector.
+        c : array_like
+            (3,) output vector (kept as is: the hold does not change it).
+        sample_time_s : float
+            Hold interval T, s (> 0).
+
+        Returns
+        -------
+        DiscreteThirdOrder
+            The discrete system, at rest at zero.
+        """
         ad, bd = zoh_discretise(a, b, sample_time_s)
         return cls(ad, bd, c)
 
     def reset(self, steady_input: float = 0.0) -> float:
-        """Set the state to the steady state for a constant input; return the output."""
+        """Set the state to the steady state for a constant input; return the output.
+
+        Parameters
+        ----------
+        steady_input : float, default 0
+            The input u held for all time before now.
+
+        Returns
+        -------
+        float
+            The output y = C x at that steady state (u times the DC gain).
+        """
         u = float(steady_input)
         self.x0 = self._ss0 * u
         self.x1 = self._ss1 * u
@@ -157,11 +186,28 @@ class DiscreteThirdOrder:
         return self.output()
 
     def output(self) -> float:
-        """y = C x at the present state."""
+        """y = C x at the present state.
+
+        Returns
+        -------
+        float
+            The output y.
+        """
         return self._c0 * self.x0 + self._c1 * self.x1 + self._c2 * self.x2
 
     def step(self, u: float) -> float:
-        """Advance one sample with input u held; return the output at the new sample."""
+        """Advance one sample with input u held; return the output at the new sample.
+
+        Parameters
+        ----------
+        u : float
+            The input, held over the sample.
+
+        Returns
+        -------
+        float
+            The output y = C x at the new state.
+        """
         x0 = self.x0
         x1 = self.x1
         x2 = self.x2

@@ -36,8 +36,11 @@ class Plant:
     Parameters
     ----------
     airframe : AirframeParams
+        The airframe and environment (Eq. 1-8).
     actuator : ActuatorParams
+        The fin servos G_a and the fin command limit.
     gyro : GyroParams
+        The gyro G_s, its noise, bias and range.
     physics_step_s : float, default 0.001
         The one integration step for every block, s.
     command_delay_s : float, default 0
@@ -51,12 +54,19 @@ class Plant:
     trim_forces : bool, default True
         Make each reset state an equilibrium (see ``sim.airframe.trim_loads``).
     gravity : bool, default True
+        Include gravity (the m g terms of Eq. 1).
     airspeed_hold : bool, default False
         Hold |v| constant (paper Sec. 4); see ``sim.airframe.make_derivatives``.
     track_position : bool, default False
         Also integrate the ground track x and altitude h (trapezoid rule) for plots.
     initial_state : tuple, optional
-        (v_x, v_z, theta, omega) to reset to; default the paper's point.
+        (v_x, v_z, theta, omega) to reset to, in m/s, m/s, rad, rad/s; default
+        the paper's point.
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 1-8 (airframe), Eq. 11 (G_a, G_s), Eq. 12 (T_d), Sec. 4.
     """
 
     def __init__(
@@ -101,6 +111,7 @@ class Plant:
         Parameters
         ----------
         cfg : dict
+            The whole parsed airframe TOML (configs/airframe.toml).
         dispersion_case : str, default 'nominal'
             A name from ``sim.dispersion`` applied to the airframe.
         with_delay : bool, default False
@@ -108,6 +119,11 @@ class Plant:
             command_delay_s is given in ``options``).
         **options
             Keyword arguments of the constructor.
+
+        Returns
+        -------
+        Plant
+            The plant, reset to its initial state.
         """
         airframe = airframe_for_case(AirframeParams.from_config(cfg), dispersion_case)
         if with_delay:
@@ -123,6 +139,14 @@ class Plant:
         gyro reads the initial rate steadily, and the trim loads are
         recomputed for ``trim_state`` (default ``state``): a state with a
         pitch rate trimmed at zero rate starts with that rate as a disturbance.
+
+        Parameters
+        ----------
+        state : State, optional
+            (v_x, v_z, theta, omega) to start at, in m/s, m/s, rad, rad/s;
+            default the paper's linearisation point.
+        trim_state : State, optional
+            The state the trim loads are computed for; default ``state``.
         """
         if state is None:
             state = self.airframe.params.linearisation_state()
@@ -140,14 +164,36 @@ class Plant:
         self._h_m = 0.0
 
     def set_fin_commands(self, f1: float, f2: float, f3: float, f4: float) -> None:
-        """Set the four fin commands, rad; they are held until the next call."""
+        """Set the four fin commands, rad; they are held until the next call.
+
+        Parameters
+        ----------
+        f1, f2, f3, f4 : float
+            Commands of fins 1 to 4, rad (finite; limited at the servos).
+
+        Raises
+        ------
+        ValueError
+            If a command is not finite.
+        """
         commands = (float(f1), float(f2), float(f3), float(f4))
         if not all(math.isfinite(c) for c in commands):
             raise ValueError(f"fin commands must be finite, got {commands!r}")
         self._commands = commands
 
     def step(self, n_steps: int = 1) -> None:
-        """Advance ``n_steps`` physics steps."""
+        """Advance ``n_steps`` physics steps.
+
+        Parameters
+        ----------
+        n_steps : int, default 1
+            Number of physics steps (>= 0).
+
+        Raises
+        ------
+        ValueError
+            If ``n_steps`` is not a non-negative int.
+        """
         if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 0:
             raise ValueError(f"n_steps must be a non-negative int, got {n_steps!r}")
         h = self.physics_step_s
@@ -180,7 +226,20 @@ class Plant:
     def advance(self, duration_s: float) -> int:
         """Advance by ``duration_s``, a whole number of physics steps (within 1e-9 s).
 
-        Returns the number of steps taken.
+        Parameters
+        ----------
+        duration_s : float
+            Time to advance, s (>= 0).
+
+        Returns
+        -------
+        int
+            The number of steps taken.
+
+        Raises
+        ------
+        ValueError
+            If ``duration_s`` is negative, not finite, or not a whole number of steps.
         """
         duration_s = float(duration_s)
         if not (math.isfinite(duration_s) and duration_s >= 0.0):
@@ -202,11 +261,23 @@ class Plant:
     # -- sensor and fault -------------------------------------------------
 
     def sample_gyro(self) -> GyroSample:
-        """One gyro sample now (bias, noise, range applied; draws noise)."""
+        """One gyro sample now (bias, noise, range applied; draws noise).
+
+        Returns
+        -------
+        GyroSample
+            The measured rate Omega_s in rad/s, the over-range flag and the fault flag.
+        """
         return self.gyro.sample()
 
     def set_gyro_fault(self, fault: bool) -> None:
-        """Set or clear the gyro's fault flag."""
+        """Set or clear the gyro's fault flag.
+
+        Parameters
+        ----------
+        fault : bool
+            True to set the flag, False to clear it.
+        """
         self.gyro.set_fault(fault)
 
     # -- read-outs --------------------------------------------------------
@@ -228,10 +299,12 @@ class Plant:
 
     @property
     def v_x_m_s(self) -> float:
+        """Body-axis forward velocity v_x, m/s."""
         return self._state[0]
 
     @property
     def v_z_m_s(self) -> float:
+        """Body-axis downward velocity v_z, m/s."""
         return self._state[1]
 
     @property
@@ -246,7 +319,13 @@ class Plant:
 
     @property
     def alpha_rad(self) -> float:
-        """Angle of attack of Eq. 2, rad."""
+        """Angle of attack alpha of Eq. 2, rad.
+
+        References
+        ----------
+        I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+        Pitch-angle Control, 2006: Eq. 2.
+        """
         return self.airframe.angle_of_attack_rad(self._state)
 
     @property

@@ -17,8 +17,7 @@ function and method (a name without a leading underscore, not nested in a functi
 Dunder methods other than ``__init__`` (and overloads, ``typing.Protocol`` members excepted: they
 are the interface and are checked) are exempt: their meaning is Python's.
 
-``hil`` and ``sim`` follow the same rules, but for the modules in `_PENDING_HIL_SIM`, which do
-not yet: each of those must still fail, so that the list only shrinks.
+``hil`` and ``sim`` follow the same rules.
 """
 
 from __future__ import annotations
@@ -33,17 +32,6 @@ FLIGHTSW = Path(__file__).resolve().parent.parent / "flightsw"
 ROOT = FLIGHTSW.parent
 #: The packages checked beside flightsw, with the same rules.
 HIL_SIM = ("hil", "sim")
-#: TEMPORARY (issue 24): hil and sim modules that do not follow the convention yet, being
-#: rewritten by others as this list was made. Empty it as they are merged: a module listed
-#: here fails the test once it passes, and a module not listed fails it until it passes.
-_PENDING_HIL_SIM: frozenset[str] = frozenset({
-    "sim/actuator.py",
-    "sim/airframe.py",
-    "sim/delay.py",
-    "sim/gyro.py",
-    "sim/integrators.py",
-    "sim/plant.py",
-})
 _SECTION = re.compile(r"^(?P<name>[A-Z][A-Za-z ]+)\n-{3,}\s*$", re.M)
 _PARAM_LINE = re.compile(r"^(?P<names>\*{0,2}\w+(?:\s*,\s*\*{0,2}\w+)*)\s*(?::.*)?$")
 _CITES_EQUATION = re.compile(r"\bEqs?\.\s*\(?\d")
@@ -192,18 +180,8 @@ def test_module_follows_the_docstring_convention(path):
 @pytest.mark.parametrize("path", [p for package in HIL_SIM for p in _modules(ROOT / package)],
                          ids=lambda p: p.relative_to(ROOT).as_posix())
 def test_hil_and_sim_modules_follow_the_docstring_convention(path):
-    rel = path.relative_to(ROOT).as_posix()
     problems = module_problems(path)
-    if rel in _PENDING_HIL_SIM:
-        assert problems, f"{rel} follows the convention now: take it off _PENDING_HIL_SIM"
-    else:
-        assert not problems, "\n".join(problems)
-
-
-def test_the_pending_modules_exist():
-    """A listed module moved or removed leaves the list too (it can only shrink)."""
-    gone = sorted(rel for rel in _PENDING_HIL_SIM if not (ROOT / rel).is_file())
-    assert not gone, f"not there: take {gone} off _PENDING_HIL_SIM"
+    assert not problems, "\n".join(problems)
 
 
 def test_the_checker_catches_what_it_should(tmp_path, monkeypatch):
