@@ -546,11 +546,15 @@ def cli_page() -> str:
                 level = "##" if len(words) == 1 else "###"
                 # Defaults that name this machine's install (``--prefix``: sys.prefix) in the reader's words.
                 text = text.replace(sys.prefix, "<sys.prefix>").replace(str(REPO), "<checkout>")
+                # The descriptions are module docstrings: their reST roles read as plain names on this page.
+                text = re.sub(r":\w+:`~?([^`]+)`", r"\1", text)
                 parts.append(f"{level} `{command}`\n\n```text\n{text.rstrip()}\n```\n")
     return (_HEADER.format(source="the argparse parsers of flightsw and hil")
             + "# Command line\n\nEvery command's `--help`. Exit statuses, for every command: 0 success (or "
             "every criterion met), 1 a check or criterion failed, 2 bad input (a config or command-line error, "
-            "which names the file, table and key), 3 the command could not start or run.\n\n" + "\n".join(parts))
+            "which names the file, table and key), 3 the command could not start or run; `hil sim` alone "
+            "also exits 4 when no flight software was heard within its start-up timeout.\n\n" + "\n".join(parts))
+
 
 #: The layers whose ``events.py`` declares a catalogue, in the order of their id blocks.
 EVENT_LAYERS = ("control", "timing", "devices", "app", "ground")
