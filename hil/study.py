@@ -94,7 +94,7 @@ def run_study(cfg: AirframeConfig, scenario: StepScenario, progress=None) -> dic
 
 
 def acceptance_checks(cases: list[dict[str, Any]]) -> dict[str, Any]:
-    """The issue's claims, evaluated on the results (each with its numbers).
+    """The paper's claims (Sec. 4), checked on the results (each with its numbers).
 
     Parameters
     ----------

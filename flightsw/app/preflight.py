@@ -101,7 +101,7 @@ from flightsw.app.preflight_host import (
     check_preempt_rt,
     check_realtime_permissions,
 )
-from flightsw.app.preflight_result import FAIL, PASS, WARN, Check, exit_status, format_table, to_json
+from flightsw.app.preflight_result import FAIL, PASS, WARN, Check, checks_exit_status, format_table, to_json
 from flightsw.app.preflight_timing import check_jitter
 from flightsw.base.errors import EXIT_BAD_INPUT
 
@@ -306,4 +306,4 @@ def preflight_from_args(args: Any) -> int:
         print(f"flightsw preflight: {exc.label}: {exc}", file=sys.stderr)
         return exc.exit_status
     print(to_json(checks) if args.json else format_table(checks))
-    return exit_status(checks)
+    return checks_exit_status(checks)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from flightsw.base.errors import EXIT_CHECK_FAILED, EXIT_OK
 
-__all__ = ["Check", "PASS", "WARN", "FAIL", "read_stripped", "exit_status", "format_table", "to_json"]
+__all__ = ["Check", "PASS", "WARN", "FAIL", "read_stripped", "checks_exit_status", "format_table", "to_json"]
 
 PASS, WARN, FAIL = "PASS", "WARN", "FAIL"
 
@@ -58,7 +58,7 @@ def read_stripped(path: Path) -> str | None:
 
 # -- output -------------------------------------------------------------------
 
-def exit_status(checks: list[Check]) -> int:
+def checks_exit_status(checks: list[Check]) -> int:
     """0 when no check FAILed, else 1.
 
     Parameters
@@ -108,4 +108,4 @@ def to_json(checks: list[Check]) -> str:
     str
         ``{"go": bool, "checks": [{"name", "status", "detail", "fix"}, ...]}``.
     """
-    return json.dumps({"go": exit_status(checks) == 0, "checks": [asdict(c) for c in checks]})
+    return json.dumps({"go": checks_exit_status(checks) == 0, "checks": [asdict(c) for c in checks]})

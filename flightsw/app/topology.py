@@ -135,7 +135,8 @@ class FlightSoftware:
             (``sd_notify``, under systemd), which of the heavy
             packages this process has loaded (``heavy_modules``: none of them,
             in a lean flight process) and the declared events' counts (``events``:
-            ``{name: occurrences}``, `EventReporter.summary`).
+            ``{name: occurrences}``, `EventReporter.summary`, of the loop's reporter and the
+            ground link's flight-side one; the ground-link process counts its own).
         """
         bus = self.link.bus_health
         return {"cycles": self.loop.cycles, "mode": self.loop.mode_state.mode.name,
@@ -150,7 +151,14 @@ class FlightSoftware:
                 "design_sources": dict(self.designer.sources) if self.designer is not None else {},
                 "sd_notify": self.notify.counters() if self.notify is not None else None,
                 "heavy_modules": heavy_modules_loaded(),
-                "events": self.reporter.summary() if self.reporter is not None else {}}
+                "events": self._event_counts()}
+
+    def _event_counts(self) -> dict[str, int]:
+        """The declared events' counts of this process: the loop's reporter and the ground side's own."""
+        counts = self.reporter.summary() if self.reporter is not None else {}
+        if self.ground_link is not None:
+            counts = dict(sorted({**counts, **self.ground_link.events.summary()}.items()))
+        return counts
 
 
 #: Packages a flight process does not need: the design tools and plotting (numpy too, on the hot path).

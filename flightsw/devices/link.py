@@ -384,8 +384,8 @@ class DeviceLink(abc.ABC):
         machine : StreamStateMachine
             The stream's state machine, stepped once per `take_sample` (per control cycle).
         on_state : callable, optional
-            ``on_state(state, text)`` at each change of the stream's state (for the
-            flight software's events).
+            ``on_state(state, text)`` at each change of the stream's state, besides its
+            declared event (which the link's reporter tells): for a tool or test watching it.
         stuck : StuckCheck, optional
             The stuck-gyro rule; a sample it calls stuck is counted as ``stuck``, makes its
             cycle an ERROR verdict and is handed out with ``valid=False`` (its seq counts).

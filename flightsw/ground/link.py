@@ -89,9 +89,9 @@ NAMED_VALUE_FLOAT        1 Hz     ctl_exec / ctl_exmax (control exec, last / max
                                   the flight software)
 NAMED_VALUE_INT          1 Hz     slips, overruns (executive); gl_rx_bad, gl_unsign,
                                   gl_badsig, gl_txdrop (the counters below)
-STATUSTEXT               events   every PitchLoop.report (mode changes, faults,
-                                  the link's own: flightsw.ground.events;
-                                  parameter changes); long texts in chunks
+STATUSTEXT               events   every declared event told to the ground (mode
+                                  changes, faults, parameter changes, the link's
+                                  own; docs/reference/events.md); long texts in chunks
 PARAM_VALUE, COMMAND_ACK, TIMESYNC   answers
 LOG_ENTRY, LOG_DATA      answers  log download (:mod:`flightsw.ground.log_download`),
                                   paced: see below
@@ -447,8 +447,7 @@ class GroundLink:
             self._handlers[msg.get_msgId()](msg)
         except Exception as exc:  # noqa: BLE001 - one bad request must not stop the link
             self.handler_errors += 1
-            if self.events.emit(ev.HANDLER_FAILED, key="handler", message=msg.get_type(), error=exc):
-                _log.debug("ground link: handling %s failed", msg.get_type(), exc_info=exc)  # the traceback, once
+            self.events.emit(ev.HANDLER_FAILED, key="handler", exc_info=exc, message=msg.get_type(), error=exc)
 
     # ------------------------------------------------------------ log download
     def _update_log_budget(self) -> None:

@@ -20,6 +20,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, Protocol
 
 if TYPE_CHECKING:
+    from flightsw.base.events import EventReporter
     from flightsw.ground.vehicle import FlightAccess, GroundSettings
 
 
@@ -30,9 +31,12 @@ class GroundTask(Protocol):
     ----------
     rate_hz : int
         Calls per second the telemetry group must make.
+    events : EventReporter
+        The ground side's own events in this process (counted into the run's summary).
     """
 
     rate_hz: int
+    events: EventReporter
 
     def __call__(self, info: Any) -> None:
         ...

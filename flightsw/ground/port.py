@@ -25,7 +25,7 @@ from collections.abc import Callable
 from flightsw.base.errors import ConfigError, FlightSwError, GroundLinkStartError
 from flightsw.base.events import EventReporter
 from flightsw.ground import events as ev
-from flightsw.ground.process import STOP_TIMEOUT_S, EarlyGroundProcess, _spawn_process
+from flightsw.ground.process import EarlyGroundProcess, spawn_process, stop_process
 from flightsw.ground.vehicle import RESULT_FAILED, FlightAccess, GroundSettings, Reply
 from flightsw.ground.wire import (
     COUNTER_NAMES,
@@ -133,7 +133,7 @@ class GroundPort:
         """New shared memory, socket pair and ground-link process; returns at once."""
         self._counters_seen = dict.fromkeys(COUNTER_NAMES, 0)
         self._requests_seen = 0
-        self._shm, self._sock, self._proc = _spawn_process(json.dumps(self.settings._asdict()), self._publish_to)
+        self._shm, self._sock, self._proc = spawn_process(json.dumps(self.settings._asdict()), self._publish_to)
         self._starting = True
 
     def _adopt(self, early: EarlyGroundProcess) -> None:
@@ -201,13 +201,8 @@ class GroundPort:
         if self._sock is not None:
             self._sock.close()  # the ground side sees end of file and stops
             self._sock = None
-        proc = self._proc
-        if proc is not None and proc.poll() is None:
-            try:
-                proc.wait(timeout=STOP_TIMEOUT_S)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        if self._proc is not None:
+            stop_process(self._proc)
 
     def check(self, info=None) -> None:
         """1 Hz (health group): restart a ground-link process that died.
@@ -318,8 +313,7 @@ class GroundPort:
             return self.access.execute(kind, index, value)
         except Exception as exc:  # noqa: BLE001 - one bad request must not stop the loop
             self.handler_errors += 1
-            if self.events.emit(ev.REQUEST_FAILED, key="request", kind=kind, error=exc):
-                _log.debug("ground request %d failed", kind, exc_info=exc)  # the traceback, once
+            self.events.emit(ev.REQUEST_FAILED, key="request", exc_info=exc, kind=kind, error=exc)
             return Reply(RESULT_FAILED, 0, self.access.param_values)
 
     def _send(self, record: bytes) -> bool:

@@ -1,6 +1,6 @@
 """The ground-link process (``[mavlink].process = "separate"``): how it is started, and what it runs.
 
-`_spawn_process` (and `EarlyGroundProcess`, started at the very beginning of
+`spawn_process` (and `EarlyGroundProcess`, started at the very beginning of
 boot) create the shared memory, the socket pair and the process
 (``python -m flightsw.ground.process``); the flight software's end of them is
 `flightsw.ground.port.GroundPort`, the telemetry group's task.
@@ -74,13 +74,22 @@ _U32_MASK = 0xFFFFFFFF
 
 
 # ------------------------------------------------------------ flight side
-def _spawn_process(settings_json: str | None, publish: Callable[[mmap.mmap], None] | None = None
-                   ) -> tuple[mmap.mmap, socket.socket, subprocess.Popen[bytes]]:
+def spawn_process(settings_json: str | None, publish: Callable[[mmap.mmap], None] | None = None
+                  ) -> tuple[mmap.mmap, socket.socket, subprocess.Popen[bytes]]:
     """Shared memory, a socket pair and a ground-link process on them; returns at once.
 
-    ``settings_json`` None: the process imports the link's modules, then waits
-    for a TAG_SETTINGS record (`spawn_early`). ``publish`` writes the first
-    state into the shared memory before the process starts.
+    Parameters
+    ----------
+    settings_json : str or None
+        The link's settings; None: the process imports the link's modules, then waits
+        for a TAG_SETTINGS record (`EarlyGroundProcess`).
+    publish : callable, optional
+        ``publish(shm)`` writes the first state into the shared memory before the process starts.
+
+    Returns
+    -------
+    tuple
+        ``(shm, socket, process)``: the flight side's ends.
     """
     fd = os.memfd_create("flightsw-ground", os.MFD_CLOEXEC)
     shm = mine = theirs = None
@@ -110,6 +119,23 @@ def _spawn_process(settings_json: str | None, publish: Callable[[mmap.mmap], Non
     return shm, mine, proc
 
 
+def stop_process(proc: subprocess.Popen[bytes]) -> None:
+    """Wait for a ground-link process whose socket was closed to end; kill it past `STOP_TIMEOUT_S`.
+
+    Parameters
+    ----------
+    proc : subprocess.Popen
+        The process (its end of the socket pair closed already: it sees end of file and stops).
+    """
+    if proc.poll() is not None:
+        return
+    try:
+        proc.wait(timeout=STOP_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
 class EarlyGroundProcess:
     """A ground-link process started at the very beginning of boot, before its settings are final.
 
@@ -120,7 +146,7 @@ class EarlyGroundProcess:
     """
 
     def __init__(self) -> None:
-        self._parts: tuple[mmap.mmap, socket.socket, subprocess.Popen[bytes]] | None = _spawn_process(None)
+        self._parts: tuple[mmap.mmap, socket.socket, subprocess.Popen[bytes]] | None = spawn_process(None)
 
     def take(self) -> tuple[mmap.mmap, socket.socket, subprocess.Popen[bytes]]:
         """Hand the shared memory, the socket and the process over (once).
@@ -141,11 +167,7 @@ class EarlyGroundProcess:
         shm, sock, proc = self._parts
         self._parts = None
         sock.close()
-        try:
-            proc.wait(timeout=STOP_TIMEOUT_S)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_process(proc)
         shm.close()
 
 
