@@ -125,11 +125,14 @@ class GroundStation:
         return out
 
     def wait(self, kind: str, timeout_s: float = 3.0, where=lambda m: True, seen=None):
+        """The first ``kind`` message ``where`` accepts; every message of the datagrams read meanwhile,
+        those after the match in its datagram too (one datagram carries several), goes to ``seen``."""
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
-            for msg in self.poll(end - time.monotonic()):
-                if seen is not None:
-                    seen.append(msg)
+            batch = self.poll(end - time.monotonic())
+            if seen is not None:
+                seen += batch
+            for msg in batch:
                 if msg.get_type() == kind and where(msg):
                     return msg
         return None
