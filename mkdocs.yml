@@ -43,6 +43,7 @@ nav:
       - Campaign, offline tier: results/campaign-offline.md
       - Campaign, default file: results/campaign-default.md
       - Campaign, SIL tier: results/campaign-sil.md
+      - Robust-design search: results/tune.md
       - Timing qualification: results/timing-qualification.md
       - Fault scenarios: results/faults.md
       - Control step: results/control-step.md

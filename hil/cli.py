@@ -7,6 +7,7 @@
 * ``inject`` a faulty node on that bus (babble, masquerade, replay);
 * ``faults`` the fault scenarios and sweeps, one report;
 * ``campaign`` a Monte Carlo dispersion campaign (offline tier) on Dask.
+* ``tune``   the robust-design search of the DMPFC tuning on a campaign's draws.
 * ``timing`` timing qualification on this machine, judged against its own floor.
 """
 
@@ -24,6 +25,7 @@ SUBCOMMANDS = (
     ("inject", "hil.inject", "a faulty node on the bus: babble, masquerade or replay on the gyro's frame"),
     ("faults", "hil.faults", "fly the fault scenarios (and intensity sweeps) and write one report"),
     ("campaign", "hil.campaign.cli", "a Monte Carlo dispersion campaign on Dask: thousands of cases, P(criterion)"),
+    ("tune", "hil.tune.cli", "robust-design search of the DMPFC tuning on a campaign's draws, the Pareto front"),
     ("timing", "hil.timing.cli", "timing qualification against this machine's own floor (CI, the target)"),
 )
 

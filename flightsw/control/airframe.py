@@ -140,12 +140,18 @@ class Timing:
 
 @dataclass(frozen=True)
 class DmpfcTuning:
-    """[dmpfc.tunings.NAME]: one DMPFC tuning, the reference trajectory's T_r and the horizon H.
+    """[dmpfc.tunings.NAME]: one DMPFC tuning, the reference trajectory's T_r, the horizon H, the model's point.
+
+    The internal model (Eq. 15-16) is the linearised body at the nominal
+    airframe unless ``model_lift_slope_fraction`` / ``model_control_lift_slope_fraction``
+    move its design point within the dispersed envelope (``hil tune`` searches
+    them): still one decomposed model, one reference trajectory, one coincidence
+    horizon, only designed for another C_L_alpha, C_M_alpha and C_L_delta.
 
     References
     ----------
     I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
-    Pitch-angle Control, 2006: Eq. 18-19 (a_r, H), Sec. 4 (T_r = 7 s, H = 5).
+    Pitch-angle Control, 2006: Eq. 15-16 (the model), Eq. 18-19 (a_r, H), Sec. 4 (T_r = 7 s, H = 5).
     """
 
     reference_time_s: float = spec(gt=0.0, lt=1000.0, doc="reference trajectory time T_r, s: the reference "
@@ -155,6 +161,13 @@ class DmpfcTuning:
     reference_pole_convention: str = spec(choices=("time_constant", "response_time"),
                                           doc="how a_r follows from T_r: time_constant a_r = exp(-T_s/T_r), "
                                               "response_time a_r = exp(-3 T_s/T_r)")
+    # The internal model's design point (issue 25): 0, 0 is the paper's model at the nominal airframe.
+    model_lift_slope_fraction: float = spec(ge=-0.5, le=0.5, default=0.0,
+                                            doc="the internal model is designed for C_L_alpha (1 + f_a), and "
+                                                "C_M_alpha (1 + f_a) with it (Eq. 5); 0: the nominal airframe")
+    model_control_lift_slope_fraction: float = spec(ge=-0.5, le=0.5, default=0.0,
+                                                    doc="the internal model is designed for C_L_delta (1 + f_d); "
+                                                        "0: the nominal airframe")
 
     def reference_pole(self, sample_time_s: float) -> float:
         """The reference model's pole a_r from T_r, by this tuning's convention.

@@ -18,6 +18,7 @@ process of its own).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import control
@@ -309,7 +310,10 @@ def design_dmpfc(cfg: AirframeConfig, tuning: DmpfcTuning | None = None) -> Dmpf
         The airframe; its design model is (1/s) G_rb(s)
         (:func:`flightsw.control.linear_model.design_model_polynomials`).
     tuning : DmpfcTuning, optional
-        Default: the config's own (``cfg.tuning``).
+        Default: the config's own (``cfg.tuning``). Its model fractions f_a, f_d
+        move the internal model's design point: the body with C_L_alpha and
+        C_M_alpha scaled by (1 + f_a) (C_M_alpha follows C_L_alpha, Eq. 5, as in
+        the campaign's dispersions) and C_L_delta by (1 + f_d).
 
     Returns
     -------
@@ -320,10 +324,24 @@ def design_dmpfc(cfg: AirframeConfig, tuning: DmpfcTuning | None = None) -> Dmpf
     ------
     DesignError
         If the design cannot be realised (see :func:`dmpfc_gains`).
+
+    References
+    ----------
+    I. Škrjanc, A Decomposed-model Predictive Functional Control Approach to Air-vehicle
+    Pitch-angle Control, 2006: Eq. 5 (C_M_alpha from C_L_alpha), Eq. 9-10 (the body model).
     """
-    b, a = design_model_polynomials(cfg)
+    tuning = tuning or cfg.tuning
+    f_a, f_d = tuning.model_lift_slope_fraction, tuning.model_control_lift_slope_fraction
+    model_cfg = cfg
+    if f_a != 0.0 or f_d != 0.0:  # at 0, 0 the config itself: the paper's design, to the bit
+        af = cfg.airframe
+        model_cfg = dataclasses.replace(cfg, airframe=dataclasses.replace(
+            af, lift_slope_per_rad=af.lift_slope_per_rad * (1.0 + f_a),
+            moment_slope_per_rad=af.moment_slope_per_rad * (1.0 + f_a),
+            control_lift_slope_per_rad=af.control_lift_slope_per_rad * (1.0 + f_d)))
+    b, a = design_model_polynomials(model_cfg)
     model = discretise(decompose(b, a), cfg.timing.sample_time_s)
-    return dmpfc_gains(model, tuning or cfg.tuning, cfg.timing.delay_samples)
+    return dmpfc_gains(model, tuning, cfg.timing.delay_samples)
 
 
 def gains_in_basis(design: DmpfcDesign, transform: np.ndarray) -> tuple[float, ...]:

@@ -365,12 +365,11 @@ class FlightParameters:
         return self._redesign(_LAWS[value], self._tuning)
 
     def _set_tr(self, value):
-        return self._redesign(self._law, self._tuning.__class__(
-            value, self._tuning.coincidence_horizon, self._tuning.reference_pole_convention))
+        # replace, not a positional rebuild: the tuning's other fields (its model point) stay as flown
+        return self._redesign(self._law, dataclasses.replace(self._tuning, reference_time_s=value))
 
     def _set_h(self, value):
-        return self._redesign(self._law, self._tuning.__class__(
-            self._tuning.reference_time_s, value, self._tuning.reference_pole_convention))
+        return self._redesign(self._law, dataclasses.replace(self._tuning, coincidence_horizon=value))
 
     def _set_missed(self, value):
         self.loop.rules = self.loop.rules._replace(missed_cycles_to_failsafe=value)

@@ -117,10 +117,12 @@ class Progress:
         Rows to fly.
     enabled : bool
         Print the line on stderr (False: count silently).
+    label : str, optional
+        The command the line names (``hil tune`` shares it).
     """
 
-    def __init__(self, total: int, enabled: bool) -> None:
-        self.total, self.done, self.enabled = total, 0, enabled
+    def __init__(self, total: int, enabled: bool, label: str = "hil campaign") -> None:
+        self.total, self.done, self.enabled, self.label = total, 0, enabled, label
         self.t0 = time.perf_counter()
         self.running: dict[Any, float] = {}       # task key -> cases flown so far
         self.finished: set[Any] = set()
@@ -170,7 +172,7 @@ class Progress:
             width = 30
             filled = int(width * done / max(1, self.total))
             eta_text = "?" if not math.isfinite(eta) else f"{int(eta // 60)}m{int(eta % 60):02d}s"
-            print(f"\rhil campaign: [{'#' * filled}{'.' * (width - filled)}] {int(done)}/{self.total} "
+            print(f"\r{self.label}: [{'#' * filled}{'.' * (width - filled)}] {int(done)}/{self.total} "
                   f"({rate:.1f}/s, ETA {eta_text})   ", end="", file=sys.stderr, flush=True)
 
     def close(self) -> None:
@@ -179,7 +181,7 @@ class Progress:
             print(file=sys.stderr)
 
 
-def finished(client, futures, total: int, progress: bool):
+def finished(client, futures, total: int, progress: bool, label: str = "hil campaign"):
     """``(future, rows, error)`` for each task as it finishes, behind the progress line.
 
     The line counts each task's rows when it ends and, meanwhile, the cases its
@@ -197,6 +199,8 @@ def finished(client, futures, total: int, progress: bool):
         Rows they fly, for the line.
     progress : bool
         Show the line.
+    label : str, optional
+        The command the line names.
 
     Yields
     ------
@@ -204,7 +208,7 @@ def finished(client, futures, total: int, progress: bool):
         (future, rows, error).
     """
     from dask.distributed import as_completed
-    bar = Progress(total, progress)
+    bar = Progress(total, progress, label)
     if progress:
         client.subscribe_topic(PROGRESS_TOPIC, bar.event)
     try:

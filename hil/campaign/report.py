@@ -18,7 +18,7 @@ import numpy as np
 
 from flightsw.base.errors import EXIT_CHECK_FAILED, EXIT_OK
 
-__all__ = ["clopper_pearson", "write_report"]
+__all__ = ["clopper_pearson", "probabilities", "write_report"]
 
 HIST_METRICS = ("settling_time_s", "overshoot_pct", "vibration_index")
 
@@ -53,7 +53,22 @@ def _col(rows: list[dict[str, Any]], key: str) -> np.ndarray:
     return np.array([r[key] for r in rows], dtype=float)
 
 
-def _probabilities(campaign, rows) -> dict[str, Any]:
+def probabilities(campaign, rows) -> dict[str, Any]:
+    """Per controller and criterion (and ``all``): cases meeting it, P, its Clopper-Pearson interval, meets.
+
+    Parameters
+    ----------
+    campaign : Campaign
+        The campaign: its controllers, criteria and requirement.
+    rows : list of dict
+        Rows of :func:`hil.campaign.rows.case_row` (a case that failed to run meets no criterion).
+
+    Returns
+    -------
+    dict
+        Controller to ``{"criteria": {name: {met, cases, probability, ci_low, ci_high, required, meets}},
+        "errors", "cases"}``.
+    """
     req = campaign.requirement
     out: dict[str, Any] = {}
     for law in campaign.controllers:
@@ -212,7 +227,7 @@ def write_report(campaign, rows, out_dir: Path, stability_map: list[dict[str, An
     dict
         probabilities, paired comparison, worst cases, figures, exit_status.
     """
-    probs = _probabilities(campaign, rows)
+    probs = probabilities(campaign, rows)
     met = all(c["meets"] for law in campaign.qualify for name, c in probs[law]["criteria"].items() if name != "all")
     summary: dict[str, Any] = {
         "campaign": campaign.name, "source": campaign.source, "cases": campaign.cases, "seed": campaign.seed,
