@@ -22,7 +22,7 @@ COMMANDS = [
     ["-m", "flightsw", "config"], ["-m", "flightsw", "config", "init"], ["tools/make-bundle"],
     ["-m", "hil.ground_relay"],
     ["-m", "hil", "campaign"], ["tools/bench_campaign.py"], ["tools/bench_log_download.py"],
-    ["tools/bench_param_fetch.py"],
+    ["tools/bench_param_fetch.py"], ["-m", "hil", "tune"],
 ]
 
 

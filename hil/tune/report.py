@@ -103,7 +103,8 @@ def write_table(results: list[dict[str, Any]], path: Path) -> Path:
     return path
 
 
-def write_plot(results: list[dict[str, Any]], path: Path, requirement: dict[str, float], title: str) -> Path:
+def write_plot(results: list[dict[str, Any]], path: Path, requirement: dict[str, float], title: str,
+               chosen: dict[str, Any] | None = None) -> Path:
     """front.png: nominal settling against P(all) (lower bound, bar to the upper), the front, the limits.
 
     Parameters
@@ -116,6 +117,8 @@ def write_plot(results: list[dict[str, Any]], path: Path, requirement: dict[str,
         ``probability_min`` and ``settling_time_s_max`` (the lines drawn).
     title : str
         The figure's title.
+    chosen : dict, optional
+        The chosen candidate's result, marked with a star.
 
     Returns
     -------
@@ -143,6 +146,9 @@ def write_plot(results: list[dict[str, Any]], path: Path, requirement: dict[str,
         for r in front:
             ax.annotate(str(r["index"]), (r["nominal_settling_time_s"], r["p_all_low"]), fontsize=7,
                         xytext=(3, 3), textcoords="offset points")
+    if chosen is not None and math.isfinite(chosen["nominal_settling_time_s"]):
+        ax.plot([chosen["nominal_settling_time_s"]], [chosen["p_all_low"]], marker="*", ms=16, mfc="none",
+                mec="tab:orange", mew=1.5, ls="none", label=f"chosen ({chosen['index']})")
     ax.axhline(requirement["probability_min"], color="k", ls="--", lw=1,
                label=f"P(all) >= {requirement['probability_min']:g} (campaign)")
     ax.axvline(requirement["settling_time_s_max"], color="k", ls=":", lw=1,

@@ -98,7 +98,7 @@ def run_tune(campaign, space: TuneSpace, out_dir: Path, *, cases: int | None = N
         summary["figure"] = str(write_plot(
             results, out_dir / "front.png",
             {"probability_min": req.probability_min, "settling_time_s_max": space.nominal.settling_time_s_max},
-            f"{camp.name}: {len(results)} candidates x {camp.cases} cases"))
+            f"{camp.name}: {len(results)} candidates x {camp.cases} cases", chosen))
     if chosen is not None:
         context = {"campaign": camp.source, "space": space.source, "cases": camp.cases, "seed": camp.seed,
                    "meets_nominal": chosen_nominal}
