@@ -214,6 +214,7 @@ def markdown(summary: dict[str, Any]) -> str:
                      f"| {_fmt(r['nominal_vibration_index'], '.3g')} | {'yes' if r['meets_nominal'] else 'no'} | "
                      f"{'YES' if r['meets_both'] else 'no'} | {'front' if r['on_front'] else ''} |")
     lines += ["", f"Wall time {s['wall_time_s']:.0f} s on {s['workers']} worker(s), "
-              f"{s['rows_flown_this_run']} tasks' rows flown this run, {s['candidates_reused']} candidates reused.",
+              f"{s['rows_flown_this_run']} flights this run (cases and nominal cases), {s['candidates_reused']} "
+              "candidates reused from an earlier run.",
               "", "![front](front.png)" if s.get("figure") else ""]
     return "\n".join(lines) + "\n"

@@ -168,8 +168,8 @@ class Candidate:
         """The tuning in the paper's symbols, e.g. ``T_r 5 s, H 2, f_a -0.2, f_d +0.2``."""
         t = self.tuning
         conv = "" if t.reference_pole_convention == "response_time" else f", {t.reference_pole_convention}"
-        return (f"T_r {t.reference_time_s:g} s, H {t.coincidence_horizon}, f_a {t.model_lift_slope_fraction:+g}, "
-                f"f_d {t.model_control_lift_slope_fraction:+g}{conv}")
+        return (f"T_r {t.reference_time_s:.3g} s, H {t.coincidence_horizon}, f_a {t.model_lift_slope_fraction:+.3g}, "
+                f"f_d {t.model_control_lift_slope_fraction:+.3g}{conv}")
 
 
 def _axis(key: str, value: Any, source: str) -> Axis:
