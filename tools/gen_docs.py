@@ -379,6 +379,15 @@ def _campaign_tables() -> list[Table]:
             Table("debug", cf._Debug, "Test only: the failure path.")]
 
 
+def _tune_tables() -> list[Table]:
+    """The tune-space file's tables."""
+    from hil.tune import space
+    return [Table("", space._Top, "The search itself: how many cases a candidate flies, grid or Latin hypercube."),
+            Table("space.*", space._Range, "A range for a searched `DmpfcTuning` field (or give the field a "
+                                           "list of values): one key per field of `[dmpfc.tunings.NAME]`."),
+            Table("nominal", space.NominalRequirement)]
+
+
 def _quantities() -> str:
     """The quantities a campaign can disperse, as a table."""
     rows = [[f"`{q.key}`", _cell(q.doc), _cell(f"({_toml(q.low)}, {_toml(q.high)})"), unit_of(q.key)]
@@ -389,7 +398,7 @@ def _quantities() -> str:
 
 
 def configuration_page() -> str:
-    """The configuration reference: every table and key of the four kinds of config file.
+    """The configuration reference: every table and key of the five kinds of config file.
 
     Returns
     -------
@@ -418,6 +427,10 @@ def configuration_page() -> str:
          "A Monte Carlo campaign for `hil campaign`: cases, seed, controllers, the step every case flies, the "
          "acceptance per case, the probability required, one distribution per dispersed quantity.",
          _campaign_tables(), None, "campaign"),
+        ("Tune-space files (`campaigns/tune_space.toml`, schema `tune/1`)",
+         "Which DMPFC tunings `hil tune` flies on a campaign's draws, and the nominal requirement a chosen "
+         "tuning must meet.",
+         _tune_tables(), None, "tune"),
     )
     parts, missing = [], []
     for title, intro, tables, path, anchor in files:
@@ -427,7 +440,7 @@ def configuration_page() -> str:
     parts.append(_quantities())
     if missing:
         raise SystemExit(f"gen_docs: keys without a meaning (give each a spec doc): {', '.join(missing)}")
-    return (_HEADER.format(source="the spec() sections of flightsw, hil.scenario and the campaign file")
+    return (_HEADER.format(source="the spec() sections of flightsw, hil.scenario, the campaign and tune-space files")
             + "# Configuration\n\nEvery key of every config file: its type, default, bounds or choices, unit "
             "and meaning. Each file is checked when it is read: an unknown or missing key, a wrong type or a "
             "value out of bounds fails with the file, table and key named (exit status 2). A key without "

@@ -1,4 +1,4 @@
-"""The robust-design search of the DMPFC tuning (``hil tune``, issue 25): one job per module.
+"""The robust-design search of the DMPFC tuning (``hil tune``): one job per module.
 
 - :mod:`~hil.tune.space`: the space file (schema "tune/1"), its candidates (grid or Latin hypercube) and
   the nominal requirement.

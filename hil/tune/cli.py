@@ -1,4 +1,4 @@
-"""Robust-design search of the DMPFC tuning on a campaign's draws (issue 25).
+"""Robust-design search of the DMPFC tuning on a campaign's draws.
 
     hil tune                                         the shipped space on the default campaign
     hil tune configs/campaigns/paper_dispersions.toml --space configs/campaigns/tune_space.toml --workers 2

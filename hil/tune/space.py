@@ -16,7 +16,7 @@ Layout::
     coincidence_horizon = [2, 3]
     model_lift_slope_fraction = {low = -0.3, high = -0.1, n = 3}
 
-    [nominal]                       # the nominal case (no dispersion); defaults: issue 25's
+    [nominal]                       # the nominal case (no dispersion); defaults: the paper's nominal response
     settling_time_s_max = 8.5
     overshoot_pct_max = 1.0
     vibration_index_max = 6.8e-4
@@ -27,7 +27,7 @@ own bounds; an unknown key or a value out of bounds is a ``ConfigError``
 naming the file and key (exit status 2).
 
 Sampling: the grid is the default, since 2-4 values per field cover the
-region issue 25 measured and a grid shows each knob's effect with the others
+region the linear closed loop showed and a grid shows each knob's effect with the others
 held. With ``samples = N`` the candidates are a Latin hypercube: each field's
 range cut into N equal strata, each stratum drawn once, the strata paired by
 independent permutations. Against plain random sampling it covers every
@@ -66,7 +66,11 @@ _TOP_KEYS = {"schema", "name", "description", "base_tuning", "cases", "samples",
 
 @dataclass(frozen=True)
 class NominalRequirement:
-    """[nominal]: what the nominal case (no dispersion) must meet; the defaults are issue 25's (``hil run nominal``)."""
+    """[nominal]: what the nominal case (no dispersion) must meet.
+
+    The defaults are the paper's nominal response (settling <= 8.5 s, overshoot
+    <= 1 %, vibration <= twice the paper tuning's), as ``hil run nominal`` judges it.
+    """
 
     settling_time_s_max: float = spec(gt=0.0, default=8.5, doc="2 % settling time after the step, s")
     overshoot_pct_max: float = spec(ge=0.0, default=1.0, doc="overshoot, % of the step")
