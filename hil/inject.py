@@ -8,6 +8,12 @@ on GYRO_PITCH_RATE (0x100), the frame the pitch integral is built from:
 - ``masquerade``: well-formed frames, CRC correct, with a wrong rate
   (``--value-rad-s``) and the injector's own alive counter (masquerade,
   insertion);
+- ``counter_insert``: well-formed frames, CRC correct, at ``--rate-hz``, whose
+  counters continue the real gyro's, one a frame (each genuine frame heard
+  restarts them at its counter + 1), and whose rates take plausible steps of
+  ``--step-rad-s`` from the previous, up and down within ``--value-rad-s`` of
+  the first genuine rate heard (insertion: a node faster than the gyro that
+  passes every per-frame rule, ICD revision 3a's rule 6);
 - ``replay``: each genuine gyro frame sent again ``--delay-s`` later (repetition,
   delay, wrong sequence);
 - ``error_frames``: not a node but the FCC's own CAN controller, as SocketCAN
@@ -45,7 +51,7 @@ from dataclasses import asdict, dataclass, field
 
 from flightsw.base.schema import ConfigError
 
-KINDS = ("babble", "masquerade", "replay", "error_frames")
+KINDS = ("babble", "masquerade", "counter_insert", "replay", "error_frames")
 #: ``error_frames``: the controller states it can report, and the restart that ends them.
 CONTROLLER_STATES = ("warning", "passive", "bus_off")
 #: Largest advance of the gyro's counter taken as genuine (frames the injector missed).
@@ -89,7 +95,7 @@ class Injector:
     sample_time_s : float
         T_s: one genuine gyro frame per sample.
     value_rad_s : float
-        Masquerade: the rate its frames carry.
+        Masquerade: the rate its frames carry; counter_insert: how far its rates go from the gyro's first.
     delay_s : float
         Replay: how long after the genuine frame its copy goes out (samples pacing: that
         many sample periods of simulated time, rounded; 0 copies at once).
@@ -97,11 +103,13 @@ class Injector:
         Seed of the random data (babble) and of the masquerader's first counter.
     controller_state : str
         ``error_frames``: one of `CONTROLLER_STATES`.
+    step_rad_s : float
+        counter_insert: the change of the rate from one of its frames to the next, rad/s.
     """
 
     def __init__(self, bus, kind: str, rate_hz: float, start_s: float, duration_s: float, pacing: str,
                  sample_time_s: float, value_rad_s: float = 0.5, delay_s: float = 0.02, seed: int = 0,
-                 controller_state: str = "bus_off") -> None:
+                 controller_state: str = "bus_off", step_rad_s: float = 0.01) -> None:
         import can
 
         from flightsw.devices import can_codec, can_crc
@@ -124,6 +132,10 @@ class Injector:
         self.report = InjectionReport(kind, rate_hz)
         self.controller_state = controller_state
         self._state_sent = False
+        self.step_rad_s = step_rad_s
+        self._center_rad_s: float | None = None  # counter_insert: the gyro's rate when it started
+        self._rate_rad_s = 0.0                    # counter_insert: the rate of its last frame (the gyro's before)
+        self._direction = 1.0
 
     def stop(self) -> None:
         """Ask :meth:`run` to return (safe from a signal handler)."""
@@ -144,7 +156,28 @@ class Injector:
         self._own_seq = (seq + 1) & 0xFF
         if len(self.report.counters_used) < 4096:
             self.report.counters_used.append(seq)
+        if self.kind == "counter_insert":
+            return self._codec.encode_gyro_pitch_rate(self._next_insert_rate(), seq)
         return self._codec.encode_gyro_pitch_rate(self.value_rad_s, seq)
+
+    def _next_insert_rate(self) -> float:
+        """counter_insert: the previous rate one step on, turning at value_rad_s from the gyro's at the start."""
+        if self._center_rad_s is None:  # the attack's first frame: one step from the gyro's last rate
+            self._center_rad_s = self._rate_rad_s
+        center = self._center_rad_s
+        rate = self._rate_rad_s + self._direction * self.step_rad_s
+        if abs(rate - center) > abs(self.value_rad_s):
+            self._direction = -self._direction
+            rate = self._rate_rad_s + self._direction * self.step_rad_s
+        self._rate_rad_s = rate
+        return rate
+
+    def _follow_gyro(self, data: bytes) -> None:
+        """counter_insert: continue the genuine frame's counter (its seq + 1 next)."""
+        sample = self._codec.decode_gyro_pitch_rate(data)
+        self._own_seq = (sample.seq + 1) & 0xFF
+        if self._center_rad_s is None:  # not started yet: the gyro's newest rate
+            self._rate_rad_s = sample.pitch_rate_rad_s
 
     def _error_frame(self, restart: bool) -> tuple[int, bytes]:
         """The error frame's class bits and data for the state (or the restart), linux/can/error.h."""
@@ -249,6 +282,8 @@ class Injector:
             if advance:
                 self.gyro_samples += advance
                 self.report.gyro_frames_seen += 1
+                if self.kind == "counter_insert":
+                    self._follow_gyro(bytes(msg.data))
                 if self._active():
                     if self.kind == "error_frames":
                         pass
@@ -285,12 +320,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """
     p.add_argument("--kind", choices=KINDS, required=True, help="the fault (see above)")
     p.add_argument("--rate-hz", type=float, default=200.0, metavar="HZ",
-                   help="frames per second of flight (babble, masquerade; default 200)")
+                   help="frames per second of flight (babble, masquerade, counter_insert; default 200)")
     p.add_argument("--start-s", type=float, default=2.0, metavar="S", help="simulated start (default 2)")
     p.add_argument("--duration-s", type=float, default=5.0, metavar="S", help="how long (default 5)")
     p.add_argument("--pacing", choices=PACINGS, default="wall",
                    help="wall: rate per wall second; samples: per simulated second (lockstep)")
-    p.add_argument("--value-rad-s", type=float, default=0.5, metavar="R", help="masquerade: the rate sent")
+    p.add_argument("--value-rad-s", type=float, default=0.5, metavar="R",
+                   help="masquerade: the rate sent; counter_insert: how far the rates go from the gyro's")
+    p.add_argument("--step-rad-s", type=float, default=0.01, metavar="R",
+                   help="counter_insert: the rate's change from frame to frame (default 0.01)")
     p.add_argument("--controller-state", choices=CONTROLLER_STATES, default="bus_off",
                    help="error_frames: the state reported at the start (default bus_off); a restart ends it")
     p.add_argument("--delay-s", type=float, default=0.02, metavar="S", help="replay: the delay (default 0.02)")
@@ -322,6 +360,8 @@ def main(args: argparse.Namespace) -> int:
             raise ConfigError("rates, times and delays must be >= 0 (duration and T_s > 0)")
         if args.kind not in ("replay", "error_frames") and not args.rate_hz > 0:
             raise ConfigError(f"--rate-hz must be > 0 for {args.kind}")
+        if args.kind == "counter_insert" and not args.step_rad_s > 0:
+            raise ConfigError("--step-rad-s must be > 0 for counter_insert")
     except ConfigError as exc:
         print(f"hil inject: {exc}", file=sys.stderr)
         return 2
@@ -334,7 +374,8 @@ def main(args: argparse.Namespace) -> int:
         print(f"hil inject: cannot open the bus: {exc}", file=sys.stderr)
         return 3
     inj = Injector(bus, args.kind, args.rate_hz, args.start_s, args.duration_s, args.pacing,
-                   args.sample_time_s, args.value_rad_s, args.delay_s, args.seed, args.controller_state)
+                   args.sample_time_s, args.value_rad_s, args.delay_s, args.seed, args.controller_state,
+                   args.step_rad_s)
     signal.signal(signal.SIGTERM, lambda *_: inj.stop())
     signal.signal(signal.SIGINT, lambda *_: inj.stop())
     print("ready", flush=True)  # listening: hil run starts the simulator only now

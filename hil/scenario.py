@@ -132,16 +132,21 @@ class PlantSection:
 class InjectorSection:
     """[faults.injector]: a faulty node on the bus beside the gyro (``hil inject``, see hil.inject)."""
 
-    kind: str = spec(choices=("babble", "masquerade", "replay", "error_frames"),
+    kind: str = spec(choices=("babble", "masquerade", "counter_insert", "replay", "error_frames"),
                      doc="babble: random frames on 0x100; masquerade: CRC-correct frames with a wrong "
-                         "rate and their own counter; replay: each gyro frame again, delay_s later; "
+                         "rate and their own counter; counter_insert: CRC-correct frames that continue "
+                         "the gyro's counter, rates in plausible steps; replay: each gyro frame again, delay_s later; "
                          "error_frames: the controller's error frames, controller_state at the start, "
                          "a restart at the end")
     rate_hz: float = spec(ge=0.0, le=100_000.0, default=200.0,
-                          doc="frames per simulated second (babble, masquerade)")
+                          doc="frames per simulated second (babble, masquerade, counter_insert)")
     start_s: float = spec(ge=0.0, default=2.0, doc="simulated time the fault starts")
     duration_s: float = spec(gt=0.0, default=5.0, doc="how long it lasts, s")
-    value_rad_s: float = spec(gt=-20.0, lt=20.0, default=0.5, doc="masquerade: the rate its frames carry")
+    value_rad_s: float = spec(gt=-20.0, lt=20.0, default=0.5,
+                              doc="masquerade: the rate its frames carry; counter_insert: how far its rates "
+                                  "go from the gyro's")
+    step_rad_s: float = spec(gt=0.0, le=1.0, default=0.01,
+                             doc="counter_insert: the rate's change from one frame to the next, rad/s")
     delay_s: float = spec(ge=0.0, le=1.0, default=0.02, doc="replay: delay of each copy, s")
     seed: int = spec(ge=0, default=0, doc="seed of the random data and the masquerader's first counter")
     controller_state: str = spec(choices=("warning", "passive", "bus_off"), default="bus_off",

@@ -39,7 +39,7 @@ from flightsw.control.law import PitchController
 from flightsw.control.modes import ModeRules
 from flightsw.control.pitch_loop import PitchLoop
 from flightsw.devices.bus_health import BusHealth
-from flightsw.devices.e2e import StreamStateMachine, StuckCheck
+from flightsw.devices.e2e import RateCheck, StreamStateMachine, StuckCheck
 from flightsw.devices.link import BusObserved, DeviceLink
 from flightsw.devices.settings import BusHealthSection, GyroStreamSection
 from flightsw.devices.transports import TRANSPORTS
@@ -187,9 +187,11 @@ def _protect_gyro_stream(link: DeviceLink, s: GyroStreamSection, loop: PitchLoop
     machine = StreamStateMachine(s.window_size, s.min_ok_init, s.max_error_init, s.min_ok_valid,
                                  s.max_error_valid, s.min_ok_invalid, s.max_error_invalid)
     stuck = StuckCheck(s.stuck_samples, s.stuck_min_fin_motion_rad) if s.detect_stuck else None
+    rate = (RateCheck(s.rate_jitter_periods, s.rate_max_burst, s.rate_clean_periods, loop.sample_time_s)
+            if s.check_rate else None)
     link.protect_gyro_stream(s.max_counter_delta, s.max_rate_step_rad_s,
                              s.max_samples_per_cycle + (1 if wall_clock else 0), machine,
-                             stuck=stuck, fin_command=lambda: loop.last_pitch_command_rad)
+                             stuck=stuck, fin_command=lambda: loop.last_pitch_command_rad, rate=rate)
 
 
 def _bus_health(link: BusObserved, s: BusHealthSection, period_s: float) -> BusHealth:

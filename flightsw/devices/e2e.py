@@ -405,3 +405,183 @@ class StuckCheck:
             self.stuck = True
             return True
         return False
+
+
+#: :meth:`RateCheck.frame`'s verdicts, as plain ints.
+ON_TIME, EARLY, OVER_RATE = 0, 1, 2
+#: Receive-clock periods over which RateCheck decides whether FIN_POS runs faster than the wall clock.
+_FIN_CLOCK_WINDOW = 20.0
+#: FIN_POS frames per wall period above which they, not the wall clock, tell the time (a lockstep simulator).
+_FIN_CLOCK_FAST = 1.5
+
+
+class RateCheck:
+    """The stream judged as a whole: no more well-formed frames than the gyro produces (rule 6).
+
+    A token bucket over the stream's own time: each elapsed sample period
+    gives one frame of credit (at most ``1 + jitter`` held over, so that a
+    late frame does not make the next, on-time one early, and silence earns
+    no burst), each well-formed frame of the stream (accepted or not, any
+    node's) takes one. A frame that finds no whole credit came before the
+    gyro's next sample was due: ``EARLY`` (it waits until due, it is not
+    used before). More than ``max_burst`` frames ahead of the periods is a
+    stream that delivers more frames than one gyro can: ``OVER_RATE``, from
+    then on every frame is refused until ``clean_periods`` periods pass with
+    no frame more than half a period early (a clean window; each frame's
+    debt is forgiven, so that a clean stream is judged afresh). The caller measures the elapsed
+    periods (the receive clock, and where the simulator owns time, its own
+    periodic frames); nothing here reads a clock.
+
+    Parameters
+    ----------
+    jitter : float
+        The receive jitter, in sample periods (>= 0): how late a frame may
+        be without making the next one early.
+    max_burst : float
+        Frames ahead of the elapsed periods tolerated (late frames that come
+        out together), > 0.
+    clean_periods : float
+        Periods without a frame a whole period ahead that end ``OVER_RATE``.
+    sample_time_s : float
+        T_s, the gyro's sample period, s.
+
+    Attributes
+    ----------
+    over_rate : bool
+        The stream is judged to carry frames of another node.
+    credit : float
+        Frames the stream may still send now (negative: ahead of time).
+    """
+
+    __slots__ = ("jitter", "max_burst", "clean_periods", "sample_time_s", "over_rate", "credit", "_cap",
+                 "_clean_for", "_rate_hz", "_mark_s", "_mark_fin_ns", "_mark_usec", "_fin_count", "_wall_count",
+                 "_fin_clock")
+
+    def __init__(self, jitter: float, max_burst: float, clean_periods: float, sample_time_s: float) -> None:
+        if not jitter >= 0.0:
+            raise ValueError(f"jitter = {jitter!r} must be >= 0")
+        if not max_burst > 0.0:
+            raise ValueError(f"max_burst = {max_burst!r} must be > 0")
+        if not clean_periods > 0.0:
+            raise ValueError(f"clean_periods = {clean_periods!r} must be > 0")
+        if not sample_time_s > 0.0:
+            raise ValueError(f"sample_time_s = {sample_time_s!r} must be > 0")
+        self.jitter = jitter
+        self.sample_time_s = sample_time_s
+        self._rate_hz = 1.0 / sample_time_s
+        self._mark_s = 0.0     # receive time of the last frame (or release check), s
+        self._mark_fin_ns = 0  # the last FIN_POS's arrival then
+        self._mark_usec = 0    # the frame's own time stamp then (where the transport has one)
+        self._fin_count = 0    # FIN_POS seen, and wall periods elapsed, in this decision window
+        self._wall_count = 0.0
+        self._fin_clock = False  # FIN_POS runs faster than the wall clock: it tells the time
+        self.max_burst = max_burst
+        self.clean_periods = clean_periods
+        self._cap = 1.0 + jitter
+        self.over_rate = False
+        self.credit = 1.0  # the first frame is on time
+        self._clean_for = 0.0
+
+    def since(self, now_s: float, fin_pos_rx_ns: int, time_usec: int) -> float:
+        """Sample periods elapsed since the last call, by the stream's clocks; moves the marks.
+
+        The receive time elapsed (``now_s``, the clock of the frames'
+        timestamps), or more: one period if a FIN_POS came meanwhile while the
+        FIN_POS frames (the servo node's own, one a period) run faster than
+        the wall clock (a lockstep simulator, which owns time and sends its
+        periods 17-65 times faster than real time), and the frame's own time
+        stamp where the transport carries one. In real time FIN_POS runs at
+        the wall clock's pace and only the wall clock counts: the servo's
+        frame that follows the gyro's each period would otherwise give a
+        node's frame sent just after it a whole period's credit.
+
+        Parameters
+        ----------
+        now_s : float
+            The frame's receive time (or now, for a held sample), s.
+        fin_pos_rx_ns : int
+            Arrival of the newest FIN_POS (any clock; only a change counts), 0: none.
+        time_usec : int
+            The frame's own time stamp, µs; 0 where the transport has none.
+
+        Returns
+        -------
+        float
+            Elapsed periods, >= 0 (one for the very first frame).
+        """
+        mark = self._mark_s
+        periods = (now_s - mark) * self._rate_hz if mark else 1.0
+        if periods < 0.0:
+            periods = 0.0
+        self._mark_s = now_s
+        wall = self._wall_count + periods
+        if fin_pos_rx_ns != self._mark_fin_ns:
+            self._mark_fin_ns = fin_pos_rx_ns
+            self._fin_count += 1
+            if self._fin_clock and periods < 1.0:
+                periods = 1.0
+        if wall >= _FIN_CLOCK_WINDOW:
+            self._fin_clock = self._fin_count >= _FIN_CLOCK_FAST * wall
+            self._fin_count, wall = 0, 0.0
+        self._wall_count = wall
+        if time_usec:
+            if self._mark_usec:
+                own = (time_usec - self._mark_usec) * 1e-6 * self._rate_hz
+                if own > periods:
+                    periods = own
+            self._mark_usec = time_usec
+        return periods
+
+    def elapse(self, periods: float) -> float:
+        """Let ``periods`` of the stream's time pass without a frame.
+
+        Parameters
+        ----------
+        periods : float
+            Sample periods elapsed since the last call or frame, >= 0.
+
+        Returns
+        -------
+        float
+            The credit now (>= 0: a held frame is due).
+        """
+        c = self.credit + periods
+        self.credit = c if c < self._cap else self._cap
+        self._clean_for += periods
+        return self.credit
+
+    def frame(self, periods: float) -> int:
+        """Judge one well-formed frame of the stream.
+
+        Parameters
+        ----------
+        periods : float
+            Sample periods elapsed since the last call or frame, >= 0.
+
+        Returns
+        -------
+        int
+            ``ON_TIME``, ``EARLY`` (before its period: hold it until due) or
+            ``OVER_RATE`` (refuse it).
+        """
+        # Per frame: plain float arithmetic, no allocation.
+        c = self.credit + periods
+        if c > self._cap:
+            c = self._cap
+        c -= 1.0
+        if self.over_rate:
+            self._clean_for += periods
+            if c < -0.5:  # more than half a period early (debts forgiven): still too many frames
+                self._clean_for = 0.0
+            self.credit = c if c > 0.0 else 0.0
+            if self._clean_for >= self.clean_periods:
+                self.over_rate = False
+                return ON_TIME if c >= 0.0 else EARLY
+            return OVER_RATE
+        if -c > self.max_burst:
+            self.over_rate = True
+            self._clean_for = 0.0
+            self.credit = 0.0
+            return OVER_RATE
+        self.credit = c
+        return ON_TIME if c >= 0.0 else EARLY

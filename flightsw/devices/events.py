@@ -1,4 +1,4 @@
-"""The devices layer's events (ids 300-399): the bus's health, the gyro stream's state, send failures.
+"""The devices layer's events (ids 300-399): the bus's health, the gyro stream's state and rate, send failures.
 
 Declared once here (``flightsw.base.events``); the device link tells the
 stream's states and its send failures, the health group the bus's verdicts.
@@ -27,6 +27,14 @@ STREAM_INVALID = Event(313, "STREAM_INVALID", Severity.CRITICAL, "gyro stream IN
 STREAM_STATE_EVENTS = {StreamState.NODATA: STREAM_NODATA, StreamState.INIT: STREAM_INIT,
                        StreamState.VALID: STREAM_VALID, StreamState.INVALID: STREAM_INVALID}
 
+# -- the stream judged as a whole (rule 6, flightsw.devices.e2e.RateCheck): more frames than the gyro makes
+STREAM_OVER_RATE = Event(314, "STREAM_OVER_RATE", Severity.CRITICAL,
+                         "gyro stream over rate: more than {burst} frames ahead of the gyro's {rate_hz} Hz; "
+                         "every sample refused until {clean} clean periods")
+STREAM_RATE_OK = Event(315, "STREAM_RATE_OK", Severity.NOTICE,
+                       "gyro stream rate back within the gyro's after {clean} clean periods "
+                       "({refused} frames refused so far)")
+
 #: The CAN bus refused a frame: the first is told, all are counted (``send_errors``).
 CAN_SEND_FAILED = Event(320, "CAN_SEND_FAILED", Severity.ERROR,
                         "CAN send failed ({error}); counting further failures silently",
@@ -34,4 +42,5 @@ CAN_SEND_FAILED = Event(320, "CAN_SEND_FAILED", Severity.ERROR,
 
 #: The devices layer's catalogue.
 CATALOGUE = Catalogue("devices", 300, (BUS_OK, BUS_DEGRADED, BUS_FAULT, STREAM_NODATA, STREAM_INIT,
-                                       STREAM_VALID, STREAM_INVALID, CAN_SEND_FAILED))
+                                       STREAM_VALID, STREAM_INVALID, STREAM_OVER_RATE, STREAM_RATE_OK,
+                                       CAN_SEND_FAILED))

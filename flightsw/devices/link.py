@@ -26,7 +26,8 @@ from typing import ClassVar, NamedTuple, Protocol, runtime_checkable
 from flightsw.base.events import EventReporter, Occurrence
 from flightsw.devices import events
 from flightsw.devices.bus_health import BusHealth, BusObservation
-from flightsw.devices.e2e import CycleStatus, SampleCheck, StreamState, StreamStateMachine, StuckCheck
+from flightsw.devices.e2e import (EARLY, OVER_RATE, CycleStatus, RateCheck, SampleCheck, StreamState,
+                                  StreamStateMachine, StuckCheck)
 
 __all__ = ["DeviceLink", "BusObserved", "NodeId", "NodeState", "GyroSample", "FinFrame", "NodeStatus",
            "STREAM_REJECTION_KINDS", "STREAM_NOTES"]
@@ -37,9 +38,10 @@ _VALID = int(StreamState.VALID)
 
 #: Rejections of the gyro stream's rules (e2e.SampleCheck, insertion, e2e.StuckCheck), beside a
 #: transport's own.
-STREAM_REJECTION_KINDS = ("wrong_sequence", "implausible", "insertion", "stuck")
-#: Notes of the stream rules: samples not handed out, entries into INVALID.
-STREAM_NOTES = ("withheld", "stream_invalid")
+STREAM_REJECTION_KINDS = ("wrong_sequence", "implausible", "insertion", "stuck", "over_rate")
+#: Notes of the stream rules: samples not handed out, entries into INVALID, samples held until due
+#: (e2e.RateCheck's EARLY), entries into the over-rate verdict.
+STREAM_NOTES = ("withheld", "stream_invalid", "held", "over_rate_verdicts")
 
 
 class NodeId(IntEnum):
@@ -176,6 +178,11 @@ class DeviceLink(abc.ABC):
         # (plus a repeat the transport did not catch itself, added to its own stale_counter)
         self._stream_counts = dict.fromkeys(("stale_counter", *STREAM_REJECTION_KINDS, *STREAM_NOTES), 0)
         self._on_stream_state: Callable[[StreamState, str], None] | None = None
+        # The stream as a whole (e2e.RateCheck, rule 6); None: off.
+        self._rate: RateCheck | None = None
+        self._held = False  # an accepted sample waits until its period is due
+        #: Receive-clock "now" for a held sample, the clock of the frames' timestamps (CLOCK_REALTIME).
+        self.realtime_s: Callable[[], float] = time.time
 
     # -- what a transport implements ---------------------------------------------
     @abc.abstractmethod
@@ -287,12 +294,22 @@ class DeviceLink(abc.ABC):
         deadline_ns = clock_ns() + int(timeout_s * 1e9)
         receive = self._receive
         while True:
+            if self._held and self._release_held():
+                self.poll()
+            if self._fresh:
+                return True
             remaining_s = (deadline_ns - clock_ns()) * 1e-9
-            if not receive(remaining_s if remaining_s > 0.0 else 0.0):
+            wait_s = remaining_s if remaining_s > 0.0 else 0.0
+            if self._held:  # wake when it is due (or at the next frame, a FIN_POS among them)
+                rate = self._rate
+                assert rate is not None
+                due_s = -rate.credit * rate.sample_time_s
+                if due_s < wait_s:
+                    wait_s = due_s if due_s > 0.0 else 0.0
+            if not receive(wait_s) and (not self._held or remaining_s <= 0.0):
                 return False
             if self._fresh:
                 self.poll()
-                return True
 
     def take_sample(self) -> tuple[GyroSample | None, float]:
         """The newest accepted sample, once.
@@ -309,6 +326,8 @@ class DeviceLink(abc.ABC):
             The sample and its arrival (`sample_timestamp_s`) if it was not
             taken yet, else ``(None, 0.0)``.
         """
+        if self._held:
+            self._release_held()
         stream = self._stream
         if stream is not None:
             # One verdict per control cycle for the stream state machine (e2e).
@@ -365,7 +384,8 @@ class DeviceLink(abc.ABC):
                             machine: StreamStateMachine,
                             on_state: Callable[[StreamState, str], None] | None = None,
                             stuck: StuckCheck | None = None,
-                            fin_command: Callable[[], float] | None = None) -> None:
+                            fin_command: Callable[[], float] | None = None,
+                            rate: RateCheck | None = None) -> None:
         """Judge the gyro's samples as a stream (docs/icd-revision-3.md); off until called.
 
         From then on a sample must pass `SampleCheck` (counter delta,
@@ -391,6 +411,10 @@ class DeviceLink(abc.ABC):
             cycle an ERROR verdict and is handed out with ``valid=False`` (its seq counts).
         fin_command : callable, optional
             ``fin_command()``: the commanded pitch deflection now, rad (needed with ``stuck``).
+        rate : RateCheck, optional
+            The stream judged as a whole (rule 6): every well-formed frame of the stream takes
+            a period's credit; an early sample is held until due, an over-rate stream refused
+            (``over_rate``) until a clean window.
         """
         if stuck is not None and fin_command is None:
             raise ValueError("protect_gyro_stream: a stuck check needs fin_command")
@@ -400,12 +424,14 @@ class DeviceLink(abc.ABC):
         self._stream = machine
         self._max_samples_per_cycle = max_samples_per_cycle
         self._on_stream_state = on_state
+        self._rate = rate
 
     @property
     def stream_invalid(self) -> bool:
-        """True while the protected gyro stream is INVALID (the loop goes to failsafe)."""
+        """True while the protected gyro stream is INVALID or judged over rate (the loop goes to failsafe)."""
         stream = self._stream
-        return stream is not None and stream.state == StreamState.INVALID
+        rate = self._rate
+        return stream is not None and (stream.state == StreamState.INVALID or (rate is not None and rate.over_rate))
 
     @property
     def stream_state(self) -> StreamState | None:
@@ -430,7 +456,20 @@ class DeviceLink(abc.ABC):
             True when it became the newest sample; False when it was rejected (counted).
         """
         check = self._check
+        early = False
         if check is not None:
+            rate = self._rate
+            if rate is not None:
+                was = rate.over_rate
+                verdict = rate.frame(rate.since(timestamp_s, self.fin_position_rx_ns, time_usec))
+                if rate.over_rate != was:
+                    self._over_rate_changed(rate.over_rate)
+                if verdict == OVER_RATE:
+                    self._held = False  # a sample held from this stream is not to be used either
+                    self._stream_counts["over_rate"] += 1
+                    self.stream_errors += 1
+                    return False
+                early = verdict == EARLY
             kind = check.check(sample.seq, sample.pitch_rate_rad_s)
             if kind is None and self._samples_since_take >= self._max_samples_per_cycle:
                 kind = "insertion"
@@ -449,8 +488,36 @@ class DeviceLink(abc.ABC):
         self.sample = sample
         self.sample_timestamp_s = timestamp_s
         self.sample_time_usec = time_usec
+        if early:  # before its period: not used until it is due (wait_for_sample, take_sample)
+            self._fresh = False
+            self._held = True
+            self._stream_counts["held"] += 1
+        else:
+            self._fresh = True
+            self._held = False
+        return True
+
+    def _release_held(self) -> bool:
+        """Hand out the held sample if its period has come (True: it is fresh now)."""
+        rate = self._rate
+        assert rate is not None
+        if rate.elapse(rate.since(self.realtime_s(), self.fin_position_rx_ns, 0)) < 0.0:
+            return False
+        self._held = False
         self._fresh = True
         return True
+
+    def _over_rate_changed(self, over: bool) -> None:
+        """Tell the over-rate verdict's start or end (its declared event)."""
+        rate = self._rate
+        assert rate is not None
+        if over:
+            self._stream_counts["over_rate_verdicts"] += 1
+            self.reporter.tell(Occurrence(events.STREAM_OVER_RATE, {
+                "rate_hz": round(1.0 / rate.sample_time_s, 3), "burst": rate.max_burst, "clean": rate.clean_periods}))
+        else:
+            self.reporter.tell(Occurrence(events.STREAM_RATE_OK, {
+                "clean": rate.clean_periods, "refused": self._stream_counts["over_rate"]}))
 
     def _add_stream_counters(self, out: dict[str, int]) -> dict[str, int]:
         """Add the stream rules' counters to a transport's (for its `counters`).
