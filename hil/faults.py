@@ -127,6 +127,8 @@ def fault_kind(sc: dict[str, Any]) -> tuple[str, Any]:
     if inj:
         if inj["kind"] == "error_frames":
             return "controller error frames", f"{inj.get('controller_state')}, {inj['duration_s']:g} s"
+        if inj["kind"] == "counter_insert":
+            return "counter insert", inj.get("rate_hz")
         return inj["kind"], (inj.get("rate_hz") if inj["kind"] != "replay" else f"delay {inj.get('delay_s')} s")
     if load:
         return "CPU and memory load", (f"{load['cpu_workers']} CPU x {load['cpu_load_percent']} %, "
@@ -153,7 +155,7 @@ def fault_kind(sc: dict[str, Any]) -> tuple[str, Any]:
 
 #: The flight software's rejection counters that say how a gyro fault was seen.
 REJECTION_KINDS = ("crc", "length", "stale_counter", "range", "wrong_sequence", "implausible", "insertion",
-                   "stuck")
+                   "stuck", "over_rate")
 
 
 def detected_as(res: dict[str, Any]) -> str:

@@ -120,7 +120,8 @@ def inject_command(scenario: Scenario, bus: BusChoice, paths: RunPaths) -> list[
     cmd = [sys.executable, "-m", "hil", "inject", "--kind", inj.kind, "--rate-hz", repr(inj.rate_hz),
            "--start-s", repr(inj.start_s), "--duration-s", repr(inj.duration_s),
            "--pacing", "samples" if scenario.time_mode == "lockstep" else "wall",
-           "--value-rad-s", repr(inj.value_rad_s), "--step-rad-s", repr(inj.step_rad_s), "--delay-s", repr(inj.delay_s), "--seed", str(inj.seed),
+           "--value-rad-s", repr(inj.value_rad_s),
+           "--step-rad-s", repr(inj.step_rad_s), "--delay-s", repr(inj.delay_s), "--seed", str(inj.seed),
            "--controller-state", inj.controller_state,
            "--timeout-s", repr(scenario.duration_s * 20 + 120), *_bus_args(bus, "bus"), "--json", str(paths.injection)]
     if bus.port:

@@ -2,7 +2,8 @@
 
 One CAN device link per setting on python-can's in-process ``virtual`` bus (this
 measures the flight software's code, not a bus). Each cycle: the "gyro" sends
-one GYRO_PITCH_RATE frame, then the timed part runs exactly as the control
+one GYRO_PITCH_RATE frame (stamped one sample period after the last: the
+receive times of a 100 Hz gyro, which rule 6 judges), then the timed part runs exactly as the control
 group's receive does on the wall clock, ``link.poll()`` and ``link.take_sample()``.
 The two links alternate in blocks, so both see the same machine. Prints a table
 of the per-cycle time (median and percentiles, µs) and the difference on - off.
@@ -24,7 +25,7 @@ import can  # noqa: E402
 
 from flightsw.devices.can_codec import GYRO_PITCH_RATE_ID, icd_codec  # noqa: E402
 from flightsw.devices.can_link import CanDeviceLink  # noqa: E402
-from flightsw.devices.e2e import StreamStateMachine, StuckCheck  # noqa: E402
+from flightsw.devices.e2e import RateCheck, StreamStateMachine, StuckCheck  # noqa: E402
 from flightsw.devices.settings import GyroStreamSection  # noqa: E402
 
 
@@ -38,15 +39,23 @@ def _link(channel: str, protect: bool) -> tuple[CanDeviceLink, can.BusABC]:
                                                     s.min_ok_valid, s.max_error_valid, s.min_ok_invalid,
                                                     s.max_error_invalid),
                                  stuck=StuckCheck(s.stuck_samples, s.stuck_min_fin_motion_rad),
-                                 fin_command=lambda: 0.0)
-    return link, can.Bus(interface="virtual", channel=channel)
+                                 fin_command=lambda: 0.0,
+                                 rate=RateCheck(s.rate_jitter_periods, s.rate_max_burst, s.rate_clean_periods,
+                                                T_S))
+    return link, can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+
+
+T_S = 0.01
+T0 = time.time()
 
 
 def _block(link: CanDeviceLink, gyro: can.BusABC, frames: list[can.Message], start: int, n: int) -> list[float]:
     out = []
     perf = time.perf_counter_ns
     for k in range(start, start + n):
-        gyro.send(frames[k % 256])
+        msg = frames[k % 256]
+        msg.timestamp = T0 + k * T_S  # a 100 Hz gyro's receive times
+        gyro.send(msg)
         t0 = perf()
         link.poll()
         link.take_sample()
@@ -80,7 +89,8 @@ def main() -> int:
             link, gyro = runs[name]
             times[name] += _block(link, gyro, frames, 500 + b * per_block, per_block)
     on = runs["on"][0].counters()
-    assert on["withheld"] <= 1 and on["stream_invalid"] == 0, on  # every sample passed: the nominal path
+    # every sample passed, none held: the nominal path
+    assert on["withheld"] <= 1 and on["stream_invalid"] == 0 and on["held"] == 0 and on["over_rate"] == 0, on
     print(f"{'setting':10s}{'cycles':>8s}{'p50 µs':>10s}{'p90 µs':>10s}{'p99 µs':>10s}{'p99.9 µs':>10s}")
     for name in ("off", "on"):
         v = times[name]

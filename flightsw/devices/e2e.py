@@ -409,10 +409,10 @@ class StuckCheck:
 
 #: :meth:`RateCheck.frame`'s verdicts, as plain ints.
 ON_TIME, EARLY, OVER_RATE = 0, 1, 2
-#: Receive-clock periods over which RateCheck decides whether FIN_POS runs faster than the wall clock.
-_FIN_CLOCK_WINDOW = 20.0
-#: FIN_POS frames per wall period above which they, not the wall clock, tell the time (a lockstep simulator).
-_FIN_CLOCK_FAST = 1.5
+#: RateCheck: a FIN_POS read at most this long before a gyro frame leads it (a lockstep simulator's step), ns.
+FIN_LEAD_NS = 1_000_000
+#: RateCheck: gyro frames in a row, each led by its own FIN_POS, before FIN_POS tells the time.
+FIN_CLOCK_RUN = 20
 
 
 class RateCheck:
@@ -424,7 +424,10 @@ class RateCheck:
     no burst), each well-formed frame of the stream (accepted or not, any
     node's) takes one. A frame that finds no whole credit came before the
     gyro's next sample was due: ``EARLY`` (it waits until due, it is not
-    used before). More than ``max_burst`` frames ahead of the periods is a
+    used before). A frame a whole period (less the jitter) after the last
+    one is on schedule and pays what the stream owed, so that the late
+    frames of a stalled sender, which come out together, do not leave the
+    stream in debt for ever. More than ``max_burst`` frames ahead of the periods is a
     stream that delivers more frames than one gyro can: ``OVER_RATE``, from
     then on every frame is refused until ``clean_periods`` periods pass with
     no frame more than half a period early (a clean window; each frame's
@@ -454,8 +457,7 @@ class RateCheck:
     """
 
     __slots__ = ("jitter", "max_burst", "clean_periods", "sample_time_s", "over_rate", "credit", "_cap",
-                 "_clean_for", "_rate_hz", "_mark_s", "_mark_fin_ns", "_mark_usec", "_fin_count", "_wall_count",
-                 "_fin_clock")
+                 "_clean_for", "_rate_hz", "_mark_s", "_mark_fin_ns", "_mark_usec", "_fin_run")
 
     def __init__(self, jitter: float, max_burst: float, clean_periods: float, sample_time_s: float) -> None:
         if not jitter >= 0.0:
@@ -472,9 +474,7 @@ class RateCheck:
         self._mark_s = 0.0     # receive time of the last frame (or release check), s
         self._mark_fin_ns = 0  # the last FIN_POS's arrival then
         self._mark_usec = 0    # the frame's own time stamp then (where the transport has one)
-        self._fin_count = 0    # FIN_POS seen, and wall periods elapsed, in this decision window
-        self._wall_count = 0.0
-        self._fin_clock = False  # FIN_POS runs faster than the wall clock: it tells the time
+        self._fin_run = 0      # gyro frames in a row led by a FIN_POS of their own
         self.max_burst = max_burst
         self.clean_periods = clean_periods
         self._cap = 1.0 + jitter
@@ -482,25 +482,29 @@ class RateCheck:
         self.credit = 1.0  # the first frame is on time
         self._clean_for = 0.0
 
-    def since(self, now_s: float, fin_pos_rx_ns: int, time_usec: int) -> float:
-        """Sample periods elapsed since the last call, by the stream's clocks; moves the marks.
+    def since(self, now_s: float, fin_pos_rx_ns: int, now_ns: int, time_usec: int) -> float:
+        """Sample periods elapsed since the last frame of the stream, by its clocks; moves the marks.
 
         The receive time elapsed (``now_s``, the clock of the frames'
-        timestamps), or more: one period if a FIN_POS came meanwhile while the
-        FIN_POS frames (the servo node's own, one a period) run faster than
-        the wall clock (a lockstep simulator, which owns time and sends its
-        periods 17-65 times faster than real time), and the frame's own time
-        stamp where the transport carries one. In real time FIN_POS runs at
-        the wall clock's pace and only the wall clock counts: the servo's
-        frame that follows the gyro's each period would otherwise give a
-        node's frame sent just after it a whole period's credit.
+        timestamps), or one period where a lockstep simulator owns time: it
+        sends each step's FIN_POS just before that step's gyro frame, 17-65
+        times faster than real time, and only after the flight software
+        answered the step before. Once `FIN_CLOCK_RUN` gyro frames in a row
+        each came within `FIN_LEAD_NS` after a FIN_POS of their own, a frame
+        so led counts one period; one frame without breaks the run (a real-time
+        simulator and a vehicle send FIN_POS after the gyro's frame, and a
+        node's extra frames have no FIN_POS of their own), and the wall clock
+        alone counts again. A transport's own time stamp (``time_usec``) counts
+        where it is larger.
 
         Parameters
         ----------
         now_s : float
-            The frame's receive time (or now, for a held sample), s.
+            The frame's receive time, s.
         fin_pos_rx_ns : int
-            Arrival of the newest FIN_POS (any clock; only a change counts), 0: none.
+            When the newest FIN_POS was read (``now_ns``'s clock), 0: none yet.
+        now_ns : int
+            Now, the clock of ``fin_pos_rx_ns``.
         time_usec : int
             The frame's own time stamp, µs; 0 where the transport has none.
 
@@ -509,21 +513,15 @@ class RateCheck:
         float
             Elapsed periods, >= 0 (one for the very first frame).
         """
-        mark = self._mark_s
-        periods = (now_s - mark) * self._rate_hz if mark else 1.0
-        if periods < 0.0:
-            periods = 0.0
-        self._mark_s = now_s
-        wall = self._wall_count + periods
-        if fin_pos_rx_ns != self._mark_fin_ns:
+        periods = self._wall(now_s)
+        if fin_pos_rx_ns != self._mark_fin_ns and now_ns - fin_pos_rx_ns <= FIN_LEAD_NS:
             self._mark_fin_ns = fin_pos_rx_ns
-            self._fin_count += 1
-            if self._fin_clock and periods < 1.0:
+            if self._fin_run < FIN_CLOCK_RUN:
+                self._fin_run += 1
+            elif periods < 1.0:
                 periods = 1.0
-        if wall >= _FIN_CLOCK_WINDOW:
-            self._fin_clock = self._fin_count >= _FIN_CLOCK_FAST * wall
-            self._fin_count, wall = 0, 0.0
-        self._wall_count = wall
+        else:
+            self._fin_run = 0
         if time_usec:
             if self._mark_usec:
                 own = (time_usec - self._mark_usec) * 1e-6 * self._rate_hz
@@ -532,19 +530,42 @@ class RateCheck:
             self._mark_usec = time_usec
         return periods
 
-    def elapse(self, periods: float) -> float:
-        """Let ``periods`` of the stream's time pass without a frame.
+    def _wall(self, now_s: float) -> float:
+        """Receive-clock periods since the last mark; moves it."""
+        mark = self._mark_s
+        periods = (now_s - mark) * self._rate_hz if mark else 1.0
+        self._mark_s = now_s
+        return periods if periods > 0.0 else 0.0
+
+    def due_in(self, now_s: float) -> float:
+        """Seconds until a held frame is due by the receive clock (<= 0: due now).
 
         Parameters
         ----------
-        periods : float
-            Sample periods elapsed since the last call or frame, >= 0.
+        now_s : float
+            Now, the clock of the frames' timestamps.
+
+        Returns
+        -------
+        float
+            Time left, s.
+        """
+        return (self._mark_s - now_s) - self.credit * self.sample_time_s
+
+    def elapse(self, now_s: float) -> float:
+        """Let the receive clock run to ``now_s`` without a frame (a held frame's release check).
+
+        Parameters
+        ----------
+        now_s : float
+            Now, the clock of the frames' timestamps.
 
         Returns
         -------
         float
             The credit now (>= 0: a held frame is due).
         """
+        periods = self._wall(now_s)
         c = self.credit + periods
         self.credit = c if c < self._cap else self._cap
         self._clean_for += periods
@@ -565,7 +586,10 @@ class RateCheck:
             ``OVER_RATE`` (refuse it).
         """
         # Per frame: plain float arithmetic, no allocation.
-        c = self.credit + periods
+        c = self.credit
+        if c < 0.0 and periods >= 1.0 - self.jitter:
+            c = 0.0  # a whole period (within the jitter) after the last frame: on schedule, debts paid
+        c += periods
         if c > self._cap:
             c = self._cap
         c -= 1.0

@@ -24,10 +24,9 @@ from enum import IntEnum
 from typing import ClassVar, NamedTuple, Protocol, runtime_checkable
 
 from flightsw.base.events import EventReporter, Occurrence
-from flightsw.devices import events
+from flightsw.devices import e2e, events
 from flightsw.devices.bus_health import BusHealth, BusObservation
-from flightsw.devices.e2e import (EARLY, OVER_RATE, CycleStatus, RateCheck, SampleCheck, StreamState,
-                                  StreamStateMachine, StuckCheck)
+from flightsw.devices.e2e import CycleStatus, RateCheck, SampleCheck, StreamState, StreamStateMachine, StuckCheck
 
 __all__ = ["DeviceLink", "BusObserved", "NodeId", "NodeState", "GyroSample", "FinFrame", "NodeStatus",
            "STREAM_REJECTION_KINDS", "STREAM_NOTES"]
@@ -35,6 +34,7 @@ __all__ = ["DeviceLink", "BusObserved", "NodeId", "NodeState", "GyroSample", "Fi
 # take_sample's per-cycle compares, as plain ints
 _OK, _ERROR, _NO_NEW_DATA = int(CycleStatus.OK), int(CycleStatus.ERROR), int(CycleStatus.NO_NEW_DATA)
 _VALID = int(StreamState.VALID)
+_EARLY, _OVER_RATE = e2e.EARLY, e2e.OVER_RATE
 
 #: Rejections of the gyro stream's rules (e2e.SampleCheck, insertion, e2e.StuckCheck), beside a
 #: transport's own.
@@ -303,7 +303,7 @@ class DeviceLink(abc.ABC):
             if self._held:  # wake when it is due (or at the next frame, a FIN_POS among them)
                 rate = self._rate
                 assert rate is not None
-                due_s = -rate.credit * rate.sample_time_s
+                due_s = rate.due_in(self.realtime_s())
                 if due_s < wait_s:
                     wait_s = due_s if due_s > 0.0 else 0.0
             if not receive(wait_s) and (not self._held or remaining_s <= 0.0):
@@ -461,15 +461,15 @@ class DeviceLink(abc.ABC):
             rate = self._rate
             if rate is not None:
                 was = rate.over_rate
-                verdict = rate.frame(rate.since(timestamp_s, self.fin_position_rx_ns, time_usec))
+                verdict = rate.frame(rate.since(timestamp_s, self.fin_position_rx_ns, self._clock_ns(), time_usec))
                 if rate.over_rate != was:
                     self._over_rate_changed(rate.over_rate)
-                if verdict == OVER_RATE:
+                if verdict == _OVER_RATE:
                     self._held = False  # a sample held from this stream is not to be used either
                     self._stream_counts["over_rate"] += 1
                     self.stream_errors += 1
                     return False
-                early = verdict == EARLY
+                early = verdict == _EARLY
             kind = check.check(sample.seq, sample.pitch_rate_rad_s)
             if kind is None and self._samples_since_take >= self._max_samples_per_cycle:
                 kind = "insertion"
@@ -501,7 +501,7 @@ class DeviceLink(abc.ABC):
         """Hand out the held sample if its period has come (True: it is fresh now)."""
         rate = self._rate
         assert rate is not None
-        if rate.elapse(rate.since(self.realtime_s(), self.fin_position_rx_ns, 0)) < 0.0:
+        if rate.elapse(self.realtime_s()) < 0.0:
             return False
         self._held = False
         self._fresh = True
