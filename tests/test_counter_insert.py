@@ -25,6 +25,7 @@ from hil.scenario import load_scenario
 #: Cycles from the node's last frame to ACTIVE again: the clean window (50 periods), the state
 #: machine's (10) and the mode's good samples (10), with room for the watchdog cycles before.
 RECOVERY_CYCLES_MAX = 150
+T_S = 0.01
 
 
 @pytest.mark.bus
@@ -43,12 +44,17 @@ def test_a_counter_continuing_node_gets_no_sample_used(rate, tmp_path):
     assert res["worst_pitch_error_rad"] <= 0.03
     counters = res["flightsw"]["can"]
     assert counters["over_rate"] > 0 and counters["over_rate_verdicts"] >= 1, counters
-    # In the vehicle's own cycles: failsafe during the fault, flying the gyro again soon after it.
+    # In the vehicle's own cycles (the flight log's records), not wall seconds: ACTIVE until the node's
+    # first frame, one failsafe for as long as it sent, and flying the gyro again for all but the
+    # recovery of the cycles after it stopped.
     _, cols = read_flight_log(Path(tmp_path) / "flight.log")
-    t = cols["flight_time_s"]
-    mode = cols["mode"]
-    during = (t > sc.injector.start_s + 0.1) & (t < sc.injector.start_s + sc.injector.duration_s)
-    assert np.all(mode[during] != int(Mode.ACTIVE))
-    after = np.nonzero(t >= sc.injector.start_s + sc.injector.duration_s)[0]
-    active = after[mode[after] == int(Mode.ACTIVE)]
-    assert active.size and active[0] - after[0] <= RECOVERY_CYCLES_MAX
+    active = cols["mode"] == int(Mode.ACTIVE)
+    assert res["failsafe_entries"] == 1
+    first_failsafe = int(np.argmax(~active[100:])) + 100  # after the start-up's standby
+    # in the node's first periods, by the flight time its own gyro counter gives
+    assert 0.0 <= cols["flight_time_s"][first_failsafe] - sc.injector.start_s <= 2 * T_S
+    assert active[-1]
+    trailing = int(np.argmax(~active[::-1]))  # ACTIVE cycles at the end
+    after_s = sc.duration_s - sc.injector.start_s - sc.injector.duration_s
+    assert trailing >= after_s / T_S - RECOVERY_CYCLES_MAX
+    assert not active[first_failsafe:len(active) - trailing].any()

@@ -182,3 +182,46 @@ def test_a_lockstep_simulator_faster_than_the_wall_clock_is_never_judged_over_ra
     c = r.link.counters()
     assert c["over_rate"] == 0 and c["stream_invalid"] == 0, c
     assert held_at[399] == held_at[FIN_CLOCK_RUN + 1] <= FIN_CLOCK_RUN  # none held once FIN_POS leads
+
+
+def test_the_failsafe_holds_the_estimate_a_burst_would_have_touched(rig):
+    """ICD rule 7: over rate -> failsafe at once, the pitch estimate held (not re-zeroed), re-armed after."""
+    from flightsw.control.airframe import load_airframe
+    from flightsw.control.law import build_controller
+    from flightsw.control.modes import Mode, ModeRules
+    from flightsw.control.pitch_loop import PitchLoop
+    from flightsw.timing.clocks import CycleInfo
+
+    r = rig
+    loop = PitchLoop(build_controller(load_airframe(), "dmpfc"), r.link, fin_limit_rad=0.05,
+                     schedule=((0.0, 0.0),), rules=ModeRules(3, 4), auto_arm=True, poll_bus=True)
+    info = CycleInfo()
+    info.index = 0
+
+    def fly(k: int, node_frames: int = 0) -> None:
+        t = T0 + k * T_S
+        r.gyro(t, 0.01)
+        r.fin_pos(t + 5e-5)
+        for j in range(1, node_frames + 1):  # the node: the gyro's next counters, 0.2 ms apart
+            r.send(GYRO_PITCH_RATE_ID, CODEC.encode_gyro_pitch_rate(FOREIGN, (r.seq + j - 1) & 0xFF),
+                   t + j * 2e-4)
+        r.now = t + 0.0099
+        loop(info)
+        info.index += 1
+
+    for k in range(100):
+        fly(k)
+    assert loop.mode_state.mode == Mode.ACTIVE
+    held = loop.ctrl_state.pitch_rad
+    assert held > 0.005  # 0.01 rad/s for about a second
+    modes, estimates = [], []
+    for k in range(100, 200):
+        fly(k, node_frames=49)
+        modes.append(loop.mode_state.mode)
+        estimates.append(loop.ctrl_state.pitch_rad)
+    assert modes[0] == Mode.FAILSAFE and set(modes) == {Mode.FAILSAFE}  # in the verdict's own cycle
+    assert estimates == [held] * len(estimates)                           # held: nothing integrated
+    for k in range(200, 300):
+        fly(k)
+    assert loop.mode_state.mode == Mode.ACTIVE          # re-armed without a ground command
+    assert loop.ctrl_state.pitch_rad > held             # integrating the gyro again from the held value
