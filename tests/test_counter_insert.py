@@ -1,7 +1,7 @@
 """End to end: a node faster than the gyro that continues its counter (faults/counter_insert_*), flown by ``hil run``.
 
 Three real processes on one bus in tools/netns-run (the simulator, the unmodified flight software,
-``hil inject --kind counter_insert``), in real time as the issue's report. Judged in counts and the
+``hil inject --kind counter_insert``), in real time as the issue's report (and in lockstep). Judged in counts and the
 vehicle's own cycles: no sample the simulator did not send reached the integrator (the flight log
 against the simulator's record), the pitch stayed within 0.03 rad of its 0.02 rad reference from the
 fault's start on (before and after the node stops), rule 6 said over rate, and the loop flew the
@@ -30,10 +30,11 @@ T_S = 0.01
 
 @pytest.mark.bus
 @pytest.mark.slow
-@pytest.mark.parametrize("rate", [5000, 1000])
-def test_a_counter_continuing_node_gets_no_sample_used(rate, tmp_path):
-    name = f"faults/counter_insert_{rate}"
+@pytest.mark.parametrize("case", ["5000", "1000", "lockstep"])
+def test_a_counter_continuing_node_gets_no_sample_used(case, tmp_path):
+    name = f"faults/counter_insert_{case}"
     sc = load_scenario(name)
+    rate = sc.injector.rate_hz
     out = subprocess.run([sys.executable, "-m", "hil", "run", name, "--out", str(tmp_path), "--no-progress"],
                          capture_output=True, text=True, timeout=600, cwd=tmp_path)
     summary = json.loads((Path(tmp_path) / "summary.json").read_text())
