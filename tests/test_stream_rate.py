@@ -17,8 +17,9 @@ import pytest
 from flightsw.devices.can_codec import FIN_POS_ID, GYRO_PITCH_RATE_ID
 from flightsw.devices.can_icd import CODEC
 from flightsw.devices.can_link import CanDeviceLink
-from flightsw.devices.e2e import EARLY, FIN_CLOCK_RUN, ON_TIME, OVER_RATE, RateCheck, StreamState, StreamStateMachine
+from flightsw.devices.e2e import StreamState, StreamStateMachine
 from flightsw.devices.settings import GyroStreamSection
+from flightsw.devices.stream_rate import EARLY, FIN_CLOCK_RUN, ON_TIME, OVER_RATE, RateCheck
 
 T_S = 0.01
 T0 = 1_800_000_000.0  # receive times on CLOCK_REALTIME's scale
@@ -89,6 +90,16 @@ def test_the_bucket_holds_an_early_frame_and_refuses_a_stream_ahead_of_the_gyro(
     assert rc.frame(0.02) == OVER_RATE and rc.over_rate  # more than 5 frames ahead
     assert [rc.frame(1.0) for _ in range(49)] == [OVER_RATE] * 49  # a clean window first
     assert rc.frame(1.0) == ON_TIME and not rc.over_rate
+
+
+def test_on_the_wall_clock_each_own_cycle_is_a_period_too():
+    rc = RateCheck(jitter=0.3, max_burst=5.0, clean_periods=50.0, sample_time_s=T_S, cycle_clock=True)
+    rc.since(T0, 0, 0, 0)
+    assert rc.frame(1.0) == ON_TIME
+    for k in range(1, 50):  # one frame a cycle, however little receive time passed between them
+        rc.tick()
+        assert rc.frame(rc.since(T0 + k * 1e-5, 0, 0, 0)) == ON_TIME
+    assert rc.frame(rc.since(T0 + 6e-4, 0, 0, 0)) == EARLY  # a second frame in the same cycle
 
 
 def test_a_burst_that_continues_the_counter_is_refused(rig):

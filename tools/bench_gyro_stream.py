@@ -25,8 +25,9 @@ import can  # noqa: E402
 
 from flightsw.devices.can_codec import GYRO_PITCH_RATE_ID, icd_codec  # noqa: E402
 from flightsw.devices.can_link import CanDeviceLink  # noqa: E402
-from flightsw.devices.e2e import RateCheck, StreamStateMachine, StuckCheck  # noqa: E402
+from flightsw.devices.e2e import StreamStateMachine, StuckCheck  # noqa: E402
 from flightsw.devices.settings import GyroStreamSection  # noqa: E402
+from flightsw.devices.stream_rate import RateCheck  # noqa: E402
 
 
 def _link(channel: str, protect: bool) -> tuple[CanDeviceLink, can.BusABC]:

@@ -39,9 +39,10 @@ from flightsw.control.law import PitchController
 from flightsw.control.modes import ModeRules
 from flightsw.control.pitch_loop import PitchLoop
 from flightsw.devices.bus_health import BusHealth
-from flightsw.devices.e2e import RateCheck, StreamStateMachine, StuckCheck
+from flightsw.devices.e2e import StreamStateMachine, StuckCheck
 from flightsw.devices.link import BusObserved, DeviceLink
 from flightsw.devices.settings import BusHealthSection, GyroStreamSection
+from flightsw.devices.stream_rate import RateCheck
 from flightsw.devices.transports import TRANSPORTS
 from flightsw.timing.clocks import CLOCK_SOURCES
 from flightsw.timing.executive import Executive, RateGroup
@@ -182,13 +183,14 @@ def _protect_gyro_stream(link: DeviceLink, s: GyroStreamSection, loop: PitchLoop
     """Put the gyro stream under end-to-end protection; the link tells its state changes (its reporter).
 
     On the wall clock a cycle may see one sample more than the gyro sends per
-    period (the two clocks drift); on the gyro clock each sample has its own cycle.
+    period (the two clocks drift), and its cycles are a clock of the flight
+    software's own for rule 6; on the gyro clock each sample has its own cycle.
     """
     machine = StreamStateMachine(s.window_size, s.min_ok_init, s.max_error_init, s.min_ok_valid,
                                  s.max_error_valid, s.min_ok_invalid, s.max_error_invalid)
     stuck = StuckCheck(s.stuck_samples, s.stuck_min_fin_motion_rad) if s.detect_stuck else None
-    rate = (RateCheck(s.rate_jitter_periods, s.rate_max_burst, s.rate_clean_periods, loop.sample_time_s)
-            if s.check_rate else None)
+    rate = (RateCheck(s.rate_jitter_periods, s.rate_max_burst, s.rate_clean_periods, loop.sample_time_s,
+                      cycle_clock=wall_clock) if s.check_rate else None)
     link.protect_gyro_stream(s.max_counter_delta, s.max_rate_step_rad_s,
                              s.max_samples_per_cycle + (1 if wall_clock else 0), machine,
                              stuck=stuck, fin_command=lambda: loop.last_pitch_command_rad, rate=rate)

@@ -27,7 +27,7 @@ STREAM_INVALID = Event(313, "STREAM_INVALID", Severity.CRITICAL, "gyro stream IN
 STREAM_STATE_EVENTS = {StreamState.NODATA: STREAM_NODATA, StreamState.INIT: STREAM_INIT,
                        StreamState.VALID: STREAM_VALID, StreamState.INVALID: STREAM_INVALID}
 
-# -- the stream judged as a whole (rule 6, flightsw.devices.e2e.RateCheck): more frames than the gyro makes
+# -- the stream judged as a whole (rule 6, flightsw.devices.stream_rate.RateCheck): more frames than the gyro makes
 STREAM_OVER_RATE = Event(314, "STREAM_OVER_RATE", Severity.CRITICAL,
                          "gyro stream over rate: more than {burst} frames ahead of the gyro's {rate_hz} Hz; "
                          "every sample refused until {clean} clean periods")

@@ -24,9 +24,10 @@ from enum import IntEnum
 from typing import ClassVar, NamedTuple, Protocol, runtime_checkable
 
 from flightsw.base.events import EventReporter, Occurrence
-from flightsw.devices import e2e, events
+from flightsw.devices import events, stream_rate
 from flightsw.devices.bus_health import BusHealth, BusObservation
-from flightsw.devices.e2e import CycleStatus, RateCheck, SampleCheck, StreamState, StreamStateMachine, StuckCheck
+from flightsw.devices.e2e import CycleStatus, SampleCheck, StreamState, StreamStateMachine, StuckCheck
+from flightsw.devices.stream_rate import RateCheck
 
 __all__ = ["DeviceLink", "BusObserved", "NodeId", "NodeState", "GyroSample", "FinFrame", "NodeStatus",
            "STREAM_REJECTION_KINDS", "STREAM_NOTES"]
@@ -34,13 +35,13 @@ __all__ = ["DeviceLink", "BusObserved", "NodeId", "NodeState", "GyroSample", "Fi
 # take_sample's per-cycle compares, as plain ints
 _OK, _ERROR, _NO_NEW_DATA = int(CycleStatus.OK), int(CycleStatus.ERROR), int(CycleStatus.NO_NEW_DATA)
 _VALID = int(StreamState.VALID)
-_EARLY, _OVER_RATE = e2e.EARLY, e2e.OVER_RATE
+_EARLY, _OVER_RATE = stream_rate.EARLY, stream_rate.OVER_RATE
 
 #: Rejections of the gyro stream's rules (e2e.SampleCheck, insertion, e2e.StuckCheck), beside a
 #: transport's own.
 STREAM_REJECTION_KINDS = ("wrong_sequence", "implausible", "insertion", "stuck", "over_rate")
 #: Notes of the stream rules: samples not handed out, entries into INVALID, samples held until due
-#: (e2e.RateCheck's EARLY), entries into the over-rate verdict.
+#: (stream_rate.RateCheck's EARLY), entries into the over-rate verdict.
 STREAM_NOTES = ("withheld", "stream_invalid", "held", "over_rate_verdicts")
 
 
@@ -178,7 +179,7 @@ class DeviceLink(abc.ABC):
         # (plus a repeat the transport did not catch itself, added to its own stale_counter)
         self._stream_counts = dict.fromkeys(("stale_counter", *STREAM_REJECTION_KINDS, *STREAM_NOTES), 0)
         self._on_stream_state: Callable[[StreamState, str], None] | None = None
-        # The stream as a whole (e2e.RateCheck, rule 6); None: off.
+        # The stream as a whole (stream_rate.RateCheck, rule 6); None: off.
         self._rate: RateCheck | None = None
         self._held = False  # an accepted sample waits until its period is due
         #: Receive-clock "now" for a held sample, the clock of the frames' timestamps (CLOCK_REALTIME).
@@ -326,6 +327,9 @@ class DeviceLink(abc.ABC):
             The sample and its arrival (`sample_timestamp_s`) if it was not
             taken yet, else ``(None, 0.0)``.
         """
+        rate = self._rate
+        if rate is not None and rate.cycle_clock:
+            rate.tick()
         if self._held:
             self._release_held()
         stream = self._stream

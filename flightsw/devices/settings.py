@@ -107,7 +107,7 @@ class GyroStreamSection:
         body rate by hundreds of the frame's 1e-6 rad/s quanta; on the nominal
         lockstep run no value stayed for more than 2 samples after even 1e-4.
     check_rate, rate_jitter_periods, rate_max_burst, rate_clean_periods : bool, float, float, float
-        Rule 6 (`flightsw.devices.e2e.RateCheck`): every well-formed frame of
+        Rule 6 (`flightsw.devices.stream_rate.RateCheck`): every well-formed frame of
         the stream takes one sample period's credit; a sample that comes
         before its period is held until due, and a stream more than
         ``rate_max_burst`` frames ahead of the periods is over rate: every
@@ -128,7 +128,7 @@ class GyroStreamSection:
     detect_stuck: bool = spec(default=True)
     stuck_samples: int = spec(ge=1, le=10000, default=10)
     stuck_min_fin_motion_rad: float = spec(gt=0.0, le=1.0, default=0.0005)
-    # Rule 6 (docs/icd-revision-3.md, revision 3a): the stream judged as a whole (e2e.RateCheck).
+    # Rule 6 (docs/icd-revision-3.md, revision 3a): the stream judged as a whole (stream_rate.RateCheck).
     check_rate: bool = spec(default=True, doc="judge the stream as a whole: no more well-formed frames of 0x100 "
                                               "than the gyro's one a period (rule 6)")
     rate_jitter_periods: float = spec(ge=0.0, le=1.0, default=0.3,
