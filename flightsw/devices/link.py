@@ -319,7 +319,8 @@ class DeviceLink(abc.ABC):
         one control cycle's verdict on the stream: a sample from a cycle with
         a rejected frame, or from the cycle after one, is withheld (None), and one from a clean cycle while
         the stream is not VALID is handed out with ``valid=False``: not to be
-        used, but its seq still counts.
+        used, but its seq still counts. A sample rule 6 holds (it came before its
+        period) is handed out only once due; none while the stream is over rate.
 
         Returns
         -------
