@@ -405,3 +405,4 @@ class StuckCheck:
             self.stuck = True
             return True
         return False
+
