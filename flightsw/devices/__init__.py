@@ -42,7 +42,9 @@ Modules: ``link`` (the interface and its values), ``transports`` (by name),
 ``can_link`` with ``can_bus``, ``can_codec`` (with ``can_layout``, the DBC's
 compiled signals, and ``can_icd``, the shipped codec's module attributes),
 ``can_crc`` and ``can_receiver`` (CAN), ``mavlink_hil`` (MAVLink HIL),
-``settings`` ([bus], [device_link]), ``events`` (the layer's declared events).
+``settings`` ([bus], [device_link], [gyro_stream]), ``e2e`` (the gyro stream's per-sample rules and its
+state machine), ``stream_rate`` (the stream judged as a whole: no faster than the gyro), ``bus_health``,
+``events`` (the layer's declared events).
 
 Allowed imports: flightsw.base, flightsw.timing, flightsw.configs.
 """
