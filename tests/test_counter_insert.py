@@ -52,8 +52,9 @@ def test_a_counter_continuing_node_gets_no_sample_used(case, tmp_path):
     active = cols["mode"] == int(Mode.ACTIVE)
     assert res["failsafe_entries"] == 1
     first_failsafe = int(np.argmax(~active[100:])) + 100  # after the start-up's standby
-    # in the node's first periods, by the flight time its own gyro counter gives
-    assert 0.0 <= cols["flight_time_s"][first_failsafe] - sc.injector.start_s <= 2 * T_S
+    # in the node's first periods, by the flight time its own gyro counter gives; the injector times its
+    # start from its own process's start, which stands a few milliseconds off the gyro's first sample
+    assert -2 * T_S <= cols["flight_time_s"][first_failsafe] - sc.injector.start_s <= 2 * T_S
     assert active[-1]
     trailing = int(np.argmax(~active[::-1]))  # ACTIVE cycles at the end
     after_s = sc.duration_s - sc.injector.start_s - sc.injector.duration_s
