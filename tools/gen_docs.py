@@ -635,13 +635,7 @@ def stale_pages(root: Path | None = None) -> list[str]:
     list of str
         Their paths, in :data:`PAGES` order; empty when every page is current.
     """
-    root = REPO if root is None else root
-    stale = []
-    for path, produce in PAGES.items():
-        target = root / path
-        if not target.exists() or target.read_text(encoding="utf-8") != produce():
-            stale.append(path)
-    return stale
+    return [path for path, _ in _differing(REPO if root is None else root)]
 
 
 def write_pages(root: Path | None = None) -> list[str]:
@@ -658,15 +652,22 @@ def write_pages(root: Path | None = None) -> list[str]:
         The paths whose content changed.
     """
     root = REPO if root is None else root
-    changed = []
-    for path, produce in PAGES.items():
+    changed = _differing(root)
+    for path, text in changed:
         target = root / path
-        text = produce()
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_text(text, encoding="utf-8")
+    return [path for path, _ in changed]
+
+
+def _differing(root: Path) -> list[tuple[str, str]]:
+    """``(path, text)`` of every page whose file under ``root`` is absent or not what the code gives now."""
+    out = []
+    for path, produce in PAGES.items():
+        target, text = root / path, produce()
         if not target.exists() or target.read_text(encoding="utf-8") != text:
-            target.parent.mkdir(parents=True, exist_ok=True)
-            target.write_text(text, encoding="utf-8")
-            changed.append(path)
-    return changed
+            out.append((path, text))
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
